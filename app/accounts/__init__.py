@@ -1,0 +1,1 @@
+"""Accounts: users, password login with server-side sessions, CSRF, personal API tokens."""

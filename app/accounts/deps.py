@@ -1,0 +1,126 @@
+"""Authentication dependencies: who is calling, CSRF on cookie writes, role checks."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, Request
+from sqlalchemy.orm import Session
+
+from app.accounts import security, service
+from app.accounts.principal import Principal
+from app.db import Database
+from app.deps import SAFE_METHODS, DbSession
+from app.errors import Forbidden, Unauthorized
+
+__all__ = [
+    "AdminPrincipal", "AnyPrincipal", "CurrentPrincipal", "LoginDbSession", "OptionalPrincipal", "Principal",
+    "csrf_token_for_request", "get_login_db", "get_principal", "require_admin", "require_principal", "require_user",
+]
+
+CSRF_FAILED = "CSRF token missing or invalid"
+FORM_TYPES = ("application/x-www-form-urlencoded", "multipart/form-data")
+
+
+def _bearer(request: Request) -> str | None:
+    # Other schemes (e.g. Basic from a reverse proxy's own auth) are not ours: ignore them.
+    scheme, _, value = request.headers.get("authorization", "").partition(" ")
+    if scheme.lower() != "bearer":
+        return None
+    value = value.strip()
+    if not value:
+        raise Unauthorized(service.INVALID_TOKEN)
+    return value
+
+
+def get_principal(request: Request, db: DbSession) -> Principal | None:
+    """The caller from ``Authorization: Bearer`` or the session cookie; None if anonymous.
+
+    An invalid bearer token is a 401; an unknown or expired cookie is anonymous.
+    """
+    writing = request.method not in SAFE_METHODS
+    principal = service.resolve_principal(
+        db, request.cookies.get(security.SESSION_COOKIE), _bearer(request), touch=writing
+    )
+    if principal is not None and principal.touch_due and not writing:
+        # A GET's session is read-only (deferred BEGIN on SQLite); stamp last-seen in a
+        # short write transaction of its own instead of upgrading the read.
+        database: Database = request.app.state.database
+        with database.unit_of_work() as write_db:
+            service.touch_principal(write_db, principal)
+    return principal
+
+
+async def _submitted_csrf_token(request: Request) -> str | None:
+    header = request.headers.get(security.CSRF_HEADER)
+    if header:
+        return header
+    if request.headers.get("content-type", "").startswith(FORM_TYPES):
+        form = await request.form()
+        value = form.get(security.CSRF_FORM_FIELD)
+        return value if isinstance(value, str) else None
+    return None
+
+
+async def require_principal(
+    request: Request, principal: Annotated[Principal | None, Depends(get_principal)]
+) -> Principal:
+    """Any authenticated caller; cookie-authenticated writes must carry the CSRF token."""
+    if principal is None:
+        raise Unauthorized("authentication required")
+    if principal.via == "cookie" and request.method not in SAFE_METHODS:
+        session_token = request.cookies.get(security.SESSION_COOKIE, "")
+        submitted = await _submitted_csrf_token(request)
+        if not security.csrf_token_matches(request.app.state.secret_key, session_token, submitted):
+            raise Forbidden(CSRF_FAILED)
+    return principal
+
+
+def require_user(principal: Annotated[Principal, Depends(require_principal)]) -> Principal:
+    """An experimenter or admin (by cookie or API token); 403 for e.g. a subject tablet."""
+    if not principal.is_user:
+        raise Forbidden("an experimenter or admin account is required")
+    return principal
+
+
+def require_admin(principal: Annotated[Principal, Depends(require_user)]) -> Principal:
+    if principal.role != "admin":
+        raise Forbidden("admin role required")
+    return principal
+
+
+def csrf_token_for_request(request: Request) -> str | None:
+    """The CSRF token of the request's session cookie, for hidden fields in HTML forms."""
+    session_token = request.cookies.get(security.SESSION_COOKIE)
+    if not session_token:
+        return None
+    return security.csrf_token_for(request.app.state.secret_key, session_token)
+
+
+def get_login_db(request: Request) -> Iterator[Session]:
+    """The login request's session: like ``app.deps.get_db``, but a refused login is committed.
+
+    The failure row (rate limiting) and its audit event must outlive the 401 that
+    reports them; any other error rolls back as usual.
+    """
+    database: Database = request.app.state.database
+    session = database.session(write=True)
+    try:
+        yield session
+        session.commit()
+    except Unauthorized:
+        session.commit()
+        raise
+    except BaseException:
+        session.rollback()
+        raise
+    finally:
+        session.close()
+
+
+OptionalPrincipal = Annotated[Principal | None, Depends(get_principal)]
+AnyPrincipal = Annotated[Principal, Depends(require_principal)]
+CurrentPrincipal = Annotated[Principal, Depends(require_user)]
+AdminPrincipal = Annotated[Principal, Depends(require_admin)]
+LoginDbSession = Annotated[Session, Depends(get_login_db, scope="function")]

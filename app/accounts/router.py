@@ -1,0 +1,121 @@
+"""JSON API of the accounts domain: login/logout/me, personal API tokens, user admin."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Path, Request, Response, status
+
+from app.accounts import security, service
+from app.accounts.deps import AdminPrincipal, AnyPrincipal, CurrentPrincipal, LoginDbSession
+from app.accounts.principal import Principal
+from app.accounts.schemas import (
+    LoginRequest, LoginResult, PrincipalPublic, TokenCreate, TokenCreated, TokenPublic, UserCreate, UserPublic,
+)
+from app.config import Settings
+from app.deps import DbSession
+
+router = APIRouter(prefix="/api/v1/auth", tags=["auth"])
+tokens_router = APIRouter(prefix="/api/v1/tokens", tags=["auth"])
+users_router = APIRouter(prefix="/api/v1/users", tags=["users"])
+
+# Integer primary keys are 32-bit on PostgreSQL; larger ids are simply not found.
+TokenId = Annotated[int, Path(ge=1, le=2**31 - 1)]
+
+_401 = {401: {"description": "Not authenticated (carries `WWW-Authenticate: Bearer`)"}}
+_403 = {403: {"description": "CSRF token missing or invalid, or role not allowed"}}
+
+
+def _settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def _cookie_secure(request: Request) -> bool:
+    forwarded = request.headers.get("x-forwarded-proto", "").split(",")[0].strip().lower()
+    return _settings(request).secure_cookies or request.url.scheme == "https" or forwarded == "https"
+
+
+def _client_ip(request: Request) -> str | None:
+    # With uvicorn --proxy-headers this is the forwarded client address.
+    return request.client.host if request.client else None
+
+
+def _principal_public(principal: Principal) -> PrincipalPublic:
+    user = UserPublic.model_validate(principal.user) if principal.user is not None else None
+    return PrincipalPublic(kind=principal.kind, role=principal.role, via=principal.via, user=user)
+
+
+@router.post("/login", response_model=LoginResult,
+             responses={401: {"description": "Invalid username or password"},
+                        429: {"description": "Too many failed logins (see Retry-After)"}})
+def login(body: LoginRequest, request: Request, response: Response, db: LoginDbSession) -> LoginResult:
+    """Check the password, open a server-side session and set its cookies."""
+    settings = _settings(request)
+    user = service.authenticate(db, body.username, body.password, _client_ip(request), settings=settings)
+    service.end_login_session(db, request.cookies.get(security.SESSION_COOKIE))
+    login_session, token = service.start_login_session(db, user, request.headers.get("user-agent"), settings=settings)
+    csrf_token = security.csrf_token_for(request.app.state.secret_key, token)
+    cookie = {"max_age": int(settings.session_hours * 3600), "path": "/", "samesite": "lax",
+              "secure": _cookie_secure(request)}
+    response.set_cookie(security.SESSION_COOKIE, token, httponly=True, **cookie)
+    # Readable by page scripts so htmx can echo it in the X-CSRF-Token header.
+    response.set_cookie(security.CSRF_COOKIE, csrf_token, httponly=False, **cookie)
+    return LoginResult(user=UserPublic.model_validate(user), csrf_token=csrf_token, expires_at=login_session.expires_at)
+
+
+@router.post("/logout", status_code=status.HTTP_204_NO_CONTENT, responses={**_401, **_403})
+def logout(request: Request, response: Response, db: DbSession, principal: AnyPrincipal) -> None:
+    """End the cookie's session on the server and clear the cookies."""
+    service.end_login_session(db, request.cookies.get(security.SESSION_COOKIE))
+    secure = _cookie_secure(request)
+    for name, httponly in ((security.SESSION_COOKIE, True), (security.CSRF_COOKIE, False)):
+        response.delete_cookie(name, path="/", samesite="lax", secure=secure, httponly=httponly)
+
+
+@router.get("/me", response_model=PrincipalPublic, responses=_401)
+def me(principal: AnyPrincipal) -> PrincipalPublic:
+    """Who the caller is and how they authenticated."""
+    return _principal_public(principal)
+
+
+@tokens_router.get("", response_model=list[TokenPublic], responses={**_401, **_403})
+def list_tokens(db: DbSession, principal: CurrentPrincipal) -> list[TokenPublic]:
+    """The caller's own API tokens (never their secrets)."""
+    assert principal.user is not None
+    return [TokenPublic.model_validate(t) for t in service.list_api_tokens(db, principal.user)]
+
+
+@tokens_router.post("", response_model=TokenCreated, status_code=status.HTTP_201_CREATED, responses={**_401, **_403})
+def create_token(body: TokenCreate, db: DbSession, principal: CurrentPrincipal) -> TokenCreated:
+    """Create an API token; the plaintext is in this response only."""
+    assert principal.user is not None
+    token, plaintext = service.issue_api_token(db, principal.user, body.name, actor=principal.actor)
+    return TokenCreated.model_validate({**TokenPublic.model_validate(token).model_dump(), "token": plaintext})
+
+
+@tokens_router.delete("/{token_id}", status_code=status.HTTP_204_NO_CONTENT,
+                      responses={**_401, **_403, 404: {"description": "No such token of yours"}})
+def revoke_token(token_id: TokenId, db: DbSession, principal: CurrentPrincipal) -> None:
+    """Revoke one of the caller's tokens."""
+    assert principal.user is not None
+    service.revoke_api_token(db, principal.user, token_id, actor=principal.actor)
+
+
+@users_router.get("", response_model=list[UserPublic], responses={**_401, **_403})
+def list_users(db: DbSession, principal: AdminPrincipal) -> list[UserPublic]:
+    """All accounts (admin only)."""
+    return [UserPublic.model_validate(u) for u in service.list_users(db)]
+
+
+@users_router.post("", response_model=UserPublic, status_code=status.HTTP_201_CREATED,
+                   responses={**_401, **_403, 409: {"description": "Username already exists"}})
+def create_user(body: UserCreate, db: DbSession, principal: AdminPrincipal) -> UserPublic:
+    """Create an account (admin only)."""
+    user = service.create_user(db, body.username, body.password, body.role, actor=principal.actor)
+    return UserPublic.model_validate(user)
+
+
+api_router = APIRouter()
+"""Everything above, for ``app.include_router(api_router)``."""
+for _router in (router, tokens_router, users_router):
+    api_router.include_router(_router)

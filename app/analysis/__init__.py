@@ -1,0 +1,86 @@
+"""Pure statistics for AssistLab studies (numpy/scipy only; no web, no database).
+
+Modules
+-------
+anova
+    Between-subjects (1-3 factors, SS type 1/2/3), repeated-measures (1-3 within
+    factors, the randomized block included) and mixed ANOVA with sphericity.
+nonparametric
+    Friedman with Kendall's W, pairwise Wilcoxon signed-rank tests, Holm.
+psychometric
+    Binomial maximum-likelihood psychometric functions with a parametric bootstrap.
+perceived_weight
+    The descending reference series and censored summaries.
+tables
+    The chapter's summary tables over plain records.
+apa
+    APA-style text for the report.
+"""
+
+from .anova import ROW_KEYS, AnovaResult, anova
+from .apa import format_chi2, format_f, format_m_sd, format_p, format_t, no_leading_zero
+from .nonparametric import (
+    FriedmanResult,
+    PairwiseResult,
+    adjust_pvalues,
+    friedman,
+    pairwise_wilcoxon,
+)
+from .perceived_weight import (
+    CENSORED,
+    JUDGEMENTS,
+    PerceivedWeightSummary,
+    SeriesEstimate,
+    series_estimate,
+    summarize_perceived_weight,
+)
+from .psychometric import PsychometricFit, fit_psychometric
+from .tables import (
+    CONDITION_KEYS,
+    CRITERIA,
+    G,
+    ManeuverabilityTable,
+    compare_experiments,
+    criterion_scores,
+    describe,
+    force_excess,
+    maneuverability_table,
+    measure_table,
+    perceived_weight_table,
+)
+
+__all__ = [
+    "ROW_KEYS",
+    "AnovaResult",
+    "anova",
+    "FriedmanResult",
+    "PairwiseResult",
+    "adjust_pvalues",
+    "friedman",
+    "pairwise_wilcoxon",
+    "PsychometricFit",
+    "fit_psychometric",
+    "CENSORED",
+    "JUDGEMENTS",
+    "PerceivedWeightSummary",
+    "SeriesEstimate",
+    "series_estimate",
+    "summarize_perceived_weight",
+    "CONDITION_KEYS",
+    "CRITERIA",
+    "G",
+    "ManeuverabilityTable",
+    "compare_experiments",
+    "criterion_scores",
+    "describe",
+    "force_excess",
+    "maneuverability_table",
+    "measure_table",
+    "perceived_weight_table",
+    "format_chi2",
+    "format_f",
+    "format_m_sd",
+    "format_p",
+    "format_t",
+    "no_leading_zero",
+]

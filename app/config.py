@@ -1,0 +1,72 @@
+"""Settings from the environment (prefix ASSISTLAB_), with a guarded secret key."""
+
+from __future__ import annotations
+
+import secrets
+from functools import lru_cache
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+# Values that must never sign cookies outside development: the ones in our own examples
+# (docker-compose, README) and the usual placeholders.
+KNOWN_DEFAULT_SECRETS = frozenset(
+    {"", "changeme", "change-me", "change-me-in-production", "secret", "dev", "development",
+     "assistlab", "please-change-me"}
+)
+
+
+class InsecureSettings(RuntimeError):
+    """Raised at start-up when the configuration is unsafe for the environment."""
+
+
+class Settings(BaseSettings):
+    """AssistLab configuration; every field is read from ``ASSISTLAB_<NAME>``."""
+
+    model_config = SettingsConfigDict(env_prefix="ASSISTLAB_", extra="ignore")
+
+    database_url: str = "sqlite:///./var/assistlab.db"
+    secret_key: SecretStr | None = None
+    data_dir: Path = Path("./var")
+    environment: Literal["development", "production", "test"] = "development"
+    # Cookies get the Secure flag when the request arrived over https (directly or via a
+    # proxy that sets X-Forwarded-Proto); force it on with ASSISTLAB_SECURE_COOKIES=true.
+    secure_cookies: bool = False
+    session_hours: float = Field(default=12.0, gt=0)
+    login_max_failures: int = Field(default=5, ge=1)
+    login_window_seconds: int = Field(default=900, ge=1)
+    max_body_bytes: int = Field(default=5 * 1024 * 1024, ge=1024)
+    rig: Literal["sim"] = "sim"
+
+    def resolved_secret_key(self) -> str:
+        """Return the signing key: the configured one, else one generated into DATA_DIR.
+
+        Outside development a missing or known-default key is refused, so a department
+        install never runs on a key that someone else can read in our examples.
+        """
+        if self.secret_key is not None:
+            value = self.secret_key.get_secret_value()
+            if self.environment != "development" and value.strip().lower() in KNOWN_DEFAULT_SECRETS:
+                raise InsecureSettings(
+                    "ASSISTLAB_SECRET_KEY is a known default value; set a random secret "
+                    "(e.g. `python -c 'import secrets; print(secrets.token_urlsafe(48))'`)"
+                )
+            if self.environment != "development" and len(value) < 32:
+                raise InsecureSettings("ASSISTLAB_SECRET_KEY must be at least 32 characters")
+            return value
+        path = self.data_dir / "secret_key"
+        if path.exists():
+            return path.read_text().strip()
+        self.data_dir.mkdir(parents=True, exist_ok=True)
+        value = secrets.token_urlsafe(48)
+        path.write_text(value + "\n")
+        path.chmod(0o600)
+        return value
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process-wide settings (read once)."""
+    return Settings()

@@ -1,0 +1,1 @@
+"""Experiments: a named protocol with a lifecycle (draft → active → closed)."""

@@ -1,0 +1,156 @@
+"""Rules of experiments: unique names, presets, the status lifecycle, the frozen protocol."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from app.audit import service as audit
+from app.errors import Conflict, Invalid, NotFound
+from app.experiments import repository as repo
+from app.experiments.models import Experiment
+from app.experiments.schemas import ExperimentCreate, ExperimentPublic, ExperimentUpdate, PresetPublic
+from app.protocols import PRESETS, Protocol, UnknownPreset, get_preset
+
+# Allowed status moves; a session's creation moves draft → active by itself.
+_TRANSITIONS = {("draft", "active"), ("active", "closed"), ("draft", "closed")}
+
+
+def _snapshot(e: Experiment) -> dict[str, Any]:
+    return {"name": e.name, "description": e.description, "status": e.status,
+            "protocol_sha256": e.protocol_sha256, "preset": e.preset, "rig_profile": e.rig_profile}
+
+
+def to_public(e: Experiment, counts: tuple[int, int] = (0, 0)) -> ExperimentPublic:
+    protocol = Protocol.model_validate(e.protocol)
+    return ExperimentPublic(
+        id=e.id, name=e.name, description=e.description, preset=e.preset, status=e.status,
+        protocol=e.protocol, protocol_sha256=e.protocol_sha256, rig_profile=e.rig_profile,
+        n_conditions=len(protocol.conditions()), n_trials_per_session=protocol.n_trials,
+        sessions_total=counts[0], sessions_complete=counts[1], created_by=e.created_by,
+        created_at=e.created_at, updated_at=e.updated_at,
+    )
+
+
+def list_presets() -> list[PresetPublic]:
+    out = []
+    for name in sorted(PRESETS):
+        protocol = get_preset(name)
+        out.append(PresetPublic(name=name, title=protocol.title, description=protocol.description,
+                                n_conditions=len(protocol.conditions()),
+                                protocol=protocol.model_dump(mode="json")))
+    return out
+
+
+def get_experiment(db: Session, experiment_id: int, *, for_update: bool = False) -> Experiment:
+    experiment = repo.get(db, experiment_id, for_update=for_update)
+    if experiment is None:
+        raise NotFound(f"experiment {experiment_id} not found")
+    return experiment
+
+
+def public(db: Session, experiment: Experiment) -> ExperimentPublic:
+    return to_public(experiment, repo.session_counts(db, [experiment.id]).get(experiment.id, (0, 0)))
+
+
+def list_experiments(db: Session) -> list[ExperimentPublic]:
+    experiments = repo.list_all(db)
+    counts = repo.session_counts(db, [e.id for e in experiments])
+    return [to_public(e, counts.get(e.id, (0, 0))) for e in experiments]
+
+
+def _check_name_free(db: Session, name: str, *, except_id: int | None = None) -> None:
+    existing = repo.get_by_name(db, name)
+    if existing is not None and existing.id != except_id:
+        raise Conflict(f"an experiment named {name!r} already exists", field="name")
+
+
+def _validate_rig_profile(profile: dict[str, Any] | None) -> dict[str, Any] | None:
+    if profile is None:
+        return None
+    from sim_backend.calibration import RigProfile
+
+    try:
+        return RigProfile.from_dict(profile).to_dict()
+    except (ValueError, TypeError, KeyError) as exc:
+        raise Invalid("rig_profile", str(exc)) from exc
+
+
+def create_experiment(db: Session, data: ExperimentCreate, *, actor: str) -> Experiment:
+    """Create a draft experiment from a preset or a protocol."""
+    _check_name_free(db, data.name)
+    if data.preset is not None:
+        try:
+            protocol = get_preset(data.preset)
+        except UnknownPreset as exc:
+            raise Invalid("preset", f"must be one of {', '.join(sorted(PRESETS))}") from exc
+    else:
+        protocol = data.protocol
+    assert protocol is not None
+    if data.seed is not None:
+        protocol = protocol.with_seed(data.seed)
+    experiment = Experiment(
+        name=data.name, description=data.description or protocol.description,
+        protocol=protocol.model_dump(mode="json"), protocol_sha256=protocol.sha256(),
+        preset=data.preset, status="draft", created_by=actor,
+    )
+    db.add(experiment)
+    db.flush()
+    audit.record(db, actor=actor, action="experiment.create", entity="experiment",
+                 entity_id=experiment.id, after=_snapshot(experiment))
+    return experiment
+
+
+def has_sessions(db: Session, experiment: Experiment) -> bool:
+    return repo.session_counts(db, [experiment.id]).get(experiment.id, (0, 0))[0] > 0
+
+
+def update_experiment(db: Session, experiment_id: int, data: ExperimentUpdate, *, actor: str) -> Experiment:
+    """Apply a PATCH; a protocol change after the first session is a 409."""
+    experiment = get_experiment(db, experiment_id, for_update=True)
+    before = _snapshot(experiment)
+    fields = data.model_fields_set
+    if "name" in fields and data.name is not None and data.name != experiment.name:
+        _check_name_free(db, data.name, except_id=experiment.id)
+        experiment.name = data.name
+    if "description" in fields and data.description is not None:
+        experiment.description = data.description
+    if "protocol" in fields and data.protocol is not None:
+        if data.protocol.sha256() != experiment.protocol_sha256:
+            if has_sessions(db, experiment):
+                raise Conflict("the protocol is frozen: this experiment already has sessions", field="protocol")
+            if experiment.status == "closed":
+                raise Conflict("the experiment is closed", field="protocol")
+            experiment.protocol = data.protocol.model_dump(mode="json")
+            experiment.protocol_sha256 = data.protocol.sha256()
+    if "rig_profile" in fields:
+        experiment.rig_profile = _validate_rig_profile(data.rig_profile)
+    if "status" in fields and data.status is not None and data.status != experiment.status:
+        if (experiment.status, data.status) not in _TRANSITIONS:
+            raise Conflict(f"status cannot change from {experiment.status} to {data.status}", field="status")
+        experiment.status = data.status
+    after = _snapshot(experiment)
+    if after != before:
+        db.flush()
+        audit.record(db, actor=actor, action="experiment.update", entity="experiment",
+                     entity_id=experiment.id, before=before, after=after)
+    return experiment
+
+
+def delete_experiment(db: Session, experiment_id: int, *, actor: str) -> None:
+    """Delete an experiment that has no sessions (data once collected is never deleted here)."""
+    experiment = get_experiment(db, experiment_id, for_update=True)
+    if has_sessions(db, experiment):
+        raise Conflict("an experiment with sessions cannot be deleted; close it instead")
+    before = _snapshot(experiment)
+    db.delete(experiment)
+    db.flush()
+    audit.record(db, actor=actor, action="experiment.delete", entity="experiment",
+                 entity_id=experiment_id, before=before)
+
+
+def parse_protocol_file(text: str | bytes) -> Protocol:
+    """Validate an uploaded protocol JSON file (errors re-raised as pydantic's)."""
+    return Protocol.from_json(text)
+

@@ -1,0 +1,144 @@
+"""The chapter's two experiments (Rahman & Ikeura 2011) as ready-made protocols."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+from app.protocols.errors import UnknownPreset
+from app.protocols.schema import Protocol
+
+__all__ = ["Preset", "PRESETS", "get_preset", "CHAPTER_BOXES", "CHAPTER_REFERENCES_KG"]
+
+#: The three boxes of the chapter, cm.
+CHAPTER_BOXES: tuple[dict[str, object], ...] = (
+    {"name": "large", "length_cm": 16.0, "width_cm": 6.0, "height_cm": 5.0},
+    {"name": "medium", "length_cm": 12.0, "width_cm": 6.0, "height_cm": 5.0},
+    {"name": "small", "length_cm": 8.6, "width_cm": 6.0, "height_cm": 5.0},
+)
+
+#: Reference weights 0.10, 0.09, … 0.01 kg, presented in descending order.
+CHAPTER_REFERENCES_KG: tuple[float, ...] = tuple(round(0.01 * k, 2) for k in range(10, 0, -1))
+
+
+class Preset(NamedTuple):
+    """A named protocol: ``(title, description, factory)``; ``factory(seed=0)``."""
+
+    title: str
+    description: str
+    factory: Callable[..., Protocol]
+
+
+_EXP1_TITLE = "Rahman 2011, Experiment 1: mass sets × box sizes"
+_EXP1_DESCRIPTION = (
+    "12 constant mass sets, m1 in {0.5, 1.0, 1.5, 2.0} kg × m2 in {0.03, 0.06, 0.09} kg, "
+    "× 3 boxes (large 16×6×5, medium 12×6×5, small 8.6×6×5 cm) = 36 trials, once each, "
+    "in random order. After each trial: maneuverability on the 5-point scale, then the "
+    "perceived weight against references 0.10 … 0.01 kg presented in descending order."
+)
+_EXP2_TITLE = "Rahman 2011, Experiment 2: exponential m1 (novel control)"
+_EXP2_DESCRIPTION = (
+    "m1 = 6·exp(−6t) + 0.5 kg (1.a) and + 1.0 kg (2.a) once |vc| > 0.01 m/s, m2 = 0.03 kg, "
+    "× 3 boxes = 6 trials in random order. After each trial: the 7-point rating on motion, "
+    "mobility, stability, safety, naturalness and ease of use, then the perceived weight "
+    "against references 0.10 … 0.01 kg presented in descending order."
+)
+
+
+def rahman2011_exp1(seed: int = 0) -> Protocol:
+    """Experiment 1 of the chapter (36 conditions).
+
+    Parameters
+    ----------
+    seed : int
+        The experiment seed (``order.seed``).
+
+    Returns
+    -------
+    Protocol
+    """
+    return Protocol.model_validate(
+        {
+            "title": _EXP1_TITLE,
+            "description": _EXP1_DESCRIPTION,
+            "mass_conditions": [
+                {"kind": "constant", "m1": m1, "m2": m2} for m1 in (0.5, 1.0, 1.5, 2.0) for m2 in (0.03, 0.06, 0.09)
+            ],
+            "box_sizes": list(CHAPTER_BOXES),
+            "repetitions": 1,
+            "trial_duration_s": 5.0,
+            "instruments": {
+                "maneuverability": True,
+                "weight_estimation": {"method": "descending_series", "references_kg": list(CHAPTER_REFERENCES_KG)},
+            },
+            "order": {"method": "random", "seed": seed},
+        }
+    )
+
+
+def rahman2011_exp2(seed: int = 0) -> Protocol:
+    """Experiment 2 of the chapter (6 conditions).
+
+    Parameters
+    ----------
+    seed : int
+        The experiment seed (``order.seed``).
+
+    Returns
+    -------
+    Protocol
+    """
+    laws = [
+        {"kind": "exponential", "label": label, "final": final, "amplitude": 6.0, "rate": 6.0,
+         "threshold": 0.01, "m2": 0.03}
+        for label, final in (("1.a", 0.5), ("2.a", 1.0))
+    ]
+    return Protocol.model_validate(
+        {
+            "title": _EXP2_TITLE,
+            "description": _EXP2_DESCRIPTION,
+            "mass_conditions": laws,
+            "box_sizes": list(CHAPTER_BOXES),
+            "repetitions": 1,
+            "trial_duration_s": 5.0,
+            "instruments": {
+                "performance": {},
+                "weight_estimation": {"method": "descending_series", "references_kg": list(CHAPTER_REFERENCES_KG)},
+            },
+            "order": {"method": "random", "seed": seed},
+        }
+    )
+
+
+PRESETS: dict[str, Preset] = {
+    "rahman2011-exp1": Preset(_EXP1_TITLE, _EXP1_DESCRIPTION, rahman2011_exp1),
+    "rahman2011-exp2": Preset(_EXP2_TITLE, _EXP2_DESCRIPTION, rahman2011_exp2),
+}
+
+
+def get_preset(name: str, *, seed: int = 0) -> Protocol:
+    """Build the protocol of a preset.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`PRESETS`.
+    seed : int
+        The experiment seed to put in ``order.seed``; a service creating an
+        experiment should pass a fresh one (e.g. ``secrets.randbits(63)``) so two
+        experiments from one preset do not share their schedules.
+
+    Returns
+    -------
+    Protocol
+
+    Raises
+    ------
+    UnknownPreset
+        No preset has this name (a ``KeyError``).
+    """
+    try:
+        preset = PRESETS[name]
+    except KeyError:
+        raise UnknownPreset(name, tuple(PRESETS)) from None
+    return preset.factory(seed=seed)

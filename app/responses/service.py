@@ -1,0 +1,103 @@
+"""Store answers exactly once: idempotency keys, the trial's prompt rules, completion.
+
+The same key and payload again returns the first result; the same key with another
+payload is a 422; an answer for a trial that is not awaiting responses is a 409. The
+trial row is locked while an answer is checked against the ones before it, so two
+answers racing for one prompt cannot both be stored.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from app.audit import service as audit
+from app.errors import Conflict, Invalid
+from app.protocols import AnswerRejected, Protocol, trial_complete, validate_answer
+from app.responses.models import Response
+from app.sessions import repository as session_repo
+from app.sessions import service as sessions
+from app.sessions.models import Trial
+
+
+@dataclass
+class StoredAnswer:
+    response: Response
+    replayed: bool
+
+
+def payload_sha256(answer: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(answer, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def answer_dict(r: Response) -> dict[str, Any]:
+    """A stored response back in its API body form."""
+    if r.kind == "maneuverability":
+        return {"kind": r.kind, "value": int(r.value)}
+    if r.kind == "performance":
+        return {"kind": r.kind, "criterion": r.criterion, "value": int(r.value)}
+    if r.kind == "weight_judgement":
+        return {"kind": r.kind, "reference_kg": r.reference_kg, "judgement": r.judgement}
+    return {"kind": r.kind, "value_kg": r.value}
+
+
+def instruments_done(protocol: Protocol, trial: Trial, responses: list[Response]) -> bool:
+    return trial_complete(protocol, [answer_dict(r) for r in responses], trial_seed=trial.trial_seed)
+
+
+def _find_by_key(db: Session, session_id: int, key: str) -> Response | None:
+    return db.scalars(
+        select(Response).where(Response.session_id == session_id, Response.idempotency_key == key)
+    ).first()
+
+
+def _replay(existing: Response, trial: Trial, digest: str) -> StoredAnswer:
+    if existing.payload_sha256 != digest or existing.trial_id != trial.id:
+        raise Invalid("Idempotency-Key", "was already used in this session with a different payload")
+    return StoredAnswer(existing, replayed=True)
+
+
+def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: str, actor: str) -> StoredAnswer:
+    """Store one answer for a trial, or return the first result for a repeated key."""
+    trial = sessions.get_trial(db, trial_id, for_update=True)
+    digest = payload_sha256(answer)
+    existing = _find_by_key(db, trial.session_id, key)
+    if existing is not None:
+        return _replay(existing, trial, digest)
+    if trial.state != "awaiting_responses" or trial.superseded:
+        state = "superseded" if trial.superseded else trial.state
+        raise Conflict(f"trial {trial.id} is not awaiting responses (it is {state})")
+    session = sessions.get_session(db, trial.session_id, for_update=True)
+    protocol = sessions.protocol_of_session(db, session)
+    previous = session_repo.responses_of_trial(db, trial.id)
+    try:
+        validate_answer(protocol, [answer_dict(r) for r in previous], answer, trial_seed=trial.trial_seed)
+    except AnswerRejected as exc:
+        raise Invalid(exc.field, exc.rule) from exc
+    response = Response(
+        session_id=trial.session_id, trial_id=trial.id, idempotency_key=key, payload_sha256=digest,
+        kind=answer["kind"], criterion=answer.get("criterion"),
+        value=answer.get("value", answer.get("value_kg")), reference_kg=answer.get("reference_kg"),
+        judgement=answer.get("judgement"), actor=actor,
+    )
+    try:
+        with db.begin_nested():
+            db.add(response)
+    except IntegrityError:
+        # Another transaction stored the same key first (PostgreSQL: it waited for it).
+        existing = _find_by_key(db, trial.session_id, key)
+        if existing is None:
+            raise
+        return _replay(existing, trial, digest)
+    audit.record(db, actor=actor, action="response.create", entity="response", entity_id=response.id,
+                 after={"trial_id": trial.id, "key": key, **answer})
+    if instruments_done(protocol, trial, [*previous, response]):
+        sessions.complete_trial(db, session, trial)
+        db.flush()
+    return StoredAnswer(response, replayed=False)

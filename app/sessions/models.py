@@ -1,0 +1,93 @@
+"""The sessions and trials tables."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from sqlalchemy import BigInteger, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, UniqueConstraint
+from sqlalchemy.orm import Mapped, deferred, mapped_column, relationship
+
+from app.db import Base, JSONType, UTCDateTime, utcnow
+
+SESSION_STATUSES = ("scheduled", "running", "complete", "abandoned")
+TRIAL_STATES = ("pending", "running", "awaiting_responses", "complete", "faulted")
+# The derived metrics kept as columns, in the order sim_backend names them.
+METRIC_COLUMNS = (
+    "peak_load_force",
+    "peak_velocity",
+    "peak_acceleration",
+    "peak_displacement",
+    "t_peak_load_force",
+    "t_peak_velocity",
+    "t_peak_acceleration",
+    "t_peak_displacement",
+    "lag_plf_to_peak_displacement",
+)
+
+
+class ExperimentSession(Base):
+    __tablename__ = "sessions"
+    __table_args__ = (UniqueConstraint("experiment_id", "subject_id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    experiment_id: Mapped[int] = mapped_column(ForeignKey("experiments.id", ondelete="RESTRICT"), index=True)
+    subject_id: Mapped[int] = mapped_column(ForeignKey("subjects.id", ondelete="RESTRICT"), index=True)
+    # Enrolment order within the experiment: picks the row of a Latin square.
+    subject_index: Mapped[int] = mapped_column(Integer)
+    seed: Mapped[int] = mapped_column(BigInteger)
+    schedule: Mapped[list[dict[str, Any]]] = mapped_column(JSONType)
+    schedule_sha256: Mapped[str] = mapped_column(String(64))
+    status: Mapped[str] = mapped_column(String(20), default="scheduled")
+    current_slot: Mapped[int] = mapped_column(Integer, default=0)
+    operator: Mapped[str] = mapped_column(String(20), default="person")  # person | virtual
+    created_by: Mapped[str] = mapped_column(String(120))
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    started_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+    ended_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+    abandon_reason: Mapped[str | None] = mapped_column(Text)
+
+    trials: Mapped[list[Trial]] = relationship(
+        back_populates="session", lazy="raise", order_by="(Trial.slot, Trial.attempt)"
+    )
+
+
+class Trial(Base):
+    __tablename__ = "trials"
+    __table_args__ = (
+        UniqueConstraint("session_id", "slot", "attempt"),
+        Index("ix_trials_state", "state"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"), index=True)
+    slot: Mapped[int] = mapped_column(Integer)
+    attempt: Mapped[int] = mapped_column(Integer, default=1)
+    condition_key: Mapped[str] = mapped_column(String(200))
+    condition: Mapped[dict[str, Any]] = mapped_column(JSONType)
+    repetition: Mapped[int] = mapped_column(Integer, default=0)
+    trial_seed: Mapped[int] = mapped_column(BigInteger)
+    state: Mapped[str] = mapped_column(String(30), default="pending")
+    fault_reason: Mapped[str | None] = mapped_column(Text)
+    superseded: Mapped[bool] = mapped_column(default=False)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    started_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+    ended_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+    completed_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+
+    peak_load_force: Mapped[float | None] = mapped_column(Float)
+    peak_velocity: Mapped[float | None] = mapped_column(Float)
+    peak_acceleration: Mapped[float | None] = mapped_column(Float)
+    peak_displacement: Mapped[float | None] = mapped_column(Float)
+    t_peak_load_force: Mapped[float | None] = mapped_column(Float)
+    t_peak_velocity: Mapped[float | None] = mapped_column(Float)
+    t_peak_acceleration: Mapped[float | None] = mapped_column(Float)
+    t_peak_displacement: Mapped[float | None] = mapped_column(Float)
+    lag_plf_to_peak_displacement: Mapped[float | None] = mapped_column(Float)
+
+    n_samples: Mapped[int | None] = mapped_column(Integer)
+    signals_encoding: Mapped[str | None] = mapped_column(String(40))
+    signals: Mapped[bytes | None] = deferred(mapped_column(LargeBinary))
+    provenance: Mapped[dict[str, Any] | None] = mapped_column(JSONType)
+
+    session: Mapped[ExperimentSession] = relationship(back_populates="trials", lazy="raise")

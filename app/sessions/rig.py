@@ -1,0 +1,109 @@
+"""Adapt a stored trial to sim_backend: parameters, mass law, operator, and run it on a Rig.
+
+Every run — the instant simulation or a real rig — goes through sim_backend's
+``RealtimeLoop`` behind the one ``Rig`` interface; only the rig spec differs.
+"""
+
+from __future__ import annotations
+
+import platform
+import zlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+import sim_backend
+from app import __version__
+from app.protocols import Protocol, derive_trial_seed
+from sim_backend import AssistParams, Box, ConstantMass, ExponentialMass, trial_metrics
+
+SIGNAL_NAMES = ("t", "force", "xd", "vd", "x", "v", "vc", "m1", "a")
+# zlib over the float32 samples, signal-major: 9 rows of n values in SIGNAL_NAMES order.
+SIGNALS_ENCODING = "f32-zlib-v1:" + ",".join(SIGNAL_NAMES)
+
+
+def assist_params(protocol: Protocol, condition: dict[str, Any]) -> AssistParams:
+    return AssistParams(m2=float(condition["m2_kg"]), **protocol.rig.overrides())
+
+
+def mass_law(condition: dict[str, Any]):
+    mass = condition["mass"]
+    if mass["kind"] == "constant":
+        return ConstantMass(m1=float(mass["m1"]))
+    return ExponentialMass(final=float(mass["final"]), amplitude=float(mass["amplitude"]),
+                           rate=float(mass["rate"]), threshold=float(mass["threshold"]))
+
+
+def box(condition: dict[str, Any]) -> Box:
+    b = condition["box"]
+    return Box(b["name"], float(b["length_cm"]), float(b["width_cm"]), float(b["height_cm"]))
+
+
+def operator_seed(session_seed: int) -> int:
+    """Seed of the virtual operator who pushes the simulated rig for this session's subject."""
+    return derive_trial_seed(session_seed, -1) % (2**31)
+
+
+def rig_spec(session_seed: int, condition: dict[str, Any]) -> dict[str, Any]:
+    """The picklable description of the rig for one trial (the simulation, for now)."""
+    return {"kind": "sim", "subject_seed": operator_seed(session_seed), "box": box(condition)}
+
+
+def _jsonable_spec(spec: dict[str, Any]) -> dict[str, Any]:
+    out = dict(spec)
+    if isinstance(out.get("box"), Box):
+        b = out["box"]
+        out["box"] = {"name": b.name, "length_cm": b.length_cm, "width_cm": b.width_cm, "height_cm": b.height_cm}
+    return out
+
+
+def encode_signals(result) -> bytes:
+    stacked = np.vstack([np.asarray(getattr(result, name), dtype=np.float32) for name in SIGNAL_NAMES])
+    return zlib.compress(np.ascontiguousarray(stacked).tobytes(), level=6)
+
+
+def decode_signals(blob: bytes, encoding: str) -> dict[str, np.ndarray]:
+    """The stored samples back as float32 arrays by name."""
+    if not encoding.startswith("f32-zlib-v1:"):
+        raise ValueError(f"unknown signal encoding {encoding!r}")
+    names = encoding.split(":", 1)[1].split(",")
+    flat = np.frombuffer(zlib.decompress(blob), dtype=np.float32)
+    rows = flat.reshape(len(names), -1)
+    return {name: rows[i] for i, name in enumerate(names)}
+
+
+@dataclass
+class RunOutcome:
+    metrics: dict[str, float] | None
+    signals: bytes | None
+    n_samples: int | None
+    provenance: dict[str, Any]
+    fault: str | None
+
+
+def execute(protocol: Protocol, condition: dict[str, Any], session_seed: int) -> RunOutcome:
+    """Run one trial on the rig and summarise it. Never raises for a rig fault."""
+    from sim_backend.realtime import run_trial
+
+    params = assist_params(protocol, condition)
+    law = mass_law(condition)
+    spec = rig_spec(session_seed, condition)
+    provenance = {
+        "software": {"assistlab": __version__, "sim_backend": getattr(sim_backend, "__version__", __version__),
+                     "numpy": np.__version__, "python": platform.python_version()},
+        "rig": _jsonable_spec(spec),
+        "model": {"params": params.to_dict(), "mass_law": law.to_dict()},
+        "duration_s": protocol.trial_duration_s,
+    }
+    recording = run_trial(spec, params, law, protocol.trial_duration_s, paced=False)
+    result = recording.result
+    fault = None
+    if result.fault is not None:
+        fault = f"{result.fault.reason} at t = {result.fault.time:.3f} s"
+    if len(result) < 2:
+        return RunOutcome(None, None, len(result), provenance, fault or "no samples recorded")
+    metrics = {k: (None if v is None or not np.isfinite(v) else float(v)) for k, v in trial_metrics(result).as_dict().items()}
+    provenance["timing"] = recording.timing.to_dict()
+    provenance["link"] = recording.link
+    return RunOutcome(metrics, encode_signals(result), len(result), provenance, fault)

@@ -1,0 +1,99 @@
+"""API schemas of sessions and trials."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+SessionStatus = Literal["scheduled", "running", "complete", "abandoned"]
+TrialState = Literal["pending", "running", "awaiting_responses", "complete", "faulted"]
+
+
+class SessionCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    subject_id: int = Field(gt=0)
+    operator: Literal["person", "virtual"] = Field(
+        default="person", description="'virtual': a sim_backend VirtualSubject also answers the instruments"
+    )
+
+
+class SessionAbandon(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    reason: str = Field(min_length=1, max_length=2000)
+
+
+class TrialRerun(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    reason: str = Field(default="", max_length=2000)
+
+
+class Metrics(BaseModel):
+    peak_load_force: float | None = Field(description="N")
+    peak_velocity: float | None = Field(description="m/s")
+    peak_acceleration: float | None = Field(description="m/s²")
+    peak_displacement: float | None = Field(description="m")
+    t_peak_load_force: float | None = None
+    t_peak_velocity: float | None = None
+    t_peak_acceleration: float | None = None
+    t_peak_displacement: float | None = None
+    lag_plf_to_peak_displacement: float | None = Field(default=None, description="s")
+
+
+class ResponsePublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    trial_id: int
+    kind: str
+    criterion: str | None
+    value: float | None
+    reference_kg: float | None
+    judgement: str | None
+    idempotency_key: str
+    created_at: dt.datetime
+
+
+class TrialPublic(BaseModel):
+    id: int
+    session_id: int
+    slot: int
+    attempt: int
+    state: TrialState
+    superseded: bool
+    condition_key: str
+    condition: dict[str, Any]
+    repetition: int
+    fault_reason: str | None
+    started_at: dt.datetime | None
+    ended_at: dt.datetime | None
+    completed_at: dt.datetime | None
+    metrics: Metrics | None
+    n_samples: int | None
+    provenance: dict[str, Any] | None = None
+    responses: list[ResponsePublic] | None = None
+
+
+class SessionPublic(BaseModel):
+    id: int
+    experiment_id: int
+    subject_id: int
+    subject_code: str
+    subject_index: int
+    operator: str
+    seed: int
+    status: SessionStatus
+    current_slot: int
+    n_slots: int
+    slots_complete: int
+    schedule_sha256: str
+    schedule: dict[str, Any]
+    abandon_reason: str | None
+    created_at: dt.datetime
+    started_at: dt.datetime | None
+    ended_at: dt.datetime | None
+    trials: list[TrialPublic]

@@ -1,0 +1,260 @@
+"""Rules of sessions and trials: schedules fixed at creation, the trial lifecycle, reruns.
+
+Trial states: pending → running → awaiting_responses → complete, or running → faulted;
+a faulted (or spoiled) trial is re-run as a new attempt and the old one is kept,
+marked superseded. The session's ``current_slot`` points at the slot being worked on.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from app.audit import service as audit
+from app.db import utcnow
+from app.errors import Conflict, NotFound
+from app.experiments import service as experiments
+from app.protocols import Protocol, build_schedule, derive_session_seed, derive_trial_seed, schedule_sha256
+from app.sessions import repository as repo
+from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
+from app.sessions.schemas import Metrics, ResponsePublic, SessionCreate, SessionPublic, TrialPublic
+from app.subjects import service as subjects
+
+# A run not finished this long after its planned end is taken as lost (server restart,
+# rig process killed) and faulted, so the trial can be re-run.
+STALE_RUN_GRACE_S = 15.0
+
+
+def protocol_of_session(db: Session, session: ExperimentSession) -> Protocol:
+    return Protocol.model_validate(experiments.get_experiment(db, session.experiment_id).protocol)
+
+
+def get_session(db: Session, session_id: int, *, for_update: bool = False) -> ExperimentSession:
+    session = repo.get_session(db, session_id, for_update=for_update)
+    if session is None:
+        raise NotFound(f"session {session_id} not found")
+    return session
+
+
+def get_trial(db: Session, trial_id: int, *, for_update: bool = False) -> Trial:
+    trial = repo.get_trial(db, trial_id, for_update=for_update)
+    if trial is None:
+        raise NotFound(f"trial {trial_id} not found")
+    return trial
+
+
+def create_session(db: Session, experiment_id: int, data: SessionCreate, *, actor: str) -> ExperimentSession:
+    """Open a session: derive its seed, fix its schedule (hashed) and create its trials."""
+    experiment = experiments.get_experiment(db, experiment_id, for_update=True)
+    if experiment.status == "closed":
+        raise Conflict(f"experiment {experiment.id} is closed")
+    subject = subjects.get_subject(db, data.subject_id)
+    if repo.find_session(db, experiment.id, subject.id) is not None:
+        raise Conflict(f"subject {subject.code} already has a session in this experiment", field="subject_id")
+    protocol = Protocol.model_validate(experiment.protocol)
+    subject_index = repo.count_sessions(db, experiment.id)
+    seed = derive_session_seed(protocol.order.seed, subject.code, subject_index)
+    schedule = build_schedule(protocol, seed, subject_index=subject_index)
+    conditions = {c.key: c for c in protocol.conditions()}
+    session = ExperimentSession(
+        experiment_id=experiment.id, subject_id=subject.id, subject_index=subject_index, seed=seed,
+        schedule=schedule.model_dump(mode="json"), schedule_sha256=schedule_sha256(schedule),
+        status="scheduled", current_slot=0, operator=data.operator, created_by=actor,
+    )
+    db.add(session)
+    db.flush()
+    for slot in schedule.slots:
+        db.add(Trial(
+            session_id=session.id, slot=slot.index, attempt=1, condition_key=slot.condition_key,
+            condition=conditions[slot.condition_key].to_dict(), repetition=slot.repetition,
+            trial_seed=slot.trial_seed, state="pending",
+        ))
+    if experiment.status == "draft":
+        experiment.status = "active"
+    db.flush()
+    audit.record(db, actor=actor, action="session.create", entity="session", entity_id=session.id,
+                 after={"experiment_id": experiment.id, "subject_id": subject.id, "seed": seed,
+                        "schedule_sha256": session.schedule_sha256, "operator": data.operator})
+    return session
+
+
+def _metrics(trial: Trial) -> Metrics | None:
+    if trial.peak_load_force is None:
+        return None
+    return Metrics(**{name: getattr(trial, name) for name in METRIC_COLUMNS})
+
+
+def trial_public(trial: Trial, *, responses=None, provenance: bool = False) -> TrialPublic:
+    return TrialPublic(
+        id=trial.id, session_id=trial.session_id, slot=trial.slot, attempt=trial.attempt, state=trial.state,
+        superseded=trial.superseded, condition_key=trial.condition_key, condition=trial.condition,
+        repetition=trial.repetition, fault_reason=trial.fault_reason, started_at=trial.started_at,
+        ended_at=trial.ended_at, completed_at=trial.completed_at, metrics=_metrics(trial),
+        n_samples=trial.n_samples, provenance=trial.provenance if provenance else None,
+        responses=None if responses is None else [ResponsePublic.model_validate(r) for r in responses],
+    )
+
+
+def session_public(db: Session, session: ExperimentSession) -> SessionPublic:
+    trials = repo.trials_of(db, session.id)
+    subject = subjects.get_subject(db, session.subject_id)
+    n_slots = len(session.schedule["slots"])
+    done = sum(1 for t in trials if t.state == "complete" and not t.superseded)
+    return SessionPublic(
+        id=session.id, experiment_id=session.experiment_id, subject_id=session.subject_id,
+        subject_code=subject.code, subject_index=session.subject_index, operator=session.operator,
+        seed=session.seed, status=session.status, current_slot=session.current_slot, n_slots=n_slots,
+        slots_complete=done, schedule_sha256=session.schedule_sha256, schedule=session.schedule,
+        abandon_reason=session.abandon_reason, created_at=session.created_at, started_at=session.started_at,
+        ended_at=session.ended_at, trials=[trial_public(t) for t in trials],
+    )
+
+
+def current_trial(db: Session, session: ExperimentSession) -> Trial | None:
+    """The latest attempt of the slot being worked on (None once the session is over)."""
+    if session.status in ("complete", "abandoned"):
+        return None
+    return repo.latest_attempt(db, session.id, session.current_slot)
+
+
+def _require_open(session: ExperimentSession) -> None:
+    if session.status in ("complete", "abandoned"):
+        raise Conflict(f"session {session.id} is {session.status}")
+
+
+def _require_current(db: Session, session: ExperimentSession, trial: Trial) -> None:
+    current = current_trial(db, session)
+    if current is None or current.id != trial.id:
+        where = f"slot {session.current_slot}" if current is not None else "none"
+        raise Conflict(f"trial {trial.id} is not the session's current trial (current: {where})")
+
+
+def begin_run(db: Session, trial_id: int, *, actor: str) -> Trial:
+    """pending → running. The caller starts the rig once this has committed."""
+    trial = get_trial(db, trial_id, for_update=True)
+    session = get_session(db, trial.session_id, for_update=True)
+    _require_open(session)
+    reap_stale_runs(db, session_id=session.id)
+    if trial.state != "pending":
+        raise Conflict(f"trial {trial.id} cannot be run: it is {trial.state}")
+    _require_current(db, session, trial)
+    now = utcnow()
+    trial.state = "running"
+    trial.started_at = now
+    if session.status == "scheduled":
+        session.status = "running"
+        session.started_at = now
+    db.flush()
+    audit.record(db, actor=actor, action="trial.run", entity="trial", entity_id=trial.id,
+                 before={"state": "pending"}, after={"state": "running"})
+    return trial
+
+
+def record_run_outcome(
+    db: Session, trial_id: int, *, metrics: dict[str, float] | None, signals: bytes | None,
+    signals_encoding: str | None, n_samples: int | None, provenance: dict[str, Any], fault: str | None,
+    actor: str = "rig",
+) -> Trial | None:
+    """Store a finished run: running → awaiting_responses (or complete), or → faulted.
+
+    A run whose trial is no longer running (reaped as stale meanwhile) is dropped and
+    ``None`` returned, so a late result never overwrites a decision already taken.
+    """
+    trial = get_trial(db, trial_id, for_update=True)
+    if trial.state != "running":
+        return None
+    session = get_session(db, trial.session_id, for_update=True)
+    trial.ended_at = utcnow()
+    trial.provenance = provenance
+    trial.n_samples = n_samples
+    trial.signals = signals
+    trial.signals_encoding = signals_encoding
+    for name in METRIC_COLUMNS:
+        setattr(trial, name, None if metrics is None else metrics.get(name))
+    if fault is not None:
+        trial.state = "faulted"
+        trial.fault_reason = fault
+    else:
+        protocol = protocol_of_session(db, session)
+        from app.responses.service import instruments_done
+
+        trial.state = "awaiting_responses"
+        if instruments_done(protocol, trial, []):
+            complete_trial(db, session, trial)
+    db.flush()
+    audit.record(db, actor=actor, action="trial.finish", entity="trial", entity_id=trial.id,
+                 before={"state": "running"},
+                 after={"state": trial.state, "fault_reason": trial.fault_reason, "metrics": metrics,
+                        "n_samples": n_samples})
+    return trial
+
+
+def complete_trial(db: Session, session: ExperimentSession, trial: Trial) -> None:
+    """Mark the trial complete and move the session to the next slot (or finish it)."""
+    trial.state = "complete"
+    trial.completed_at = utcnow()
+    n_slots = len(session.schedule["slots"])
+    if session.current_slot == trial.slot:
+        session.current_slot = trial.slot + 1
+        if session.current_slot >= n_slots:
+            session.status = "complete"
+            session.ended_at = trial.completed_at
+
+
+def rerun_trial(db: Session, trial_id: int, *, actor: str, reason: str = "") -> Trial:
+    """A faulted or spoiled trial gets a new attempt; the old one is kept, superseded."""
+    trial = get_trial(db, trial_id, for_update=True)
+    session = get_session(db, trial.session_id, for_update=True)
+    _require_open(session)
+    reap_stale_runs(db, session_id=session.id)
+    if trial.state not in ("faulted", "awaiting_responses"):
+        raise Conflict(f"trial {trial.id} cannot be re-run: it is {trial.state} (faulted or awaiting_responses only)")
+    _require_current(db, session, trial)
+    trial.superseded = True
+    new = Trial(
+        session_id=session.id, slot=trial.slot, attempt=trial.attempt + 1, condition_key=trial.condition_key,
+        condition=trial.condition, repetition=trial.repetition,
+        trial_seed=derive_trial_seed(trial.trial_seed, trial.attempt + 1), state="pending",
+    )
+    db.add(new)
+    db.flush()
+    audit.record(db, actor=actor, action="trial.rerun", entity="trial", entity_id=trial.id,
+                 before={"state": trial.state, "attempt": trial.attempt},
+                 after={"new_trial_id": new.id, "attempt": new.attempt, "reason": reason})
+    return new
+
+
+def abandon_session(db: Session, session_id: int, *, actor: str, reason: str) -> ExperimentSession:
+    session = get_session(db, session_id, for_update=True)
+    _require_open(session)
+    before = {"status": session.status}
+    session.status = "abandoned"
+    session.abandon_reason = reason
+    session.ended_at = utcnow()
+    db.flush()
+    audit.record(db, actor=actor, action="session.abandon", entity="session", entity_id=session.id,
+                 before=before, after={"status": "abandoned", "reason": reason})
+    return session
+
+
+def reap_stale_runs(db: Session, *, session_id: int | None = None, now: dt.datetime | None = None) -> int:
+    """Fault runs that cannot still be going (their planned end is long past)."""
+    now = now or utcnow()
+    reaped = 0
+    for trial in repo.running_trials(db):
+        if session_id is not None and trial.session_id != session_id:
+            continue
+        session = get_session(db, trial.session_id)
+        duration = protocol_of_session(db, session).trial_duration_s
+        if trial.started_at is None or (now - trial.started_at).total_seconds() > duration + STALE_RUN_GRACE_S:
+            trial.state = "faulted"
+            trial.ended_at = now
+            trial.fault_reason = "the run did not finish (server restarted or rig process lost); re-run the trial"
+            audit.record(db, actor="system", action="trial.fault", entity="trial", entity_id=trial.id,
+                         before={"state": "running"}, after={"state": "faulted", "fault_reason": trial.fault_reason})
+            reaped += 1
+    if reaped:
+        db.flush()
+    return reaped

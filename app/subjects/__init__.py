@@ -1,0 +1,1 @@
+"""Subjects: pseudonymous participants (a code, demographics, consent)."""

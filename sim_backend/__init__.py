@@ -1,0 +1,43 @@
+"""Numerical model of the 1-DOF power-assist rig: sampled admittance control, servo, virtual subjects.
+
+The model is DOMAIN.md "The model"; every run goes through the compiled kernel
+(:mod:`sim_backend.kernel`). See docs/sim_backend.md.
+"""
+
+from .controller import Controller, ServoPlant
+from .metrics import TrialMetrics, trial_metrics
+from .params import (
+    AssistParams,
+    ConstantMass,
+    ExponentialMass,
+    law_from_dict,
+    loop_spectral_radius,
+    stability_report,
+)
+from .simulate import BatchResult, Fault, ForceTrace, SimResult, simulate, simulate_batch
+from .subjects import BOXES, DEFAULT_COHORT, PERFORMANCE_CRITERIA, Box, Cohort, VirtualSubject
+
+__all__ = [
+    "AssistParams",
+    "ConstantMass",
+    "ExponentialMass",
+    "law_from_dict",
+    "loop_spectral_radius",
+    "stability_report",
+    "ForceTrace",
+    "Fault",
+    "SimResult",
+    "BatchResult",
+    "simulate",
+    "simulate_batch",
+    "TrialMetrics",
+    "trial_metrics",
+    "Controller",
+    "ServoPlant",
+    "Box",
+    "BOXES",
+    "Cohort",
+    "DEFAULT_COHORT",
+    "PERFORMANCE_CRITERIA",
+    "VirtualSubject",
+]

@@ -1,0 +1,435 @@
+"""Compiled (numba) step loop of the sampled power-assist model: the only code path of a run.
+
+Packed inputs (built by :mod:`sim_backend.simulate`):
+
+* ``pv`` rig parameters ``[dt, gain, servo_tau, mu, m2, g, v_eps, stroke]``
+* ``lv`` mass law ``[kind, p0, p1, p2, threshold]``; kind 0 constant (p0 = m1),
+  kind 1 exponential (p0 = final, p1 = amplitude, p2 = rate)
+* ``sp`` virtual-subject parameters, see ``SUBJECT_FIELDS``
+* ``out`` a ``(9, n + 1)`` array whose rows are ``SIGNALS``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+__all__ = [
+    "SIGNALS",
+    "SUBJECT_FIELDS",
+    "METRIC_FIELDS",
+    "FAULT_NONE",
+    "FAULT_NONFINITE",
+    "FAULT_STROKE",
+    "FAULT_UNSTABLE",
+    "controller_sample",
+    "servo_advance",
+    "subject_force",
+    "run_trial",
+    "trial_metrics_kernel",
+    "run_batch",
+    "run_batch_parallel",
+]
+
+SIGNALS = ("t", "force", "xd", "vd", "x", "v", "vc", "m1", "a")
+SUBJECT_FIELDS = (
+    "onset",  # s, start of the minimum-jerk reach
+    "reach_duration",  # s
+    "reach_distance",  # m
+    "stiffness",  # N/m, hand impedance around the planned path
+    "damping",  # N s/m
+    "feedforward_mass",  # kg, inertia the feed-forward force is planned for
+    "release_time",  # s, start of the release
+    "release_ramp",  # s, the hand's force fades to 0 over this time (raised cosine)
+)
+METRIC_FIELDS = (
+    "peak_load_force",
+    "time_peak_load_force",
+    "peak_velocity",
+    "time_peak_velocity",
+    "peak_acceleration",
+    "time_peak_acceleration",
+    "peak_displacement",
+    "time_peak_displacement",
+    "lag_plf_to_peak_displacement",
+    "final_displacement",
+    "movement_onset",
+    "duration",
+    "n_samples",
+)
+N_METRICS = len(METRIC_FIELDS)
+
+FAULT_NONE = 0
+FAULT_NONFINITE = 1
+FAULT_STROKE = 2
+FAULT_UNSTABLE = 3
+
+# Flush-to-zero rule (DOMAIN.md "A numerical note"): after every step, a state whose
+# magnitude is below FLUSH is set to exactly 0.0, so decaying states never enter the
+# subnormal range (< 2.2e-308) where x86 arithmetic is ~10x slower. 1e-200 is far below
+# any physically meaningful value, so no output changes within any tolerance.
+FLUSH = 1e-200
+
+# tanh(z) is exactly +-1.0 in double precision for |z| >= 22 (glibc returns +-1 there);
+# skipping the call gives bit-identical results and most samples of a reach are there.
+_TANH_SAT = 22.0
+
+
+@njit(cache=True, inline="always")
+def _tanh(z):
+    if z >= _TANH_SAT:
+        return 1.0
+    if z <= -_TANH_SAT:
+        return -1.0
+    return math.tanh(z)
+
+
+@njit(cache=True, inline="always")
+def _flush(s):
+    # Flush-to-zero rule, see FLUSH.
+    if abs(s) < FLUSH:
+        return 0.0
+    return s
+
+
+@njit(cache=True, inline="always")
+def _m1_at(lv, t, triggered, t_on):
+    if lv[0] == 0.0:
+        return lv[1]
+    if not triggered:
+        return lv[1] + lv[2]
+    return lv[1] + lv[2] * math.exp(-lv[3] * (t - t_on))
+
+
+@njit(cache=True)
+def controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on):
+    """One controller sample (DOMAIN.md steps 2-4).
+
+    Parameters
+    ----------
+    pv, lv : numpy.ndarray
+        Packed rig parameters and mass law.
+    k : int
+        Sample index, ``t_k = k * dt``.
+    f : float
+        Load force sample f_k, N.
+    xd, vd : float
+        Controller state at t_k.
+    x : float
+        Slider position sample x_k, m.
+    triggered : bool
+        Whether the exponential law has triggered.
+    t_on : float
+        Trigger time (ignored while not triggered).
+
+    Returns
+    -------
+    tuple
+        ``(vc_k, m1(t_k), xd_{k+1}, vd_{k+1}, triggered, t_on)``.
+    """
+    dt = pv[0]
+    t = k * dt
+    vc = vd + pv[1] * (xd - x)  # Eq. 6, held over the step
+    if lv[0] == 1.0 and not triggered and abs(vc) > lv[4]:
+        triggered = True
+        t_on = t
+    m1a = _m1_at(lv, t, triggered, t_on)
+    m1b = _m1_at(lv, t + dt / 2, triggered, t_on)
+    m1c = _m1_at(lv, t + dt, triggered, t_on)
+    r = pv[3] * pv[4] * pv[5]
+    ve = pv[6]
+    # classical RK4 on (xd, vd), f held
+    k1x = vd
+    k1v = (f - r * _tanh(vd / ve)) / m1a
+    y2 = vd + dt * k1v / 2
+    k2x = y2
+    k2v = (f - r * _tanh(y2 / ve)) / m1b
+    y3 = vd + dt * k2v / 2
+    k3x = y3
+    k3v = (f - r * _tanh(y3 / ve)) / m1b
+    y4 = vd + dt * k3v
+    k4x = y4
+    k4v = (f - r * _tanh(y4 / ve)) / m1c
+    xd1 = xd + dt * (k1x + 2 * k2x + 2 * k3x + k4x) / 6
+    vd1 = vd + dt * (k1v + 2 * k2v + 2 * k3v + k4v) / 6
+    return vc, m1a, _flush(xd1), _flush(vd1), triggered, t_on
+
+
+@njit(cache=True)
+def servo_advance(pv, x, v, vc):
+    """One servo step (DOMAIN.md step 5): RK4 on (x, v) with vc held.
+
+    Parameters
+    ----------
+    pv : numpy.ndarray
+        Packed rig parameters.
+    x, v : float
+        Slider state at t_k.
+    vc : float
+        Held velocity command.
+
+    Returns
+    -------
+    tuple
+        ``(x_{k+1}, v_{k+1})``.
+    """
+    dt = pv[0]
+    tau = pv[2]
+    k1x = v
+    k1v = (vc - v) / tau
+    y2 = v + dt * k1v / 2
+    k2x = y2
+    k2v = (vc - y2) / tau
+    y3 = v + dt * k2v / 2
+    k3x = y3
+    k3v = (vc - y3) / tau
+    y4 = v + dt * k3v
+    k4x = y4
+    k4v = (vc - y4) / tau
+    x1 = x + dt * (k1x + 2 * k2x + 2 * k3x + k4x) / 6
+    v1 = v + dt * (k1v + 2 * k2v + 2 * k3v + k4v) / 6
+    return _flush(x1), _flush(v1)
+
+
+@njit(cache=True)
+def subject_force(t, x, v, sp):
+    """Virtual operator's force at a sample (see :class:`sim_backend.VirtualSubject`).
+
+    ``f = m_ff * a_p + K (x_p - x) + B (v_p - v)`` around a minimum-jerk plan
+    ``x_p(t)`` of distance D over T from the onset, times a raised-cosine release
+    weight from ``release_time`` over ``release_ramp``.
+
+    Parameters
+    ----------
+    t : float
+        Sample time, s.
+    x, v : float
+        Slider position (m) and velocity (m/s) at the sample.
+    sp : numpy.ndarray
+        Packed subject parameters, ``SUBJECT_FIELDS``.
+
+    Returns
+    -------
+    float
+        Load force, N.
+    """
+    onset = sp[0]
+    T = sp[1]
+    D = sp[2]
+    s = (t - onset) / T
+    if s <= 0.0:
+        xp = 0.0
+        vp = 0.0
+        ap = 0.0
+    elif s >= 1.0:
+        xp = D
+        vp = 0.0
+        ap = 0.0
+    else:
+        s2 = s * s
+        xp = D * s2 * s * (10.0 - 15.0 * s + 6.0 * s2)
+        vp = D / T * s2 * (30.0 - 60.0 * s + 30.0 * s2)
+        ap = D / (T * T) * s * (60.0 - 180.0 * s + 120.0 * s2)
+    f = sp[5] * ap + sp[3] * (xp - x) + sp[4] * (vp - v)
+    trel = sp[6]
+    if t >= trel:
+        ramp = sp[7]
+        if ramp > 0.0 and t < trel + ramp:
+            f *= 0.5 * (1.0 + math.cos(math.pi * (t - trel) / ramp))
+        else:
+            f = 0.0
+    return f
+
+
+@njit(cache=True)
+def run_trial(pv, lv, mode, fs, sp, n, out):
+    """Run one trial of n steps, writing samples 0..n into ``out``.
+
+    Parameters
+    ----------
+    pv, lv : numpy.ndarray
+        Packed rig parameters and mass law.
+    mode : int
+        0: force from the trace ``fs`` (0 past its end); 1: virtual subject ``sp``.
+    fs : numpy.ndarray
+        Force samples (mode 0).
+    sp : numpy.ndarray
+        Subject parameters (mode 1).
+    n : int
+        Number of steps.
+    out : numpy.ndarray
+        ``(9, >= n + 1)`` output, rows ``SIGNALS``.
+
+    Returns
+    -------
+    tuple
+        ``(n_samples, fault_code, fault_step, t_on)``; ``t_on`` is NaN if the law
+        never triggered; ``fault_step`` is the first sample whose state was invalid.
+    """
+    dt = pv[0]
+    tau = pv[2]
+    stroke = pv[7]
+    nf = fs.shape[0]
+    xd = 0.0
+    vd = 0.0
+    x = 0.0
+    v = 0.0
+    triggered = False
+    t_on = 0.0
+    code = 0
+    k = 0
+    while True:
+        t = k * dt
+        if mode == 0:
+            f = fs[k] if k < nf else 0.0
+        else:
+            f = subject_force(t, x, v, sp)
+        vc, m1k, xd1, vd1, triggered, t_on = controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on)
+        out[0, k] = t
+        out[1, k] = f
+        out[2, k] = xd
+        out[3, k] = vd
+        out[4, k] = x
+        out[5, k] = v
+        out[6, k] = vc
+        out[7, k] = m1k
+        out[8, k] = (vc - v) / tau
+        if k >= n:
+            break
+        x1, v1 = servo_advance(pv, x, v, vc)
+        if not (math.isfinite(xd1) and math.isfinite(vd1) and math.isfinite(x1) and math.isfinite(v1)):
+            code = 1
+            break
+        if abs(x1) > stroke:
+            code = 2
+            break
+        xd = xd1
+        vd = vd1
+        x = x1
+        v = v1
+        k += 1
+    if not triggered:
+        t_on = np.nan
+    fault_step = k + 1 if code != 0 else -1
+    return k + 1, code, fault_step, t_on
+
+
+@njit(cache=True)
+def _argmax_abs(y, m):
+    best = -1.0
+    idx = 0
+    for i in range(m):
+        a = abs(y[i])
+        if a > best:
+            best = a
+            idx = i
+    return best, idx
+
+
+@njit(cache=True)
+def trial_metrics_kernel(t, f, x, v, a, m, res):
+    """Trial metrics from the first m samples into ``res`` (``METRIC_FIELDS``).
+
+    Peaks are of absolute values, at their first sample; the movement onset is the
+    first sample with ``|v| > 5 %`` of the peak velocity (NaN if the slider never moves).
+
+    Parameters
+    ----------
+    t, f, x, v, a : numpy.ndarray
+        Time, load force, slider position, velocity and acceleration samples.
+    m : int
+        Number of samples to use (>= 1).
+    res : numpy.ndarray
+        Output of length ``len(METRIC_FIELDS)``.
+
+    Returns
+    -------
+    None
+        ``res`` is filled in place.
+    """
+    pf, i_f = _argmax_abs(f, m)
+    pvel, i_v = _argmax_abs(v, m)
+    pa, i_a = _argmax_abs(a, m)
+    pd, i_d = _argmax_abs(x, m)
+    res[0] = pf
+    res[1] = t[i_f]
+    res[2] = pvel
+    res[3] = t[i_v]
+    res[4] = pa
+    res[5] = t[i_a]
+    res[6] = pd
+    res[7] = t[i_d]
+    res[8] = t[i_d] - t[i_f]
+    res[9] = x[m - 1]
+    onset = np.nan
+    if pvel > 0.0:
+        thr = 0.05 * pvel
+        for i in range(m):
+            if abs(v[i]) > thr:
+                onset = t[i]
+                break
+    res[10] = onset
+    res[11] = t[m - 1] - t[0]
+    res[12] = m
+
+
+@njit(cache=True)
+def _one_batch_row(i, P, L, modes, fs_flat, fs_off, fs_len, S, ns, buf, out_m, out_code, out_step, out_ton):
+    fs = fs_flat[fs_off[i] : fs_off[i] + fs_len[i]]
+    m, code, step, ton = run_trial(P[i], L[i], modes[i], fs, S[i], ns[i], buf)
+    trial_metrics_kernel(buf[0], buf[1], buf[4], buf[5], buf[8], m, out_m[i])
+    out_code[i] = code
+    out_step[i] = step
+    out_ton[i] = ton
+
+
+@njit(cache=True)
+def run_batch(P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_step, out_ton):
+    """Run many trials, keeping metrics only (one reused sample buffer).
+
+    Parameters
+    ----------
+    P, L, S : numpy.ndarray
+        Per-trial packed parameters, laws and subject parameters (one row each).
+    modes : numpy.ndarray
+        Per-trial force source mode (0 trace, 1 subject).
+    fs_flat, fs_off, fs_len : numpy.ndarray
+        Concatenated force traces with each trial's offset and length.
+    ns : numpy.ndarray
+        Steps per trial.
+    out_m, out_code, out_step, out_ton : numpy.ndarray
+        Outputs: metrics rows, fault codes, fault steps, trigger times.
+
+    Returns
+    -------
+    None
+        Outputs are filled in place.
+    """
+    nmax = 0
+    for i in range(ns.shape[0]):
+        if ns[i] > nmax:
+            nmax = ns[i]
+    buf = np.empty((9, nmax + 1))
+    for i in range(ns.shape[0]):
+        _one_batch_row(i, P, L, modes, fs_flat, fs_off, fs_len, S, ns, buf, out_m, out_code, out_step, out_ton)
+
+
+@njit(cache=True, parallel=True)
+def run_batch_parallel(P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_step, out_ton):
+    """Multi-threaded :func:`run_batch` (one buffer per trial, numba threads).
+
+    Parameters
+    ----------
+    P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_step, out_ton
+        As in :func:`run_batch`.
+
+    Returns
+    -------
+    None
+        Outputs are filled in place.
+    """
+    for i in prange(ns.shape[0]):
+        buf = np.empty((9, ns[i] + 1))
+        _one_batch_row(i, P, L, modes, fs_flat, fs_off, fs_len, S, ns, buf, out_m, out_code, out_step, out_ton)

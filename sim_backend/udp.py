@@ -1,0 +1,443 @@
+"""UDP link to the DAQ bridge on the rig PC: the wire format and the host-side `UdpRig`.
+
+Wire format, version 1 (all little-endian; see docs/rig.md for the byte table)::
+
+    header (16 B)   magic "AL" | version u8 = 1 | kind u8 | seq u32 | t_ns u64
+    SAMPLE  (36 B)  header(kind=1) | force_volts f64 | encoder_counts i32 | ack_seq u32
+                    | status u16 | reserved u16
+    COMMAND (28 B)  header(kind=2) | command_volts f64 | flags u16 | reserved u16
+
+The host sends one COMMAND a step; the bridge answers each with one SAMPLE whose
+``ack_seq`` is that command's ``seq``. ``seq`` counts each sender's datagrams (wrapping
+at 2**32), ``t_ns`` is the sender's monotonic clock. The values are raw (volts, counts);
+`Calibration` turns them into newtons and metres.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import struct
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from .calibration import Calibration, RigProfile
+from .rig import RigLost, SampleTimeout
+
+__all__ = [
+    "MAGIC", "VERSION", "KIND_SAMPLE", "KIND_COMMAND",
+    "SAMPLE_STRUCT", "COMMAND_STRUCT",
+    "CMD_TARE", "CMD_START", "CMD_STOP",
+    "ST_RUNNING", "ST_SERVO_FAULT", "ST_ESTOP", "ST_CMD_GAP", "ST_CLAMPED", "ST_TARE",
+    "Sample", "Command", "pack_sample", "unpack_sample", "pack_command", "unpack_command",
+    "LinkCounters", "UdpRig",
+]
+
+MAGIC = b"AL"
+VERSION = 1
+KIND_SAMPLE = 1
+KIND_COMMAND = 2
+
+SAMPLE_STRUCT = struct.Struct("<2sBBIQdiIHH")   # 36 bytes
+COMMAND_STRUCT = struct.Struct("<2sBBIQdHH")    # 28 bytes
+assert SAMPLE_STRUCT.size == 36 and COMMAND_STRUCT.size == 28
+
+# COMMAND flags (host -> rig)
+CMD_TARE = 0x0001    # hold still, answer with a sample at rest (plant frozen, no push)
+CMD_START = 0x0002   # begin a trial: plant at rest at zero, subject clock t = 0; answer sample 0
+CMD_STOP = 0x0004    # zero velocity, end the trial; command_volts is ignored (0 V)
+
+# SAMPLE status flags (rig -> host)
+ST_RUNNING = 0x0001      # a trial is running (between START and STOP)
+ST_SERVO_FAULT = 0x0002  # the servo amplifier reports an alarm
+ST_ESTOP = 0x0004        # the emergency stop is pressed
+ST_CMD_GAP = 0x0008      # the rig saw a gap in command seq since its previous sample
+ST_CLAMPED = 0x0010      # the rig clamped the command at its own limit
+ST_TARE = 0x0020         # a tare sample (answer to CMD_TARE)
+
+_SEQ_MOD = 1 << 32
+_TIMESPEC = struct.Struct("@qq")   # struct timespec (64-bit Linux)
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One rig → host datagram."""
+
+    seq: int
+    t_ns: int
+    force_volts: float
+    encoder_counts: int
+    ack_seq: int
+    status: int = 0
+
+
+@dataclass(frozen=True)
+class Command:
+    """One host → rig datagram."""
+
+    seq: int
+    t_ns: int
+    command_volts: float
+    flags: int = 0
+
+
+def pack_sample(s: Sample) -> bytes:
+    """Encode a SAMPLE datagram."""
+    return SAMPLE_STRUCT.pack(MAGIC, VERSION, KIND_SAMPLE, s.seq % _SEQ_MOD, s.t_ns,
+                              s.force_volts, s.encoder_counts, s.ack_seq % _SEQ_MOD, s.status, 0)
+
+
+def unpack_sample(buf: bytes) -> Sample | None:
+    """Decode a SAMPLE datagram; None if it is not one (wrong size, magic, version, kind)."""
+    if len(buf) != SAMPLE_STRUCT.size:
+        return None
+    magic, ver, kind, seq, t_ns, fv, counts, ack, status, _ = SAMPLE_STRUCT.unpack(buf)
+    if magic != MAGIC or ver != VERSION or kind != KIND_SAMPLE:
+        return None
+    return Sample(seq, t_ns, fv, counts, ack, status)
+
+
+def pack_command(c: Command) -> bytes:
+    """Encode a COMMAND datagram."""
+    return COMMAND_STRUCT.pack(MAGIC, VERSION, KIND_COMMAND, c.seq % _SEQ_MOD, c.t_ns,
+                               c.command_volts, c.flags, 0)
+
+
+def unpack_command(buf: bytes) -> Command | None:
+    """Decode a COMMAND datagram; None if it is not one."""
+    if len(buf) != COMMAND_STRUCT.size:
+        return None
+    magic, ver, kind, seq, t_ns, volts, flags, _ = COMMAND_STRUCT.unpack(buf)
+    if magic != MAGIC or ver != VERSION or kind != KIND_COMMAND:
+        return None
+    return Command(seq, t_ns, volts, flags)
+
+
+def seq_diff(a: int, b: int) -> int:
+    """a − b in sequence space (wrapping at 2**32), in −2**31 .. 2**31 − 1."""
+    d = (a - b) % _SEQ_MOD
+    return d - _SEQ_MOD if d >= _SEQ_MOD // 2 else d
+
+
+class LinkCounters:
+    """Classifies received SAMPLE datagrams by their sequence numbers.
+
+    - dropped: sequence numbers skipped and never seen (a gap filled later is moved
+      from dropped to out_of_order);
+    - duplicated: a sequence number seen before (within the last `window`);
+    - out_of_order: older than the newest one seen, not seen before;
+    - late: arrived after the host stopped waiting for it (it answers an older command
+      than the one in force), counted by `UdpRig`.
+    """
+
+    def __init__(self, window: int = 4096):
+        self.window = window
+        self.newest: int | None = None
+        self._seen: set[int] = set()
+        self._order: deque[int] = deque()
+        self.reset_counts()
+
+    def reset_counts(self) -> None:
+        self.received = 0
+        self.dropped = 0
+        self.duplicated = 0
+        self.out_of_order = 0
+        self.late = 0
+        self.malformed = 0
+
+    def _remember(self, seq: int) -> None:
+        self._seen.add(seq)
+        self._order.append(seq)
+        if len(self._order) > self.window:
+            self._seen.discard(self._order.popleft())
+
+    def classify(self, seq: int) -> str:
+        """Record `seq`; return "new", "duplicate" or "out_of_order"."""
+        self.received += 1
+        if seq in self._seen:
+            self.duplicated += 1
+            return "duplicate"
+        if self.newest is None:
+            self.newest = seq
+            self._remember(seq)
+            return "new"
+        d = seq_diff(seq, self.newest)
+        if d > 0:
+            self.dropped += d - 1
+            self.newest = seq
+            self._remember(seq)
+            return "new"
+        # older than the newest: fills a gap counted as dropped
+        self.out_of_order += 1
+        self.dropped = max(0, self.dropped - 1)
+        self._remember(seq)
+        return "out_of_order"
+
+
+def _percentiles_us(ns: list[int]) -> dict[str, float]:
+    if not ns:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    a = np.asarray(ns, dtype=float) / 1e3
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max())}
+
+
+class UdpRig:
+    """A rig on the other end of a UDP link (the DAQ bridge, or `rig_emulator`).
+
+    Parameters
+    ----------
+    host, port : str, int
+        The bridge's address.
+    profile : RigProfile
+        Calibration constants.
+    read_timeout_s : float
+        How long `read` waits for this step's sample before raising `SampleTimeout`
+        (a deadline miss; the loop holds the previous sample).
+    lost_after_s : float
+        No datagram at all for this long → `RigLost` (the loop faults the trial).
+    local_host, local_port : str, int
+        Where to bind the host's socket (port 0: any free port).
+    """
+
+    def __init__(self, host: str, port: int, profile: RigProfile | None = None, *,
+                 read_timeout_s: float = 0.0005, lost_after_s: float = 0.05,
+                 local_host: str = "0.0.0.0", local_port: int = 0):
+        if read_timeout_s <= 0:
+            raise ValueError("read_timeout_s: must be > 0")
+        if lost_after_s < read_timeout_s:
+            raise ValueError("lost_after_s: must be >= read_timeout_s")
+        self.address = (host, int(port))
+        self.profile = profile or RigProfile()
+        self.read_timeout_ns = int(read_timeout_s * 1e9)
+        self.lost_after_ns = int(lost_after_s * 1e9)
+        self.local = (local_host, int(local_port))
+        self.calibration = Calibration(self.profile)
+        self.link = LinkCounters()
+        self._sock: socket.socket | None = None
+        self._seq = 0
+        self._expect: int | None = None   # ack_seq of the sample answering the last command
+        self._current: Sample | None = None
+        self._last_rx_ns = 0
+        self._sent_ns: dict[int, int] = {}
+        self._rtt_ns: list[int] = []
+        self._timeouts = 0
+        self._realtime_offset_ns = time.time_ns() - time.perf_counter_ns()
+        self._kernel_ts = False
+        self.sent = 0
+        self.cmd_gaps = 0
+
+    # --- Rig interface ------------------------------------------------------
+    def open(self) -> None:
+        """Bind the socket and connect it to the bridge (no datagram is sent yet)."""
+        if self._sock is not None:
+            return
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(self.local if self.address[0] not in ("127.0.0.1", "localhost")
+               else ("127.0.0.1", self.local[1]))
+        s.connect(self.address)
+        s.setblocking(False)
+        # kernel receive time stamps: the round trip is measured to the datagram's
+        # arrival, not to the next tick when the loop reads it
+        self._kernel_ts = hasattr(socket, "SO_TIMESTAMPNS")
+        if self._kernel_ts:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_TIMESTAMPNS, 1)
+        self._sock = s
+
+    def start_trial(self, trial_info: Mapping[str, Any] | None = None) -> None:
+        """Tare the force sensor at rest, then start the trial and fetch sample 0."""
+        if self._sock is None:
+            self.open()
+        self._drain()
+        self.link.reset_counts()
+        self.calibration = Calibration(self.profile)
+        self._rtt_ns.clear()
+        self._sent_ns.clear()
+        self._timeouts = 0
+        self.sent = 0
+        self.cmd_gaps = 0
+        self._realtime_offset_ns = time.time_ns() - time.perf_counter_ns()
+        self._last_rx_ns = time.perf_counter_ns()
+        n = self.profile.tare_samples
+        if n:
+            volts: list[float] = []
+            attempts = 0
+            while len(volts) < n:
+                attempts += 1
+                if attempts > 2 * n + 20:
+                    raise RigLost(f"tare: only {len(volts)} of {n} samples arrived")
+                self._send(0.0, CMD_TARE)
+                s = self._await(self._setup_wait_ns)
+                if s is not None:
+                    volts.append(s.force_volts)
+            self.calibration.tare(volts)
+        s = None
+        for _ in range(5):   # START is idempotent at rest: resend if its answer is lost
+            self._send(0.0, CMD_START)
+            s = self._await(self._setup_wait_ns)
+            if s is not None:
+                break
+        if s is None:
+            raise RigLost("start: the rig did not answer the start command")
+        if self.profile.zero_position_at_start:
+            self.calibration.set_origin(s.encoder_counts)
+        self._current = s
+        self._timeouts = 0
+
+    def read(self) -> tuple[float, float]:
+        """Calibrated (force N, position m) of the sample answering the last command."""
+        s = self._current
+        if s is None:
+            s = self._await(self.read_timeout_ns)
+            if s is None:
+                raise SampleTimeout(
+                    f"no sample within {self.read_timeout_ns / 1e6:.3g} ms")
+        self._current = None
+        cal = self.calibration
+        return cal.force_n(s.force_volts), cal.position_m(s.encoder_counts)
+
+    def write(self, commanded_velocity_mps: float) -> None:
+        """Send the commanded velocity (calibrated to volts, clamped) for the next step."""
+        self._current = None
+        self._send(self.calibration.command_v(commanded_velocity_mps), 0)
+
+    def stop(self) -> None:
+        """Command zero velocity and end the trial (sent twice: UDP may lose one)."""
+        if self._sock is None:
+            return
+        for _ in range(2):
+            try:
+                self._send(0.0, CMD_STOP)
+            except OSError:
+                pass
+        self._current = None
+        self._expect = None
+
+    def close(self) -> None:
+        """Close the socket."""
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def stats(self) -> dict[str, Any]:
+        """This trial's link counters and round-trip times (command sent → sample back)."""
+        rtt = _percentiles_us(self._rtt_ns)
+        L = self.link
+        return {
+            "sent": self.sent, "received": L.received, "dropped": L.dropped,
+            "late": L.late, "duplicated": L.duplicated, "out_of_order": L.out_of_order,
+            "malformed": L.malformed, "timeouts": self._timeouts,
+            "rig_reported_command_gaps": self.cmd_gaps, "newest_seq": L.newest,
+            "rtt_us_p50": rtt["p50"], "rtt_us_p99": rtt["p99"], "rtt_us_max": rtt["max"],
+            "clamped_commands": self.calibration.clamped,
+        }
+
+    def provenance(self) -> dict[str, Any]:
+        """Rig facts for the trial record: address, wire version, calibration."""
+        return {"kind": "udp", "address": f"{self.address[0]}:{self.address[1]}",
+                "wire_version": VERSION, "calibration": self.calibration.to_dict()}
+
+    # --- internals ----------------------------------------------------------
+    def _send(self, volts: float, flags: int) -> None:
+        seq = self._seq
+        self._seq = (seq + 1) % _SEQ_MOD
+        now = time.perf_counter_ns()
+        assert self._sock is not None
+        self._sock.send(pack_command(Command(seq, now, volts, flags)))
+        self.sent += 1
+        self._expect = seq
+        self._sent_ns[seq] = now
+        if len(self._sent_ns) > 256:
+            for old in list(self._sent_ns)[:128]:
+                del self._sent_ns[old]
+
+    def _take(self, raw: bytes, now: int) -> Sample | None:
+        """Classify one datagram; return it if it answers the command in force."""
+        s = unpack_sample(raw)
+        if s is None:
+            self.link.malformed += 1
+            return None
+        self._last_rx_ns = now
+        kind = self.link.classify(s.seq)
+        if kind == "duplicate":
+            return None
+        if s.status & ST_CMD_GAP:
+            self.cmd_gaps += 1
+        # late: it answers an older command than the last one sent (the host has
+        # given up waiting for it and moved on)
+        d = seq_diff(s.ack_seq, (self._seq - 1) % _SEQ_MOD)
+        if d < 0:
+            self.link.late += 1
+            return None
+        if d > 0:
+            self.link.malformed += 1
+            return None
+        if self._expect is None:
+            return None
+        sent = self._sent_ns.pop(s.ack_seq, None)
+        if sent is not None:
+            self._rtt_ns.append(now - sent)
+        if s.status & (ST_SERVO_FAULT | ST_ESTOP):
+            what = "emergency stop" if s.status & ST_ESTOP else "servo fault"
+            raise RigLost(f"rig reports {what}")
+        return s
+
+    def _drain(self, want: bool = False) -> Sample | None:
+        sock = self._sock
+        assert sock is not None
+        found = None
+        while True:
+            try:
+                raw, anc, _, _ = sock.recvmsg(64, 64)
+            except (BlockingIOError, InterruptedError):
+                return found
+            except ConnectionRefusedError:
+                # ICMP port unreachable from an earlier send: nobody listens (yet)
+                continue
+            now = time.perf_counter_ns()
+            arrived = now
+            for level, typ, data in anc:
+                if level == socket.SOL_SOCKET and typ == getattr(socket, "SO_TIMESTAMPNS", -1):
+                    sec, nsec = _TIMESPEC.unpack_from(data)
+                    arrived = min(now, sec * 1_000_000_000 + nsec - self._realtime_offset_ns)
+            s = self._take(raw, arrived)
+            if s is not None and want:
+                found = s
+                want = False
+                self._expect = None
+            elif s is not None:
+                self._expect = None
+
+    @property
+    def _setup_wait_ns(self) -> int:
+        # tare and start are not paced: wait longer than a step, but give up on one
+        # datagram (and resend) well before the link counts as lost
+        return min(max(self.read_timeout_ns, 5_000_000), self.lost_after_ns // 2)
+
+    def _await(self, timeout_ns: int) -> Sample | None:
+        """Wait up to timeout_ns for the answer to the last command; None on timeout.
+
+        Raises RigLost when nothing at all has arrived for lost_after_s.
+        """
+        sock = self._sock
+        assert sock is not None
+        deadline = time.perf_counter_ns() + timeout_ns
+        while True:
+            s = self._drain(want=True)
+            if s is not None:
+                return s
+            now = time.perf_counter_ns()
+            if now - self._last_rx_ns > self.lost_after_ns:
+                raise RigLost(
+                    f"rig lost: no datagram for {(now - self._last_rx_ns) / 1e6:.1f} ms "
+                    f"(lost_after_s={self.lost_after_ns / 1e9:g})")
+            left = deadline - now
+            if left <= 0:
+                self._timeouts += 1
+                return None
+            select.select([sock], [], [], left / 1e9)

@@ -1,0 +1,143 @@
+"""Shared fixtures: a fresh migrated database per test (SQLite, or PostgreSQL when
+ASSISTLAB_TEST_DATABASE_URL is set), the app, and authenticated clients."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import shutil
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
+
+PG_URL = os.environ.get("ASSISTLAB_TEST_DATABASE_URL")
+_counter = itertools.count()
+
+
+def pytest_report_header(config):
+    return f"database backend: {'postgresql' if PG_URL else 'sqlite'}"
+
+
+@pytest.fixture(scope="session")
+def _template(tmp_path_factory):
+    """A migrated template database, built once per test run."""
+    from app.migrate import upgrade
+
+    if PG_URL:
+        base = make_url(PG_URL)
+        name = f"al_tmpl_{os.getpid()}_{uuid.uuid4().hex[:6]}"
+        admin = create_engine(base.set(database="postgres"), isolation_level="AUTOCOMMIT")
+        with admin.connect() as conn:
+            conn.execute(text(f'CREATE DATABASE "{name}"'))
+        upgrade(base.set(database=name).render_as_string(hide_password=False))
+        yield ("pg", base, name, admin)
+        with admin.connect() as conn:
+            conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
+        admin.dispose()
+    else:
+        path = tmp_path_factory.mktemp("template") / "template.db"
+        upgrade(f"sqlite:///{path}")
+        yield ("sqlite", path, None, None)
+
+
+@pytest.fixture
+def database_url(_template, tmp_path):
+    """A fresh, migrated database for this test only."""
+    kind, base, name, admin = _template
+    if kind == "sqlite":
+        path = tmp_path / "test.db"
+        shutil.copyfile(base, path)
+        yield f"sqlite:///{path}"
+        return
+    db_name = f"al_t_{os.getpid()}_{next(_counter)}"
+    with admin.connect() as conn:
+        conn.execute(text(f'CREATE DATABASE "{db_name}" TEMPLATE "{name}"'))
+    yield base.set(database=db_name).render_as_string(hide_password=False)
+    with admin.connect() as conn:
+        conn.execute(text(f'DROP DATABASE IF EXISTS "{db_name}" WITH (FORCE)'))
+
+
+@pytest.fixture
+def settings(database_url, tmp_path):
+    from app.config import Settings
+
+    return Settings(database_url=database_url, environment="test", data_dir=tmp_path / "data",
+                    secret_key="test-secret-key-" + "x" * 40)
+
+
+@pytest.fixture
+def database(settings):
+    from app.db import Database
+
+    db = Database(settings.database_url)
+    yield db
+    db.dispose()
+
+
+@pytest.fixture
+def app(settings, database):
+    from app.main import create_app
+
+    return create_app(settings, database=database)
+
+
+@pytest.fixture
+def client(app):
+    from fastapi.testclient import TestClient
+
+    with TestClient(app) as c:
+        yield c
+
+
+def make_user(database, username="alice", role="experimenter", password="correct horse battery"):
+    from app.accounts import service
+
+    with database.unit_of_work() as db:
+        service.create_user(db, username, password, role, actor="test")
+        _token, plaintext = service.create_api_token(db, username, name="test", actor="test")
+    return plaintext
+
+
+@pytest.fixture
+def token(database):
+    return make_user(database)
+
+
+@pytest.fixture
+def api(client, token):
+    """The test client authenticated as an experimenter with an API token."""
+    client.headers["Authorization"] = f"Bearer {token}"
+    return client
+
+
+def wait_for_trial(client, trial_id, *, timeout=30.0):
+    """Poll a trial until its run has finished; returns its JSON."""
+    deadline = time.monotonic() + timeout
+    while True:
+        body = client.get(f"/api/v1/trials/{trial_id}").json()
+        if body["state"] != "running":
+            return body
+        if time.monotonic() > deadline:
+            raise AssertionError(f"trial {trial_id} still running after {timeout} s")
+        time.sleep(0.02)
+
+
+@pytest.fixture
+def repo_root() -> Path:
+    return Path(__file__).resolve().parent.parent
+
+
+_PURE = ("sim_backend", "analysis", "protocols")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests of the pure packages never touch a database: mark them so the PostgreSQL
+    pass of CI (``-m 'not nodb'``) skips running them twice."""
+    for item in items:
+        parts = Path(str(item.fspath)).parts
+        if "tests" in parts and parts[parts.index("tests") + 1] in _PURE:
+            item.add_marker(pytest.mark.nodb)
