@@ -1,17 +1,15 @@
-"""Turn pydantic validation errors into messages that name the field and the rule."""
+"""Turn pydantic validation errors into messages that name the field and the rule.
+
+``mass_conditions[0].m1 must be > 0``, not pydantic's "Input should be greater than 0":
+the one wording used by the API's 422 bodies, the forms and the CLI.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
-_BODY_PREFIXES = ("body", "query", "path", "header", "cookie")
-
-
-def _field_name(loc: tuple[Any, ...] | list[Any]) -> str:
-    names = [str(part) for part in loc if isinstance(part, str) and part not in _BODY_PREFIXES]
-    # Discriminated unions add the tag (e.g. "constant") as a loc element; the field is
-    # still the last real name.
-    return names[-1] if names else "body"
+_REQUEST_PARTS = ("body", "query", "path", "header", "cookie")
+_UNION_TAGS = ("constant", "exponential", "maneuverability", "performance", "weight_judgement", "weight_estimate")
 
 
 def _plain(value: Any) -> Any:
@@ -21,66 +19,90 @@ def _plain(value: Any) -> Any:
     return value
 
 
+_RULES = {
+    "greater_than": "must be > {gt}",
+    "greater_than_equal": "must be >= {ge}",
+    "less_than": "must be < {lt}",
+    "less_than_equal": "must be <= {le}",
+    "missing": "is required",
+    "int_parsing": "must be an integer",
+    "int_type": "must be an integer",
+    "int_from_float": "must be a whole number",
+    "float_parsing": "must be a number",
+    "float_type": "must be a number",
+    "finite_number": "must be a finite number",
+    "bool_parsing": "must be true or false",
+    "bool_type": "must be true or false",
+    "string_type": "must be a string",
+    "string_too_short": "must be at least {min_length} characters",
+    "string_too_long": "must be at most {max_length} characters",
+    "string_pattern_mismatch": "must match {pattern}",
+    "too_short": "must have at least {min_length} item(s)",
+    "too_long": "must have at most {max_length} item(s)",
+    "list_type": "must be a list",
+    "tuple_type": "must be a list",
+    "dict_type": "must be an object",
+    "model_type": "must be an object",
+    "model_attributes_type": "must be an object",
+    "extra_forbidden": "is not a field of this object",
+    "literal_error": "must be one of {expected}",
+    "enum": "must be one of {expected}",
+    "union_tag_invalid": "must be one of {expected_tags}",
+    "union_tag_not_found": "is required",
+    "datetime_parsing": "must be an ISO 8601 date-time",
+    "datetime_from_date_parsing": "must be an ISO 8601 date-time",
+    "datetime_type": "must be an ISO 8601 date-time",
+    "json_invalid": "is not valid JSON",
+}
+
+
+def field_path(loc: tuple[Any, ...] | list[Any]) -> str:
+    """``("body", "protocol", "mass_conditions", 0, "constant", "m1")`` → ``protocol.mass_conditions[0].m1``."""
+    parts: list[str] = []
+    items = list(loc)
+    if items and items[0] in _REQUEST_PARTS:
+        items = items[1:]
+    for item in items:
+        if isinstance(item, int):
+            parts.append(f"[{item}]")
+        elif item in _UNION_TAGS and (not parts or parts[-1].endswith("]") or len(items) > 1):
+            continue  # the discriminated union's tag is not a field
+        else:
+            parts.append(("." if parts else "") + str(item))
+    return "".join(parts) or "body"
+
+
 def _rule(error: dict[str, Any]) -> str:
-    kind = error.get("type", "")
     ctx = {k: _plain(v) for k, v in (error.get("ctx") or {}).items()}
+    template = _RULES.get(error.get("type", ""))
+    if template is not None:
+        try:
+            return template.format(**ctx)
+        except (KeyError, IndexError):
+            pass
     msg = str(error.get("msg", "is invalid"))
-    table = {
-        "greater_than": lambda: f"must be > {ctx.get('gt')}",
-        "greater_than_equal": lambda: f"must be >= {ctx.get('ge')}",
-        "less_than": lambda: f"must be < {ctx.get('lt')}",
-        "less_than_equal": lambda: f"must be <= {ctx.get('le')}",
-        "missing": lambda: "is required",
-        "int_parsing": lambda: "must be an integer",
-        "int_type": lambda: "must be an integer",
-        "int_from_float": lambda: "must be a whole number",
-        "float_parsing": lambda: "must be a number",
-        "float_type": lambda: "must be a number",
-        "finite_number": lambda: "must be a finite number",
-        "bool_parsing": lambda: "must be true or false",
-        "bool_type": lambda: "must be true or false",
-        "string_type": lambda: "must be a string",
-        "string_too_short": lambda: f"must be at least {ctx.get('min_length')} characters",
-        "string_too_long": lambda: f"must be at most {ctx.get('max_length')} characters",
-        "string_pattern_mismatch": lambda: f"must match {ctx.get('pattern')}",
-        "too_short": lambda: f"must have at least {ctx.get('min_length')} items",
-        "too_long": lambda: f"must have at most {ctx.get('max_length')} items",
-        "list_type": lambda: "must be a list",
-        "dict_type": lambda: "must be an object",
-        "model_type": lambda: "must be an object",
-        "model_attributes_type": lambda: "must be an object",
-        "extra_forbidden": lambda: "is not allowed",
-        "literal_error": lambda: f"must be one of {ctx.get('expected')}",
-        "enum": lambda: f"must be one of {ctx.get('expected')}",
-        "union_tag_invalid": lambda: f"must be one of {ctx.get('expected_tags')}",
-        "union_tag_not_found": lambda: f"is required (one of {ctx.get('expected_tags', '')})".replace(" ()", ""),
-        "datetime_parsing": lambda: "must be an ISO 8601 date-time",
-        "datetime_type": lambda: "must be an ISO 8601 date-time",
-        "json_invalid": lambda: "is not valid JSON",
-        "uuid_parsing": lambda: "must be a UUID",
-    }
-    if kind in table:
-        return table[kind]()
-    if kind in ("value_error", "assertion_error"):
-        for prefix in ("Value error, ", "Assertion failed, "):
-            if msg.startswith(prefix):
-                msg = msg[len(prefix):]
-        return msg
-    return msg[0].lower() + msg[1:] if msg else "is invalid"
+    for prefix in ("Value error, ", "Assertion failed, "):
+        msg = msg.removeprefix(prefix)
+    return msg[:1].lower() + msg[1:] if msg else "is invalid"
 
 
 def describe_errors(errors: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One entry per error: ``loc``, ``field``, ``msg`` ("m1 must be > 0") and ``type``."""
+    """One entry per error: ``loc``, ``field`` (dotted path), ``msg`` ("m1 must be > 0") and ``type``."""
     described = []
     locs = [tuple(e.get("loc", ())) for e in errors]
     for error in errors:
-        loc = list(error.get("loc", ()))
-        here = tuple(loc)
-        if error.get("type") == "too_short" and any(o[: len(here)] == here and len(o) > len(here) for o in locs):
+        loc = tuple(error.get("loc", ()))
+        if error.get("type") == "too_short" and any(o[: len(loc)] == loc and len(o) > len(loc) for o in locs):
             continue  # pydantic also counts the invalid items as missing; the item errors say more
-        field = _field_name(loc)
+        field = field_path(loc)
+        if error.get("type") in ("union_tag_invalid", "union_tag_not_found"):
+            tag = str((error.get("ctx") or {}).get("discriminator", "")).strip("'\"")
+            if tag:
+                field = f"{field}.{tag}" if field != "body" else tag
         rule = _rule(error)
-        # A validator may already have written "<field> <rule>"; don't say the field twice.
-        msg = rule if rule.startswith(field + " ") else f"{field} {rule}"
-        described.append({"loc": loc, "field": field, "msg": msg, "type": error.get("type", "")})
+        msg = f"{field} {rule}"
+        parent, _, last = field.rpartition(".")
+        if rule.startswith(last + " "):  # a validator already wrote "<field> <rule>"
+            msg = f"{parent}.{rule}" if parent else rule
+        described.append({"loc": list(loc), "field": field, "msg": msg, "type": error.get("type", "")})
     return described

@@ -2,8 +2,9 @@
 
 Packed inputs (built by :mod:`sim_backend.simulate`):
 
-* ``pv`` rig parameters ``[dt, gain, servo_tau, mu, m2, g, v_eps, stroke]``
-* ``lv`` mass law ``[kind, p0, p1, p2, threshold]``; kind 0 constant (p0 = m1),
+* ``pv`` rig parameters ``[dt, gain, servo_tau, mu, m2, g, v_eps, stroke,
+  1/servo_tau, 1/v_eps, mu*m2*g]``
+* ``lv`` mass law ``[kind, p0, p1, p2, threshold, 1/m1]``; kind 0 constant (p0 = m1),
   kind 1 exponential (p0 = final, p1 = amplitude, p2 = rate)
 * ``sp`` virtual-subject parameters, see ``SUBJECT_FIELDS``
 * ``out`` a ``(9, n + 1)`` array whose rows are ``SIGNALS``.
@@ -72,18 +73,24 @@ FAULT_UNSTABLE = 3
 # any physically meaningful value, so no output changes within any tolerance.
 FLUSH = 1e-200
 
-# tanh(z) is exactly +-1.0 in double precision for |z| >= 22 (glibc returns +-1 there);
-# skipping the call gives bit-identical results and most samples of a reach are there.
+# tanh from one exp (or expm1 near 0): within 2 ulp of libm's tanh (measured over
+# |z| <= 22 and 1e-300 <= |z|), about 2x cheaper, and the hold phase of a trial, where
+# |vd| ~ v_eps, spends most of its time here. |z| >= 22 gives exactly +-1 as libm does.
 _TANH_SAT = 22.0
 
 
 @njit(cache=True, inline="always")
 def _tanh(z):
-    if z >= _TANH_SAT:
-        return 1.0
-    if z <= -_TANH_SAT:
-        return -1.0
-    return math.tanh(z)
+    az = abs(z)
+    if az >= _TANH_SAT:
+        t = 1.0
+    elif az > 0.55:
+        e = math.exp(-2.0 * az)
+        t = (1.0 - e) / (1.0 + e)
+    else:
+        e = math.expm1(-2.0 * az)
+        t = -e / (2.0 + e)
+    return t if z >= 0.0 else -t
 
 
 @njit(cache=True, inline="always")
@@ -136,22 +143,29 @@ def controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on):
         triggered = True
         t_on = t
     m1a = _m1_at(lv, t, triggered, t_on)
-    m1b = _m1_at(lv, t + dt / 2, triggered, t_on)
-    m1c = _m1_at(lv, t + dt, triggered, t_on)
-    r = pv[3] * pv[4] * pv[5]
-    ve = pv[6]
-    # classical RK4 on (xd, vd), f held
+    if lv[0] == 0.0:
+        ia = lv[5]  # 1/m1, precomputed
+        ib = ia
+        ic = ia
+    else:
+        ia = 1.0 / m1a
+        ib = 1.0 / _m1_at(lv, t + dt / 2, triggered, t_on)
+        ic = 1.0 / _m1_at(lv, t + dt, triggered, t_on)
+    r = pv[10]  # mu * m2 * g
+    ive = pv[9]  # 1 / v_eps
+    # classical RK4 on (xd, vd), f held; divisions by m1 and v_eps as products with
+    # reciprocals (a rounding-level difference, and the same in every code path)
     k1x = vd
-    k1v = (f - r * _tanh(vd / ve)) / m1a
+    k1v = (f - r * _tanh(vd * ive)) * ia
     y2 = vd + dt * k1v / 2
     k2x = y2
-    k2v = (f - r * _tanh(y2 / ve)) / m1b
+    k2v = (f - r * _tanh(y2 * ive)) * ib
     y3 = vd + dt * k2v / 2
     k3x = y3
-    k3v = (f - r * _tanh(y3 / ve)) / m1b
+    k3v = (f - r * _tanh(y3 * ive)) * ib
     y4 = vd + dt * k3v
     k4x = y4
-    k4v = (f - r * _tanh(y4 / ve)) / m1c
+    k4v = (f - r * _tanh(y4 * ive)) * ic
     xd1 = xd + dt * (k1x + 2 * k2x + 2 * k3x + k4x) / 6
     vd1 = vd + dt * (k1v + 2 * k2v + 2 * k3v + k4v) / 6
     return vc, m1a, _flush(xd1), _flush(vd1), triggered, t_on
@@ -176,18 +190,18 @@ def servo_advance(pv, x, v, vc):
         ``(x_{k+1}, v_{k+1})``.
     """
     dt = pv[0]
-    tau = pv[2]
+    itau = pv[8]
     k1x = v
-    k1v = (vc - v) / tau
+    k1v = (vc - v) * itau
     y2 = v + dt * k1v / 2
     k2x = y2
-    k2v = (vc - y2) / tau
+    k2v = (vc - y2) * itau
     y3 = v + dt * k2v / 2
     k3x = y3
-    k3v = (vc - y3) / tau
+    k3v = (vc - y3) * itau
     y4 = v + dt * k3v
     k4x = y4
-    k4v = (vc - y4) / tau
+    k4v = (vc - y4) * itau
     x1 = x + dt * (k1x + 2 * k2x + 2 * k3x + k4x) / 6
     v1 = v + dt * (k1v + 2 * k2v + 2 * k3v + k4v) / 6
     return _flush(x1), _flush(v1)
@@ -269,7 +283,7 @@ def run_trial(pv, lv, mode, fs, sp, n, out):
         never triggered; ``fault_step`` is the first sample whose state was invalid.
     """
     dt = pv[0]
-    tau = pv[2]
+    inv_tau = pv[8]
     stroke = pv[7]
     nf = fs.shape[0]
     xd = 0.0
@@ -280,13 +294,30 @@ def run_trial(pv, lv, mode, fs, sp, n, out):
     t_on = 0.0
     code = 0
     k = 0
+    # time after which the source's force is exactly 0 for good
+    if mode == 0:
+        t_quiet = nf * dt
+    elif sp[7] > 0.0:
+        t_quiet = sp[6] + sp[7]
+    else:
+        t_quiet = sp[6]
     while True:
         t = k * dt
         if mode == 0:
             f = fs[k] if k < nf else 0.0
         else:
             f = subject_force(t, x, v, sp)
-        vc, m1k, xd1, vd1, triggered, t_on = controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on)
+        at_rest = f == 0.0 and xd == 0.0 and vd == 0.0 and x == 0.0 and v == 0.0
+        if at_rest and not triggered:
+            # Exact shortcut: from rest with zero force every RK4 stage is exactly 0,
+            # so the step maps 0 -> 0 (vc = 0, no trigger); skip the arithmetic.
+            vc = 0.0
+            m1k = _m1_at(lv, t, triggered, t_on)
+            xd1 = 0.0
+            vd1 = 0.0
+        else:
+            vc, m1k, xd1, vd1, triggered, t_on = controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on)
+        a = (vc - v) * inv_tau
         out[0, k] = t
         out[1, k] = f
         out[2, k] = xd
@@ -295,15 +326,44 @@ def run_trial(pv, lv, mode, fs, sp, n, out):
         out[5, k] = v
         out[6, k] = vc
         out[7, k] = m1k
-        out[8, k] = (vc - v) / tau
+        out[8, k] = a
         if k >= n:
             break
-        x1, v1 = servo_advance(pv, x, v, vc)
+        if at_rest and not triggered:
+            x1 = 0.0
+            v1 = 0.0
+        else:
+            x1, v1 = servo_advance(pv, x, v, vc)
         if not (math.isfinite(xd1) and math.isfinite(vd1) and math.isfinite(x1) and math.isfinite(v1)):
             code = 1
             break
         if abs(x1) > stroke:
             code = 2
+            break
+        if (
+            f == 0.0
+            and vd == 0.0
+            and vd1 == 0.0
+            and xd1 == xd
+            and x1 == x
+            and v1 == v
+            and (k + 1) * dt >= t_quiet
+        ):
+            # Exact shortcut: a fixed point with vd = 0 and the force 0 for good; every
+            # later step maps the state to itself (all RK4 stages of the controller are
+            # 0 whatever m1 is, the servo map is time-invariant), so only t and m1 change.
+            for j in range(k + 1, n + 1):
+                tj = j * dt
+                out[0, j] = tj
+                out[1, j] = 0.0
+                out[2, j] = xd
+                out[3, j] = vd
+                out[4, j] = x
+                out[5, j] = v
+                out[6, j] = vc
+                out[7, j] = _m1_at(lv, tj, triggered, t_on)
+                out[8, j] = a
+            k = n
             break
         xd = xd1
         vd = vd1

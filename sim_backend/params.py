@@ -124,10 +124,14 @@ class AssistParams:
         Returns
         -------
         numpy.ndarray
-            ``[dt, gain, servo_tau, mu, m2, g, v_eps, stroke]`` as float64.
+            ``[dt, gain, servo_tau, mu, m2, g, v_eps, stroke, 1/servo_tau, 1/v_eps,
+            mu*m2*g]`` as float64.
         """
         return np.array(
-            [self.dt, self.gain, self.servo_tau, self.mu, self.m2, self.g, self.v_eps, self.stroke],
+            [
+                self.dt, self.gain, self.servo_tau, self.mu, self.m2, self.g, self.v_eps, self.stroke,
+                1.0 / self.servo_tau, 1.0 / self.v_eps, self.mu * self.m2 * self.g,
+            ],
             dtype=np.float64,
         )
 
@@ -191,9 +195,9 @@ class ConstantMass:
         Returns
         -------
         numpy.ndarray
-            ``[0, m1, 0, 0, 0]`` as float64.
+            ``[0, m1, 0, 0, 0, 1/m1]`` as float64.
         """
-        return np.array([0.0, self.m1, 0.0, 0.0, 0.0], dtype=np.float64)
+        return np.array([0.0, self.m1, 0.0, 0.0, 0.0, 1.0 / self.m1], dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -304,9 +308,9 @@ class ExponentialMass:
         Returns
         -------
         numpy.ndarray
-            ``[1, final, amplitude, rate, threshold]`` as float64.
+            ``[1, final, amplitude, rate, threshold, 0]`` as float64.
         """
-        return np.array([1.0, self.final, self.amplitude, self.rate, self.threshold], dtype=np.float64)
+        return np.array([1.0, self.final, self.amplitude, self.rate, self.threshold, 0.0], dtype=np.float64)
 
 
 MassLaw = Union[ConstantMass, ExponentialMass]

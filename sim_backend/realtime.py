@@ -157,12 +157,22 @@ def _smooth_derivatives(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarra
     return v, a
 
 
-def _try_realtime_priority(priority: int = 50) -> bool:
+def _try_realtime_priority(priority: int = 50) -> tuple[int, Any] | None:
+    """Switch this thread to SCHED_FIFO; returns the policy to restore, or None."""
     try:
+        before = (os.sched_getscheduler(0), os.sched_getparam(0))
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        return True
-    except (AttributeError, OSError, PermissionError):
-        return False
+        return before
+    except (AttributeError, OSError):
+        return None
+
+
+def _restore_priority(before: tuple[int, Any] | None) -> None:
+    if before is not None:
+        try:
+            os.sched_setscheduler(0, before[0], before[1])
+        except OSError:
+            pass
 
 
 class RealtimeLoop:
@@ -254,7 +264,8 @@ class RealtimeLoop:
         fault: Fault | None = None
         m = 0   # samples recorded
         sent = 0   # samples streamed
-        rt = _try_realtime_priority() if self.realtime_priority else False
+        rt_before = _try_realtime_priority() if self.realtime_priority else None
+        rt = rt_before is not None
         gc_was = gc.isenabled()
 
         def flush(upto: int) -> None:
@@ -361,6 +372,7 @@ class RealtimeLoop:
         finally:
             if gc_was:
                 gc.enable()
+            _restore_priority(rt_before)
             try:
                 rig.stop()
             except (RigError, OSError):

@@ -19,6 +19,7 @@ import argparse
 import heapq
 import ipaddress
 import json
+import os
 import select
 import signal
 import socket
@@ -287,7 +288,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="report a servo alarm after S s of trial time")
     ap.add_argument("--exit-after", type=float, default=None, metavar="S",
                     help="exit after S s of wall time")
+    ap.add_argument("--realtime-priority", action="store_true",
+                    help="run under SCHED_FIFO (needs CAP_SYS_NICE; skipped otherwise)")
     args = ap.parse_args(argv)
+    if args.realtime_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(40))
+        except (AttributeError, OSError) as exc:
+            print(f"warning: no realtime priority ({exc})", file=sys.stderr)
 
     profile = RigProfile()
     if args.profile:

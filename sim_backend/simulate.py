@@ -451,8 +451,8 @@ def simulate_batch(
     s_list = lists["sources"] or [sources] * ntr
     d_list = lists["duration"] or [duration] * ntr
 
-    P = np.empty((ntr, 8))
-    L = np.empty((ntr, 5))
+    P = np.empty((ntr, 11))
+    L = np.empty((ntr, 6))
     S = np.zeros((ntr, _N_SUBJECT))
     modes = np.zeros(ntr, dtype=np.int64)
     ns = np.empty(ntr, dtype=np.int64)

@@ -44,8 +44,12 @@ class SimulatedRig:
         self.source = source
         self.params = params if params is not None else AssistParams()
         self.plant = ServoPlant(self.params)
-        self.plant.step(0.0)   # load the compiled step now, not inside a trial
+        # load the compiled steps now, not inside a trial (a subject's force is a pure
+        # function of (t, x, v), so an extra call changes nothing)
+        self.plant.step(0.0)
         self.plant.reset()
+        if callable(getattr(source, "force", None)):
+            source.force(0.0, 0.0, 0.0)
         self.k = 0
         self._force: float | None = None
         self.running = False

@@ -19,6 +19,7 @@ import math
 import select
 import socket
 import struct
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -62,6 +63,8 @@ ST_TARE = 0x0020         # a tare sample (answer to CMD_TARE)
 
 _SEQ_MOD = 1 << 32
 _TIMESPEC = struct.Struct("@qq")   # struct timespec (64-bit Linux)
+# Python's socket module does not export it; the value is Linux's (asm-generic/socket.h)
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
 
 
 @dataclass(frozen=True)
@@ -244,9 +247,13 @@ class UdpRig:
         s.setblocking(False)
         # kernel receive time stamps: the round trip is measured to the datagram's
         # arrival, not to the next tick when the loop reads it
-        self._kernel_ts = hasattr(socket, "SO_TIMESTAMPNS")
-        if self._kernel_ts:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_TIMESTAMPNS, 1)
+        self._kernel_ts = False
+        if _SO_TIMESTAMPNS is not None:
+            try:
+                s.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self._kernel_ts = True
+            except OSError:
+                pass
         self._sock = s
 
     def start_trial(self, trial_info: Mapping[str, Any] | None = None) -> None:
@@ -402,7 +409,7 @@ class UdpRig:
             now = time.perf_counter_ns()
             arrived = now
             for level, typ, data in anc:
-                if level == socket.SOL_SOCKET and typ == getattr(socket, "SO_TIMESTAMPNS", -1):
+                if level == socket.SOL_SOCKET and typ == _SO_TIMESTAMPNS:
                     sec, nsec = _TIMESPEC.unpack_from(data)
                     arrived = min(now, sec * 1_000_000_000 + nsec - self._realtime_offset_ns)
             s = self._take(raw, arrived)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import secrets
 from typing import Any
 
 from sqlalchemy.orm import Session
@@ -90,6 +91,10 @@ def create_experiment(db: Session, data: ExperimentCreate, *, actor: str) -> Exp
     assert protocol is not None
     if data.seed is not None:
         protocol = protocol.with_seed(data.seed)
+    elif data.preset is not None:
+        # A preset's seed is 0: without a fresh one, two experiments would give the same
+        # subject codes the same orders. A shared protocol file keeps its own seed.
+        protocol = protocol.with_seed(secrets.randbits(62))
     experiment = Experiment(
         name=data.name, description=data.description or protocol.description,
         protocol=protocol.model_dump(mode="json"), protocol_sha256=protocol.sha256(),

@@ -99,21 +99,6 @@ class FieldProblem(BaseModel):
         return f"{self.field} {self.rule}" if self.field else self.rule
 
 
-_RULES = {
-    "greater_than": "must be > {gt}",
-    "greater_than_equal": "must be >= {ge}",
-    "less_than": "must be < {lt}",
-    "less_than_equal": "must be <= {le}",
-    "too_short": "must have at least {min_length} item(s)",
-    "too_long": "must have at most {max_length} item(s)",
-    "string_pattern_mismatch": "must match {pattern}",
-    "string_too_long": "must have at most {max_length} characters",
-    "missing": "is required",
-    "extra_forbidden": "is not a field of this object",
-    "finite_number": "must be a finite number",
-}
-
-
 def validation_problems(error: ValidationError) -> list[FieldProblem]:
     """Turn a pydantic error into ``field rule`` pairs such as ``m1 must be > 0``.
 
@@ -125,38 +110,17 @@ def validation_problems(error: ValidationError) -> list[FieldProblem]:
     -------
     list of FieldProblem
         ``field`` is the dotted path with list indices in brackets and the union tag
-        left out (``mass_conditions[0].m1``); ``rule`` says what is required.
+        left out (``mass_conditions[0].m1``); ``rule`` says what is required. The
+        wording is :func:`app.validation.describe_errors`', shared with the API.
     """
-    errors = error.errors(include_url=False)
-    locs = [tuple(e["loc"]) for e in errors]
+    from app.validation import describe_errors
+
     out = []
-    for err in errors:
-        loc = tuple(err["loc"])
-        if err["type"] == "too_short" and any(o[: len(loc)] == loc and len(o) > len(loc) for o in locs):
-            continue  # pydantic also counts the invalid items as missing; the item errors say more
-        parts: list[str] = []
-        for item in err["loc"]:
-            if isinstance(item, int):
-                parts.append(f"[{item}]")
-            elif item in ("constant", "exponential") and parts and parts[-1].endswith("]"):
-                continue  # the discriminated union's tag
-            else:
-                parts.append(("." if parts else "") + str(item))
-        template = _RULES.get(err["type"])
-        if template is not None:
-            ctx = {k: _plain(v) for k, v in (err.get("ctx") or {}).items()}
-            rule = template.format(**ctx)
-        else:
-            rule = err["msg"].removeprefix("Value error, ")
-        out.append(FieldProblem(field="".join(parts), rule=rule))
+    for item in describe_errors(list(error.errors(include_url=False))):
+        field, msg = item["field"], item["msg"]
+        rule = msg[len(field) + 1:] if msg.startswith(field + " ") else msg
+        out.append(FieldProblem(field=field, rule=rule))
     return out
-
-
-def _plain(value: Any) -> Any:
-    # "must be > 0", not "must be > 0.0"
-    if isinstance(value, float) and value.is_integer():
-        return int(value)
-    return value
 
 
 def _num(x: float) -> str:

@@ -54,7 +54,7 @@ def test_create_from_protocol(api):
         ({"name": "x", "protocol": {"mass_conditions": [{"kind": "constant", "m1": 1, "m2": 0.03}],
                                     "box_sizes": [{"name": "s", "length_cm": -1, "width_cm": 1, "height_cm": 1}]}},
          "length_cm must be > 0"),
-        ({"name": "x", "preset": "rahman2011-exp1", "extra": 1}, "extra is not allowed"),
+        ({"name": "x", "preset": "rahman2011-exp1", "extra": 1}, "extra is not a field of this object"),
         ({"name": "x", "preset": "rahman2011-exp1", "seed": -5}, "seed must be >= 0"),
     ],
 )

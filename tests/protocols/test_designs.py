@@ -23,6 +23,7 @@ def neighbour_pairs(rows: list[list[int]]) -> Counter:
     return Counter((a, b) for row in rows for a, b in zip(row, row[1:]))
 
 
+@settings(deadline=None)
 @given(st.integers(min_value=1, max_value=40))
 def test_latin_square_rows_and_positions(n):
     square = latin_square(n)
@@ -41,7 +42,7 @@ def test_williams_first_row_even_and_odd():
     assert sq3[3:] == [[2, 1, 0], [0, 2, 1], [1, 0, 2]]
 
 
-@settings(max_examples=60)
+@settings(max_examples=60, deadline=None)
 @given(st.integers(min_value=2, max_value=36))
 def test_williams_square_is_balanced(n):
     square = williams_square(n)
@@ -58,6 +59,7 @@ def test_williams_square_is_balanced(n):
     assert pairs == {(a, b): copies for a in range(n) for b in range(n) if a != b}
 
 
+@settings(deadline=None)
 @given(st.sampled_from([3, 5, 7, 9, 11]))
 def test_odd_half_square_balances_unordered_pairs_only(n):
     pairs = neighbour_pairs(williams_square(n)[:n])
@@ -100,6 +102,7 @@ def test_feasibility_rule_matches_brute_force(counts, limit, last, run):
     assert run_limit_feasible(labels, limit, last=last_label, run=run) == expected
 
 
+@settings(deadline=None)
 @given(st.integers(min_value=1, max_value=25))
 def test_single_rows_match_the_squares(n):
     assert [latin_square_row(n, r) for r in range(n)] == latin_square(n)

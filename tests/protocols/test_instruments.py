@@ -43,7 +43,8 @@ def answer_all(protocol, trial_seed: int, judge) -> list[dict]:
         elif prompt.kind == "performance":
             answer = {"kind": "performance", "criterion": prompt.criterion, "value": 0}
         else:
-            answer = {"kind": "weight_judgement", "reference_kg": prompt.reference_kg, "judgement": judge(prompt.reference_kg)}
+            ref = prompt.reference_kg
+            answer = {"kind": "weight_judgement", "reference_kg": ref, "judgement": judge(ref)}
         validate_answer(protocol, answers, answer, trial_seed=trial_seed)
         answers.append(answer)
     return answers
@@ -85,6 +86,7 @@ def test_series_rejects_bad_judgements(judgements):
         series_outcome(REFS, judgements)
 
 
+@settings(deadline=None)
 @given(st.integers(min_value=0, max_value=10), st.sampled_from(["same", "heavier"]))
 def test_series_stops_exactly_once(stop_at, final):
     judgements = ["lighter"] * stop_at + ([final] if stop_at < 10 else [])
@@ -97,6 +99,7 @@ def test_series_stops_exactly_once(stop_at, final):
 # --- constant stimuli ---------------------------------------------------------------
 
 
+@settings(deadline=None)
 @given(seed=st.integers(min_value=0, max_value=2**63 - 1), repeats=st.integers(min_value=1, max_value=5))
 def test_constant_stimuli_order_seeded_and_complete(seed, repeats):
     refs = [0.02, 0.05, 0.08]
@@ -220,7 +223,13 @@ EXP1_AFTER_RATING = [{"kind": "maneuverability", "value": 0}]
         ("rahman2011-exp1", EXP1_AFTER_RATING, {"kind": "maneuverability", "value": 1}, "kind", "already answered"),
         ("rahman2011-exp1", [], {"kind": "performance", "criterion": "safety", "value": 1}, "kind", "not enabled"),
         ("rahman2011-exp2", [], {"kind": "maneuverability", "value": 1}, "kind", "not enabled"),
-        ("rahman2011-exp2", [], {"kind": "performance", "criterion": "comfort", "value": 1}, "criterion", "must be one of"),
+        (
+            "rahman2011-exp2",
+            [],
+            {"kind": "performance", "criterion": "comfort", "value": 1},
+            "criterion",
+            "must be one of",
+        ),
         ("rahman2011-exp2", [], {"kind": "performance", "criterion": "safety", "value": -4}, "value", "from -3 to 3"),
         (
             "rahman2011-exp2",

@@ -52,7 +52,11 @@ def test_bare_mass_set_is_the_constant_law():
 @pytest.mark.parametrize(
     ("changes", "loc_tail", "text"),
     [
-        ({"mass_conditions": [{"kind": "constant", "m1": 0, "m2": 0.03}]}, ("m1",), "mass_conditions[0].m1 must be > 0"),
+        (
+            {"mass_conditions": [{"kind": "constant", "m1": 0, "m2": 0.03}]},
+            ("m1",),
+            "mass_conditions[0].m1 must be > 0",
+        ),
         ({"mass_conditions": [{"kind": "constant", "m1": 1, "m2": -1}]}, ("m2",), "m2 must be > 0"),
         ({"mass_conditions": []}, ("mass_conditions",), "mass_conditions must have at least 1 item"),
         ({"box_sizes": []}, ("box_sizes",), "box_sizes must have at least 1 item"),

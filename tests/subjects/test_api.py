@@ -27,7 +27,7 @@ def test_register_list_edit_consent(api):
         ({"code": "S1", "age": 300}, "age must be <= 120"),
         ({"code": "S1", "age": "old"}, "age must be an integer"),
         ({"code": "S1", "sex": "x"}, "sex must be one of"),
-        ({"code": "S1", "name": "Alice"}, "name is not allowed"),
+        ({"code": "S1", "name": "Alice"}, "name is not a field of this object"),
         ({}, "code is required"),
     ],
 )

@@ -1,0 +1,160 @@
+"""Sessions and the trial lifecycle through the JSON API."""
+
+from __future__ import annotations
+
+from app.protocols import build_schedule, derive_session_seed, Protocol
+from tests.sessions.helpers import answer_all, current, make_session, run, small_protocol
+
+
+def test_session_schedule_is_reproducible_and_hashed(api):
+    s = make_session(api, preset="rahman2011-exp1")
+    assert s["n_slots"] == 36 and len(s["trials"]) == 36
+    assert s["status"] == "scheduled" and s["current_slot"] == 0
+    assert all(t["state"] == "pending" and t["attempt"] == 1 for t in s["trials"])
+    assert len({t["condition_key"] for t in s["trials"]}) == 36
+    # the stored schedule is the one the protocol, seed and subject give
+    e = api.get(f"/api/v1/experiments/{s['experiment_id']}").json()
+    protocol = Protocol.model_validate(e["protocol"])
+    seed = derive_session_seed(protocol.order.seed, "S01", 0)
+    assert s["seed"] == seed
+    assert [t["condition_key"] for t in s["trials"]] == build_schedule(protocol, seed, subject_index=0).condition_keys
+    import hashlib, json
+    canonical = json.dumps(s["schedule"], sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+    assert hashlib.sha256(canonical.encode()).hexdigest() == s["schedule_sha256"]
+
+
+def test_session_errors(api):
+    s = make_session(api)
+    r = api.post(f"/api/v1/experiments/{s['experiment_id']}/sessions", json={"subject_id": s["subject_id"]})
+    assert r.status_code == 409 and "already has a session" in r.json()["detail"]
+    r = api.post(f"/api/v1/experiments/{s['experiment_id']}/sessions", json={"subject_id": 999})
+    assert r.status_code == 404
+    r = api.post("/api/v1/experiments/999/sessions", json={"subject_id": s["subject_id"]})
+    assert r.status_code == 404
+    r = api.post(f"/api/v1/experiments/{s['experiment_id']}/sessions", json={"subject_id": "x"})
+    assert r.status_code == 422 and "subject_id must be an integer" in r.json()["detail"]
+    r = api.post(f"/api/v1/experiments/{s['experiment_id']}/sessions", json={"subject_id": 0})
+    assert r.status_code == 422 and "subject_id must be > 0" in r.json()["detail"]
+    assert api.get("/api/v1/sessions/999").status_code == 404
+    assert api.get("/api/v1/trials/999").status_code == 404
+    assert api.post("/api/v1/trials/999/run").status_code == 404
+
+
+def test_run_answer_complete_and_advance(api):
+    s = make_session(api)
+    _, t = current(api, s["id"])
+    done = run(api, t["id"])
+    assert done["state"] == "awaiting_responses", done
+    m = done["metrics"]
+    assert m["peak_load_force"] > 0 and m["peak_velocity"] > 0 and m["peak_acceleration"] > 0
+    assert done["n_samples"] == 5001
+    prov = done["provenance"]
+    assert prov["rig"]["kind"] == "sim" and prov["model"]["mass_law"]["kind"] == "constant"
+    assert prov["software"]["assistlab"]
+    s2 = api.get(f"/api/v1/sessions/{s['id']}").json()
+    assert s2["status"] == "running"
+    answer_all(api, t["id"])
+    t_done = api.get(f"/api/v1/trials/{t['id']}").json()
+    assert t_done["state"] == "complete" and len(t_done["responses"]) == 11
+    s3, t2 = current(api, s["id"])
+    assert s3["current_slot"] == 1 and t2["slot"] == 1 and t2["state"] == "pending"
+    run(api, t2["id"])
+    answer_all(api, t2["id"])
+    s4 = api.get(f"/api/v1/sessions/{s['id']}").json()
+    assert s4["status"] == "complete" and s4["slots_complete"] == 2
+
+
+def test_only_the_current_pending_trial_runs(api):
+    s = make_session(api)
+    _, t = current(api, s["id"])
+    other = [x for x in s["trials"] if x["id"] != t["id"]][0]
+    r = api.post(f"/api/v1/trials/{other['id']}/run")
+    assert r.status_code == 409 and "not the session's current trial" in r.json()["detail"]
+    run(api, t["id"])
+    r = api.post(f"/api/v1/trials/{t['id']}/run")
+    assert r.status_code == 409 and "awaiting_responses" in r.json()["detail"]
+
+
+def test_response_before_run_is_409(api):
+    s = make_session(api)
+    _, t = current(api, s["id"])
+    r = api.post(f"/api/v1/trials/{t['id']}/responses", json={"kind": "maneuverability", "value": 1},
+                 headers={"Idempotency-Key": "a"})
+    assert r.status_code == 409 and "not awaiting responses" in r.json()["detail"]
+
+
+def test_faulted_run_and_rerun_keeps_old_attempt(api):
+    # A gain far outside the stable region of (G, servo_tau): the run faults, not garbage.
+    s = make_session(api, protocol=small_protocol(rig={"gain": 5000.0}))
+    _, t = current(api, s["id"])
+    done = run(api, t["id"])
+    assert done["state"] == "faulted" and done["fault_reason"]
+    r = api.post(f"/api/v1/trials/{t['id']}/responses", json={"kind": "maneuverability", "value": 1},
+                 headers={"Idempotency-Key": "a"})
+    assert r.status_code == 409
+    r = api.post(f"/api/v1/trials/{t['id']}/rerun", json={"reason": "fault"})
+    assert r.status_code == 201
+    new = r.json()
+    assert new["attempt"] == 2 and new["slot"] == t["slot"] and new["state"] == "pending"
+    s2 = api.get(f"/api/v1/sessions/{s['id']}").json()
+    attempts = [x for x in s2["trials"] if x["slot"] == t["slot"]]
+    assert [(a["attempt"], a["state"], a["superseded"]) for a in attempts] == [(1, "faulted", True), (2, "pending", False)]
+    assert api.post(f"/api/v1/trials/{t['id']}/rerun").status_code == 409  # the old attempt is no longer current
+    assert api.post(f"/api/v1/trials/{t['id']}/run").status_code == 409
+
+
+def test_rerun_spoiled_trial_and_rules(api):
+    s = make_session(api)
+    _, t = current(api, s["id"])
+    assert api.post(f"/api/v1/trials/{t['id']}/rerun").status_code == 409  # pending: nothing to re-run
+    run(api, t["id"])
+    new = api.post(f"/api/v1/trials/{t['id']}/rerun", json={"reason": "subject sneezed"}).json()
+    r = api.post(f"/api/v1/trials/{t['id']}/responses", json={"kind": "maneuverability", "value": 1},
+                 headers={"Idempotency-Key": "old"})
+    assert r.status_code == 409 and "superseded" in r.json()["detail"]
+    assert run(api, new["id"])["state"] == "awaiting_responses"
+
+
+def test_abandon(api):
+    s = make_session(api)
+    r = api.post(f"/api/v1/sessions/{s['id']}/abandon", json={"reason": "subject left"})
+    assert r.status_code == 200 and r.json()["status"] == "abandoned" and r.json()["abandon_reason"] == "subject left"
+    _, t = current(api, s["id"])
+    assert api.post(f"/api/v1/trials/{t['id']}/run").status_code == 409
+    assert api.post(f"/api/v1/sessions/{s['id']}/abandon", json={"reason": "again"}).status_code == 409
+    assert api.post(f"/api/v1/sessions/{s['id']}/abandon", json={"reason": ""}).status_code == 422
+
+
+def test_stale_run_is_faulted_on_restart(app, api, database):
+    import datetime as dt
+
+    from app.sessions import service
+    from app.sessions.models import Trial
+
+    s = make_session(api)
+    _, t = current(api, s["id"])
+    with database.unit_of_work() as db:
+        service.begin_run(db, t["id"], actor="test")  # marked running, but no run started
+        trial = db.get(Trial, t["id"])
+        trial.started_at = trial.started_at - dt.timedelta(minutes=5)
+    app.state.runner.recover()
+    body = api.get(f"/api/v1/trials/{t['id']}").json()
+    assert body["state"] == "faulted" and "re-run" in body["fault_reason"]
+    assert api.post(f"/api/v1/trials/{t['id']}/rerun").status_code == 201
+
+
+def test_virtual_dry_run_completes_session(api, database):
+    from app.sessions.virtual import dry_run_session
+
+    s = make_session(api, protocol=small_protocol(instruments={
+        "maneuverability": True,
+        "performance": {"criteria": ["safety", "motion"]},
+        "weight_estimation": {"method": "constant_stimuli", "references_kg": [0.01, 0.03], "repeats": 2},
+    }))
+    dry_run_session(database, s["id"])
+    done = api.get(f"/api/v1/sessions/{s['id']}").json()
+    assert done["status"] == "complete"
+    t = api.get(f"/api/v1/trials/{done['trials'][0]['id']}").json()
+    kinds = [r["kind"] for r in t["responses"]]
+    assert kinds.count("maneuverability") == 1 and kinds.count("performance") == 2 and kinds.count("weight_judgement") == 4
+    assert all(-2 <= r["value"] <= 2 for r in t["responses"] if r["kind"] == "maneuverability")
