@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, Path, Request
 from sqlalchemy.orm import Session
 
 from app.db import Database
@@ -36,3 +36,7 @@ def get_db(request: Request) -> Iterator[Session]:
 
 
 DbSession = Annotated[Session, Depends(get_db, scope="function")]
+
+# Every id in a path: positive and within a 32-bit signed integer, so an absurd id is a
+# 422 naming the parameter, never a database overflow.
+EntityId = Annotated[int, Path(ge=1, le=2**31 - 1)]

@@ -122,6 +122,12 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
     t_batch = time.perf_counter() - t0
     rate = len(b) / t_batch
     faults = int(b.faulted.sum())
+    simulate_batch(ps[:36], ls[:36], ss[:36], DURATION, parallel=True)
+    t0 = time.perf_counter()
+    bp = simulate_batch(ps, ls, ss, DURATION, parallel=True)
+    t_par = time.perf_counter() - t0
+    rate_par = len(bp) / t_par
+    same = bool(np.array_equal(bp.metrics["peak_load_force"], b.metrics["peak_load_force"]))
 
     child = subprocess.run(
         [sys.executable, "-c", "from bench.bench_sim import _batch_memory_child as c; c()"],
@@ -145,6 +151,13 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
             rate >= 5000,
         ),
         (
+            "simulate_batch, same, parallel=True (numba threads)",
+            f"{rate_par:,.0f} trials/s ({t_par:.2f} s, identical metrics: {same})",
+            f"{rate:,.0f} trials/s (serial)",
+            ">= 5,000 trials/s",
+            rate_par >= 5000 and same,
+        ),
+        (
             "batch peak memory, metrics only (subprocess)",
             f"{mem['maxrss_mb']:.0f} MB max RSS",
             f"{mem['tracemalloc_mb']:.2f} MB tracemalloc peak in the call",
@@ -161,7 +174,10 @@ def main() -> None:
     -------
     None
     """
+    import os
+
     rows = measure()
+    print(f"(cores: {os.cpu_count()}, load average at the end: {os.getloadavg()[0]:.2f})\n")
     print("| figure | measured | baseline (same run) | target | pass |")
     print("|---|---|---|---|---|")
     for fig, val, base, target, ok in rows:

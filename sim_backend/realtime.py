@@ -69,6 +69,10 @@ class SampleChunk:
         return out
 
 
+def _json_safe(d: Mapping[str, Any]) -> dict[str, Any]:
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in d.items()}
+
+
 def _pct_us(ns: np.ndarray) -> tuple[float, float, float]:
     if ns.size == 0:
         return (math.nan, math.nan, math.nan)
@@ -102,8 +106,8 @@ class TimingStats:
     realtime_priority: bool = False
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict (JSON-able)."""
-        return dict(self.__dict__)
+        """Plain dict (JSON-able: NaN, e.g. lateness of an unpaced run, becomes None)."""
+        return _json_safe(self.__dict__)
 
 
 @dataclass
@@ -142,7 +146,7 @@ class TrialRecording:
             "n_samples": len(self.result),
             "fault": None if self.fault is None else self.fault.to_dict(),
             "timing": self.timing.to_dict(),
-            "link": dict(self.link),
+            "link": _json_safe(self.link),
             "provenance": dict(self.provenance),
         }
 
@@ -225,6 +229,10 @@ class RealtimeLoop:
             raise ValueError("max_consecutive_misses: must be >= 1")
         if chunk_size < 1:
             raise ValueError("chunk_size: must be >= 1")
+        if not 0 <= spin_us <= 0.8 * params.dt * 1e6:
+            # spinning the whole period under SCHED_FIFO trips the kernel's RT
+            # throttling (950 ms a second): the loop then stalls for 50 ms
+            raise ValueError("spin_us: must be in 0 .. 0.8 * dt")
         self.rig = rig
         self.params = params
         self.law = law
@@ -597,6 +605,9 @@ def run_trial(rig: Any, params: AssistParams, law: MassLaw, duration: float, *,
     if in_process:
         return _run_here(rig, params, law, duration, paced=paced, on_samples=on_samples,
                          stop_event=stop_event, lsl=lsl, trial_info=trial_info, **loop_options)
+    if not (isinstance(rig, Mapping) or callable(rig)) or isinstance(rig, Rig):
+        raise ValueError("rig: a spec dict (or a module-level factory) is needed to run "
+                         "the trial in its own process")
     proc = TrialProcess(rig, params, law, duration, paced=paced, lsl=lsl,
                         trial_info=trial_info, **loop_options).start()
     rec = proc.wait(on_samples=on_samples, stop_event=stop_event)

@@ -204,13 +204,14 @@ class UdpRig:
         (a deadline miss; the loop holds the previous sample).
     lost_after_s : float
         No datagram at all for this long → `RigLost` (the loop faults the trial).
-    local_host, local_port : str, int
-        Where to bind the host's socket (port 0: any free port).
+    local_host, local_port : str or None, int
+        Where to bind the host's socket (None: loopback for a loopback bridge, else all
+        interfaces; port 0: any free port).
     """
 
     def __init__(self, host: str, port: int, profile: RigProfile | None = None, *,
                  read_timeout_s: float = 0.0005, lost_after_s: float = 0.05,
-                 local_host: str = "0.0.0.0", local_port: int = 0):
+                 local_host: str | None = None, local_port: int = 0):
         if read_timeout_s <= 0:
             raise ValueError("read_timeout_s: must be > 0")
         if lost_after_s < read_timeout_s:
@@ -241,8 +242,10 @@ class UdpRig:
         if self._sock is not None:
             return
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(self.local if self.address[0] not in ("127.0.0.1", "localhost")
-               else ("127.0.0.1", self.local[1]))
+        host, port = self.local
+        if host is None:  # a loopback bridge (the emulator) answers to loopback only
+            host = "127.0.0.1" if self.address[0] in ("127.0.0.1", "localhost") else "0.0.0.0"
+        s.bind((host, port))
         s.connect(self.address)
         s.setblocking(False)
         # kernel receive time stamps: the round trip is measured to the datagram's

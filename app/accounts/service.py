@@ -219,7 +219,7 @@ def create_api_token(db: Session, username: str, name: str = "cli", actor: str =
     """CLI form of ``issue_api_token``: by username; NotFound if there is no such user."""
     user = repository.get_user_by_username(db, security.normalize_username(username.strip()))
     if user is None:
-        raise NotFound("user not found", field="username")
+        raise NotFound(f"user {username!r} not found", field="username")
     if not user.active:
         raise Conflict("user is inactive", field="username")
     return issue_api_token(db, user, name, actor=actor)

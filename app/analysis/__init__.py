@@ -25,6 +25,7 @@ from .nonparametric import (
     adjust_pvalues,
     friedman,
     pairwise_wilcoxon,
+    signed_rank_test,
 )
 from .perceived_weight import (
     CENSORED,
@@ -58,6 +59,7 @@ __all__ = [
     "adjust_pvalues",
     "friedman",
     "pairwise_wilcoxon",
+    "signed_rank_test",
     "PsychometricFit",
     "fit_psychometric",
     "CENSORED",

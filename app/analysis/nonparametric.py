@@ -17,6 +17,7 @@ __all__ = [
     "friedman",
     "pairwise_wilcoxon",
     "adjust_pvalues",
+    "signed_rank_test",
 ]
 
 
@@ -166,6 +167,48 @@ def adjust_pvalues(p: Sequence[float], method: str | None = "holm") -> list[floa
     raise ValueError(f"p_adjust must be 'holm', 'bonferroni' or 'none'; got {method!r}")
 
 
+def signed_rank_test(d: Sequence[float]) -> tuple[float, float]:
+    """Two-sided Wilcoxon signed-rank test of paired differences, as ``scipy.stats.wilcoxon``.
+
+    Same statistic (the smaller rank sum, zeros dropped) and the same p value as
+    ``scipy.stats.wilcoxon(d, correction=True)`` (``method="auto"``; the continuity
+    correction of the normal approximation is R's and pingouin's default). Where scipy runs an exhaustive permutation test (ties or zeros
+    with ``len(d) <= 13``), the exact null distribution of the positive rank sum is
+    counted here by dynamic programming over the (doubled, integer) midranks instead:
+    the same p in microseconds rather than seconds.
+
+    Parameters
+    ----------
+    d : sequence of float
+        Paired differences; at least one nonzero.
+
+    Returns
+    -------
+    (w, p) : tuple of float
+    """
+    d = np.asarray(d, dtype=float)
+    nz = d[d != 0]
+    if nz.size == 0:
+        raise ValueError("signed_rank_test needs at least one nonzero difference")
+    ranks = stats.rankdata(np.abs(nz))
+    ties = np.unique(ranks).size < ranks.size
+    if not (ties or nz.size < d.size) or d.size > 13:
+        res = stats.wilcoxon(d, correction=True)
+        return float(res.statistic), float(res.pvalue)
+    r_plus = float(ranks[nz > 0].sum())
+    r_minus = float(ranks[nz < 0].sum())
+    twice = np.rint(2 * ranks).astype(np.int64)  # midranks are multiples of 1/2
+    counts = np.zeros(int(twice.sum()) + 1)
+    counts[0] = 1.0
+    for r in twice:  # each rank enters the positive sum or not, with equal chance
+        counts[r:] = counts[r:] + counts[: counts.size - r].copy()
+    total = counts.sum()
+    t = int(round(2 * r_plus))
+    p_le = counts[: t + 1].sum() / total
+    p_ge = counts[t:].sum() / total
+    return min(r_plus, r_minus), float(min(1.0, 2.0 * min(p_le, p_ge)))
+
+
 def pairwise_wilcoxon(
     data: Any,
     dv: str,
@@ -190,9 +233,11 @@ def pairwise_wilcoxon(
 
     Notes
     -----
-    Each test is ``scipy.stats.wilcoxon(a, b)`` with scipy's defaults (two-sided,
-    zero differences dropped, exact p for small samples without ties), the same call
-    ``pingouin.pairwise_tests(parametric=False)`` makes.
+    Each test gives the numbers of ``scipy.stats.wilcoxon(a, b, correction=True)``
+    (two-sided, zero differences dropped; exact p for up to 50 pairs without ties, the
+    exact permutation p for up to 13 pairs with ties or zeros, else the normal
+    approximation with continuity correction), as
+    ``pingouin.pairwise_tests(parametric=False)``; see :func:`signed_rank_test`.
     """
     name = _one_within(within, "pairwise_wilcoxon")
     method = "none" if p_adjust is None else p_adjust
@@ -212,8 +257,7 @@ def pairwise_wilcoxon(
             w, p, rbc = np.nan, 1.0, 0.0
             notes.append(f"{levels[i]!r} and {levels[j]!r} are equal for every subject.")
         else:
-            res = stats.wilcoxon(a, b)
-            w, p = float(res.statistic), float(res.pvalue)
+            w, p = signed_rank_test(d)
             r = stats.rankdata(np.abs(nz))
             rbc = float((r[nz > 0].sum() - r[nz < 0].sum()) / r.sum())
         rows.append(

@@ -7,7 +7,7 @@ import json
 from fastapi import APIRouter, Response, UploadFile, status
 
 from app.accounts.deps import CurrentPrincipal
-from app.deps import DbSession
+from app.deps import DbSession, EntityId
 from app.errors import Invalid
 from app.experiments import service
 from app.experiments.schemas import ExperimentCreate, ExperimentPublic, ExperimentUpdate, PresetPublic
@@ -32,25 +32,25 @@ def create_experiment(data: ExperimentCreate, db: DbSession, principal: CurrentP
 
 
 @router.get("/experiments/{experiment_id}", response_model=ExperimentPublic)
-def get_experiment(experiment_id: int, db: DbSession, principal: CurrentPrincipal) -> ExperimentPublic:
+def get_experiment(experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> ExperimentPublic:
     return service.public(db, service.get_experiment(db, experiment_id))
 
 
 @router.patch("/experiments/{experiment_id}", response_model=ExperimentPublic)
-def update_experiment(experiment_id: int, data: ExperimentUpdate, db: DbSession, principal: CurrentPrincipal) -> ExperimentPublic:
+def update_experiment(experiment_id: EntityId, data: ExperimentUpdate, db: DbSession, principal: CurrentPrincipal) -> ExperimentPublic:
     experiment = service.update_experiment(db, experiment_id, data, actor=principal.actor)
     return service.public(db, experiment)
 
 
 @router.delete("/experiments/{experiment_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_experiment(experiment_id: int, db: DbSession, principal: CurrentPrincipal) -> Response:
+def delete_experiment(experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> Response:
     service.delete_experiment(db, experiment_id, actor=principal.actor)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
 @router.get("/experiments/{experiment_id}/protocol", response_class=Response,
             responses={200: {"content": {"application/json": {}}, "description": "the protocol as a JSON file"}})
-def export_protocol(experiment_id: int, db: DbSession, principal: CurrentPrincipal) -> Response:
+def export_protocol(experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> Response:
     experiment = service.get_experiment(db, experiment_id)
     protocol = service.Protocol.model_validate(experiment.protocol)
     filename = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in experiment.name) + ".protocol.json"

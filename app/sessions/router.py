@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Header, Request, Response, status
 
 from app.accounts.deps import CurrentPrincipal
-from app.deps import DbSession
+from app.deps import DbSession, EntityId
 from app.db import after_commit
 from app.responses import service as responses
 from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN, Answer
@@ -19,7 +19,7 @@ router = APIRouter(prefix="/api/v1", tags=["sessions"])
 
 
 @router.get("/experiments/{experiment_id}/sessions", response_model=list[SessionPublic])
-def list_sessions(experiment_id: int, db: DbSession, principal: CurrentPrincipal) -> list[SessionPublic]:
+def list_sessions(experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> list[SessionPublic]:
     from app.experiments.service import get_experiment
 
     get_experiment(db, experiment_id)
@@ -27,30 +27,30 @@ def list_sessions(experiment_id: int, db: DbSession, principal: CurrentPrincipal
 
 
 @router.post("/experiments/{experiment_id}/sessions", response_model=SessionPublic, status_code=status.HTTP_201_CREATED)
-def create_session(experiment_id: int, data: SessionCreate, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
+def create_session(experiment_id: EntityId, data: SessionCreate, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
     session = service.create_session(db, experiment_id, data, actor=principal.actor)
     return service.session_public(db, session)
 
 
 @router.get("/sessions/{session_id}", response_model=SessionPublic)
-def get_session(session_id: int, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
+def get_session(session_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
     return service.session_public(db, service.get_session(db, session_id))
 
 
 @router.post("/sessions/{session_id}/abandon", response_model=SessionPublic)
-def abandon_session(session_id: int, data: SessionAbandon, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
+def abandon_session(session_id: EntityId, data: SessionAbandon, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
     session = service.abandon_session(db, session_id, actor=principal.actor, reason=data.reason)
     return service.session_public(db, session)
 
 
 @router.get("/trials/{trial_id}", response_model=TrialPublic)
-def get_trial(trial_id: int, db: DbSession, principal: CurrentPrincipal) -> TrialPublic:
+def get_trial(trial_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> TrialPublic:
     trial = service.get_trial(db, trial_id)
     return service.trial_public(trial, responses=repo.responses_of_trial(db, trial.id), provenance=True)
 
 
 @router.post("/trials/{trial_id}/run", response_model=TrialPublic, status_code=status.HTTP_202_ACCEPTED)
-def run_trial(trial_id: int, request: Request, db: DbSession, principal: CurrentPrincipal) -> TrialPublic:
+def run_trial(trial_id: EntityId, request: Request, db: DbSession, principal: CurrentPrincipal) -> TrialPublic:
     """Start the trial on the rig; 202 with state ``running``. Poll the trial (or the
     session) until it is ``awaiting_responses`` or ``faulted``."""
     trial = service.begin_run(db, trial_id, actor=principal.actor)
@@ -60,7 +60,7 @@ def run_trial(trial_id: int, request: Request, db: DbSession, principal: Current
 
 
 @router.post("/trials/{trial_id}/rerun", response_model=TrialPublic, status_code=status.HTTP_201_CREATED)
-def rerun_trial(trial_id: int, db: DbSession, principal: CurrentPrincipal, data: TrialRerun | None = None) -> TrialPublic:
+def rerun_trial(trial_id: EntityId, db: DbSession, principal: CurrentPrincipal, data: TrialRerun | None = None) -> TrialPublic:
     """A new attempt of a faulted or spoiled trial; the old attempt is kept (superseded)."""
     new = service.rerun_trial(db, trial_id, actor=principal.actor, reason=data.reason if data else "")
     return service.trial_public(new)
@@ -69,7 +69,7 @@ def rerun_trial(trial_id: int, db: DbSession, principal: CurrentPrincipal, data:
 @router.post("/trials/{trial_id}/responses", response_model=ResponsePublic, status_code=status.HTTP_201_CREATED,
              responses={200: {"model": ResponsePublic, "description": "replay of an earlier request with the same Idempotency-Key"}})
 def submit_response(
-    trial_id: int,
+    trial_id: EntityId,
     answer: Answer,
     db: DbSession,
     principal: CurrentPrincipal,

@@ -14,7 +14,7 @@ TrialState = Literal["pending", "running", "awaiting_responses", "complete", "fa
 class SessionCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    subject_id: int = Field(gt=0)
+    subject_id: int = Field(gt=0, le=2**31 - 1)
     operator: Literal["person", "virtual"] = Field(
         default="person", description="'virtual': a sim_backend VirtualSubject also answers the instruments"
     )

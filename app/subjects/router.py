@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, status
 
 from app.accounts.deps import CurrentPrincipal
-from app.deps import DbSession
+from app.deps import DbSession, EntityId
 from app.subjects import service
 from app.subjects.schemas import SubjectCreate, SubjectPublic, SubjectUpdate
 
@@ -23,10 +23,10 @@ def create_subject(data: SubjectCreate, db: DbSession, principal: CurrentPrincip
 
 
 @router.get("/{subject_id}", response_model=SubjectPublic)
-def get_subject(subject_id: int, db: DbSession, principal: CurrentPrincipal) -> SubjectPublic:
+def get_subject(subject_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> SubjectPublic:
     return SubjectPublic.model_validate(service.get_subject(db, subject_id))
 
 
 @router.patch("/{subject_id}", response_model=SubjectPublic)
-def update_subject(subject_id: int, data: SubjectUpdate, db: DbSession, principal: CurrentPrincipal) -> SubjectPublic:
+def update_subject(subject_id: EntityId, data: SubjectUpdate, db: DbSession, principal: CurrentPrincipal) -> SubjectPublic:
     return SubjectPublic.model_validate(service.update_subject(db, subject_id, data, actor=principal.actor))

@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from app.analysis import adjust_pvalues, friedman, pairwise_wilcoxon
+from app.analysis import adjust_pvalues, friedman, pairwise_wilcoxon, signed_rank_test
 
 from .conftest import close
 
@@ -53,8 +53,9 @@ def test_friedman_drops_incomplete_subjects_with_a_note():
     assert res.n == 9 and any("3 (missing c2)" in n for n in res.notes)
 
 
-def test_pairwise_wilcoxon_matches_pingouin(pg_dataset):
-    df, _ = _ratings(n=12, seed=4)
+def test_pairwise_wilcoxon_matches_pingouin():
+    # 16 subjects with ties: the normal approximation with continuity correction.
+    df, _ = _ratings(n=16, seed=4)
     res = pairwise_wilcoxon(df, dv="score", within="condition", subject="subject")
     ref = pg.pairwise_tests(df, dv="score", within="condition", subject="subject",
                             parametric=False, padjust="holm")
@@ -65,6 +66,27 @@ def test_pairwise_wilcoxon_matches_pingouin(pg_dataset):
         x = df[df.condition == row["a"]].sort_values("subject").score.to_numpy()
         y = df[df.condition == row["b"]].sort_values("subject").score.to_numpy()
         close(row["rbc"], pg.wilcoxon(x, y)["RBC"].iloc[0])
+
+
+def test_pairwise_on_pingouin_dataset(pg_dataset):
+    # 11 subjects with ties: scipy's (and so pingouin's) exhaustive permutation p.
+    df = pg_dataset("pairwise_tests")
+    res = pairwise_wilcoxon(df, dv="Scores", within="Drug", subject="Subject")
+    ref = pg.pairwise_tests(df, dv="Scores", within="Drug", subject="Subject",
+                            parametric=False, padjust="holm")
+    for row, (_, r) in zip(res.rows, ref.iterrows()):
+        close([row["w"], row["p"], row["p_adj"]], [r["W_val"], r["p_unc"], r["p_corr"]])
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_signed_rank_exact_with_ties_matches_scipy_permutation(seed):
+    # Ties and zeros with n <= 13: scipy runs an exhaustive permutation test; ours counts
+    # the same null distribution exactly. n = 8 keeps scipy's side of the test fast.
+    d = np.random.default_rng(seed).integers(-3, 4, size=8).astype(float)
+    d[0] = 1.0  # at least one nonzero difference
+    ref = stats.wilcoxon(d, correction=True)
+    w, p = signed_rank_test(d)
+    close([w, p], [ref.statistic, ref.pvalue])
 
 
 def test_holm_matches_statsmodels():

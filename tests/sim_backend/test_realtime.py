@@ -121,3 +121,20 @@ def test_own_process_trial_can_be_aborted():
     proc.close()
     assert proc.recording.fault.reason == "aborted"
     assert len(proc.recording.result) < 1000
+
+
+def test_summary_and_chunks_are_json():
+    import json
+
+    chunks = []
+    rec = run_trial(SIM, PARAMS, LAW, 0.1, paced=False, on_samples=chunks.append)
+    summary = json.loads(json.dumps(rec.summary(), allow_nan=False))
+    assert summary["timing"]["lateness_us_p99"] is None  # unpaced: no ticks
+    assert summary["provenance"]["rig_spec"] == SIM
+    row = json.loads(json.dumps(chunks[0].to_json(), allow_nan=False))
+    assert row["start"] == 0 and len(row["force"]) == 50
+
+
+def test_own_process_needs_a_picklable_spec():
+    with pytest.raises(ValueError, match="^rig: a spec dict"):
+        run_trial(SimulatedRig(ForceTrace([0.0]), PARAMS), PARAMS, LAW, 0.1, in_process=False)

@@ -97,12 +97,22 @@ def test_duplicated_samples_are_counted_exactly(emulator):
     emu = emulator(duplicate_every=40)
     rec = run_trial(_udp_spec(emu), PARAMS, LAW, 0.5, paced=False)
     assert rec.fault is None
-    assert rec.link["duplicated"] == emu.counts["duplicated"] - _unread(emu, rec)
+    unread = _unread(emu, rec)
+    assert rec.link["duplicated"] == emu.counts["duplicated"] - unread > 0
     assert rec.link["dropped"] == 0
+
+
+def _settle(emu, sent):
+    """Wait until the emulator's thread has handled every command the host sent."""
+    deadline = time.monotonic() + 2.0
+    while emu.counts["commands"] < sent and time.monotonic() < deadline:
+        time.sleep(0.005)
+    time.sleep(0.01)  # and finished answering the last one
 
 
 def _unread(emu, rec):
     """Duplicates the host never read: those answering the two STOP commands at the end."""
+    _settle(emu, rec.link["sent"])
     last = rec.link["newest_seq"]
     return sum(1 for s in range(last + 1, emu.seq) if s % 40 == 39)
 
