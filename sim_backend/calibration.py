@@ -90,12 +90,29 @@ class RigProfile:
         return self.command_limit_v / abs(self.velocity_v_per_mps)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (for storage with the experiment and trial provenance)."""
+        """Plain JSON-able dict (for storage with the experiment and trial provenance).
+
+        Returns
+        -------
+        dict
+            Field name to value.
+        """
         return asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "RigProfile":
-        """Build from `to_dict` output; unknown keys raise ValueError naming them."""
+        """Build from `to_dict` output; unknown keys raise ValueError naming them.
+
+        Parameters
+        ----------
+        data : mapping
+            Field name to value; missing fields take their defaults.
+
+        Returns
+        -------
+        RigProfile
+            The validated profile.
+        """
         if not isinstance(data, dict):
             raise ValueError("profile: must be a mapping")
         known = {f.name for f in fields(cls)}
@@ -111,6 +128,11 @@ class Calibration:
     Holds the tare (force offset, volts), the encoder origin (counts) and a count of
     clamped commands. `to_*` go raw → SI (host side); `*_raw` go SI → raw (the
     emulator's side, the inverse calibration).
+
+    Parameters
+    ----------
+    profile : RigProfile
+        The rig's constants.
     """
 
     def __init__(self, profile: RigProfile):
@@ -122,7 +144,18 @@ class Calibration:
 
     # --- host side: raw -> SI -------------------------------------------------
     def tare(self, force_volts: Iterable[float]) -> float:
-        """Set the force offset to the mean of samples taken at rest; returns it (volts)."""
+        """Set the force offset to the mean of samples taken at rest; returns it (volts).
+
+        Parameters
+        ----------
+        force_volts : iterable of float
+            Sensor readings at rest, V.
+
+        Returns
+        -------
+        float
+            The offset, V.
+        """
         v = np.asarray(list(force_volts), dtype=float)
         if v.size == 0:
             raise ValueError("tare: no samples")
@@ -131,21 +164,63 @@ class Calibration:
         return self.force_offset_v
 
     def set_origin(self, counts: int) -> None:
-        """Take this encoder reading as x = 0."""
+        """Take this encoder reading as x = 0.
+
+        Parameters
+        ----------
+        counts : int
+            Encoder reading.
+
+        Returns
+        -------
+        None
+        """
         self.origin_counts = int(counts)
 
     def force_n(self, volts: float) -> float:
-        """Force-sensor volts → newtons (gain × (volts − offset))."""
+        """Force-sensor volts → newtons (gain × (volts − offset)).
+
+        Parameters
+        ----------
+        volts : float
+            Sensor reading.
+
+        Returns
+        -------
+        float
+            Force, N.
+        """
         return self.profile.force_gain_n_per_v * (volts - self.force_offset_v)
 
     def position_m(self, counts: int) -> float:
-        """Encoder counts → metres from the origin."""
+        """Encoder counts → metres from the origin.
+
+        Parameters
+        ----------
+        counts : int
+            Encoder reading.
+
+        Returns
+        -------
+        float
+            Position, m.
+        """
         return self.profile.metres_per_count * (int(counts) - self.origin_counts)
 
     def command_v(self, velocity_mps: float) -> float:
         """Commanded m/s → D/A volts, clamped to ±command_limit_v (each clamp counted).
 
         A non-finite command becomes 0 V and counts as clamped: the D/A must never see it.
+
+        Parameters
+        ----------
+        velocity_mps : float
+            Commanded velocity.
+
+        Returns
+        -------
+        float
+            D/A volts, within ±command_limit_v.
         """
         lim = self.profile.command_limit_v
         volts = velocity_mps * self.profile.velocity_v_per_mps
@@ -162,19 +237,62 @@ class Calibration:
 
     # --- rig side: SI -> raw (inverse calibration, for the emulator) -----------
     def force_raw(self, newtons: float, sensor_offset_v: float = 0.0) -> float:
-        """Newtons → the volts a sensor with the given true offset would put out."""
+        """Newtons → the volts a sensor with the given true offset would put out.
+
+        Parameters
+        ----------
+        newtons : float
+            Force.
+        sensor_offset_v : float
+            The sensor's true zero, V.
+
+        Returns
+        -------
+        float
+            Sensor volts.
+        """
         return newtons / self.profile.force_gain_n_per_v + sensor_offset_v
 
     def counts_raw(self, metres: float, origin_counts: int = 0) -> int:
-        """Metres → the (integer) encoder reading."""
+        """Metres → the (integer) encoder reading.
+
+        Parameters
+        ----------
+        metres : float
+            Position.
+        origin_counts : int
+            Reading at zero.
+
+        Returns
+        -------
+        int
+            Encoder reading.
+        """
         return int(round(metres / self.profile.metres_per_count)) + int(origin_counts)
 
     def velocity_mps(self, volts: float) -> float:
-        """D/A volts → the velocity the servo amplifier is asked for, m/s."""
+        """D/A volts → the velocity the servo amplifier is asked for, m/s.
+
+        Parameters
+        ----------
+        volts : float
+            D/A volts.
+
+        Returns
+        -------
+        float
+            Velocity, m/s.
+        """
         return volts / self.profile.velocity_v_per_mps
 
     def to_dict(self) -> dict[str, Any]:
-        """The profile plus what this trial measured (for the trial's provenance)."""
+        """The profile plus what this trial measured (for the trial's provenance).
+
+        Returns
+        -------
+        dict
+            ``{profile, force_offset_v, tared, origin_counts, clamped_commands}``.
+        """
         return {
             "profile": self.profile.to_dict(),
             "force_offset_v": self.force_offset_v,

@@ -38,7 +38,13 @@ class LslUnavailable(RuntimeError):
 
 
 def import_pylsl() -> Any:
-    """Import pylsl or raise `LslUnavailable` saying how to install it."""
+    """Import pylsl or raise `LslUnavailable` saying how to install it.
+
+    Returns
+    -------
+    module
+        pylsl.
+    """
     try:
         import pylsl  # noqa: PLC0415 (optional dependency, imported on use)
     except (ImportError, OSError, RuntimeError) as exc:
@@ -85,12 +91,35 @@ class LslOutlets:
         self.offset_s = pylsl.local_clock() - time.perf_counter()
 
     def lsl_time(self, perf_ns: np.ndarray | int) -> np.ndarray | float:
-        """perf_counter_ns readings → LSL time stamps, s."""
+        """perf_counter_ns readings → LSL time stamps, s.
+
+        Parameters
+        ----------
+        perf_ns : int or numpy.ndarray
+            `time.perf_counter_ns` readings.
+
+        Returns
+        -------
+        float or numpy.ndarray
+            LSL time, s.
+        """
         return np.asarray(perf_ns, dtype=float) / 1e9 + self.offset_s
 
     def push(self, force: Sequence[float], position: Sequence[float],
              command: Sequence[float], read_ns: Sequence[int]) -> None:
-        """Push one chunk of samples (equal lengths), stamped with their read times."""
+        """Push one chunk of samples (equal lengths), stamped with their read times.
+
+        Parameters
+        ----------
+        force, position, command : sequence of float
+            The chunk's f, x, vc.
+        read_ns : sequence of int
+            When each sample was read (`time.perf_counter_ns`).
+
+        Returns
+        -------
+        None
+        """
         n = len(force)
         if n == 0:
             return
@@ -100,16 +129,41 @@ class LslOutlets:
 
     def marker(self, text: str, info: Mapping[str, Any] | None = None,
                perf_ns: int | None = None) -> None:
-        """Push a marker, e.g. ``trial_start`` with the trial's info as JSON."""
+        """Push a marker, e.g. ``trial_start`` with the trial's info as JSON.
+
+        Parameters
+        ----------
+        text : str
+            The marker.
+        info : mapping, optional
+            Appended as JSON.
+        perf_ns : int, optional
+            Its time (`time.perf_counter_ns`); default now.
+
+        Returns
+        -------
+        None
+        """
         if info:
             text = f"{text} {json.dumps(info, default=str, sort_keys=True)}"
         ts = 0.0 if perf_ns is None else float(self.lsl_time(perf_ns))
         self.outlets["Markers"].push_sample([text], ts)
 
     def have_consumers(self) -> bool:
-        """True if any inlet is connected to any of the outlets."""
+        """True if any inlet is connected to any of the outlets.
+
+        Returns
+        -------
+        bool
+            Whether anyone listens.
+        """
         return any(o.have_consumers() for o in self.outlets.values())
 
     def close(self) -> None:
-        """Drop the outlets (recorders see the streams end)."""
+        """Drop the outlets (recorders see the streams end).
+
+        Returns
+        -------
+        None
+        """
         self.outlets.clear()

@@ -53,6 +53,13 @@ class SampleChunk:
     ``signals`` maps each of `SIGNALS` to a float64 array (a copy). For a rig that does
     not report velocity, ``v`` and ``a`` here are causal estimates; the final recording
     holds the smoothed ones.
+
+    Parameters
+    ----------
+    start : int
+        Index of the first sample.
+    signals : dict of str to numpy.ndarray
+        One array per signal, equal lengths.
     """
 
     start: int
@@ -62,7 +69,13 @@ class SampleChunk:
         return len(self.signals["t"])
 
     def to_json(self) -> dict[str, Any]:
-        """``{"start": k0, "t": [...], "force": [...], ...}`` (NaN → None)."""
+        """``{"start": k0, "t": [...], "force": [...], ...}`` (NaN → None).
+
+        Returns
+        -------
+        dict
+            JSON-able lists.
+        """
         out: dict[str, Any] = {"start": self.start}
         for name, arr in self.signals.items():
             out[name] = [None if not math.isfinite(v) else v for v in arr.tolist()]
@@ -88,6 +101,25 @@ class TimingStats:
     time from the start of a step to its command going out. A step misses its deadline
     when its sample did not arrive (`SampleTimeout`) or, paced, when its command went
     out after the next tick.
+
+    Parameters
+    ----------
+    paced : bool
+        Real time or as fast as possible.
+    steps : int
+        Samples recorded.
+    misses, sample_timeouts, longest_miss_run : int
+        Deadline misses, those from a missing sample, the longest run of them.
+    lateness_us_p50, lateness_us_p99, lateness_us_max : float
+        Step start − tick, µs (NaN unpaced).
+    steps_late_over_1ms : int
+        Steps that began more than 1 ms after their tick.
+    step_us_p50, step_us_p99, step_us_max : float
+        Step start → command out, µs.
+    wall_s : float
+        Wall time of the steps, s.
+    realtime_priority : bool
+        Whether the loop ran under SCHED_FIFO.
     """
 
     paced: bool
@@ -106,7 +138,13 @@ class TimingStats:
     realtime_priority: bool = False
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict (JSON-able: NaN, e.g. lateness of an unpaced run, becomes None)."""
+        """Plain dict (JSON-able: NaN, e.g. lateness of an unpaced run, becomes None).
+
+        Returns
+        -------
+        dict
+            Field name to value.
+        """
         return _json_safe(self.__dict__)
 
 
@@ -127,6 +165,11 @@ class TrialRecording:
         Rig facts and calibration (for the trial's record).
     read_ns : numpy.ndarray
         When each sample was read, `time.perf_counter_ns` (LSL's clock on Linux).
+
+    Parameters
+    ----------
+    result, timing, link, provenance, read_ns
+        As under Attributes.
     """
 
     result: SimResult
@@ -141,7 +184,13 @@ class TrialRecording:
         return self.result.fault
 
     def summary(self) -> dict[str, Any]:
-        """JSON-able summary: fault, timing, link counters, provenance (no arrays)."""
+        """JSON-able summary: fault, timing, link counters, provenance (no arrays).
+
+        Returns
+        -------
+        dict
+            ``{n_samples, fault, timing, link, provenance}``.
+        """
         return {
             "n_samples": len(self.result),
             "fault": None if self.fault is None else self.fault.to_dict(),
@@ -251,7 +300,18 @@ class RealtimeLoop:
         self.controller.reset()
 
     def run(self, trial_info: Mapping[str, Any] | None = None) -> TrialRecording:
-        """Run the trial; always leaves the rig commanded to zero (``stop``)."""
+        """Run the trial; always leaves the rig commanded to zero (``stop``).
+
+        Parameters
+        ----------
+        trial_info : mapping, optional
+            Passed to ``rig.start_trial`` and the LSL start marker.
+
+        Returns
+        -------
+        TrialRecording
+            The samples, fault, timing, link counters and provenance.
+        """
         rig, p, ctrl, n = self.rig, self.params, self.controller, self.n
         dt, dt_ns = p.dt, int(round(p.dt * 1e9))
         tau, stroke = p.servo_tau, p.stroke
@@ -487,6 +547,13 @@ class TrialProcess:
 
     ``rig`` must be picklable: a spec dict for `make_rig` (or a module-level factory).
     Use `start`, then iterate `chunks` (or call `wait`), `abort` to stop early.
+
+    Parameters
+    ----------
+    rig : dict or callable
+        Picklable rig spec or module-level factory.
+    params, law, duration, paced, lsl, trial_info, **loop_options
+        As for `run_trial`.
     """
 
     def __init__(self, rig: Any, params: AssistParams, law: MassLaw, duration: float, *,
@@ -503,12 +570,23 @@ class TrialProcess:
         self.recording: TrialRecording | None = None
 
     def start(self) -> "TrialProcess":
-        """Spawn the process (imports numpy and the kernel: ~1 s)."""
+        """Spawn the process (imports numpy and the kernel: ~1 s).
+
+        Returns
+        -------
+        TrialProcess
+            self.
+        """
         self._proc.start()
         return self
 
     def abort(self) -> None:
-        """Ask the loop to fault the trial ("aborted") and command zero."""
+        """Ask the loop to fault the trial ("aborted") and command zero.
+
+        Returns
+        -------
+        None
+        """
         self._stop.set()
 
     def chunks(self, timeout: float | None = None,
@@ -519,6 +597,18 @@ class TrialProcess:
         ------
         RigError
             If the process reports an error, dies, or nothing arrives for too long.
+
+        Parameters
+        ----------
+        timeout : float, optional
+            Give up after this long, s (default 2 × duration + 120).
+        stop_event : object with ``is_set()``, optional
+            Checked while waiting; when set the trial is aborted.
+
+        Returns
+        -------
+        iterator of SampleChunk
+            The chunks, in order.
         """
         limit = timeout if timeout is not None else 2 * self.duration + 120.0
         deadline = time.monotonic() + limit
@@ -545,7 +635,22 @@ class TrialProcess:
 
     def wait(self, on_samples: Callable[[SampleChunk], None] | None = None,
              stop_event: Any = None, timeout: float | None = None) -> TrialRecording:
-        """Drain the chunks (passing each to on_samples) and return the recording."""
+        """Drain the chunks (passing each to on_samples) and return the recording.
+
+        Parameters
+        ----------
+        on_samples : callable, optional
+            Called with each chunk, in this thread.
+        stop_event : object with ``is_set()``, optional
+            Aborts the trial when set.
+        timeout : float, optional
+            As for `chunks`.
+
+        Returns
+        -------
+        TrialRecording
+            The trial.
+        """
         try:
             for c in self.chunks(timeout=timeout, stop_event=stop_event):
                 if on_samples is not None:
@@ -556,7 +661,12 @@ class TrialProcess:
         return self.recording
 
     def close(self) -> None:
-        """Join the process (terminating it if it does not end by itself)."""
+        """Join the process (terminating it if it does not end by itself).
+
+        Returns
+        -------
+        None
+        """
         self._proc.join(timeout=5.0)
         if self._proc.is_alive():
             self._proc.terminate()

@@ -43,19 +43,71 @@ class Rig(Protocol):
       simulated servo has it; a real rig's velocity is estimated from the encoder).
     - ``stats() -> dict``: link counters (dropped, late, ...) for the trial record.
     - ``provenance() -> dict``: calibration and rig facts for the trial record.
+
+    Parameters
+    ----------
+    args, kwargs
+        Whatever the implementation takes (see `make_rig` for the specs).
     """
 
-    def open(self) -> None: ...
+    def open(self) -> None:
+        """Connect to the rig (idempotent).
 
-    def start_trial(self, trial_info: Mapping[str, Any] | None = None) -> None: ...
+        Returns
+        -------
+        None
+        """
 
-    def read(self) -> tuple[float, float]: ...
+    def start_trial(self, trial_info: Mapping[str, Any] | None = None) -> None:
+        """Prepare a trial (tare, zero the encoder) and make sample 0 available.
 
-    def write(self, commanded_velocity_mps: float) -> None: ...
+        Parameters
+        ----------
+        trial_info : mapping, optional
+            The trial's facts, for the rig's log.
 
-    def stop(self) -> None: ...
+        Returns
+        -------
+        None
+        """
 
-    def close(self) -> None: ...
+    def read(self) -> tuple[float, float]:
+        """The current sample, calibrated.
+
+        Returns
+        -------
+        tuple of float
+            (force N, position m).
+        """
+
+    def write(self, commanded_velocity_mps: float) -> None:
+        """Send the command to hold until the next sample.
+
+        Parameters
+        ----------
+        commanded_velocity_mps : float
+            vc_k, m/s.
+
+        Returns
+        -------
+        None
+        """
+
+    def stop(self) -> None:
+        """Command zero velocity and end the trial.
+
+        Returns
+        -------
+        None
+        """
+
+    def close(self) -> None:
+        """Release the connection.
+
+        Returns
+        -------
+        None
+        """
 
 
 RIG_KINDS = ("sim", "udp")
@@ -76,6 +128,18 @@ def make_rig(spec: Mapping[str, Any] | Rig, params: Any = None) -> Rig:
     ``{"kind": "udp", "host": "127.0.0.1", "port": 5005, "profile": {...}, ...}``
         `UdpRig`; ``profile`` is a `RigProfile.to_dict()`; other keys are `UdpRig`
         keyword arguments (``read_timeout_s``, ``lost_after_s``, ``local_port``).
+
+    Parameters
+    ----------
+    spec : mapping or Rig
+        The spec (below), or a rig object, returned as it is.
+    params : AssistParams, optional
+        The trial's parameters.
+
+    Returns
+    -------
+    Rig
+        The rig, not opened yet.
     """
     if not isinstance(spec, Mapping):
         if isinstance(spec, Rig):

@@ -134,7 +134,19 @@ class RigEmulator:
         return pack_sample(s)
 
     def handle(self, data: bytes, peer: tuple) -> None:
-        """Answer one datagram (called by `serve`)."""
+        """Answer one datagram (called by `serve`).
+
+        Parameters
+        ----------
+        data : bytes
+            The datagram.
+        peer : tuple
+            Its sender's address (the answer goes there).
+
+        Returns
+        -------
+        None
+        """
         c = unpack_command(data)
         if c is None:
             self.counts["malformed"] += 1
@@ -203,7 +215,18 @@ class RigEmulator:
 
     # --- serving --------------------------------------------------------------
     def serve(self, exit_after_s: float | None = None) -> dict[str, Any]:
-        """Answer commands until `shutdown` (or exit_after_s); returns the counters."""
+        """Answer commands until `shutdown` (or exit_after_s); returns the counters.
+
+        Parameters
+        ----------
+        exit_after_s : float, optional
+            Stop after this long.
+
+        Returns
+        -------
+        dict
+            The counters.
+        """
         end = None if exit_after_s is None else time.monotonic() + exit_after_s
         sock = self.sock
         while not self._stop.is_set():
@@ -233,13 +256,24 @@ class RigEmulator:
         return dict(self.counts)
 
     def start(self) -> "RigEmulator":
-        """Serve in a daemon thread (for tests); `shutdown` stops it."""
+        """Serve in a daemon thread (for tests); `shutdown` stops it.
+
+        Returns
+        -------
+        RigEmulator
+            self.
+        """
         self._thread = threading.Thread(target=self.serve, name="rig-emulator", daemon=True)
         self._thread.start()
         return self
 
     def shutdown(self) -> None:
-        """Stop serving and close the socket."""
+        """Stop serving and close the socket.
+
+        Returns
+        -------
+        None
+        """
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
@@ -265,7 +299,18 @@ def _build_rig(args: argparse.Namespace) -> Any:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Command-line entry point (see the module docstring)."""
+    """Command-line entry point (see the module docstring).
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments (default ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        Exit status.
+    """
     ap = argparse.ArgumentParser(prog="python -m sim_backend.rig_emulator",
                                  description="UDP rig emulator (loopback only).")
     ap.add_argument("--host", default="127.0.0.1", help="loopback address to bind")

@@ -15,6 +15,20 @@ def source_force(source: Any, k: int, t: float, x: float, v: float) -> float:
     """The operator's force at step k from a `VirtualSubject` or a `ForceTrace`.
 
     Called exactly once per step (a subject may keep state between samples).
+
+    Parameters
+    ----------
+    source : VirtualSubject or ForceTrace
+        The operator.
+    k : int
+        Step index.
+    t, x, v : float
+        Sample time (s), slider position (m) and velocity (m/s).
+
+    Returns
+    -------
+    float
+        Force, N.
     """
     force = getattr(source, "force", None)
     if callable(force):
@@ -59,6 +73,18 @@ class SimulatedRig:
         """Build from ``{"subject_seed": 3, "box": "medium"}`` or ``{"force_trace": [...]}``.
 
         ``spec["params"]`` (a dict of `AssistParams` fields) overrides ``params``.
+
+        Parameters
+        ----------
+        spec : mapping
+            ``subject_seed``, ``box`` or ``force_trace``, optional ``params``.
+        params : AssistParams, optional
+            Servo parameters when the spec has none.
+
+        Returns
+        -------
+        SimulatedRig
+            The rig.
         """
         from .params import AssistParams
 
@@ -82,10 +108,25 @@ class SimulatedRig:
 
     # --- Rig interface ------------------------------------------------------
     def open(self) -> None:
-        """Nothing to open in-process."""
+        """Nothing to open in-process.
+
+        Returns
+        -------
+        None
+        """
 
     def start_trial(self, trial_info: Mapping[str, Any] | None = None) -> None:
-        """Servo at rest at zero, the subject's clock at t = 0."""
+        """Servo at rest at zero, the subject's clock at t = 0.
+
+        Parameters
+        ----------
+        trial_info : mapping, optional
+            Unused.
+
+        Returns
+        -------
+        None
+        """
         self.plant.reset()
         reset = getattr(self.source, "reset", None)
         if callable(reset):
@@ -95,18 +136,40 @@ class SimulatedRig:
         self.running = True
 
     def read(self) -> tuple[float, float]:
-        """(force N, position m) at the current sample t_k = k·dt."""
+        """(force N, position m) at the current sample t_k = k·dt.
+
+        Returns
+        -------
+        tuple of float
+            (force N, position m).
+        """
         if self._force is None:
             p = self.plant
             self._force = source_force(self.source, self.k, self.k * self.params.dt, p.x, p.v)
         return self._force, self.plant.x
 
     def velocity(self) -> float:
-        """The servo's velocity at the current sample, m/s."""
+        """The servo's velocity at the current sample, m/s.
+
+        Returns
+        -------
+        float
+            v_k, m/s.
+        """
         return self.plant.v
 
     def write(self, commanded_velocity_mps: float) -> None:
-        """Hold the command over one step: advance the plant, move to the next sample."""
+        """Hold the command over one step: advance the plant, move to the next sample.
+
+        Parameters
+        ----------
+        commanded_velocity_mps : float
+            vc_k, m/s.
+
+        Returns
+        -------
+        None
+        """
         if not self.running:
             return
         self.plant.step(commanded_velocity_mps)
@@ -114,14 +177,30 @@ class SimulatedRig:
         self._force = None
 
     def stop(self) -> None:
-        """Zero velocity: the simulated servo is no longer driven."""
+        """Zero velocity: the simulated servo is no longer driven.
+
+        Returns
+        -------
+        None
+        """
         self.running = False
 
     def close(self) -> None:
-        """Nothing to close."""
+        """Nothing to close.
+
+        Returns
+        -------
+        None
+        """
 
     def provenance(self) -> dict[str, Any]:
-        """What drove the trial."""
+        """What drove the trial.
+
+        Returns
+        -------
+        dict
+            Source type, seed, box, servo_tau, dt.
+        """
         src = type(self.source).__name__
         out: dict[str, Any] = {"kind": "sim", "source": src, "servo_tau": self.params.servo_tau,
                                "dt": self.params.dt}

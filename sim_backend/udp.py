@@ -69,7 +69,13 @@ _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswit
 
 @dataclass(frozen=True)
 class Sample:
-    """One rig → host datagram."""
+    """One rig → host datagram.
+
+    Parameters
+    ----------
+    seq, t_ns, force_volts, encoder_counts, ack_seq, status
+        The SAMPLE fields (module docstring, docs/rig.md).
+    """
 
     seq: int
     t_ns: int
@@ -81,7 +87,13 @@ class Sample:
 
 @dataclass(frozen=True)
 class Command:
-    """One host → rig datagram."""
+    """One host → rig datagram.
+
+    Parameters
+    ----------
+    seq, t_ns, command_volts, flags
+        The COMMAND fields.
+    """
 
     seq: int
     t_ns: int
@@ -90,13 +102,35 @@ class Command:
 
 
 def pack_sample(s: Sample) -> bytes:
-    """Encode a SAMPLE datagram."""
+    """Encode a SAMPLE datagram.
+
+    Parameters
+    ----------
+    s : Sample
+        The sample.
+
+    Returns
+    -------
+    bytes
+        36 bytes.
+    """
     return SAMPLE_STRUCT.pack(MAGIC, VERSION, KIND_SAMPLE, s.seq % _SEQ_MOD, s.t_ns,
                               s.force_volts, s.encoder_counts, s.ack_seq % _SEQ_MOD, s.status, 0)
 
 
 def unpack_sample(buf: bytes) -> Sample | None:
-    """Decode a SAMPLE datagram; None if it is not one (wrong size, magic, version, kind)."""
+    """Decode a SAMPLE datagram; None if it is not one (wrong size, magic, version, kind).
+
+    Parameters
+    ----------
+    buf : bytes
+        A datagram.
+
+    Returns
+    -------
+    Sample or None
+        The sample, or None if it is not a version-1 SAMPLE.
+    """
     if len(buf) != SAMPLE_STRUCT.size:
         return None
     magic, ver, kind, seq, t_ns, fv, counts, ack, status, _ = SAMPLE_STRUCT.unpack(buf)
@@ -106,13 +140,35 @@ def unpack_sample(buf: bytes) -> Sample | None:
 
 
 def pack_command(c: Command) -> bytes:
-    """Encode a COMMAND datagram."""
+    """Encode a COMMAND datagram.
+
+    Parameters
+    ----------
+    c : Command
+        The command.
+
+    Returns
+    -------
+    bytes
+        28 bytes.
+    """
     return COMMAND_STRUCT.pack(MAGIC, VERSION, KIND_COMMAND, c.seq % _SEQ_MOD, c.t_ns,
                                c.command_volts, c.flags, 0)
 
 
 def unpack_command(buf: bytes) -> Command | None:
-    """Decode a COMMAND datagram; None if it is not one."""
+    """Decode a COMMAND datagram; None if it is not one.
+
+    Parameters
+    ----------
+    buf : bytes
+        A datagram.
+
+    Returns
+    -------
+    Command or None
+        The command, or None if it is not a version-1 COMMAND.
+    """
     if len(buf) != COMMAND_STRUCT.size:
         return None
     magic, ver, kind, seq, t_ns, volts, flags, _ = COMMAND_STRUCT.unpack(buf)
@@ -136,6 +192,11 @@ class LinkCounters:
     - out_of_order: older than the newest one seen, not seen before;
     - late: arrived after the host stopped waiting for it (it answers an older command
       than the one in force), counted by `UdpRig`.
+
+    Parameters
+    ----------
+    window : int
+        How many recent sequence numbers are remembered (for duplicates).
     """
 
     def __init__(self, window: int = 4096):
@@ -146,6 +207,12 @@ class LinkCounters:
         self.reset_counts()
 
     def reset_counts(self) -> None:
+        """Zero the counters (at the start of a trial); the seq history is kept.
+
+        Returns
+        -------
+        None
+        """
         self.received = 0
         self.dropped = 0
         self.duplicated = 0
@@ -160,7 +227,18 @@ class LinkCounters:
             self._seen.discard(self._order.popleft())
 
     def classify(self, seq: int) -> str:
-        """Record `seq`; return "new", "duplicate" or "out_of_order"."""
+        """Record `seq`; return "new", "duplicate" or "out_of_order".
+
+        Parameters
+        ----------
+        seq : int
+            The datagram's sequence number.
+
+        Returns
+        -------
+        str
+            ``"new"``, ``"duplicate"`` or ``"out_of_order"``.
+        """
         self.received += 1
         if seq in self._seen:
             self.duplicated += 1
@@ -238,7 +316,12 @@ class UdpRig:
 
     # --- Rig interface ------------------------------------------------------
     def open(self) -> None:
-        """Bind the socket and connect it to the bridge (no datagram is sent yet)."""
+        """Bind the socket and connect it to the bridge (no datagram is sent yet).
+
+        Returns
+        -------
+        None
+        """
         if self._sock is not None:
             return
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -260,7 +343,17 @@ class UdpRig:
         self._sock = s
 
     def start_trial(self, trial_info: Mapping[str, Any] | None = None) -> None:
-        """Tare the force sensor at rest, then start the trial and fetch sample 0."""
+        """Tare the force sensor at rest, then start the trial and fetch sample 0.
+
+        Parameters
+        ----------
+        trial_info : mapping, optional
+            Unused by the wire format.
+
+        Returns
+        -------
+        None
+        """
         if self._sock is None:
             self.open()
         self._drain()
@@ -300,7 +393,13 @@ class UdpRig:
         self._timeouts = 0
 
     def read(self) -> tuple[float, float]:
-        """Calibrated (force N, position m) of the sample answering the last command."""
+        """Calibrated (force N, position m) of the sample answering the last command.
+
+        Returns
+        -------
+        tuple of float
+            (force N, position m).
+        """
         s = self._current
         if s is None:
             s = self._await(self.read_timeout_ns)
@@ -312,12 +411,27 @@ class UdpRig:
         return cal.force_n(s.force_volts), cal.position_m(s.encoder_counts)
 
     def write(self, commanded_velocity_mps: float) -> None:
-        """Send the commanded velocity (calibrated to volts, clamped) for the next step."""
+        """Send the commanded velocity (calibrated to volts, clamped) for the next step.
+
+        Parameters
+        ----------
+        commanded_velocity_mps : float
+            vc_k, m/s.
+
+        Returns
+        -------
+        None
+        """
         self._current = None
         self._send(self.calibration.command_v(commanded_velocity_mps), 0)
 
     def stop(self) -> None:
-        """Command zero velocity and end the trial (sent twice: UDP may lose one)."""
+        """Command zero velocity and end the trial (sent twice: UDP may lose one).
+
+        Returns
+        -------
+        None
+        """
         if self._sock is None:
             return
         for _ in range(2):
@@ -329,13 +443,24 @@ class UdpRig:
         self._expect = None
 
     def close(self) -> None:
-        """Close the socket."""
+        """Close the socket.
+
+        Returns
+        -------
+        None
+        """
         if self._sock is not None:
             self._sock.close()
             self._sock = None
 
     def stats(self) -> dict[str, Any]:
-        """This trial's link counters and round-trip times (command sent → sample back)."""
+        """This trial's link counters and round-trip times (command sent → sample back).
+
+        Returns
+        -------
+        dict
+            Counters (see docs/rig.md) and round-trip percentiles, µs.
+        """
         rtt = _percentiles_us(self._rtt_ns)
         L = self.link
         return {
@@ -348,7 +473,13 @@ class UdpRig:
         }
 
     def provenance(self) -> dict[str, Any]:
-        """Rig facts for the trial record: address, wire version, calibration."""
+        """Rig facts for the trial record: address, wire version, calibration.
+
+        Returns
+        -------
+        dict
+            Address, wire version, calibration.
+        """
         return {"kind": "udp", "address": f"{self.address[0]}:{self.address[1]}",
                 "wire_version": VERSION, "calibration": self.calibration.to_dict()}
 

@@ -16,6 +16,15 @@ def _missing(x: Any) -> bool:
 def no_leading_zero(x: float, digits: int) -> str:
     """``x`` to ``digits`` decimals without the leading zero (for values bounded by 1).
 
+    Parameters
+    ----------
+    x : float
+    digits : int
+
+    Returns
+    -------
+    str
+
     Examples
     --------
     >>> no_leading_zero(0.0412, 2)
@@ -101,13 +110,36 @@ def format_f(row: Mapping[str, Any], correction: str | None = "gg", digits: int 
 
 
 def format_t(t: float, df: float, p: float, digits: int = 2) -> str:
-    """APA t test: ``"t(9) = 2.31, p = .046"``."""
+    """APA t test: ``"t(9) = 2.31, p = .046"``.
+
+    Parameters
+    ----------
+    t, df, p : float
+    digits : int, default 2
+        Decimals of t.
+
+    Returns
+    -------
+    str
+    """
     return f"t({_df(float(df), False)}) = {t:.{digits}f}, {format_p(p)}"
 
 
 def format_chi2(chi2: float, df: float, p: float, w: float | None = None,
                 digits: int = 2) -> str:
-    """APA chi-square (e.g. Friedman): ``"χ²(2) = 2.33, p = .311, W = .11"``."""
+    """APA chi-square (e.g. Friedman): ``"χ²(2) = 2.33, p = .311, W = .11"``.
+
+    Parameters
+    ----------
+    chi2, df, p : float
+    w : float, optional
+        Kendall's W, appended when given.
+    digits : int, default 2
+
+    Returns
+    -------
+    str
+    """
     text = f"χ²({_df(float(df), False)}) = {chi2:.{digits}f}, {format_p(p)}"
     if not _missing(w):
         text += f", W = {no_leading_zero(w, digits)}"

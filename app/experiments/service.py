@@ -75,6 +75,9 @@ def _validate_rig_profile(profile: dict[str, Any] | None) -> dict[str, Any] | No
     try:
         return RigProfile.from_dict(profile).to_dict()
     except (ValueError, TypeError, KeyError) as exc:
+        field, sep, rule = str(exc).partition(": ")
+        if sep and field.isidentifier():
+            raise Invalid(f"rig_profile.{field}", rule) from exc
         raise Invalid("rig_profile", str(exc)) from exc
 
 

@@ -82,8 +82,13 @@ class RunOutcome:
     fault: str | None
 
 
-def execute(protocol: Protocol, condition: dict[str, Any], session_seed: int) -> RunOutcome:
-    """Run one trial on the rig and summarise it. Never raises for a rig fault."""
+def execute(protocol: Protocol, condition: dict[str, Any], session_seed: int, *,
+            rig_profile: dict[str, Any] | None = None) -> RunOutcome:
+    """Run one trial on the rig and summarise it. Never raises for a rig fault.
+
+    ``rig_profile`` (the experiment's calibration) is recorded in the provenance; the
+    simulated rig works in SI units and does not apply it.
+    """
     from sim_backend.realtime import run_trial
 
     params = assist_params(protocol, condition)
@@ -95,6 +100,7 @@ def execute(protocol: Protocol, condition: dict[str, Any], session_seed: int) ->
         "rig": _jsonable_spec(spec),
         "model": {"params": params.to_dict(), "mass_law": law.to_dict()},
         "duration_s": protocol.trial_duration_s,
+        "rig_profile": rig_profile,
     }
     recording = run_trial(spec, params, law, protocol.trial_duration_s, paced=False)
     result = recording.result

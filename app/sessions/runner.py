@@ -25,10 +25,11 @@ def run_trial_now(database: Database, trial_id: int) -> None:
     with database.unit_of_work(write=False) as db:
         trial = sessions.get_trial(db, trial_id)
         session = sessions.get_session(db, trial.session_id)
-        protocol = Protocol.model_validate(get_experiment(db, session.experiment_id).protocol)
-        condition, session_seed = dict(trial.condition), session.seed
+        experiment = get_experiment(db, session.experiment_id)
+        protocol = Protocol.model_validate(experiment.protocol)
+        condition, session_seed, rig_profile = dict(trial.condition), session.seed, experiment.rig_profile
     try:
-        outcome = rig.execute(protocol, condition, session_seed)
+        outcome = rig.execute(protocol, condition, session_seed, rig_profile=rig_profile)
     except Exception as exc:  # a broken rig must fault the trial, not lose it
         log.exception("trial %s: the run failed", trial_id)
         outcome = rig.RunOutcome(None, None, None, {"error": type(exc).__name__}, f"rig error: {exc}")

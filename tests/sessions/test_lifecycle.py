@@ -158,3 +158,14 @@ def test_virtual_dry_run_completes_session(api, database):
     kinds = [r["kind"] for r in t["responses"]]
     assert kinds.count("maneuverability") == 1 and kinds.count("performance") == 2 and kinds.count("weight_judgement") == 4
     assert all(-2 <= r["value"] <= 2 for r in t["responses"] if r["kind"] == "maneuverability")
+
+
+def test_rig_profile_stored_and_recorded_in_provenance(api):
+    s = make_session(api)
+    r = api.patch(f"/api/v1/experiments/{s['experiment_id']}", json={"rig_profile": {"name": "lab-1", "command_limit_v": 0}})
+    assert r.status_code == 422 and "rig_profile.command_limit_v must be > 0" in r.json()["detail"]
+    r = api.patch(f"/api/v1/experiments/{s['experiment_id']}", json={"rig_profile": {"name": "lab-1", "force_gain_n_per_v": 12.5}})
+    assert r.status_code == 200 and r.json()["rig_profile"]["force_gain_n_per_v"] == 12.5
+    _, t = current(api, s["id"])
+    done = run(api, t["id"])
+    assert done["provenance"]["rig_profile"]["name"] == "lab-1"
