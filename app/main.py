@@ -149,6 +149,10 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
         description="Psychophysics experiments on power-assist robots: protocols, subjects, "
         "counterbalanced sessions, trials on the rig or its simulation, responses, analysis.",
         lifespan=lifespan,
+        # Swagger UI and ReDoc load scripts from a CDN and inline: lab PCs are often
+        # offline and our CSP forbids both. The schema itself is at /openapi.json.
+        docs_url=None,
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.database = database
@@ -181,7 +185,7 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
         return (
             "<!doctype html><html lang=en><meta charset=utf-8><title>AssistLab</title>"
             "<h1>AssistLab</h1><p>The experiment server is running. "
-            "The JSON API is documented at <a href=/docs>/docs</a> (OpenAPI: <a href=/openapi.json>/openapi.json</a>).</p>"
+            "The JSON API is documented in OpenAPI at <a href=/openapi.json>/openapi.json</a>.</p>"
         )
 
     return app

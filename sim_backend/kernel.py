@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import get_num_threads, njit, prange
 
 __all__ = [
     "SIGNALS",
@@ -257,6 +257,79 @@ def subject_force(t, x, v, sp):
     return f
 
 
+# Status of one step (returned by _step): go on, or why the trial's loop ends there.
+_ST_GO = 0
+_ST_NONFINITE = 1  # = FAULT_NONFINITE
+_ST_STROKE = 2  # = FAULT_STROKE
+_ST_FIXED = 3  # exact fixed point reached: every later sample repeats this state
+_ST_END = 4  # k == n: last sample written
+
+
+@njit(cache=True, inline="always")
+def _t_quiet(mode, nf, sp, dt):
+    # time after which the source's force is exactly 0 for good
+    if mode == 0:
+        return nf * dt
+    if sp[7] > 0.0:
+        return sp[6] + sp[7]
+    return sp[6]
+
+
+@njit(cache=True, inline="always")
+def _step(pv, lv, mode, fs, foff, nf, sp, k, n, t_quiet, xd, vd, x, v, triggered, t_on):
+    # One step k of the model (DOMAIN.md steps 1-5): the only implementation, shared by
+    # run_trial (all samples) and the batch kernels (metrics only). Returns the outputs
+    # of sample k, the state at k + 1 and a status (_ST_*). The state at k + 1 is only
+    # meaningful for _ST_GO and _ST_FIXED (then it equals the state at k).
+    dt = pv[0]
+    t = k * dt
+    if mode == 0:
+        f = fs[foff + k] if k < nf else 0.0
+    else:
+        f = subject_force(t, x, v, sp)
+    at_rest = f == 0.0 and xd == 0.0 and vd == 0.0 and x == 0.0 and v == 0.0
+    if at_rest and not triggered:
+        # Exact shortcut: from rest with zero force every RK4 stage is exactly 0,
+        # so the step maps 0 -> 0 (vc = 0, no trigger); skip the arithmetic.
+        vc = 0.0
+        m1k = _m1_at(lv, t, triggered, t_on)
+        xd1 = 0.0
+        vd1 = 0.0
+    else:
+        vc, m1k, xd1, vd1, triggered, t_on = controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on)
+    a = (vc - v) * pv[8]
+    x1 = x
+    v1 = v
+    if k >= n:
+        status = _ST_END
+    else:
+        if at_rest and not triggered:
+            x1 = 0.0
+            v1 = 0.0
+        else:
+            x1, v1 = servo_advance(pv, x, v, vc)
+        if not (math.isfinite(xd1) and math.isfinite(vd1) and math.isfinite(x1) and math.isfinite(v1)):
+            status = _ST_NONFINITE
+        elif abs(x1) > pv[7]:
+            status = _ST_STROKE
+        elif (
+            f == 0.0
+            and vd == 0.0
+            and vd1 == 0.0
+            and xd1 == xd
+            and x1 == x
+            and v1 == v
+            and (k + 1) * dt >= t_quiet
+        ):
+            # Exact shortcut: a fixed point with vd = 0 and the force 0 for good; every
+            # later step maps the state to itself (all RK4 stages of the controller are
+            # 0 whatever m1 is, the servo map is time-invariant), so only t and m1 change.
+            status = _ST_FIXED
+        else:
+            status = _ST_GO
+    return f, vc, m1k, a, xd1, vd1, x1, v1, triggered, t_on, status
+
+
 @njit(cache=True)
 def run_trial(pv, lv, mode, fs, sp, n, out):
     """Run one trial of n steps, writing samples 0..n into ``out``.
@@ -283,8 +356,6 @@ def run_trial(pv, lv, mode, fs, sp, n, out):
         never triggered; ``fault_step`` is the first sample whose state was invalid.
     """
     dt = pv[0]
-    inv_tau = pv[8]
-    stroke = pv[7]
     nf = fs.shape[0]
     xd = 0.0
     vd = 0.0
@@ -294,31 +365,12 @@ def run_trial(pv, lv, mode, fs, sp, n, out):
     t_on = 0.0
     code = 0
     k = 0
-    # time after which the source's force is exactly 0 for good
-    if mode == 0:
-        t_quiet = nf * dt
-    elif sp[7] > 0.0:
-        t_quiet = sp[6] + sp[7]
-    else:
-        t_quiet = sp[6]
+    t_quiet = _t_quiet(mode, nf, sp, dt)
     while True:
-        t = k * dt
-        if mode == 0:
-            f = fs[k] if k < nf else 0.0
-        else:
-            f = subject_force(t, x, v, sp)
-        at_rest = f == 0.0 and xd == 0.0 and vd == 0.0 and x == 0.0 and v == 0.0
-        if at_rest and not triggered:
-            # Exact shortcut: from rest with zero force every RK4 stage is exactly 0,
-            # so the step maps 0 -> 0 (vc = 0, no trigger); skip the arithmetic.
-            vc = 0.0
-            m1k = _m1_at(lv, t, triggered, t_on)
-            xd1 = 0.0
-            vd1 = 0.0
-        else:
-            vc, m1k, xd1, vd1, triggered, t_on = controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on)
-        a = (vc - v) * inv_tau
-        out[0, k] = t
+        f, vc, m1k, a, xd1, vd1, x1, v1, triggered, t_on, status = _step(
+            pv, lv, mode, fs, 0, nf, sp, k, n, t_quiet, xd, vd, x, v, triggered, t_on
+        )
+        out[0, k] = k * dt
         out[1, k] = f
         out[2, k] = xd
         out[3, k] = vd
@@ -327,31 +379,14 @@ def run_trial(pv, lv, mode, fs, sp, n, out):
         out[6, k] = vc
         out[7, k] = m1k
         out[8, k] = a
-        if k >= n:
-            break
-        if at_rest and not triggered:
-            x1 = 0.0
-            v1 = 0.0
-        else:
-            x1, v1 = servo_advance(pv, x, v, vc)
-        if not (math.isfinite(xd1) and math.isfinite(vd1) and math.isfinite(x1) and math.isfinite(v1)):
-            code = 1
-            break
-        if abs(x1) > stroke:
-            code = 2
-            break
-        if (
-            f == 0.0
-            and vd == 0.0
-            and vd1 == 0.0
-            and xd1 == xd
-            and x1 == x
-            and v1 == v
-            and (k + 1) * dt >= t_quiet
-        ):
-            # Exact shortcut: a fixed point with vd = 0 and the force 0 for good; every
-            # later step maps the state to itself (all RK4 stages of the controller are
-            # 0 whatever m1 is, the servo map is time-invariant), so only t and m1 change.
+        if status == _ST_GO:
+            xd = xd1
+            vd = vd1
+            x = x1
+            v = v1
+            k += 1
+            continue
+        if status == _ST_FIXED:
             for j in range(k + 1, n + 1):
                 tj = j * dt
                 out[0, j] = tj
@@ -364,12 +399,9 @@ def run_trial(pv, lv, mode, fs, sp, n, out):
                 out[7, j] = _m1_at(lv, tj, triggered, t_on)
                 out[8, j] = a
             k = n
-            break
-        xd = xd1
-        vd = vd1
-        x = x1
-        v = v1
-        k += 1
+        elif status != _ST_END:
+            code = status
+        break
     if not triggered:
         t_on = np.nan
     fault_step = k + 1 if code != 0 else -1
@@ -435,19 +467,138 @@ def trial_metrics_kernel(t, f, x, v, a, m, res):
     res[12] = m
 
 
+# Trials interleaved per batch worker: independent dependency chains in one loop, so
+# the CPU overlaps one trial's exp/division latency with the others' work (each lane
+# runs the very same scalar _step, so every lane's numbers are those of run_trial).
+LANES = 4
+
+
+@njit(cache=True, inline="always")
+def _lane_start(j, i, P, L, modes, fs_len, S, ns, st_f, st_i, st_b):
+    # st_f[j]: xd, vd, x, v, t_on, t_quiet, pf, pvel, pa, pd
+    # st_i[j]: trial, k, i_f, i_v, i_a, i_d
+    st_f[j, 0] = 0.0
+    st_f[j, 1] = 0.0
+    st_f[j, 2] = 0.0
+    st_f[j, 3] = 0.0
+    st_f[j, 4] = 0.0
+    st_f[j, 5] = _t_quiet(modes[i], fs_len[i], S[i], P[i, 0])
+    st_f[j, 6] = -1.0
+    st_f[j, 7] = -1.0
+    st_f[j, 8] = -1.0
+    st_f[j, 9] = -1.0
+    st_i[j, 0] = i
+    st_i[j, 1] = 0
+    st_i[j, 2] = 0
+    st_i[j, 3] = 0
+    st_i[j, 4] = 0
+    st_i[j, 5] = 0
+    st_b[j] = False
+
+
 @njit(cache=True)
-def _one_batch_row(i, P, L, modes, fs_flat, fs_off, fs_len, S, ns, buf, out_m, out_code, out_step, out_ton):
-    fs = fs_flat[fs_off[i] : fs_off[i] + fs_len[i]]
-    m, code, step, ton = run_trial(P[i], L[i], modes[i], fs, S[i], ns[i], buf)
-    trial_metrics_kernel(buf[0], buf[1], buf[4], buf[5], buf[8], m, out_m[i])
-    out_code[i] = code
-    out_step[i] = step
-    out_ton[i] = ton
+def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, out_code, out_step, out_ton):
+    # Metrics-only run of the trials ``tasks`` with LANES of them in flight; peaks are
+    # tracked on the fly exactly as trial_metrics_kernel finds them (first sample of the
+    # largest |value|); only v is kept per sample (for the movement onset).
+    ntask = tasks.shape[0]
+    st_f = np.empty((LANES, 10))
+    st_i = np.empty((LANES, 6), dtype=np.int64)
+    st_b = np.zeros(LANES, dtype=np.bool_)
+    nxt = 0
+    active = 0
+    for j in range(LANES):
+        if nxt < ntask:
+            _lane_start(j, tasks[nxt], P, L, modes, fs_len, S, ns, st_f, st_i, st_b)
+            nxt += 1
+            active += 1
+        else:
+            st_i[j, 0] = -1
+    while active > 0:
+        for j in range(LANES):
+            i = st_i[j, 0]
+            if i < 0:
+                continue
+            k = st_i[j, 1]
+            pv = P[i]
+            x = st_f[j, 2]
+            v = st_f[j, 3]
+            f, vc, m1k, a, xd1, vd1, x1, v1, trig, t_on, status = _step(
+                pv, L[i], modes[i], fs_flat, fs_off[i], fs_len[i], S[i], k, ns[i], st_f[j, 5],
+                st_f[j, 0], st_f[j, 1], x, v, st_b[j], st_f[j, 4],
+            )
+            st_b[j] = trig
+            st_f[j, 4] = t_on
+            vbuf[j, k] = v
+            af = abs(f)
+            if af > st_f[j, 6]:
+                st_f[j, 6] = af
+                st_i[j, 2] = k
+            av = abs(v)
+            if av > st_f[j, 7]:
+                st_f[j, 7] = av
+                st_i[j, 3] = k
+            aa = abs(a)
+            if aa > st_f[j, 8]:
+                st_f[j, 8] = aa
+                st_i[j, 4] = k
+            ax = abs(x)
+            if ax > st_f[j, 9]:
+                st_f[j, 9] = ax
+                st_i[j, 5] = k
+            if status == _ST_GO:
+                st_f[j, 0] = xd1
+                st_f[j, 1] = vd1
+                st_f[j, 2] = x1
+                st_f[j, 3] = v1
+                st_i[j, 1] = k + 1
+                continue
+            # the trial ends at sample k; after a fixed point the samples k+1..n repeat
+            # sample k's x, v, a with f = 0, which changes no peak (first sample wins) and
+            # no onset (|v| stays what it was at k)
+            dt = pv[0]
+            code = 0
+            m = k + 1
+            if status == _ST_FIXED:
+                m = ns[i] + 1
+            elif status != _ST_END:
+                code = status
+            res = out_m[i]
+            pvel = st_f[j, 7]
+            res[0] = st_f[j, 6]
+            res[1] = st_i[j, 2] * dt
+            res[2] = pvel
+            res[3] = st_i[j, 3] * dt
+            res[4] = st_f[j, 8]
+            res[5] = st_i[j, 4] * dt
+            res[6] = st_f[j, 9]
+            res[7] = st_i[j, 5] * dt
+            res[8] = st_i[j, 5] * dt - st_i[j, 2] * dt
+            res[9] = x
+            onset = np.nan
+            if pvel > 0.0:
+                thr = 0.05 * pvel
+                for q in range(k + 1):
+                    if abs(vbuf[j, q]) > thr:
+                        onset = q * dt
+                        break
+            res[10] = onset
+            res[11] = (m - 1) * dt - 0.0
+            res[12] = m
+            out_code[i] = code
+            out_step[i] = k + 1 if code != 0 else -1
+            out_ton[i] = t_on if trig else np.nan
+            if nxt < ntask:
+                _lane_start(j, tasks[nxt], P, L, modes, fs_len, S, ns, st_f, st_i, st_b)
+                nxt += 1
+            else:
+                st_i[j, 0] = -1
+                active -= 1
 
 
 @njit(cache=True)
 def run_batch(P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_step, out_ton):
-    """Run many trials, keeping metrics only (one reused sample buffer).
+    """Run many trials, keeping metrics only (one thread, ``LANES`` trials interleaved).
 
     Parameters
     ----------
@@ -471,14 +622,15 @@ def run_batch(P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_
     for i in range(ns.shape[0]):
         if ns[i] > nmax:
             nmax = ns[i]
-    buf = np.empty((9, nmax + 1))
-    for i in range(ns.shape[0]):
-        _one_batch_row(i, P, L, modes, fs_flat, fs_off, fs_len, S, ns, buf, out_m, out_code, out_step, out_ton)
+    vbuf = np.empty((LANES, nmax + 1))
+    tasks = np.arange(ns.shape[0])
+    _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, out_code, out_step, out_ton)
 
 
 @njit(cache=True, parallel=True)
 def run_batch_parallel(P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_step, out_ton):
-    """Multi-threaded :func:`run_batch` (one buffer per trial, numba threads).
+    """Multi-threaded :func:`run_batch`: one worker per numba thread, trials dealt
+    round-robin (similar cost mix per worker), ``LANES`` interleaved in each.
 
     Parameters
     ----------
@@ -490,6 +642,13 @@ def run_batch_parallel(P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_c
     None
         Outputs are filled in place.
     """
-    for i in prange(ns.shape[0]):
-        buf = np.empty((9, ns[i] + 1))
-        _one_batch_row(i, P, L, modes, fs_flat, fs_off, fs_len, S, ns, buf, out_m, out_code, out_step, out_ton)
+    ntr = ns.shape[0]
+    nmax = 0
+    for i in range(ntr):
+        if ns[i] > nmax:
+            nmax = ns[i]
+    nw = min(get_num_threads(), max(ntr, 1))
+    for w in prange(nw):
+        tasks = np.arange(w, ntr, nw)
+        vbuf = np.empty((LANES, nmax + 1))
+        _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, out_code, out_step, out_ton)

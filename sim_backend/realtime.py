@@ -328,7 +328,7 @@ class RealtimeLoop:
         spin_ns, paced = self.spin_ns, self.paced
         stop_event = self.stop_event
         chunk, on_samples, lsl = self.chunk_size, self.on_samples, self.lsl
-        misses = timeouts = run = longest = 0
+        misses = timeouts = run = run_timeouts = longest = 0
         fault: Fault | None = None
         m = 0   # samples recorded
         sent = 0   # samples streamed
@@ -369,12 +369,12 @@ class RealtimeLoop:
                 if stop_event is not None and stop_event.is_set():
                     fault = Fault("aborted", k, k * dt)
                     break
-                missed = False
+                missed = timed_out = False
                 try:
                     f, x = rig.read()
                 except SampleTimeout:
                     timeouts += 1
-                    missed = True  # hold the previous sample
+                    missed = timed_out = True  # hold the previous sample
                 except RigLost as exc:
                     fault = Fault(str(exc) or "rig lost", k, k * dt)
                     break
@@ -428,12 +428,14 @@ class RealtimeLoop:
                 if missed:
                     misses += 1
                     run += 1
+                    run_timeouts += timed_out
                     longest = max(longest, run)
                     if run >= self.max_consecutive_misses:
-                        fault = Fault(f"{run} consecutive deadline misses", k + 1, (k + 1) * dt)
+                        why = " (no sample from the rig)" if run_timeouts == run else ""
+                        fault = Fault(f"{run} consecutive deadline misses{why}", k + 1, (k + 1) * dt)
                         break
                 else:
-                    run = 0
+                    run = run_timeouts = 0
                 if m - sent >= chunk:
                     flush(m)
             wall = time.perf_counter() - wall0

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["as_columns", "factorize", "numeric_column", "as_name_list"]
+__all__ = ["as_columns", "factorize", "numeric_column", "as_name_list", "cell_means", "CellMeans"]
 
 
 def as_name_list(names: str | Sequence[str] | None, role: str) -> list[str]:
@@ -139,6 +140,7 @@ def factorize(arr: np.ndarray, name: str) -> tuple[list, np.ndarray]:
     codes = np.fromiter(map(index.__getitem__, values), dtype=np.intp, count=len(values))
     return levels, codes
 
+@dataclass(frozen=True)
 class CellMeans:
     """Subject x cell table of means of a repeated-measures design, complete subjects only.
 
@@ -151,25 +153,25 @@ class CellMeans:
     levels : list of list
         Levels of each within factor.
     shape : tuple of int
+        Levels per within factor.
     keep_rows : ndarray of bool
-        Rows of the input used (non-missing dv).
-    subject_rows : ndarray of bool
-        For each subject before dropping, whether it was complete.
+        Input rows used (those with a dv).
+    complete : ndarray of bool
+        For each subject of ``all_subjects``, whether it had every cell.
     subject_codes : ndarray
-        Subject code of each kept input row (codes index ``all_subjects``).
+        Subject code (index into ``all_subjects``) of each kept input row.
     all_subjects : list
+        Every subject seen, complete or not.
     """
 
-    def __init__(self, Y, subjects, levels, shape, keep_rows, complete, subject_codes,
-                 all_subjects):
-        self.Y = Y
-        self.subjects = subjects
-        self.levels = levels
-        self.shape = shape
-        self.keep_rows = keep_rows
-        self.complete = complete
-        self.subject_codes = subject_codes
-        self.all_subjects = all_subjects
+    Y: np.ndarray
+    subjects: list
+    levels: list
+    shape: tuple
+    keep_rows: np.ndarray
+    complete: np.ndarray
+    subject_codes: np.ndarray
+    all_subjects: list
 
 
 def cell_means(cols: dict[str, np.ndarray], dv: str, subject: str, within: list[str],

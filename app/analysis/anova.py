@@ -65,6 +65,8 @@ class AnovaResult:
         Subjects analysed (repeated-measures and mixed designs).
     n_obs : int
         Values analysed (after averaging trials, in repeated-measures designs).
+    levels : dict
+        Factor name -> levels analysed, in table order.
     """
 
     rows: list[dict[str, Any]]
@@ -414,10 +416,9 @@ def _within_anova(
                 f"{multi.size} subject(s) appear in several: {bad}"
             )
         groups = seen.argmax(axis=1)
-    complete = cm.complete
 
     if groups is not None:
-        present, g = np.unique(groups[complete], return_inverse=True)
+        present, g = np.unique(groups[cm.complete], return_inverse=True)
         G = present.size
         b_used = [b_levels[i] for i in present]
         if G < 2:
@@ -523,7 +524,7 @@ def _within_anova(
                 rows.append(within_row(source, ss_inter, (G - 1) * d, ss_err, d * df_s, sph))
             else:
                 rows.append(within_row(source, ss, d, ss_err, d * df_s, sph))
-    if any(r["mauchly_w"] is None and r["eps_gg"] not in (None, 1.0) for r in rows):
+    if any(d > df_s for _, d, *_ in effects):
         notes.append(
             f"Mauchly's test needs at least as many error degrees of freedom ({df_s}) as "
             "contrasts of the effect; not reported where it has fewer."

@@ -172,10 +172,11 @@ def signed_rank_test(d: Sequence[float]) -> tuple[float, float]:
 
     Same statistic (the smaller rank sum, zeros dropped) and the same p value as
     ``scipy.stats.wilcoxon(d, correction=True)`` (``method="auto"``; the continuity
-    correction of the normal approximation is R's and pingouin's default). Where scipy runs an exhaustive permutation test (ties or zeros
-    with ``len(d) <= 13``), the exact null distribution of the positive rank sum is
-    counted here by dynamic programming over the (doubled, integer) midranks instead:
-    the same p in microseconds rather than seconds.
+    correction of the normal approximation is R's and pingouin's default). Where scipy
+    runs an exhaustive permutation test (ties or zeros with ``len(d) <= 13``), the exact
+    null distribution of the positive rank sum is counted here by dynamic programming
+    over the (doubled, integer) midranks instead: the same p in microseconds rather
+    than seconds.
 
     Parameters
     ----------

@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
-import sqlite3
-
-from sqlalchemy.engine import make_url
+from sqlalchemy import MetaData, create_engine, select
 
 
 def database_dump(database_url: str) -> str:
-    """Every row of every table, as SQL text (includes what is still in the WAL)."""
-    connection = sqlite3.connect(make_url(database_url).database)
+    """Every row of every table as text, on either backend."""
+    engine = create_engine(database_url)
     try:
-        return "\n".join(connection.iterdump())
+        metadata = MetaData()
+        metadata.reflect(engine)
+        lines = []
+        with engine.connect() as conn:
+            for table in metadata.sorted_tables:
+                for row in conn.execute(select(table)):
+                    lines.append(f"{table.name}: {tuple(row)!r}")
+        return "\n".join(lines)
     finally:
-        connection.close()
+        engine.dispose()

@@ -85,7 +85,8 @@ def test_subject_rows_are_averaged_first(pg_dataset):
     # Two trials per subject, +1 and -1 around the original value: their mean is the value.
     up = df.assign(**{"Pain threshold": df["Pain threshold"] + 1.0})
     down = df.assign(**{"Pain threshold": df["Pain threshold"] - 1.0})
-    res = anova(up.to_dict("records") + down.to_dict("records"), "Pain threshold", between="Hair color", subject="Subject")
+    res = anova(up.to_dict("records") + down.to_dict("records"), "Pain threshold",
+                between="Hair color", subject="Subject")
     ref = anova(df, "Pain threshold", between="Hair color")
     close(res.row("Hair color")["F"], ref.row("Hair color")["F"])
     assert any("Averaged" in n for n in res.notes)

@@ -104,7 +104,8 @@ def _hf(df, dv, within, subject):
 @pytest.mark.parametrize("case", ["rm_anova2", "synthetic"])
 def test_two_way_rm_matches_pingouin(pg_dataset, case):
     if case == "rm_anova2":
-        df, dv, within, subject = pg_dataset("rm_anova2"), "Performance", ["Time", "Metric"], "Subject"
+        df, dv, subject = pg_dataset("rm_anova2"), "Performance", "Subject"
+        within = ["Time", "Metric"]
     else:
         df, dv, within, subject = rm_data(12, (3, 4), seed=7), "y", ["f0", "f1"], "subject"
     res = anova(df, dv=dv, within=within, subject=subject)

@@ -84,3 +84,13 @@ def test_infinite_dv():
     data = dict(DATA, score=[float("inf")] + DATA["score"][1:])
     with pytest.raises(ValueError, match="must be finite"):
         anova(data, dv="score", within="size", subject="subject")
+
+
+def test_mauchly_not_reported_with_fewer_subjects_than_contrasts():
+    data = {"subject": [s for s in range(3) for _ in range(4)],
+            "time": ["t1", "t2", "t3", "t4"] * 3,
+            "score": [1.0, 2.5, 2.0, 4.0, 2.0, 2.0, 3.5, 3.0, 1.5, 3.0, 2.5, 5.0]}
+    res = anova(data, dv="score", within="time", subject="subject")
+    row = res.row("time")
+    assert row["mauchly_w"] is None and row["eps_gg"] is not None
+    assert any("Mauchly's test needs" in n for n in res.notes)

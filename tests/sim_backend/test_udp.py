@@ -1,5 +1,6 @@
 """The UDP wire format, the host's link accounting and the loop over UDP (udp.py, rig_emulator.py)."""
 
+import contextlib
 import json
 import os
 import subprocess
@@ -159,27 +160,48 @@ def test_tare_and_origin_remove_sensor_offset_and_encoder_position(emulator):
     assert rec.result.x[0] == 0.0
 
 
-def test_whole_loop_paced_over_udp_loses_no_sequence_numbers():
-    """2 s paced against the emulator in its own process, on loopback."""
+@contextlib.contextmanager
+def _emulator_process(*args):
+    """`python -m sim_backend.rig_emulator` on a free loopback port; yields the port.
+
+    On exit it is terminated and its JSON counters are left in
+    `_emulator_process.counters`.
+    """
     proc = subprocess.Popen(
         [sys.executable, "-m", "sim_backend.rig_emulator", "--port", "0", "--subject-seed", "3",
-         "--profile", json.dumps(PROFILE.to_dict()), "--exit-after", "60"],
+         "--profile", json.dumps(PROFILE.to_dict()), "--exit-after", "60", *args],
         stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
         line = proc.stdout.readline()
         assert line.startswith("listening on 127.0.0.1:")
-        port = int(line.rsplit(":", 1)[1])
+        yield int(line.rsplit(":", 1)[1])
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=10)
+        _emulator_process.counters = json.loads(out.strip().splitlines()[-1])
+
+
+def test_whole_loop_paced_over_udp_loses_no_sequence_numbers():
+    """2 s paced against the emulator in its own process, on loopback."""
+    with _emulator_process() as port:
         spec = {"kind": "udp", "host": "127.0.0.1", "port": port, "profile": PROFILE.to_dict(),
                 "read_timeout_s": 0.0008, "lost_after_s": 1.0}
         # other jobs share the 2 cores: misses are reported, not asserted zero
         rec = run_trial(spec, PARAMS, LAW, 2.0, paced=True, max_consecutive_misses=10_000)
-    finally:
-        proc.terminate()
-        out, _ = proc.communicate(timeout=10)
-    emu = json.loads(out.strip().splitlines()[-1])
+    emu = _emulator_process.counters
     link = rec.link
     print("\npaced UDP:", rec.timing.to_dict(), link)
     assert rec.fault is None and len(rec.result) == 2001
     assert link["dropped"] == link["duplicated"] == link["out_of_order"] == 0
     assert emu["commands"] == link["sent"] and emu["command_gaps"] == 0
     assert link["late"] <= link["timeouts"]
+
+
+def test_stalled_rig_with_default_limits_faults_within_tens_of_ms():
+    """Paced, default timeouts, the emulator in its own process stalling at 0.2 s."""
+    with _emulator_process("--stall-after", "0.2") as port:
+        spec = {"kind": "udp", "host": "127.0.0.1", "port": port, "profile": PROFILE.to_dict()}
+        rec = run_trial(spec, PARAMS, LAW, 1.0, paced=True)
+    reason = rec.fault.reason
+    assert reason == "20 consecutive deadline misses (no sample from the rig)" or reason.startswith("rig lost")
+    assert 0.2 <= rec.fault.time <= 0.3
