@@ -17,6 +17,13 @@ from .params import (
 from .simulate import BatchResult, Fault, ForceTrace, SimResult, simulate, simulate_batch
 from .subjects import BOXES, DEFAULT_COHORT, PERFORMANCE_CRITERIA, Box, Cohort, VirtualSubject
 
+# The real-time rig path (docs/rig.md).
+from .calibration import RigProfile  # noqa: E402
+from .realtime import RealtimeLoop, TrialRecording, run_trial  # noqa: E402
+from .rig import Rig, RigError, RigLost, make_rig  # noqa: E402
+from .simulated_rig import SimulatedRig  # noqa: E402
+from .udp import UdpRig  # noqa: E402
+
 __all__ = [
     "AssistParams",
     "ConstantMass",
@@ -40,4 +47,14 @@ __all__ = [
     "DEFAULT_COHORT",
     "PERFORMANCE_CRITERIA",
     "VirtualSubject",
+    "Rig",
+    "RigError",
+    "RigLost",
+    "make_rig",
+    "RigProfile",
+    "RealtimeLoop",
+    "TrialRecording",
+    "run_trial",
+    "SimulatedRig",
+    "UdpRig",
 ]

@@ -628,9 +628,22 @@ def run_batch(P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_
 
 
 @njit(cache=True, parallel=True)
+def _run_batch_workers(nw, P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_step, out_ton):
+    ntr = ns.shape[0]
+    nmax = 0
+    for i in range(ntr):
+        if ns[i] > nmax:
+            nmax = ns[i]
+    for w in prange(nw):
+        tasks = np.arange(w, ntr, nw)
+        vbuf = np.empty((LANES, nmax + 1))
+        _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, out_code, out_step, out_ton)
+
+
 def run_batch_parallel(P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_step, out_ton):
-    """Multi-threaded :func:`run_batch`: one worker per numba thread, trials dealt
-    round-robin (similar cost mix per worker), ``LANES`` interleaved in each.
+    """Multi-threaded :func:`run_batch`: one worker per numba thread
+    (``numba.get_num_threads()``, i.e. all cores unless limited), trials dealt
+    round-robin (a similar cost mix per worker), ``LANES`` interleaved in each.
 
     Parameters
     ----------
@@ -642,13 +655,5 @@ def run_batch_parallel(P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_c
     None
         Outputs are filled in place.
     """
-    ntr = ns.shape[0]
-    nmax = 0
-    for i in range(ntr):
-        if ns[i] > nmax:
-            nmax = ns[i]
-    nw = min(get_num_threads(), max(ntr, 1))
-    for w in prange(nw):
-        tasks = np.arange(w, ntr, nw)
-        vbuf = np.empty((LANES, nmax + 1))
-        _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, out_code, out_step, out_ton)
+    nw = max(1, min(get_num_threads(), ns.shape[0]))
+    _run_batch_workers(nw, P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_step, out_ton)

@@ -18,11 +18,12 @@ METRIC_COLUMNS = (
     "peak_velocity",
     "peak_acceleration",
     "peak_displacement",
-    "t_peak_load_force",
-    "t_peak_velocity",
-    "t_peak_acceleration",
-    "t_peak_displacement",
+    "time_peak_load_force",
+    "time_peak_velocity",
+    "time_peak_acceleration",
+    "time_peak_displacement",
     "lag_plf_to_peak_displacement",
+    "movement_onset",
 )
 
 
@@ -79,11 +80,12 @@ class Trial(Base):
     peak_velocity: Mapped[float | None] = mapped_column(Float)
     peak_acceleration: Mapped[float | None] = mapped_column(Float)
     peak_displacement: Mapped[float | None] = mapped_column(Float)
-    t_peak_load_force: Mapped[float | None] = mapped_column(Float)
-    t_peak_velocity: Mapped[float | None] = mapped_column(Float)
-    t_peak_acceleration: Mapped[float | None] = mapped_column(Float)
-    t_peak_displacement: Mapped[float | None] = mapped_column(Float)
+    time_peak_load_force: Mapped[float | None] = mapped_column(Float)
+    time_peak_velocity: Mapped[float | None] = mapped_column(Float)
+    time_peak_acceleration: Mapped[float | None] = mapped_column(Float)
+    time_peak_displacement: Mapped[float | None] = mapped_column(Float)
     lag_plf_to_peak_displacement: Mapped[float | None] = mapped_column(Float)
+    movement_onset: Mapped[float | None] = mapped_column(Float)
 
     n_samples: Mapped[int | None] = mapped_column(Integer)
     signals_encoding: Mapped[str | None] = mapped_column(String(40))

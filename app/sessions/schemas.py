@@ -37,11 +37,12 @@ class Metrics(BaseModel):
     peak_velocity: float | None = Field(description="m/s")
     peak_acceleration: float | None = Field(description="m/s²")
     peak_displacement: float | None = Field(description="m")
-    t_peak_load_force: float | None = None
-    t_peak_velocity: float | None = None
-    t_peak_acceleration: float | None = None
-    t_peak_displacement: float | None = None
+    time_peak_load_force: float | None = None
+    time_peak_velocity: float | None = None
+    time_peak_acceleration: float | None = None
+    time_peak_displacement: float | None = None
     lag_plf_to_peak_displacement: float | None = Field(default=None, description="s")
+    movement_onset: float | None = Field(default=None, description="s")
 
 
 class ResponsePublic(BaseModel):

@@ -2,7 +2,7 @@
 
 Revision ID: 0001
 Revises: 
-Create Date: 2026-12-13 11:33:02.076259
+Create Date: 2026-12-13 11:51:31.794236
 """
 from __future__ import annotations
 
@@ -163,11 +163,12 @@ def upgrade() -> None:
     sa.Column('peak_velocity', sa.Float(), nullable=True),
     sa.Column('peak_acceleration', sa.Float(), nullable=True),
     sa.Column('peak_displacement', sa.Float(), nullable=True),
-    sa.Column('t_peak_load_force', sa.Float(), nullable=True),
-    sa.Column('t_peak_velocity', sa.Float(), nullable=True),
-    sa.Column('t_peak_acceleration', sa.Float(), nullable=True),
-    sa.Column('t_peak_displacement', sa.Float(), nullable=True),
+    sa.Column('time_peak_load_force', sa.Float(), nullable=True),
+    sa.Column('time_peak_velocity', sa.Float(), nullable=True),
+    sa.Column('time_peak_acceleration', sa.Float(), nullable=True),
+    sa.Column('time_peak_displacement', sa.Float(), nullable=True),
     sa.Column('lag_plf_to_peak_displacement', sa.Float(), nullable=True),
+    sa.Column('movement_onset', sa.Float(), nullable=True),
     sa.Column('n_samples', sa.Integer(), nullable=True),
     sa.Column('signals_encoding', sa.String(length=40), nullable=True),
     sa.Column('signals', sa.LargeBinary(), nullable=True),

@@ -169,3 +169,11 @@ def test_rig_profile_stored_and_recorded_in_provenance(api):
     _, t = current(api, s["id"])
     done = run(api, t["id"])
     assert done["provenance"]["rig_profile"]["name"] == "lab-1"
+
+
+def test_every_metric_column_is_filled(api):
+    s = make_session(api)
+    _, t = current(api, s["id"])
+    metrics = run(api, t["id"])["metrics"]
+    assert all(v is not None for v in metrics.values()), metrics
+    assert metrics["time_peak_load_force"] <= metrics["time_peak_displacement"]
