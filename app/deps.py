@@ -24,15 +24,8 @@ def get_db(request: Request) -> Iterator[Session]:
     sent, so a client is never told "stored" about a transaction that then failed.
     """
     database: Database = request.app.state.database
-    session = database.session(write=request.method not in SAFE_METHODS)
-    try:
+    with database.unit_of_work(write=request.method not in SAFE_METHODS) as session:
         yield session
-        session.commit()
-    except BaseException:
-        session.rollback()
-        raise
-    finally:
-        session.close()
 
 
 DbSession = Annotated[Session, Depends(get_db, scope="function")]

@@ -39,3 +39,23 @@ def test_openapi_documents_the_issue_paths(client):
                  "/api/v1/trials/{trial_id}/run", "/api/v1/trials/{trial_id}/rerun", "/api/v1/trials/{trial_id}/responses"]:
         assert path in paths, path
     assert set(paths["/api/v1/experiments/{experiment_id}"]) >= {"get", "patch", "delete"}
+
+
+def test_a_failed_commit_is_never_acknowledged(app, token, monkeypatch):
+    """The request's transaction commits before the response goes out: if the commit
+    fails the client gets an error, not a 201 for data that was never stored."""
+    from fastapi.testclient import TestClient
+    from sqlalchemy.orm import Session
+
+    real_commit = Session.commit
+
+    def failing_commit(self):
+        raise RuntimeError("disk full")
+
+    with TestClient(app, raise_server_exceptions=False) as c:
+        c.headers["Authorization"] = f"Bearer {token}"
+        monkeypatch.setattr(Session, "commit", failing_commit)
+        r = c.post("/api/v1/subjects", json={"code": "S1"})
+        monkeypatch.setattr(Session, "commit", real_commit)
+        assert r.status_code == 500 and "internal error" in r.json()["detail"]
+        assert c.get("/api/v1/subjects").json() == []
