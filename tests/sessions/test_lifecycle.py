@@ -177,3 +177,23 @@ def test_every_metric_column_is_filled(api):
     metrics = run(api, t["id"])["metrics"]
     assert all(v is not None for v in metrics.values()), metrics
     assert metrics["time_peak_load_force"] <= metrics["time_peak_displacement"]
+
+
+def test_signals_stored_as_compressed_float32(api, database):
+    import numpy as np
+
+    from app.sessions.models import Trial
+    from app.sessions.rig import SIGNAL_NAMES, decode_signals
+
+    s = make_session(api)
+    _, t = current(api, s["id"])
+    done = run(api, t["id"])
+    with database.unit_of_work(write=False) as db:
+        trial = db.get(Trial, t["id"])
+        blob, encoding = trial.signals, trial.signals_encoding
+    assert len(blob) < done["n_samples"] * len(SIGNAL_NAMES) * 4  # compressed below raw float32
+    signals = decode_signals(blob, encoding)
+    assert set(signals) == set(SIGNAL_NAMES) and all(v.dtype == np.float32 for v in signals.values())
+    assert len(signals["t"]) == done["n_samples"]
+    np.testing.assert_allclose(np.abs(signals["force"]).max(), done["metrics"]["peak_load_force"], rtol=1e-6)
+    np.testing.assert_allclose(np.abs(signals["v"]).max(), done["metrics"]["peak_velocity"], rtol=1e-6)
