@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from app.config import InsecureSettings, get_settings
 
@@ -80,6 +81,22 @@ def cmd_audit_verify(args: argparse.Namespace) -> int:
     return 1
 
 
+def cmd_backup(args: argparse.Namespace) -> int:
+    from app.backup import backup
+
+    path = backup(get_settings().database_url, args.path)
+    print(f"backup written to {path}")
+    return 0
+
+
+def cmd_restore(args: argparse.Namespace) -> int:
+    from app.backup import restore
+
+    restore(get_settings().database_url, args.path)
+    print(f"database restored from {args.path}; run `assistlab audit verify` to check it")
+    return 0
+
+
 def cmd_simulate(args: argparse.Namespace, rest: list[str]) -> int:
     from sim_backend.cli import main as simulate_main
 
@@ -121,6 +138,14 @@ def build_parser() -> argparse.ArgumentParser:
     v = audit_sub.add_parser("verify", help="verify the hash chain; report the first broken link")
     v.set_defaults(func=cmd_audit_verify)
 
+    p = sub.add_parser("backup", help="write a consistent copy of the database while it is in use")
+    p.add_argument("path", type=Path)
+    p.set_defaults(func=cmd_backup)
+
+    p = sub.add_parser("restore", help="replace the database with a backup (stop the server first)")
+    p.add_argument("path", type=Path)
+    p.set_defaults(func=cmd_restore)
+
     sub.add_parser("simulate", help="simulate one trial (see `assistlab simulate --help`)", add_help=False)
     return parser
 
@@ -141,6 +166,11 @@ def main(argv: list[str] | None = None) -> int:
 
         if isinstance(exc, AppError):
             print(f"error: {exc.message}", file=sys.stderr)
+            return 1
+        from app.backup import BackupError
+
+        if isinstance(exc, BackupError):
+            print(f"error: {exc}", file=sys.stderr)
             return 1
         from pydantic import ValidationError
         from sqlalchemy.exc import OperationalError

@@ -45,20 +45,33 @@ def _template(tmp_path_factory):
 
 
 @pytest.fixture
-def database_url(_template, tmp_path):
-    """A fresh, migrated database for this test only."""
+def make_database_url(_template, tmp_path):
+    """Factory of fresh, migrated databases for this test (dropped afterwards)."""
     kind, base, name, admin = _template
-    if kind == "sqlite":
-        path = tmp_path / "test.db"
-        shutil.copyfile(base, path)
-        yield f"sqlite:///{path}"
-        return
-    db_name = f"al_t_{os.getpid()}_{next(_counter)}"
-    with admin.connect() as conn:
-        conn.execute(text(f'CREATE DATABASE "{db_name}" TEMPLATE "{name}"'))
-    yield base.set(database=db_name).render_as_string(hide_password=False)
-    with admin.connect() as conn:
-        conn.execute(text(f'DROP DATABASE IF EXISTS "{db_name}" WITH (FORCE)'))
+    created: list[str] = []
+
+    def make() -> str:
+        n = next(_counter)
+        if kind == "sqlite":
+            path = tmp_path / f"test-{n}.db"
+            shutil.copyfile(base, path)
+            return f"sqlite:///{path}"
+        db_name = f"al_t_{os.getpid()}_{n}"
+        with admin.connect() as conn:
+            conn.execute(text(f'CREATE DATABASE "{db_name}" TEMPLATE "{name}"'))
+        created.append(db_name)
+        return base.set(database=db_name).render_as_string(hide_password=False)
+
+    yield make
+    for db_name in created:
+        with admin.connect() as conn:
+            conn.execute(text(f'DROP DATABASE IF EXISTS "{db_name}" WITH (FORCE)'))
+
+
+@pytest.fixture
+def database_url(make_database_url):
+    """A fresh, migrated database for this test only."""
+    return make_database_url()
 
 
 @pytest.fixture
