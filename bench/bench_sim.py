@@ -115,19 +115,26 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
     err = float(np.max(np.abs(np.asarray(xs) - simulate(p, law, vs, DURATION).x)))
     speedup = t_base / t_sim
 
+    import numba
+
+    threads = numba.get_num_threads()
     ps, ls, ss = conditions()
-    simulate_batch(ps[:36], ls[:36], ss[:36], DURATION)
+    simulate_batch(ps[:36], ls[:36], ss[:36], DURATION, parallel=False)  # compiled/cached
+    c0 = time.process_time()
     t0 = time.perf_counter()
-    b = simulate_batch(ps, ls, ss, DURATION)
+    b = simulate_batch(ps, ls, ss, DURATION, parallel=False)
     t_batch = time.perf_counter() - t0
+    c_batch = time.process_time() - c0  # CPU time: robust to other jobs on the machine
     rate = len(b) / t_batch
     faults = int(b.faulted.sum())
-    simulate_batch(ps[:36], ls[:36], ss[:36], DURATION, parallel=True)
+    simulate_batch(ps[:36], ls[:36], ss[:36], DURATION)
     t0 = time.perf_counter()
-    bp = simulate_batch(ps, ls, ss, DURATION, parallel=True)
+    bp = simulate_batch(ps, ls, ss, DURATION)  # the default: parallel=True, all threads
     t_par = time.perf_counter() - t0
     rate_par = len(bp) / t_par
-    same = bool(np.array_equal(bp.metrics["peak_load_force"], b.metrics["peak_load_force"]))
+    same = all(
+        np.array_equal(bp.metrics[name], b.metrics[name], equal_nan=True) for name in b.metrics.dtype.names
+    )
 
     child = subprocess.run(
         [sys.executable, "-c", "from bench.bench_sim import _batch_memory_child as c; c()"],
@@ -144,18 +151,18 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
             speedup >= 25 and err < 1e-12,
         ),
         (
-            "simulate_batch, 3,600 trials (100 subjects x 36 conditions)",
-            f"{rate:,.0f} trials/s ({t_batch:.2f} s, {faults} faults)",
-            f"{1 / t_base:,.0f} trials/s (Python)",
-            ">= 5,000 trials/s",
-            rate >= 5000,
-        ),
-        (
-            "simulate_batch, same, parallel=True (numba threads)",
-            f"{rate_par:,.0f} trials/s ({t_par:.2f} s, identical metrics: {same})",
-            f"{rate:,.0f} trials/s (serial)",
+            f"simulate_batch, 3,600 trials (100 subjects x 36 conditions), default (parallel, {threads} threads)",
+            f"{rate_par:,.0f} trials/s ({t_par:.2f} s, {faults} faults, identical metrics to serial: {same})",
+            f"{rate:,.0f} trials/s (parallel=False); {1 / t_base:,.0f} trials/s (Python)",
             ">= 5,000 trials/s",
             rate_par >= 5000 and same,
+        ),
+        (
+            "simulate_batch, same, parallel=False (one thread)",
+            f"{rate:,.0f} trials/s ({t_batch:.2f} s; {len(b) / c_batch:,.0f} trials per CPU-second)",
+            f"{1 / t_base:,.0f} trials/s (Python)",
+            "— (the target is for the default)",
+            True,
         ),
         (
             "batch peak memory, metrics only (subprocess)",

@@ -8,6 +8,14 @@ Packed inputs (built by :mod:`sim_backend.simulate`):
   kind 1 exponential (p0 = final, p1 = amplitude, p2 = rate)
 * ``sp`` virtual-subject parameters, see ``SUBJECT_FIELDS``
 * ``out`` a ``(9, n + 1)`` array whose rows are ``SIGNALS``.
+
+One implementation of a step: ``_step`` (built from ``_source_force``, ``_ctrl`` =
+``_ctrl_pre`` + 4 x ``_ctrl_rate`` + ``_ctrl_post``, ``_servo``, ``_step_post``), all on
+scalars. ``run_trial`` calls it per sample; the batch kernels (metrics only) run the
+very same pieces stage by stage across ``LANES`` interleaved trials, and the public
+per-step functions (``controller_sample``, ``servo_advance``, ``subject_force``) unpack
+the packed vectors and call the same pieces, so every path gives the same numbers
+(bit-identical, tested).
 """
 
 from __future__ import annotations
@@ -77,6 +85,12 @@ FLUSH = 1e-200
 # |z| <= 22 and 1e-300 <= |z|), about 2x cheaper, and the hold phase of a trial, where
 # |vd| ~ v_eps, spends most of its time here. |z| >= 22 gives exactly +-1 as libm does.
 _TANH_SAT = 22.0
+# Below 2**-55 the expm1 branch gives exactly |z|: expm1(u) = u for |u| < 2**-54 (libm
+# returns its argument there: u is the correctly rounded result), 2 + e rounds to 2 and
+# -e / 2 is exact. So t = |z| is the same number without the call; it matters after the
+# release, where vd decays through ~400 decades (down to the flush threshold) and ~90 %
+# of those steps are in this range (tested: identical to the expm1 branch).
+_TANH_TINY = 2.0**-55
 
 
 @njit(cache=True, inline="always")
@@ -84,6 +98,8 @@ def _tanh(z):
     az = abs(z)
     if az >= _TANH_SAT:
         t = 1.0
+    elif az < _TANH_TINY:
+        t = az
     elif az > 0.55:
         e = math.exp(-2.0 * az)
         t = (1.0 - e) / (1.0 + e)
@@ -103,11 +119,76 @@ def _flush(s):
 
 @njit(cache=True, inline="always")
 def _m1_at(lv, t, triggered, t_on):
-    if lv[0] == 0.0:
-        return lv[1]
+    return _m1s(lv[0], lv[1], lv[2], lv[3], t, triggered, t_on)
+
+
+@njit(cache=True, inline="always")
+def _m1s(kind, p0, p1, p2, t, triggered, t_on):
+    # m1(t) of the packed law, on scalars (no arrays in the hot loop: no refcounting)
+    if kind == 0.0:
+        return p0
     if not triggered:
-        return lv[1] + lv[2]
-    return lv[1] + lv[2] * math.exp(-lv[3] * (t - t_on))
+        return p0 + p1
+    return p0 + p1 * math.exp(-p2 * (t - t_on))
+
+
+@njit(cache=True, inline="always")
+def _ctrl_pre(dt, gain, kind, p0, p1, p2, thr, im1, k, f, xd, vd, x, triggered, t_on):
+    # controller sample, steps 2-3: command, trigger, m1 at the three RK4 times; whether
+    # the RK4 of step 4 is trivial (vd = 0 and f = 0: every stage is exactly +-0, tanh(0)
+    # = 0, so xd1 = xd and vd1 = 0 -- an exact shortcut).
+    t = k * dt
+    vc = vd + gain * (xd - x)  # Eq. 6, held over the step
+    if kind == 1.0 and not triggered and abs(vc) > thr:
+        triggered = True
+        t_on = t
+    m1a = _m1s(kind, p0, p1, p2, t, triggered, t_on)
+    trivial = vd == 0.0 and f == 0.0
+    if kind == 0.0 or trivial:
+        ia = im1  # 1/m1, precomputed (unused when trivial)
+        ib = ia
+        ic = ia
+    else:
+        ia = 1.0 / m1a
+        ib = 1.0 / _m1s(kind, p0, p1, p2, t + dt / 2, triggered, t_on)
+        ic = 1.0 / _m1s(kind, p0, p1, p2, t + dt, triggered, t_on)
+    return vc, m1a, triggered, t_on, trivial, ia, ib, ic
+
+
+@njit(cache=True, inline="always")
+def _ctrl_rate(f, r, ive, y, im):
+    # dvd/dt at velocity y (Eq. 2-5), f held; divisions by m1 and v_eps as products with
+    # reciprocals (a rounding-level difference, and the same in every code path)
+    return (f - r * _tanh(y * ive)) * im
+
+
+@njit(cache=True, inline="always")
+def _ctrl_post(dt, xd, vd, y2, y3, y4, k1v, k2v, k3v, k4v):
+    # RK4 update of (xd, vd) from the stages (k1x = vd, k2x = y2, k3x = y3, k4x = y4)
+    xd1 = xd + dt * (vd + 2 * y2 + 2 * y3 + y4) / 6
+    vd1 = vd + dt * (k1v + 2 * k2v + 2 * k3v + k4v) / 6
+    return _flush(xd1), _flush(vd1)
+
+
+@njit(cache=True, inline="always")
+def _ctrl(dt, gain, r, ive, kind, p0, p1, p2, thr, im1, k, f, xd, vd, x, triggered, t_on):
+    # controller_sample on scalars: pv[0], pv[1], pv[10], pv[9] and lv[0..5]; classical
+    # RK4 on (xd, vd) with f held. The batch kernel runs the same pieces, stage by stage
+    # across its lanes.
+    vc, m1a, triggered, t_on, trivial, ia, ib, ic = _ctrl_pre(
+        dt, gain, kind, p0, p1, p2, thr, im1, k, f, xd, vd, x, triggered, t_on
+    )
+    if trivial:
+        return vc, m1a, _flush(xd), 0.0, triggered, t_on
+    k1v = _ctrl_rate(f, r, ive, vd, ia)
+    y2 = vd + dt * k1v / 2
+    k2v = _ctrl_rate(f, r, ive, y2, ib)
+    y3 = vd + dt * k2v / 2
+    k3v = _ctrl_rate(f, r, ive, y3, ib)
+    y4 = vd + dt * k3v
+    k4v = _ctrl_rate(f, r, ive, y4, ic)
+    xd1, vd1 = _ctrl_post(dt, xd, vd, y2, y3, y4, k1v, k2v, k3v, k4v)
+    return vc, m1a, xd1, vd1, triggered, t_on
 
 
 @njit(cache=True)
@@ -136,39 +217,26 @@ def controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on):
     tuple
         ``(vc_k, m1(t_k), xd_{k+1}, vd_{k+1}, triggered, t_on)``.
     """
-    dt = pv[0]
-    t = k * dt
-    vc = vd + pv[1] * (xd - x)  # Eq. 6, held over the step
-    if lv[0] == 1.0 and not triggered and abs(vc) > lv[4]:
-        triggered = True
-        t_on = t
-    m1a = _m1_at(lv, t, triggered, t_on)
-    if lv[0] == 0.0:
-        ia = lv[5]  # 1/m1, precomputed
-        ib = ia
-        ic = ia
-    else:
-        ia = 1.0 / m1a
-        ib = 1.0 / _m1_at(lv, t + dt / 2, triggered, t_on)
-        ic = 1.0 / _m1_at(lv, t + dt, triggered, t_on)
-    r = pv[10]  # mu * m2 * g
-    ive = pv[9]  # 1 / v_eps
-    # classical RK4 on (xd, vd), f held; divisions by m1 and v_eps as products with
-    # reciprocals (a rounding-level difference, and the same in every code path)
-    k1x = vd
-    k1v = (f - r * _tanh(vd * ive)) * ia
-    y2 = vd + dt * k1v / 2
+    return _ctrl(pv[0], pv[1], pv[10], pv[9], lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], k, f, xd, vd, x, triggered, t_on)
+
+
+@njit(cache=True, inline="always")
+def _servo(dt, itau, x, v, vc):
+    # servo_advance on scalars: pv[0], pv[8]
+    k1x = v
+    k1v = (vc - v) * itau
+    y2 = v + dt * k1v / 2
     k2x = y2
-    k2v = (f - r * _tanh(y2 * ive)) * ib
-    y3 = vd + dt * k2v / 2
+    k2v = (vc - y2) * itau
+    y3 = v + dt * k2v / 2
     k3x = y3
-    k3v = (f - r * _tanh(y3 * ive)) * ib
-    y4 = vd + dt * k3v
+    k3v = (vc - y3) * itau
+    y4 = v + dt * k3v
     k4x = y4
-    k4v = (f - r * _tanh(y4 * ive)) * ic
-    xd1 = xd + dt * (k1x + 2 * k2x + 2 * k3x + k4x) / 6
-    vd1 = vd + dt * (k1v + 2 * k2v + 2 * k3v + k4v) / 6
-    return vc, m1a, _flush(xd1), _flush(vd1), triggered, t_on
+    k4v = (vc - y4) * itau
+    x1 = x + dt * (k1x + 2 * k2x + 2 * k3x + k4x) / 6
+    v1 = v + dt * (k1v + 2 * k2v + 2 * k3v + k4v) / 6
+    return _flush(x1), _flush(v1)
 
 
 @njit(cache=True)
@@ -189,22 +257,33 @@ def servo_advance(pv, x, v, vc):
     tuple
         ``(x_{k+1}, v_{k+1})``.
     """
-    dt = pv[0]
-    itau = pv[8]
-    k1x = v
-    k1v = (vc - v) * itau
-    y2 = v + dt * k1v / 2
-    k2x = y2
-    k2v = (vc - y2) * itau
-    y3 = v + dt * k2v / 2
-    k3x = y3
-    k3v = (vc - y3) * itau
-    y4 = v + dt * k3v
-    k4x = y4
-    k4v = (vc - y4) * itau
-    x1 = x + dt * (k1x + 2 * k2x + 2 * k3x + k4x) / 6
-    v1 = v + dt * (k1v + 2 * k2v + 2 * k3v + k4v) / 6
-    return _flush(x1), _flush(v1)
+    return _servo(pv[0], pv[8], x, v, vc)
+
+
+@njit(cache=True, inline="always")
+def _force(t, x, v, onset, T, D, K, B, mff, trel, ramp):
+    # subject_force on scalars: sp[0..7]
+    s = (t - onset) / T
+    if s <= 0.0:
+        xp = 0.0
+        vp = 0.0
+        ap = 0.0
+    elif s >= 1.0:
+        xp = D
+        vp = 0.0
+        ap = 0.0
+    else:
+        s2 = s * s
+        xp = D * s2 * s * (10.0 - 15.0 * s + 6.0 * s2)
+        vp = D / T * s2 * (30.0 - 60.0 * s + 30.0 * s2)
+        ap = D / (T * T) * s * (60.0 - 180.0 * s + 120.0 * s2)
+    f = mff * ap + K * (xp - x) + B * (vp - v)
+    if t >= trel:
+        if ramp > 0.0 and t < trel + ramp:
+            f *= 0.5 * (1.0 + math.cos(math.pi * (t - trel) / ramp))
+        else:
+            f = 0.0
+    return f
 
 
 @njit(cache=True)
@@ -229,32 +308,7 @@ def subject_force(t, x, v, sp):
     float
         Load force, N.
     """
-    onset = sp[0]
-    T = sp[1]
-    D = sp[2]
-    s = (t - onset) / T
-    if s <= 0.0:
-        xp = 0.0
-        vp = 0.0
-        ap = 0.0
-    elif s >= 1.0:
-        xp = D
-        vp = 0.0
-        ap = 0.0
-    else:
-        s2 = s * s
-        xp = D * s2 * s * (10.0 - 15.0 * s + 6.0 * s2)
-        vp = D / T * s2 * (30.0 - 60.0 * s + 30.0 * s2)
-        ap = D / (T * T) * s * (60.0 - 180.0 * s + 120.0 * s2)
-    f = sp[5] * ap + sp[3] * (xp - x) + sp[4] * (vp - v)
-    trel = sp[6]
-    if t >= trel:
-        ramp = sp[7]
-        if ramp > 0.0 and t < trel + ramp:
-            f *= 0.5 * (1.0 + math.cos(math.pi * (t - trel) / ramp))
-        else:
-            f = 0.0
-    return f
+    return _force(t, x, v, sp[0], sp[1], sp[2], sp[3], sp[4], sp[5], sp[6], sp[7])
 
 
 # Status of one step (returned by _step): go on, or why the trial's loop ends there.
@@ -266,51 +320,42 @@ _ST_END = 4  # k == n: last sample written
 
 
 @njit(cache=True, inline="always")
-def _t_quiet(mode, nf, sp, dt):
+def _t_quiet(mode, nf, trel, ramp, dt):
     # time after which the source's force is exactly 0 for good
     if mode == 0:
         return nf * dt
-    if sp[7] > 0.0:
-        return sp[6] + sp[7]
-    return sp[6]
+    if ramp > 0.0:
+        return trel + ramp
+    return trel
 
 
 @njit(cache=True, inline="always")
-def _step(pv, lv, mode, fs, foff, nf, sp, k, n, t_quiet, xd, vd, x, v, triggered, t_on):
-    # One step k of the model (DOMAIN.md steps 1-5): the only implementation, shared by
-    # run_trial (all samples) and the batch kernels (metrics only). Returns the outputs
-    # of sample k, the state at k + 1 and a status (_ST_*). The state at k + 1 is only
-    # meaningful for _ST_GO and _ST_FIXED (then it equals the state at k).
-    dt = pv[0]
-    t = k * dt
+def _source_force(mode, ftr, t, x, v, onset, T, D, K, B, mff, trel, ramp):
+    # f_k (DOMAIN.md step 1): the trace's sample ftr (mode 0) or the virtual subject's
+    # force from the sampled x_k, v_k (mode 1); sp unpacked as scalars
     if mode == 0:
-        f = fs[foff + k] if k < nf else 0.0
-    else:
-        f = subject_force(t, x, v, sp)
-    at_rest = f == 0.0 and xd == 0.0 and vd == 0.0 and x == 0.0 and v == 0.0
-    if at_rest and not triggered:
-        # Exact shortcut: from rest with zero force every RK4 stage is exactly 0,
-        # so the step maps 0 -> 0 (vc = 0, no trigger); skip the arithmetic.
-        vc = 0.0
-        m1k = _m1_at(lv, t, triggered, t_on)
-        xd1 = 0.0
-        vd1 = 0.0
-    else:
-        vc, m1k, xd1, vd1, triggered, t_on = controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on)
-    a = (vc - v) * pv[8]
+        return ftr
+    return _force(t, x, v, onset, T, D, K, B, mff, trel, ramp)
+
+
+@njit(cache=True, inline="always")
+def _step_post(dt, itau, stroke, k, n, t_quiet, f, xd, vd, x, v, vc, xd1, vd1, rest):
+    # Step k after the controller (DOMAIN.md step 5 and the run's checks): a_k, the servo
+    # (skipped from rest, exactly 0 -> 0), and the status (_ST_*).
+    a = (vc - v) * itau
     x1 = x
     v1 = v
     if k >= n:
         status = _ST_END
     else:
-        if at_rest and not triggered:
+        if rest:
             x1 = 0.0
             v1 = 0.0
         else:
-            x1, v1 = servo_advance(pv, x, v, vc)
+            x1, v1 = _servo(dt, itau, x, v, vc)
         if not (math.isfinite(xd1) and math.isfinite(vd1) and math.isfinite(x1) and math.isfinite(v1)):
             status = _ST_NONFINITE
-        elif abs(x1) > pv[7]:
+        elif abs(x1) > stroke:
             status = _ST_STROKE
         elif (
             f == 0.0
@@ -327,6 +372,31 @@ def _step(pv, lv, mode, fs, foff, nf, sp, k, n, t_quiet, xd, vd, x, v, triggered
             status = _ST_FIXED
         else:
             status = _ST_GO
+    return a, x1, v1, status
+
+
+@njit(cache=True, inline="always")
+def _step(dt, gain, itau, r, ive, stroke, kind, p0, p1, p2, thr, im1, f, k, n, t_quiet, xd, vd, x, v, triggered, t_on):
+    # One step k of the model (DOMAIN.md steps 1-5): the only implementation, shared by
+    # run_trial (all samples) and the batch kernels (metrics only). Returns the outputs
+    # of sample k, the state at k + 1 and a status (_ST_*). The state at k + 1 is only
+    # meaningful for _ST_GO and _ST_FIXED (then it equals the state at k).
+    # Scalars only (pv, lv unpacked by the caller; f = f_k from _source_force): no array
+    # references in the hot loop, so no refcounting per step.
+    t = k * dt
+    at_rest = f == 0.0 and xd == 0.0 and vd == 0.0 and x == 0.0 and v == 0.0
+    if at_rest and not triggered:
+        # Exact shortcut: from rest with zero force every RK4 stage is exactly 0,
+        # so the step maps 0 -> 0 (vc = 0, no trigger); skip the arithmetic.
+        vc = 0.0
+        m1k = _m1s(kind, p0, p1, p2, t, triggered, t_on)
+        xd1 = 0.0
+        vd1 = 0.0
+    else:
+        vc, m1k, xd1, vd1, triggered, t_on = _ctrl(
+            dt, gain, r, ive, kind, p0, p1, p2, thr, im1, k, f, xd, vd, x, triggered, t_on
+        )
+    a, x1, v1, status = _step_post(dt, itau, stroke, k, n, t_quiet, f, xd, vd, x, v, vc, xd1, vd1, at_rest and not triggered)
     return f, vc, m1k, a, xd1, vd1, x1, v1, triggered, t_on, status
 
 
@@ -365,10 +435,15 @@ def run_trial(pv, lv, mode, fs, sp, n, out):
     t_on = 0.0
     code = 0
     k = 0
-    t_quiet = _t_quiet(mode, nf, sp, dt)
+    t_quiet = _t_quiet(mode, nf, sp[6], sp[7], dt)
+    gain, itau, r, ive, stroke = pv[1], pv[8], pv[10], pv[9], pv[7]
+    kind, p0, p1, p2, thr, im1 = lv[0], lv[1], lv[2], lv[3], lv[4], lv[5]
+    onset, T, D, K, B, mff, trel, ramp = sp[0], sp[1], sp[2], sp[3], sp[4], sp[5], sp[6], sp[7]
     while True:
+        ftr = fs[k] if (mode == 0 and k < nf) else 0.0
+        f = _source_force(mode, ftr, k * dt, x, v, onset, T, D, K, B, mff, trel, ramp)
         f, vc, m1k, a, xd1, vd1, x1, v1, triggered, t_on, status = _step(
-            pv, lv, mode, fs, 0, nf, sp, k, n, t_quiet, xd, vd, x, v, triggered, t_on
+            dt, gain, itau, r, ive, stroke, kind, p0, p1, p2, thr, im1, f, k, n, t_quiet, xd, vd, x, v, triggered, t_on
         )
         out[0, k] = k * dt
         out[1, k] = f
@@ -482,7 +557,7 @@ def _lane_start(j, i, P, L, modes, fs_len, S, ns, st_f, st_i, st_b):
     st_f[j, 2] = 0.0
     st_f[j, 3] = 0.0
     st_f[j, 4] = 0.0
-    st_f[j, 5] = _t_quiet(modes[i], fs_len[i], S[i], P[i, 0])
+    st_f[j, 5] = _t_quiet(modes[i], fs_len[i], S[i, 6], S[i, 7], P[i, 0])
     st_f[j, 6] = -1.0
     st_f[j, 7] = -1.0
     st_f[j, 8] = -1.0
@@ -498,13 +573,31 @@ def _lane_start(j, i, P, L, modes, fs_len, S, ns, st_f, st_i, st_b):
 
 @njit(cache=True)
 def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, out_code, out_step, out_ton):
-    # Metrics-only run of the trials ``tasks`` with LANES of them in flight; peaks are
-    # tracked on the fly exactly as trial_metrics_kernel finds them (first sample of the
-    # largest |value|); only v is kept per sample (for the movement onset).
+    # Metrics-only run of the trials ``tasks`` with LANES of them in flight, advanced
+    # stage by stage across the lanes: the same scalar pieces as _step / _ctrl (so every
+    # lane's numbers are run_trial's), but the lanes' independent tanh/exp and divisions
+    # sit side by side, where the CPU overlaps their latency. Peaks are tracked on the
+    # fly exactly as trial_metrics_kernel finds them (first sample of the largest |value|);
+    # only v is kept per sample (for the movement onset).
     ntask = tasks.shape[0]
     st_f = np.empty((LANES, 10))
     st_i = np.empty((LANES, 6), dtype=np.int64)
     st_b = np.zeros(LANES, dtype=np.bool_)
+    w_f = np.empty(LANES)
+    w_vc = np.empty(LANES)
+    w_ia = np.empty(LANES)
+    w_ib = np.empty(LANES)
+    w_ic = np.empty(LANES)
+    w_k1 = np.empty(LANES)
+    w_k2 = np.empty(LANES)
+    w_k3 = np.empty(LANES)
+    w_y2 = np.empty(LANES)
+    w_y3 = np.empty(LANES)
+    w_y4 = np.empty(LANES)
+    w_xd1 = np.empty(LANES)
+    w_vd1 = np.empty(LANES)
+    w_rk = np.zeros(LANES, dtype=np.bool_)
+    w_rest = np.zeros(LANES, dtype=np.bool_)
     nxt = 0
     active = 0
     for j in range(LANES):
@@ -515,20 +608,88 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
         else:
             st_i[j, 0] = -1
     while active > 0:
+        # steps 1-3 and the first RK4 stage
         for j in range(LANES):
             i = st_i[j, 0]
             if i < 0:
                 continue
             k = st_i[j, 1]
-            pv = P[i]
+            dt = P[i, 0]
+            xd = st_f[j, 0]
+            vd = st_f[j, 1]
             x = st_f[j, 2]
             v = st_f[j, 3]
-            f, vc, m1k, a, xd1, vd1, x1, v1, trig, t_on, status = _step(
-                pv, L[i], modes[i], fs_flat, fs_off[i], fs_len[i], S[i], k, ns[i], st_f[j, 5],
-                st_f[j, 0], st_f[j, 1], x, v, st_b[j], st_f[j, 4],
+            trig = st_b[j]
+            mode = modes[i]
+            ftr = fs_flat[fs_off[i] + k] if (mode == 0 and k < fs_len[i]) else 0.0
+            f = _source_force(
+                mode, ftr, k * dt, x, v, S[i, 0], S[i, 1], S[i, 2], S[i, 3], S[i, 4], S[i, 5], S[i, 6], S[i, 7]
+            )
+            w_f[j] = f
+            rest = f == 0.0 and xd == 0.0 and vd == 0.0 and x == 0.0 and v == 0.0 and not trig
+            w_rest[j] = rest
+            w_rk[j] = False
+            if rest:
+                # as in _step: from rest with zero force the step maps 0 -> 0
+                w_vc[j] = 0.0
+                w_xd1[j] = 0.0
+                w_vd1[j] = 0.0
+                continue
+            vc, m1a, trig, t_on, trivial, ia, ib, ic = _ctrl_pre(
+                dt, P[i, 1], L[i, 0], L[i, 1], L[i, 2], L[i, 3], L[i, 4], L[i, 5], k, f, xd, vd, x, trig, st_f[j, 4]
             )
             st_b[j] = trig
             st_f[j, 4] = t_on
+            w_vc[j] = vc
+            if trivial:
+                w_xd1[j] = _flush(xd)
+                w_vd1[j] = 0.0
+                continue
+            w_rk[j] = True
+            w_ib[j] = ib
+            w_ic[j] = ic
+            k1v = _ctrl_rate(f, P[i, 10], P[i, 9], vd, ia)
+            w_k1[j] = k1v
+            w_y2[j] = vd + dt * k1v / 2
+        # RK4 stages 2 and 3
+        for j in range(LANES):
+            if w_rk[j]:
+                i = st_i[j, 0]
+                k2v = _ctrl_rate(w_f[j], P[i, 10], P[i, 9], w_y2[j], w_ib[j])
+                w_k2[j] = k2v
+                w_y3[j] = st_f[j, 1] + P[i, 0] * k2v / 2
+        for j in range(LANES):
+            if w_rk[j]:
+                i = st_i[j, 0]
+                k3v = _ctrl_rate(w_f[j], P[i, 10], P[i, 9], w_y3[j], w_ib[j])
+                w_k3[j] = k3v
+                w_y4[j] = st_f[j, 1] + P[i, 0] * k3v
+        # RK4 stage 4 and the update of (xd, vd)
+        for j in range(LANES):
+            if w_rk[j]:
+                i = st_i[j, 0]
+                k4v = _ctrl_rate(w_f[j], P[i, 10], P[i, 9], w_y4[j], w_ic[j])
+                xd1, vd1 = _ctrl_post(
+                    P[i, 0], st_f[j, 0], st_f[j, 1], w_y2[j], w_y3[j], w_y4[j], w_k1[j], w_k2[j], w_k3[j], k4v
+                )
+                w_xd1[j] = xd1
+                w_vd1[j] = vd1
+        # step 5, checks, metrics
+        for j in range(LANES):
+            i = st_i[j, 0]
+            if i < 0:
+                continue
+            k = st_i[j, 1]
+            dt = P[i, 0]
+            x = st_f[j, 2]
+            v = st_f[j, 3]
+            f = w_f[j]
+            xd1 = w_xd1[j]
+            vd1 = w_vd1[j]
+            a, x1, v1, status = _step_post(
+                dt, P[i, 8], P[i, 7], k, ns[i], st_f[j, 5], f, st_f[j, 0], st_f[j, 1], x, v, w_vc[j], xd1, vd1,
+                w_rest[j],
+            )
             vbuf[j, k] = v
             af = abs(f)
             if af > st_f[j, 6]:
@@ -556,7 +717,6 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
             # the trial ends at sample k; after a fixed point the samples k+1..n repeat
             # sample k's x, v, a with f = 0, which changes no peak (first sample wins) and
             # no onset (|v| stays what it was at k)
-            dt = pv[0]
             code = 0
             m = k + 1
             if status == _ST_FIXED:
@@ -587,7 +747,7 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
             res[12] = m
             out_code[i] = code
             out_step[i] = k + 1 if code != 0 else -1
-            out_ton[i] = t_on if trig else np.nan
+            out_ton[i] = st_f[j, 4] if st_b[j] else np.nan
             if nxt < ntask:
                 _lane_start(j, tasks[nxt], P, L, modes, fs_len, S, ns, st_f, st_i, st_b)
                 nxt += 1

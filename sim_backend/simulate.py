@@ -401,7 +401,7 @@ def simulate_batch(
     sources,
     duration: float | Sequence[float] = 5.0,
     return_signals: bool = False,
-    parallel: bool = False,
+    parallel: bool = True,
 ) -> BatchResult:
     """Simulate many trials in one compiled call.
 
@@ -420,8 +420,10 @@ def simulate_batch(
         Trial lengths, s.
     return_signals : bool, default False
         Also return every trial's :class:`SimResult` (memory grows with the batch).
-    parallel : bool, default False
-        Use numba threads (metrics only); the default leaves cores to others.
+    parallel : bool, default True
+        Use numba threads (metrics only): all of ``numba.get_num_threads()`` (all cores
+        unless ``NUMBA_NUM_THREADS`` / ``numba.set_num_threads`` limit them); False runs
+        on one thread. Both give identical metrics.
 
     Returns
     -------
