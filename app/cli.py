@@ -1,4 +1,4 @@
-"""The `assistlab` command: serve, migrate, demo, accounts, audit, simulate."""
+"""The `assistlab` command: serve, migrate, demo, accounts, audit, simulate, analyze, report, export, import."""
 
 from __future__ import annotations
 
@@ -103,6 +103,94 @@ def cmd_simulate(args: argparse.Namespace, rest: list[str]) -> int:
     return simulate_main(rest)
 
 
+def _experiment(db, ref: str):
+    from app.exports.records import resolve_experiment
+
+    return resolve_experiment(db, ref)
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    import json
+
+    from app.reports.service import analyze
+
+    with _database().unit_of_work(write=False) as db:
+        experiment = _experiment(db, args.experiment)
+        other = _experiment(db, args.compare) if args.compare else None
+        result = analyze(db, experiment, compare_with=other).as_json()
+    if args.json:
+        json.dump(result, sys.stdout, indent=2, ensure_ascii=False)
+        sys.stdout.write("\n")
+        return 0
+    print(f"{result['experiment']['name']}: {result['n_subjects']} subjects, "
+          f"{result['experiment']['attempts']['analysed']} trials analysed")
+    for a in result["anovas"]:
+        print(f"{a['name']}: " + (a["error"] or "; ".join(f"{k}: {v}" for k, v in a["apa"].items())))
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from app.reports.render import parse_trial_ids, render_report
+
+    with _database().unit_of_work(write=False) as db:
+        experiment = _experiment(db, args.experiment)
+        other = _experiment(db, args.compare) if args.compare else None
+        html = render_report(db, experiment, trial_ids=parse_trial_ids(args.trials), compare_with=other)
+    Path(args.out).write_text(html, encoding="utf-8")
+    print(f"report of {experiment.name!r} written to {args.out}", file=sys.stderr)
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from app.exports import formats
+    from app.exports.progress import Progress
+
+    database = _database()
+    with database.unit_of_work(write=False) as db:
+        experiment_id = _experiment(db, args.experiment).id
+    chunks = formats.stream(database, experiment_id, args.format, include_notes=args.include_notes,
+                            progress=Progress(f"export {args.format}"))
+    if args.out == "-":
+        for chunk in chunks:
+            sys.stdout.buffer.write(chunk)
+        sys.stdout.buffer.flush()
+        return 0
+    with open(args.out, "wb") as out:
+        for chunk in chunks:
+            out.write(chunk)
+    print(f"{args.format} export written to {args.out}", file=sys.stderr)
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from app.exports.importer import ImportRejected, import_long
+    from app.exports.progress import Progress
+
+    try:
+        with _database().unit_of_work() as db, open(args.file, encoding="utf-8-sig", newline="") as lines:
+            result = import_long(db, args.experiment, lines, create=args.create, actor="cli",
+                                 source=args.file, progress=Progress("import"))
+    except ImportRejected as exc:
+        for p in exc.problems:
+            print(f"error: {args.file}: {p}", file=sys.stderr)
+        print("error: nothing was imported", file=sys.stderr)
+        return 1
+    except UnicodeDecodeError as exc:
+        print(f"error: {args.file}: not UTF-8 text (byte {exc.start} cannot be decoded); nothing was imported",
+              file=sys.stderr)
+        return 1
+    except FileNotFoundError:
+        print(f"error: {args.file}: no such file", file=sys.stderr)
+        return 1
+    print(f"imported into {result.experiment_name!r} (id {result.experiment_id}"
+          f"{', created' if result.created_experiment else ''}): {result.sessions} sessions, {result.trials} trials, "
+          f"{result.responses} responses, {result.metrics} metrics; "
+          f"{len(result.subjects_created)} subjects created; {result.derived_skipped} derived rows recomputed")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="assistlab", description="AssistLab experiment server and tools")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -147,6 +235,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_restore)
 
     sub.add_parser("simulate", help="simulate one trial (see `assistlab simulate --help`)", add_help=False)
+
+    p = sub.add_parser("analyze", help="the chapter's summaries and ANOVAs of an experiment")
+    p.add_argument("experiment", help="id or name")
+    p.add_argument("--json", action="store_true", help="print every summary and ANOVA as JSON")
+    p.add_argument("--compare", help="another experiment (id or name): Tables 6-7, Experiment 1 → 2")
+    p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser("report", help="write the self-contained HTML report")
+    p.add_argument("experiment", help="id or name")
+    p.add_argument("--out", required=True, help="the HTML file to write")
+    p.add_argument("--trials", help="trial ids for the trajectories, e.g. 1,2 (default: first of each box)")
+    p.add_argument("--compare", help="another experiment (id or name): Tables 6-7")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("export", help="export an experiment's data (streamed)")
+    p.add_argument("experiment", help="id or name")
+    p.add_argument("--format", required=True, choices=("long", "wide", "json", "signals", "bids"))
+    p.add_argument("--out", required=True, help="the file to write, - for standard output")
+    p.add_argument("--include-notes", action="store_true", help="json: include the subjects' notes")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("import", help="import a long-format CSV (all rows or none)")
+    p.add_argument("experiment", help="id or name (the name of the experiment to create with --create)")
+    p.add_argument("file", help="the CSV file")
+    p.add_argument("--create", action="store_true", help="create the experiment and its subjects where missing")
+    p.set_defaults(func=cmd_import)
     return parser
 
 

@@ -38,7 +38,15 @@ class Settings(BaseSettings):
     login_max_failures: int = Field(default=5, ge=1)
     login_window_seconds: int = Field(default=900, ge=1)
     max_body_bytes: int = Field(default=5 * 1024 * 1024, ge=1024)
-    rig: Literal["sim"] = "sim"
+    # A trial still "running" this long after its planned end was lost (server restart,
+    # rig process killed): it is faulted so it can be re-run.
+    stale_run_grace_s: float = Field(default=15.0, ge=0)
+    # Where trials run: "sim" the instant simulation (tests, dry runs); "sim-paced" the
+    # simulation in real time in a process of its own (a live trace, as on a real rig);
+    # "udp" a real rig through its UDP bridge at RIG_HOST:RIG_PORT.
+    rig: Literal["sim", "sim-paced", "udp"] = "sim"
+    rig_host: str = "127.0.0.1"
+    rig_port: int = Field(default=5005, ge=1, le=65535)
 
     def resolved_secret_key(self) -> str:
         """Return the signing key: the configured one, else one generated into DATA_DIR.

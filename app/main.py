@@ -7,7 +7,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.responses import JSONResponse
 from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
@@ -41,7 +41,49 @@ def _validation_response(errors: list[dict]) -> JSONResponse:
     return JSONResponse(_error_body(message, "validation_error", described), status_code=422)
 
 
+# Every error body is ``{"detail", "code", "errors"}`` (above); FastAPI documents its own
+# 422 body (``detail`` a list) for every route instead, so clients and schema checkers
+# would be told the wrong shape. Both component schemas are replaced with ours.
+ERROR_BODY_SCHEMA = {
+    "title": "ErrorBody",
+    "type": "object",
+    "required": ["detail", "code", "errors"],
+    "properties": {
+        "detail": {"type": "string", "title": "Detail"},
+        "code": {"type": "string", "title": "Code"},
+        "errors": {"type": "array", "items": {"$ref": "#/components/schemas/ValidationError"}, "title": "Errors"},
+    },
+}
+ERROR_ITEM_SCHEMA = {
+    "title": "ErrorItem",
+    "type": "object",
+    "required": ["loc", "field", "msg", "type"],
+    "properties": {
+        "loc": {"type": "array", "items": {"anyOf": [{"type": "string"}, {"type": "integer"}]}, "title": "Location"},
+        "field": {"type": "string", "title": "Field"},
+        "msg": {"type": "string", "title": "Message"},
+        "type": {"type": "string", "title": "Error Type"},
+    },
+}
+
+
+def _document_error_body(app: FastAPI) -> None:
+    default_openapi = app.openapi
+
+    def openapi() -> dict:
+        schema = default_openapi()  # cached on app.openapi_schema; the edit below is idempotent
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        if "HTTPValidationError" in components:
+            components["HTTPValidationError"] = ERROR_BODY_SCHEMA
+            components["ValidationError"] = ERROR_ITEM_SCHEMA
+        return schema
+
+    app.openapi = openapi
+
+
 def install_error_handlers(app: FastAPI) -> None:
+    _document_error_body(app)
+
     @app.exception_handler(AppError)
     async def _app_error(request: Request, exc: AppError) -> JSONResponse:
         errors = [{"loc": [exc.field], "field": exc.field, "msg": exc.message, "type": exc.code}] if exc.field else []
@@ -94,20 +136,37 @@ class BodySizeLimit:
         if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
             return await _too_large(send, self.max_bytes)
         seen = 0
+        overflowed = started = False
 
         async def limited_receive():
-            nonlocal seen
+            nonlocal seen, overflowed
             message = await receive()
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
+                    overflowed = True
                     raise _BodyTooLarge()
             return message
 
+        async def guarded_send(message):
+            nonlocal started
+            if overflowed:
+                # The app may catch the overflow while it parses the body (FastAPI answers
+                # 400 "error parsing the body"): a body streamed without Content-Length
+                # must get the same 413 as one that declared its size.
+                if message["type"] == "http.response.start" and not started:
+                    started = True
+                    await _too_large(send, self.max_bytes)
+                return
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
         try:
-            await self.app(scope, limited_receive, send)
+            await self.app(scope, limited_receive, guarded_send)
         except _BodyTooLarge:
-            await _too_large(send, self.max_bytes)
+            if not started:
+                await _too_large(send, self.max_bytes)
 
 
 class _BodyTooLarge(Exception):
@@ -118,8 +177,10 @@ async def _too_large(send, limit: int) -> None:
     import json
 
     body = json.dumps(_error_body(f"request body must be at most {limit} bytes", "payload_too_large")).encode()
-    await send({"type": "http.response.start", "status": 413,
-                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+    # Sent from outside the app (the limit wraps it), so the security headers are added here.
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]
+    headers += [(name.lower().encode(), value.encode()) for name, value in SECURITY_HEADERS.items()]
+    await send({"type": "http.response.start", "status": 413, "headers": headers})
     await send({"type": "http.response.body", "body": body})
 
 
@@ -136,7 +197,9 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
     async def lifespan(app: FastAPI):
         from app.sessions.runner import TrialRunner
 
-        app.state.runner = TrialRunner(database)
+        from app.sessions.rig import RigConfig
+
+        app.state.runner = TrialRunner(database, config=RigConfig.from_settings(settings), data_dir=settings.data_dir)
         app.state.runner.recover()
         try:
             yield
@@ -176,16 +239,24 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
     for router in (accounts_router, experiments_router, subjects_router, sessions_router):
         app.include_router(router)
 
+    from app.tablet.pages import router as tablet_pages_router
+    from app.tablet.router import router as tablet_router, tablet_api
+
+    for router in (tablet_router, tablet_api, tablet_pages_router):  # the subject tablet (issue 4)
+        app.include_router(router)
+
+    from app.exports.router import router as exports_router
+    from app.reports.router import router as reports_router
+
+    for router in (exports_router, reports_router):  # analysis, report and exports (issue 5)
+        app.include_router(router)
+
     @app.get("/healthz", tags=["meta"])
     def healthz() -> dict:
         return {"status": "ok", "version": __version__}
 
-    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
-    def index() -> str:
-        return (
-            "<!doctype html><html lang=en><meta charset=utf-8><title>AssistLab</title>"
-            "<h1>AssistLab</h1><p>The experiment server is running. "
-            "The JSON API is documented in OpenAPI at <a href=/openapi.json>/openapi.json</a>.</p>"
-        )
+    from app.web import install_pages
+
+    install_pages(app)
 
     return app

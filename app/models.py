@@ -7,5 +7,6 @@ from app.experiments.models import Experiment  # noqa: F401
 from app.responses.models import Response  # noqa: F401
 from app.sessions.models import ExperimentSession, Trial  # noqa: F401
 from app.subjects.models import Subject  # noqa: F401
+from app.tablet.models import PairingToken, TabletDevice  # noqa: F401
 
 metadata = Base.metadata

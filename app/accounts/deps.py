@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hmac
 from collections.abc import Iterator
 from typing import Annotated
 
@@ -16,7 +17,8 @@ from app.errors import Forbidden, Unauthorized
 
 __all__ = [
     "AdminPrincipal", "AnyPrincipal", "CurrentPrincipal", "LoginDbSession", "OptionalPrincipal", "Principal",
-    "csrf_token_for_request", "get_login_db", "get_principal", "require_admin", "require_principal", "require_user",
+    "SubjectPrincipal", "csrf_token_for_request", "get_login_db", "get_principal", "require_admin",
+    "require_principal", "require_subject", "require_user",
 ]
 
 CSRF_FAILED = "CSRF token missing or invalid"
@@ -39,17 +41,24 @@ def get_principal(request: Request, db: DbSession) -> Principal | None:
 
     An invalid bearer token is a 401; an unknown or expired cookie is anonymous.
     """
+    from app.tablet.security import DEVICE_COOKIE
+
     writing = request.method not in SAFE_METHODS
     principal = service.resolve_principal(
-        db, request.cookies.get(security.SESSION_COOKIE), _bearer(request), touch=writing
+        db, request.cookies.get(security.SESSION_COOKIE), _bearer(request), touch=writing,
+        device_token=request.cookies.get(DEVICE_COOKIE),
     )
+    _touch_after_read(request, principal, writing)
+    return principal
+
+
+def _touch_after_read(request: Request, principal: Principal | None, writing: bool) -> None:
     if principal is not None and principal.touch_due and not writing:
         # A GET's session is read-only (deferred BEGIN on SQLite); stamp last-seen in a
         # short write transaction of its own instead of upgrading the read.
         database: Database = request.app.state.database
         with database.unit_of_work() as write_db:
             service.touch_principal(write_db, principal)
-    return principal
 
 
 async def _submitted_csrf_token(request: Request) -> str | None:
@@ -90,6 +99,31 @@ def require_admin(principal: Annotated[Principal, Depends(require_user)]) -> Pri
     return principal
 
 
+async def require_subject(request: Request, db: DbSession) -> Principal:
+    """A paired subject tablet (its device cookie only); its writes must carry its CSRF token.
+
+    An experimenter's own cookie or token is not a tablet: the tablet routes answer 401
+    to anything but a device cookie, and the experimenter routes 403 to a device cookie.
+    """
+    from app.tablet.security import DEVICE_COOKIE, device_csrf_token
+
+    writing = request.method not in SAFE_METHODS
+    device_token = request.cookies.get(DEVICE_COOKIE)
+    principal = service.resolve_subject_principal(db, device_token) if device_token else None
+    if principal is None:
+        raise Unauthorized("this tablet is not paired with a session")
+    if writing:
+        submitted = await _submitted_csrf_token(request)
+        expected = device_csrf_token(request.app.state.secret_key, device_token or "")
+        if not submitted or not hmac.compare_digest(expected, submitted):
+            raise Forbidden(CSRF_FAILED)
+        if principal.touch_due:
+            service.touch_principal(db, principal)
+    else:
+        _touch_after_read(request, principal, writing)
+    return principal
+
+
 def csrf_token_for_request(request: Request) -> str | None:
     """The CSRF token of the request's session cookie, for hidden fields in HTML forms."""
     session_token = request.cookies.get(security.SESSION_COOKIE)
@@ -123,4 +157,5 @@ OptionalPrincipal = Annotated[Principal | None, Depends(get_principal)]
 AnyPrincipal = Annotated[Principal, Depends(require_principal)]
 CurrentPrincipal = Annotated[Principal, Depends(require_user)]
 AdminPrincipal = Annotated[Principal, Depends(require_admin)]
+SubjectPrincipal = Annotated[Principal, Depends(require_subject)]
 LoginDbSession = Annotated[Session, Depends(get_login_db, scope="function")]

@@ -31,6 +31,8 @@ class Principal:
     login_session_id: int | None = None
     api_token_id: int | None = None
     subject_session_id: int | None = None
+    # The paired tablet behind a ``subject`` principal (app.tablet.models.TabletDevice).
+    tablet_device_id: int | None = None
     # Set when last_seen_at/last_used_at is stale enough to be worth a write.
     touch_due: bool = field(default=False, compare=False, repr=False)
 

@@ -6,13 +6,12 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Request, Response, status
 
-from app.accounts import security, service
+from app.accounts import cookies, service
 from app.accounts.deps import AdminPrincipal, AnyPrincipal, CurrentPrincipal, LoginDbSession
 from app.accounts.principal import Principal
 from app.accounts.schemas import (
     LoginRequest, LoginResult, PrincipalPublic, TokenCreate, TokenCreated, TokenPublic, UserCreate, UserPublic,
 )
-from app.config import Settings
 from app.deps import DbSession
 
 router = APIRouter(prefix="/api/v1/auth", tags=["auth"])
@@ -26,20 +25,6 @@ _401 = {401: {"description": "Not authenticated (carries `WWW-Authenticate: Bear
 _403 = {403: {"description": "CSRF token missing or invalid, or role not allowed"}}
 
 
-def _settings(request: Request) -> Settings:
-    return request.app.state.settings
-
-
-def _cookie_secure(request: Request) -> bool:
-    forwarded = request.headers.get("x-forwarded-proto", "").split(",")[0].strip().lower()
-    return _settings(request).secure_cookies or request.url.scheme == "https" or forwarded == "https"
-
-
-def _client_ip(request: Request) -> str | None:
-    # With uvicorn --proxy-headers this is the forwarded client address.
-    return request.client.host if request.client else None
-
-
 def _principal_public(principal: Principal) -> PrincipalPublic:
     user = UserPublic.model_validate(principal.user) if principal.user is not None else None
     return PrincipalPublic(kind=principal.kind, role=principal.role, via=principal.via, user=user)
@@ -50,26 +35,14 @@ def _principal_public(principal: Principal) -> PrincipalPublic:
                         429: {"description": "Too many failed logins (see Retry-After)"}})
 def login(body: LoginRequest, request: Request, response: Response, db: LoginDbSession) -> LoginResult:
     """Check the password, open a server-side session and set its cookies."""
-    settings = _settings(request)
-    user = service.authenticate(db, body.username, body.password, _client_ip(request), settings=settings)
-    service.end_login_session(db, request.cookies.get(security.SESSION_COOKIE))
-    login_session, token = service.start_login_session(db, user, request.headers.get("user-agent"), settings=settings)
-    csrf_token = security.csrf_token_for(request.app.state.secret_key, token)
-    cookie = {"max_age": int(settings.session_hours * 3600), "path": "/", "samesite": "lax",
-              "secure": _cookie_secure(request)}
-    response.set_cookie(security.SESSION_COOKIE, token, httponly=True, **cookie)
-    # Readable by page scripts so htmx can echo it in the X-CSRF-Token header.
-    response.set_cookie(security.CSRF_COOKIE, csrf_token, httponly=False, **cookie)
+    user, login_session, csrf_token = cookies.sign_in(db, request, response, body.username, body.password)
     return LoginResult(user=UserPublic.model_validate(user), csrf_token=csrf_token, expires_at=login_session.expires_at)
 
 
 @router.post("/logout", status_code=status.HTTP_204_NO_CONTENT, responses={**_401, **_403})
 def logout(request: Request, response: Response, db: DbSession, principal: AnyPrincipal) -> None:
     """End the cookie's session on the server and clear the cookies."""
-    service.end_login_session(db, request.cookies.get(security.SESSION_COOKIE))
-    secure = _cookie_secure(request)
-    for name, httponly in ((security.SESSION_COOKIE, True), (security.CSRF_COOKIE, False)):
-        response.delete_cookie(name, path="/", samesite="lax", secure=secure, httponly=httponly)
+    cookies.sign_out(db, request, response)
 
 
 @router.get("/me", response_model=PrincipalPublic, responses=_401)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -94,23 +95,25 @@ def series_estimate(
         if mark not in JUDGEMENTS:
             raise ValueError(f"judgement {i} must be one of {JUDGEMENTS}; got {j!r}")
         marks.append(mark)
+        if mark != "lighter":
+            break  # judgements after the stopping one are ignored
     if len(marks) > refs.size:
         raise ValueError(
             f"{len(marks)} judgements for {refs.size} references; one judgement per reference"
         )
-    for i, mark in enumerate(marks):
-        if mark == "same":
-            return SeriesEstimate(float(refs[i]), None, i)
-        if mark == "heavier":
-            if i == 0:
-                return SeriesEstimate(None, "above", 0)
-            return SeriesEstimate(float((refs[i] + refs[i - 1]) / 2.0), None, i)
-    if len(marks) < refs.size:
+    # The stopping rule has one implementation, the protocol's (it drives the tablet's
+    # prompts); this function adds the analysis' input checks and its result type.
+    from app.protocols.instruments import series_outcome
+
+    outcome = series_outcome(refs.tolist(), marks)
+    if not outcome.done:
         raise ValueError(
             f"the series ended after {len(marks)} of {refs.size} references without a "
             "'same' or 'heavier' judgement"
         )
-    return SeriesEstimate(None, "below", None)
+    stop = None if outcome.censored == "below" else outcome.steps - 1
+    value = None if outcome.estimate_kg is None else float(outcome.estimate_kg)
+    return SeriesEstimate(value, outcome.censored, stop)
 
 
 @dataclass(frozen=True)
@@ -189,12 +192,12 @@ def summarize_perceived_weight(observations: Iterable[Any]) -> PerceivedWeightSu
             above += 1
         else:
             values.append(value)
-    arr = np.asarray(values, dtype=float)
-    n = int(arr.size)
+    n = len(values)
+    mean = math.fsum(values) / n if n else None
     return PerceivedWeightSummary(
         n=n,
-        mean_kg=float(arr.mean()) if n else None,
-        sd_kg=float(arr.std(ddof=1)) if n > 1 else None,
+        mean_kg=mean,
+        sd_kg=math.sqrt(math.fsum((v - mean) ** 2 for v in values) / (n - 1)) if n > 1 else None,
         n_below=below,
         n_above=above,
         n_total=n + below + above,

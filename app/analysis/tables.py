@@ -81,9 +81,22 @@ def _present_keys(records: Sequence[Mapping], keys: Sequence[str]) -> list[str]:
 
 
 def _mean_sd(values: Sequence[float]) -> tuple[int, float | None, float | None]:
+    if len(values) < 64:
+        # Small groups (the usual table cell): exactly rounded sums, no array overhead.
+        return _small_mean_sd([float(v) for v in values])
     arr = np.asarray(values, dtype=float)
     n = int(arr.size)
     return n, (float(arr.mean()) if n else None), (float(arr.std(ddof=1)) if n > 1 else None)
+
+
+def _small_mean_sd(values: list[float]) -> tuple[int, float | None, float | None]:
+    n = len(values)
+    if n == 0:
+        return 0, None, None
+    mean = math.fsum(values) / n
+    if n == 1:
+        return 1, mean, None
+    return n, mean, math.sqrt(math.fsum((v - mean) ** 2 for v in values) / (n - 1))
 
 
 def _filter(records: Sequence[Mapping], measure: str | None) -> list[Mapping]:
@@ -120,10 +133,14 @@ def describe(
     by = [by] if isinstance(by, str) else list(by)
     rows = []
     for key, group in _groups(recs, by):
-        values = [
-            v for i, r in enumerate(group)
-            if (v := _number(r.get(value), f"record with {dict(zip(by, key))}")) is not None
-        ]
+        values = []
+        for r in group:
+            v = r.get(value)
+            if type(v) is float:  # the common case, checked without building an error text
+                if v == v:
+                    values.append(v)
+            elif (v := _number(v, f"record with {dict(zip(by, key))}")) is not None:
+                values.append(v)
         n, mean, sd = _mean_sd(values)
         rows.append({**dict(zip(by, key)), "n": n, "mean": mean, "sd": sd})
     return rows

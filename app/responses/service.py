@@ -3,7 +3,8 @@
 The same key and payload again returns the first result; the same key with another
 payload is a 422; an answer for a trial that is not awaiting responses is a 409. The
 trial row is locked while an answer is checked against the ones before it, so two
-answers racing for one prompt cannot both be stored.
+answers racing for one prompt cannot both be stored. ``retract_last_answer`` (the
+tablet's undo) marks the latest answer of an open trial retracted; its key stays used.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.audit import service as audit
-from app.errors import Conflict, Invalid
+from app.db import utcnow
+from app.errors import Conflict, Invalid, NotFound
 from app.protocols import AnswerRejected, Protocol, trial_complete, validate_answer
 from app.responses.models import Response
 from app.sessions import repository as session_repo
@@ -101,3 +103,38 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
         sessions.complete_trial(db, session, trial)
         db.flush()
     return StoredAnswer(response, replayed=False)
+
+
+def retract_last_answer(db: Session, trial_id: int, actor: str, *, key: str | None = None) -> Response:
+    """Undo the latest answer of a trial that is still awaiting responses (the tablet's undo).
+
+    The row is kept with ``retracted_at`` set; ``responses_of_trial`` (and so the prompt
+    rules) no longer see it. Its idempotency key stays taken: replaying it returns the
+    retracted row, never stores the answer again, so a new answer needs a new key.
+
+    With ``key`` the call is safe to retry: it retracts that answer only if it is the
+    latest one, and returns it unchanged if it is already retracted. 409 when the trial
+    is not awaiting responses, has no answer to undo, or ``key`` is not the latest.
+    """
+    trial = sessions.get_trial(db, trial_id, for_update=True)
+    if key is not None:
+        target = _find_by_key(db, trial.session_id, key)
+        if target is None or target.trial_id != trial.id:
+            raise NotFound(f"no answer with this Idempotency-Key in trial {trial.id}")
+        if target.retracted_at is not None:
+            return target
+    if trial.state != "awaiting_responses" or trial.superseded:
+        state = "superseded" if trial.superseded else trial.state
+        raise Conflict(f"trial {trial.id} is not awaiting responses (it is {state}); its answers are final")
+    previous = session_repo.responses_of_trial(db, trial.id)
+    if not previous:
+        raise Conflict(f"trial {trial.id} has no answer to undo")
+    last = previous[-1]
+    if key is not None and last.idempotency_key != key:
+        raise Conflict("only the latest answer of the trial can be undone")
+    last.retracted_at = utcnow()
+    db.flush()
+    audit.record(db, actor=actor, action="response.retract", entity="response", entity_id=last.id,
+                 before={"retracted_at": None}, after={"trial_id": trial.id, "key": last.idempotency_key,
+                                                      "retracted_at": last.retracted_at})
+    return last

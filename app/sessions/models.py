@@ -10,7 +10,7 @@ from sqlalchemy.orm import Mapped, deferred, mapped_column, relationship
 
 from app.db import Base, JSONType, UTCDateTime, utcnow
 
-SESSION_STATUSES = ("scheduled", "running", "complete", "abandoned")
+SESSION_STATUSES = ("scheduled", "running", "paused", "complete", "abandoned")
 TRIAL_STATES = ("pending", "running", "awaiting_responses", "complete", "faulted")
 # The derived metrics kept as columns, in the order sim_backend names them.
 METRIC_COLUMNS = (

@@ -65,3 +65,36 @@ def responses_of_trial(db: Session, trial_id: int) -> list[Response]:
 
 def responses_of_session(db: Session, session_id: int) -> list[Response]:
     return list(db.scalars(select(Response).where(Response.session_id == session_id).order_by(Response.id)))
+
+
+def complete_counts(db: Session, session_ids: list[int]) -> dict[int, int]:
+    """Completed (not superseded) trials per session."""
+    if not session_ids:
+        return {}
+    rows = db.execute(
+        select(Trial.session_id, func.count())
+        .where(Trial.session_id.in_(session_ids), Trial.state == "complete", Trial.superseded.is_(False))
+        .group_by(Trial.session_id)
+    )
+    return {sid: n for sid, n in rows}
+
+
+def completion_times(db: Session, session_id: int) -> list:
+    """When each completed trial of the session was completed, oldest first."""
+    return list(db.scalars(
+        select(Trial.completed_at).where(Trial.session_id == session_id, Trial.state == "complete",
+                                         Trial.completed_at.is_not(None)).order_by(Trial.completed_at)
+    ))
+
+
+def trial_signals(db: Session, trial_id: int) -> tuple[bytes | None, str | None]:
+    row = db.execute(select(Trial.signals, Trial.signals_encoding).where(Trial.id == trial_id)).first()
+    return (row[0], row[1]) if row else (None, None)
+
+
+def attempts_of(db: Session, session_id: int) -> list[Trial]:
+    """Every attempt of a session for display: without provenance (nor signals, deferred anyway)."""
+    from sqlalchemy.orm import defer
+
+    return list(db.scalars(select(Trial).options(defer(Trial.provenance)).where(Trial.session_id == session_id)
+                           .order_by(Trial.slot, Trial.attempt)))

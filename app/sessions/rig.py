@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import platform
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,8 +46,38 @@ def operator_seed(session_seed: int) -> int:
     return derive_trial_seed(session_seed, -1) % (2**31)
 
 
-def rig_spec(session_seed: int, condition: dict[str, Any]) -> dict[str, Any]:
-    """The picklable description of the rig for one trial (the simulation, for now)."""
+# Consecutive missed 1 ms deadlines the paced simulation tolerates (a whole second).
+SIM_PACED_MAX_MISSES = 1000
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """Where trials run (``Settings.rig``): ``sim`` instant, ``sim-paced`` real time in a
+    process of its own, ``udp`` a real rig's bridge at ``host:port``."""
+
+    mode: str = "sim"
+    host: str = "127.0.0.1"
+    port: int = 5005
+
+    @classmethod
+    def from_settings(cls, settings: Any) -> RigConfig:
+        return cls(mode=settings.rig, host=settings.rig_host, port=settings.rig_port)
+
+    @property
+    def paced(self) -> bool:
+        return self.mode != "sim"
+
+
+def rig_spec(session_seed: int, condition: dict[str, Any], *, config: RigConfig | None = None,
+             rig_profile: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The picklable description of the rig for one trial.
+
+    The simulation is pushed by the session's virtual operator; a real rig by the
+    person at it, through the experiment's calibration profile.
+    """
+    config = config or RigConfig()
+    if config.mode == "udp":
+        return {"kind": "udp", "host": config.host, "port": config.port, "profile": rig_profile or {}}
     return {"kind": "sim", "subject_seed": operator_seed(session_seed), "box": box(condition)}
 
 
@@ -83,17 +114,21 @@ class RunOutcome:
 
 
 def execute(protocol: Protocol, condition: dict[str, Any], session_seed: int, *,
-            rig_profile: dict[str, Any] | None = None) -> RunOutcome:
+            rig_profile: dict[str, Any] | None = None, config: RigConfig | None = None,
+            on_samples: Callable[[Any], None] | None = None) -> RunOutcome:
     """Run one trial on the rig and summarise it. Never raises for a rig fault.
 
-    ``rig_profile`` (the experiment's calibration) is recorded in the provenance; the
-    simulated rig works in SI units and does not apply it.
+    ``rig_profile`` (the experiment's calibration) is recorded in the provenance and
+    calibrates a real rig; the simulated rig works in SI units and does not apply it.
+    A paced run (``sim-paced``, ``udp``) runs in a process of its own, so web traffic in
+    this one cannot delay a step; ``on_samples`` then receives its `SampleChunk` s here.
     """
     from sim_backend.realtime import run_trial
 
+    config = config or RigConfig()
     params = assist_params(protocol, condition)
     law = mass_law(condition)
-    spec = rig_spec(session_seed, condition)
+    spec = rig_spec(session_seed, condition, config=config, rig_profile=rig_profile)
     provenance = {
         "software": {"assistlab": __version__, "sim_backend": getattr(sim_backend, "__version__", __version__),
                      "numpy": np.__version__, "python": platform.python_version()},
@@ -102,14 +137,24 @@ def execute(protocol: Protocol, condition: dict[str, Any], session_seed: int, *,
         "duration_s": protocol.trial_duration_s,
         "rig_profile": rig_profile,
     }
-    recording = run_trial(spec, params, law, protocol.trial_duration_s, paced=False)
+    provenance["rig_mode"] = config.mode
+    if config.paced:
+        # A real rig faults after the loop's default run of missed deadlines (safety); the
+        # simulation loses nothing by a late step, so a busy PC only slows its trace down.
+        misses = {} if config.mode == "udp" else {"max_consecutive_misses": SIM_PACED_MAX_MISSES}
+        recording = run_trial(spec, params, law, protocol.trial_duration_s, paced=True, in_process=False,
+                              on_samples=on_samples, chunk_size=100, **misses)
+    else:
+        recording = run_trial(spec, params, law, protocol.trial_duration_s, paced=False)
     result = recording.result
     fault = None
     if result.fault is not None:
         fault = f"{result.fault.reason} at t = {result.fault.time:.3f} s"
     if len(result) < 2:
         return RunOutcome(None, None, len(result), provenance, fault or "no samples recorded")
-    metrics = {k: (None if v is None or not np.isfinite(v) else float(v)) for k, v in trial_metrics(result).as_dict().items()}
+    # Numbers only: a faulted run's summary also carries its reason (a string) and flags.
+    metrics = {k: (float(v) if np.isfinite(v) else None) for k, v in trial_metrics(result).as_dict().items()
+               if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)}
     provenance["timing"] = recording.timing.to_dict()
     provenance["link"] = recording.link
     return RunOutcome(metrics, encode_signals(result), len(result), provenance, fault)

@@ -43,6 +43,18 @@ def abandon_session(session_id: EntityId, data: SessionAbandon, db: DbSession, p
     return service.session_public(db, session)
 
 
+@router.post("/sessions/{session_id}/pause", response_model=SessionPublic)
+def pause_session(session_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
+    """running → paused: runs are refused (409) until the session is resumed."""
+    return service.session_public(db, service.pause_session(db, session_id, actor=principal.actor))
+
+
+@router.post("/sessions/{session_id}/resume", response_model=SessionPublic)
+def resume_session(session_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
+    """paused → running."""
+    return service.session_public(db, service.resume_session(db, session_id, actor=principal.actor))
+
+
 @router.get("/trials/{trial_id}", response_model=TrialPublic)
 def get_trial(trial_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> TrialPublic:
     trial = service.get_trial(db, trial_id)

@@ -8,16 +8,26 @@ works, then stores its outcome in one transaction of its own.
 from __future__ import annotations
 
 import logging
+import threading
 from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
 
 from app.db import Database
 from app.protocols import Protocol
+from app.sessions import live
+from app.sessions.rig import RigConfig
 
 log = logging.getLogger("assistlab.runner")
 
 
-def run_trial_now(database: Database, trial_id: int) -> None:
-    """Run one trial (already marked running) and store its outcome; the job body."""
+def run_trial_now(database: Database, trial_id: int, *, config: RigConfig | None = None,
+                  data_dir: Path | None = None) -> None:
+    """Run one trial (already marked running) and store its outcome; the job body.
+
+    A session with a virtual operator always runs on the instant simulation (a dry run
+    should take seconds). On a paced rig, with ``data_dir``, the decimated samples go to
+    the trial's live-trace file while it runs (see `app.sessions.live`).
+    """
     from app.experiments.service import get_experiment
     from app.sessions import rig
     from app.sessions import service as sessions
@@ -28,32 +38,79 @@ def run_trial_now(database: Database, trial_id: int) -> None:
         experiment = get_experiment(db, session.experiment_id)
         protocol = Protocol.model_validate(experiment.protocol)
         condition, session_seed, rig_profile = dict(trial.condition), session.seed, experiment.rig_profile
+        operator = session.operator
+    config = config or RigConfig()
+    if operator == "virtual":
+        config = RigConfig(mode="sim")
+    writer = None
+    if config.paced and data_dir is not None:
+        writer = live.LiveTraceWriter(live.live_path(data_dir, trial_id))
     try:
-        outcome = rig.execute(protocol, condition, session_seed, rig_profile=rig_profile)
+        outcome = rig.execute(protocol, condition, session_seed, rig_profile=rig_profile, config=config,
+                              on_samples=writer)
     except Exception as exc:  # a broken rig must fault the trial, not lose it
         log.exception("trial %s: the run failed", trial_id)
-        outcome = rig.RunOutcome(None, None, None, {"error": type(exc).__name__}, f"rig error: {exc}")
+        outcome = rig.RunOutcome(None, None, None, {"error": type(exc).__name__, "rig_mode": config.mode},
+                                 f"rig error: {exc}")
+    finally:
+        if writer is not None:
+            writer.close()
     with database.unit_of_work(write=True) as db:
         sessions.record_run_outcome(
             db, trial_id, metrics=outcome.metrics, signals=outcome.signals,
             signals_encoding=rig.SIGNALS_ENCODING if outcome.signals is not None else None,
             n_samples=outcome.n_samples, provenance=outcome.provenance, fault=outcome.fault,
         )
+    if writer is not None:
+        # Stored now: streams read the signal from the database from here on.
+        live.remove(writer.path)
 
 
 class TrialRunner:
     """A small pool of worker threads that run trials for this server process."""
 
-    def __init__(self, database: Database, *, workers: int = 2):
+    def __init__(self, database: Database, *, workers: int = 2, config: RigConfig | None = None,
+                 data_dir: Path | None = None):
         self.database = database
+        self.config = config or RigConfig()
+        self.data_dir = data_dir
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="trial-run")
         self._futures: dict[int, Future] = {}
+        self._dry_runs: dict[int, threading.Thread] = {}
+        self._lock = threading.Lock()
 
     def submit(self, trial_id: int) -> Future:
-        future = self._pool.submit(run_trial_now, self.database, trial_id)
+        future = self._pool.submit(run_trial_now, self.database, trial_id, config=self.config,
+                                   data_dir=self.data_dir)
         self._futures[trial_id] = future
         future.add_done_callback(lambda f: self._futures.pop(trial_id, None))
         return future
+
+    def start_dry_run(self, session_id: int) -> bool:
+        """Run a virtual session to its end in a background thread; False if one already runs here."""
+        from app.sessions.virtual import dry_run_session
+
+        def body() -> None:
+            try:
+                dry_run_session(self.database, session_id)
+            except Exception:
+                log.exception("session %s: the dry run stopped", session_id)
+            finally:
+                with self._lock:
+                    self._dry_runs.pop(session_id, None)
+
+        with self._lock:
+            if session_id in self._dry_runs:
+                return False
+            thread = threading.Thread(target=body, name=f"dry-run-{session_id}", daemon=True)
+            self._dry_runs[session_id] = thread
+        thread.start()
+        return True
+
+    def dry_run_active(self, session_id: int) -> bool:
+        """True while this process is dry-running the session."""
+        with self._lock:
+            return session_id in self._dry_runs
 
     def recover(self) -> None:
         """Fault runs left behind by a previous process (see ``reap_stale_runs``)."""

@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-SessionStatus = Literal["scheduled", "running", "complete", "abandoned"]
+SessionStatus = Literal["scheduled", "running", "paused", "complete", "abandoned"]
 TrialState = Literal["pending", "running", "awaiting_responses", "complete", "faulted"]
 
 

@@ -1,5 +1,6 @@
 """Rules of sessions and trials: schedules fixed at creation, the trial lifecycle, reruns.
 
+Session states: scheduled → running ↔ paused → complete, or → abandoned from any open state.
 Trial states: pending → running → awaiting_responses → complete, or running → faulted;
 a faulted (or spoiled) trial is re-run as a new attempt and the old one is kept,
 marked superseded. The session's ``current_slot`` points at the slot being worked on.
@@ -23,8 +24,12 @@ from app.sessions.schemas import Metrics, ResponsePublic, SessionCreate, Session
 from app.subjects import service as subjects
 
 # A run not finished this long after its planned end is taken as lost (server restart,
-# rig process killed) and faulted, so the trial can be re-run.
-STALE_RUN_GRACE_S = 15.0
+# rig process killed) and faulted, so the trial can be re-run. Settings:
+# ASSISTLAB_STALE_RUN_GRACE_S.
+def _stale_run_grace_s() -> float:
+    from app.config import get_settings
+
+    return get_settings().stale_run_grace_s
 
 
 def protocol_of_session(db: Session, session: ExperimentSession) -> Protocol:
@@ -136,6 +141,8 @@ def begin_run(db: Session, trial_id: int, *, actor: str) -> Trial:
     trial = get_trial(db, trial_id, for_update=True)
     session = get_session(db, trial.session_id, for_update=True)
     _require_open(session)
+    if session.status == "paused":
+        raise Conflict(f"session {session.id} is paused; resume it to run trials")
     reap_stale_runs(db, session_id=session.id)
     if trial.state != "pending":
         raise Conflict(f"trial {trial.id} cannot be run: it is {trial.state}")
@@ -226,6 +233,30 @@ def rerun_trial(db: Session, trial_id: int, *, actor: str, reason: str = "") -> 
     return new
 
 
+def pause_session(db: Session, session_id: int, *, actor: str) -> ExperimentSession:
+    """running → paused: no trial may start until it is resumed (a run under way finishes)."""
+    session = get_session(db, session_id, for_update=True)
+    if session.status != "running":
+        raise Conflict(f"session {session.id} cannot be paused: it is {session.status}")
+    session.status = "paused"
+    db.flush()
+    audit.record(db, actor=actor, action="session.pause", entity="session", entity_id=session.id,
+                 before={"status": "running"}, after={"status": "paused"})
+    return session
+
+
+def resume_session(db: Session, session_id: int, *, actor: str) -> ExperimentSession:
+    """paused → running."""
+    session = get_session(db, session_id, for_update=True)
+    if session.status != "paused":
+        raise Conflict(f"session {session.id} cannot be resumed: it is {session.status}")
+    session.status = "running"
+    db.flush()
+    audit.record(db, actor=actor, action="session.resume", entity="session", entity_id=session.id,
+                 before={"status": "paused"}, after={"status": "running"})
+    return session
+
+
 def abandon_session(db: Session, session_id: int, *, actor: str, reason: str) -> ExperimentSession:
     session = get_session(db, session_id, for_update=True)
     _require_open(session)
@@ -248,7 +279,7 @@ def reap_stale_runs(db: Session, *, session_id: int | None = None, now: dt.datet
             continue
         session = get_session(db, trial.session_id)
         duration = protocol_of_session(db, session).trial_duration_s
-        if trial.started_at is None or (now - trial.started_at).total_seconds() > duration + STALE_RUN_GRACE_S:
+        if trial.started_at is None or (now - trial.started_at).total_seconds() > duration + _stale_run_grace_s():
             trial.state = "faulted"
             trial.ended_at = now
             trial.fault_reason = "the run did not finish (server restarted or rig process lost); re-run the trial"

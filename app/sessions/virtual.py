@@ -80,3 +80,34 @@ def dry_run_session(database: Database, session_id: int, *, max_reruns: int = 3)
                 if n < already:
                     continue
                 responses.submit_answer(db, trial.id, answer, key=f"virtual-{trial.id}-{n}", actor=ACTOR)
+
+
+def create_dry_run_session(db: Session, experiment_id: int, *, actor: str):
+    """A new virtual subject (code ``V<experiment>-<n>``) and its session with a virtual operator.
+
+    The caller starts the dry run (`dry_run_session`) once this has committed.
+    """
+    from app.experiments.service import get_experiment
+    from app.sessions.schemas import SessionCreate
+    from app.subjects import service as subjects
+    from app.subjects.schemas import SubjectCreate
+
+    experiment = get_experiment(db, experiment_id)
+    n = repo.count_sessions(db, experiment.id) + 1
+    while subjects.get_by_code(db, code := f"V{experiment.id}-{n:02d}") is not None:
+        n += 1
+    subject = subjects.create_subject(db, SubjectCreate(code=code, notes="virtual subject for a dry run"), actor=actor)
+    return sessions.create_session(db, experiment.id, SessionCreate(subject_id=subject.id, operator="virtual"),
+                                   actor=actor)
+
+
+def check_dry_runnable(db: Session, session_id: int):
+    """Only an open session with a virtual operator is dry-run (409 otherwise)."""
+    from app.errors import Conflict
+
+    session = sessions.get_session(db, session_id)
+    if session.operator != "virtual":
+        raise Conflict(f"session {session.id} has a person as operator; only virtual sessions are dry-run")
+    if session.status in ("complete", "abandoned", "paused"):
+        raise Conflict(f"session {session.id} is {session.status}")
+    return session

@@ -1,0 +1,136 @@
+"""Pages of the experiments domain: the list, a new experiment (preset, file or JSON), one experiment."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+
+from fastapi import APIRouter, File, Form, Request, UploadFile
+from fastapi.responses import RedirectResponse, Response
+from pydantic import ValidationError
+
+from app.deps import DbSession, EntityId
+from app.errors import AppError, Invalid
+from app.experiments import service
+from app.experiments.schemas import ExperimentCreate
+from app.protocols import Protocol
+from app.sessions import dashboard
+from app.subjects import service as subjects
+from app.web.deps import PageUser
+from app.web.forms import blank_to_none, field_errors
+from app.web.templating import render
+
+router = APIRouter(include_in_schema=False)
+
+MAX_PROTOCOL_BYTES = 1_000_000
+
+
+@router.get("/")
+def experiments_page(request: Request, db: DbSession, principal: PageUser) -> Response:
+    return render(request, "experiments/list.html", {"experiments": service.list_experiments(db)})
+
+
+def _new_form(request: Request, *, values: dict, errors: dict, status_code: int = 200) -> Response:
+    presets = service.list_presets()
+    return render(request, "experiments/new.html",
+                  {"presets": presets, "values": values, "errors": errors,
+                   "preset_json": {p.name: json.dumps(p.protocol, indent=2) for p in presets}},
+                  status_code=status_code)
+
+
+@router.get("/experiments/new")
+def new_experiment_page(request: Request, principal: PageUser, preset: str = "rahman2011-exp1") -> Response:
+    values = {"name": "", "description": "", "source": "preset", "preset": preset, "protocol_json": "", "seed": ""}
+    return _new_form(request, values=values, errors={})
+
+
+def _protocol_field(path: str) -> str:
+    return "protocol" if path.startswith("protocol") else ("source" if path == "body" else path.split(".")[0])
+
+
+def _read_protocol(source: str, upload: UploadFile | None, text: str) -> object:
+    if source == "file":
+        if upload is None or not upload.filename:
+            raise Invalid("protocol", "is required: choose a protocol file")
+        raw = upload.file.read(MAX_PROTOCOL_BYTES + 1)
+        if len(raw) > MAX_PROTOCOL_BYTES:
+            raise Invalid("protocol", "must be at most 1 MB")
+    else:
+        raw = text.encode()
+        if not raw.strip():
+            raise Invalid("protocol", "is required: paste a protocol")
+    try:
+        return json.loads(raw)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise Invalid("protocol", f"is not valid JSON ({exc})") from exc
+    except RecursionError as exc:  # a hostile file nested thousands deep
+        raise Invalid("protocol", "is nested too deeply to be a protocol") from exc
+
+
+@router.post("/experiments/new")
+def create_experiment(
+    request: Request, db: DbSession, principal: PageUser,
+    name: Annotated[str, Form()] = "", description: Annotated[str, Form()] = "",
+    source: Annotated[str, Form()] = "preset", preset: Annotated[str, Form()] = "",
+    protocol_json: Annotated[str, Form()] = "", seed: Annotated[str, Form()] = "",
+    protocol_file: Annotated[UploadFile | None, File()] = None,
+) -> Response:
+    """Create from a preset, an uploaded protocol file or pasted JSON; errors beside their fields."""
+    values = {"name": name, "description": description, "source": source, "preset": preset,
+              "protocol_json": protocol_json, "seed": seed}
+    try:
+        body: dict = {"name": name.strip(), "description": description, "seed": blank_to_none(seed)}
+        if source == "preset":
+            body["preset"] = preset
+        else:
+            body["protocol"] = _read_protocol(source, protocol_file, protocol_json)
+        experiment = service.create_experiment(db, ExperimentCreate.model_validate(body), actor=principal.actor)
+    except (ValidationError, AppError) as exc:
+        return _new_form(request, values=values, errors=field_errors(exc, _protocol_field), status_code=422)
+    return RedirectResponse(f"/experiments/{experiment.id}", status_code=303)
+
+
+def _experiment_context(db: DbSession, experiment_id: int) -> dict:
+    experiment = service.public(db, service.get_experiment(db, experiment_id))
+    protocol = Protocol.model_validate(experiment.protocol)
+    sessions = dashboard.session_rows(db, experiment_id)
+    taken = {s.subject_id for s in sessions}
+    return {"experiment": experiment, "protocol": protocol, "sessions": sessions,
+            "free_subjects": [s for s in subjects.list_subjects(db) if s.id not in taken],
+            "polling": any(s.status == "running" for s in sessions)}
+
+
+@router.get("/experiments/{experiment_id}")
+def experiment_page(request: Request, experiment_id: EntityId, db: DbSession, principal: PageUser) -> Response:
+    """The protocol, the sessions with their progress (the ``sessions`` block polls while one runs)."""
+    context = _experiment_context(db, experiment_id)
+    return render(request, "experiments/detail.html", {**context, "errors": {}}, fragment="sessions")
+
+
+@router.post("/experiments/{experiment_id}/sessions")
+def start_session(request: Request, experiment_id: EntityId, db: DbSession, principal: PageUser,
+                  subject_id: Annotated[str, Form()] = "", operator: Annotated[str, Form()] = "person") -> Response:
+    from app.sessions import service as sessions
+    from app.sessions.schemas import SessionCreate
+
+    try:
+        data = SessionCreate.model_validate({"subject_id": blank_to_none(subject_id), "operator": operator})
+        session = sessions.create_session(db, experiment_id, data, actor=principal.actor)
+    except (ValidationError, AppError) as exc:
+        if isinstance(exc, AppError) and exc.status_code not in (409, 422):
+            raise
+        context = _experiment_context(db, experiment_id)
+        return render(request, "experiments/detail.html", {**context, "errors": field_errors(exc)}, status_code=422)
+    return RedirectResponse(f"/sessions/{session.id}", status_code=303)
+
+
+@router.post("/experiments/{experiment_id}/dry-run")
+def start_dry_run(request: Request, experiment_id: EntityId, db: DbSession, principal: PageUser) -> Response:
+    """A new virtual subject, its session, and the dry run started once that has committed."""
+    from app.db import after_commit
+    from app.sessions.virtual import create_dry_run_session
+
+    session = create_dry_run_session(db, experiment_id, actor=principal.actor)
+    runner, session_id = request.app.state.runner, session.id
+    after_commit(db, lambda: runner.start_dry_run(session_id))
+    return RedirectResponse(f"/sessions/{session.id}", status_code=303)

@@ -1,0 +1,301 @@
+"""Stored trials and responses as observations: the rows of the `long` format and the analysis.
+
+One observation is one measured or answered value of one trial attempt. Only the
+attempts the analysis uses are turned into observations: ``state == "complete"`` and not
+superseded. Pending, running, faulted and superseded attempts, and trials still awaiting
+responses, are left out (the `json` export keeps them all, with their state).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from app.analysis import fit_psychometric, series_estimate
+from app.errors import NotFound
+from app.experiments.models import Experiment
+from app.exports import repository as repo
+from app.protocols import Protocol
+from app.responses.models import Response
+from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
+from app.subjects.models import Subject
+
+#: The columns of the `long` format, in order.
+LONG_COLUMNS = ("experiment", "subject", "session", "trial", "attempt", "m1_kg", "m2_kg", "mass_law", "size",
+                "measure", "criterion", "value", "unit")
+#: Measures that are answers, in the order they are written for a trial.
+RESPONSE_MEASURES = ("maneuverability", "performance", "weight_judgement", "perceived_weight_kg")
+RATING_MEASURES = ("maneuverability", "performance")
+METRIC_UNITS = {
+    "peak_load_force": "N",
+    "peak_velocity": "m/s",
+    "peak_acceleration": "m/s^2",
+    "peak_displacement": "m",
+    "time_peak_load_force": "s",
+    "time_peak_velocity": "s",
+    "time_peak_acceleration": "s",
+    "time_peak_displacement": "s",
+    "lag_plf_to_peak_displacement": "s",
+    "movement_onset": "s",
+}
+MEASURE_UNITS = {"maneuverability": "score", "performance": "score", "weight_judgement": "kg",
+                 "perceived_weight_kg": "kg", **METRIC_UNITS}
+MEASURES = (*RESPONSE_MEASURES, *METRIC_COLUMNS)
+#: ``criterion`` of a perceived weight: censored series, or how a constant-stimuli PSE came out.
+CENSORED_CRITERIA = {"below": "censored_below", "above": "censored_above"}
+PSE_CRITERIA = ("pse", "pse_extrapolated", "pse_not_converged")
+
+
+def mass_law_name(condition: dict[str, Any]) -> str:
+    """``"constant"`` for a mass set, else the law's name (its label, e.g. ``"1.a"``)."""
+    return "constant" if condition.get("mass_law") == "constant" else str(condition["mass_name"])
+
+
+def resolve_experiment(db: Session, ref: str | int) -> Experiment:
+    """An experiment by id or by name (a number is tried as an id first)."""
+    from app.experiments import service as experiments
+
+    text = str(ref)
+    if text.isdigit():
+        try:
+            return experiments.get_experiment(db, int(text))
+        except NotFound:
+            pass
+    experiment = repo.get_by_name(db, text)
+    if experiment is None:
+        raise NotFound(f"experiment {text!r} not found (give its id or its exact name)")
+    return experiment
+
+
+@dataclass
+class SessionData:
+    """One session's analysed attempts and their responses."""
+
+    session: ExperimentSession
+    subject: Subject
+    trials: list[Trial]
+    responses: dict[int, list[Response]] = field(default_factory=dict)
+    #: condition key -> condition, for trial rows read without their (identical) condition JSON
+    conditions: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def condition_of(self, trial) -> dict[str, Any]:
+        condition = getattr(trial, "condition", None)
+        return condition if condition is not None else self.conditions[trial.condition_key]
+
+
+def iter_sessions(db: Session, experiment: Experiment, *, analysed_only: bool = True, batch: int = 10,
+                  progress=None) -> Iterator[SessionData]:
+    """Sessions in enrolment order with their trials and responses, loaded ``batch`` at a time.
+
+    ``analysed_only`` gives the analysed attempts as plain rows (fast, read-only);
+    otherwise every attempt as an ORM object. The ORM session is emptied between
+    batches, so memory stays flat however many subjects there are.
+    """
+    pairs = repo.sessions_with_subjects(db, experiment.id)
+    # The protocol is frozen once a session exists, so a trial's stored condition is the
+    # protocol's; reading it from there spares decoding one JSON document per trial.
+    conditions = {c.key: c.to_dict() for c in Protocol.model_validate(experiment.protocol).conditions()}
+    if progress is not None:
+        progress.start(len(pairs))
+    for start in range(0, len(pairs), batch):
+        chunk = pairs[start:start + batch]
+        ids = [s.id for s, _ in chunk]
+        if analysed_only:
+            trials = repo.analysed_trial_rows(db, ids)
+            responses = repo.response_rows(db, [t.id for t in trials])
+            for t in trials:
+                if t.condition_key not in conditions:  # not the protocol's: read the stored one
+                    conditions[t.condition_key] = repo.trial_condition(db, t.id)
+        else:
+            trials = repo.trials_of_sessions(db, ids, analysed_only=False)
+            responses = repo.responses_of_trials(db, [t.id for t in trials])
+        by_trial: dict[int, list[Response]] = {}
+        for r in responses:
+            by_trial.setdefault(r.trial_id, []).append(r)
+        by_session: dict[int, list[Trial]] = {}
+        for t in trials:
+            by_session.setdefault(t.session_id, []).append(t)
+        for session, subject in chunk:
+            yield SessionData(session, subject, by_session.get(session.id, []),
+                              {t.id: by_trial.get(t.id, []) for t in by_session.get(session.id, [])}, conditions)
+            if progress is not None:
+                progress.advance()
+        db.expunge_all()
+    if progress is not None:
+        progress.finish()
+
+
+def _base(experiment_name: str, subject_code: str, session_no: int, trial: Trial | None,
+          condition: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "experiment": experiment_name, "subject": subject_code, "session": session_no,
+        "trial": None if trial is None else trial.slot + 1, "attempt": None if trial is None else trial.attempt,
+        "m1_kg": float(condition["m1_kg"]), "m2_kg": float(condition["m2_kg"]),
+        "mass_law": mass_law_name(condition), "size": condition["size"],
+    }
+
+
+Item = tuple[str, str | None, float | None, str | None]  # measure, criterion, value, censored
+
+
+def session_observations(experiment_name: str, protocol: Protocol, data: SessionData) -> list[dict[str, Any]]:
+    """Every observation of one session, trial by trial, in the `long` format's order.
+
+    Per trial: maneuverability, performance per criterion, the weight judgements in the
+    order given (``value`` = the reference in kg, ``criterion`` = the judgement of the
+    box against it), the perceived weight, then each stored metric. The perceived weight
+    is the direct estimate if one was given; else, for a descending series, the series
+    estimate (censored ones have no value and ``criterion`` ``censored_below`` or
+    ``censored_above``); for constant stimuli, the PSE of a psychometric fit over all the
+    subject's trials of the condition, written after the session's trials with no
+    trial number. Each observation is a dict of the `long` columns plus ``censored``.
+    """
+    units = MEASURE_UNITS
+    return [{**base, "measure": m, "criterion": c, "value": v, "unit": units[m], "censored": z}
+            for base, items in session_trials(experiment_name, protocol, data) for m, c, v, z in items]
+
+
+def session_trials(experiment_name: str, protocol: Protocol, data: SessionData) -> list[tuple[dict[str, Any],
+                                                                                             list[Item]]]:
+    """:func:`session_observations` grouped by trial: ``(trial columns, [(measure, criterion, value, censored)])``."""
+    weight = protocol.instruments.weight_estimation
+    refs_desc = tuple(sorted(weight.references_kg, reverse=True)) if weight is not None else ()
+    series = weight is not None and weight.method == "descending_series"
+    code, session_no = data.subject.code, data.session.subject_index + 1
+    out: list[tuple[dict[str, Any], list[Item]]] = []
+    counts: dict[str, tuple[dict[str, Any], dict[float, list[int]]]] = {}
+    for trial in data.trials:
+        items: list[Item] = []
+        judgements: list[str] = []
+        direct: float | None = None
+        for r in data.responses.get(trial.id, ()):
+            kind = r.kind
+            if kind == "weight_judgement":
+                items.append(("weight_judgement", r.judgement, r.reference_kg, None))
+                judgements.append(r.judgement)
+                if not series and weight is not None:
+                    _, per_ref = counts.setdefault(trial.condition_key, (data.condition_of(trial), {}))
+                    tally = per_ref.setdefault(float(r.reference_kg), [0, 0])
+                    tally[0] += r.judgement == "heavier"
+                    tally[1] += 1
+            elif kind == "maneuverability":
+                items.append(("maneuverability", None, r.value, None))
+            elif kind == "performance":
+                items.append(("performance", r.criterion, r.value, None))
+            elif kind == "weight_estimate":
+                direct = r.value
+        if direct is not None:
+            items.append(("perceived_weight_kg", None, float(direct), None))
+        elif judgements and series:
+            est = _series(refs_desc, tuple(judgements))
+            items.append(("perceived_weight_kg", CENSORED_CRITERIA.get(est.censored or ""), est.value_kg,
+                          est.censored))
+        for name in METRIC_COLUMNS:
+            value = getattr(trial, name)
+            if value is not None:
+                items.append((name, None, float(value), None))
+        out.append((_base(experiment_name, code, session_no, trial, data.condition_of(trial)), items))
+    for condition, per_ref in counts.values():
+        out.append((_base(experiment_name, code, session_no, None, condition), [_pse_item(per_ref)]))
+    return out
+
+
+@functools.lru_cache(maxsize=4096)
+def _series(refs_desc: tuple[float, ...], judgements: tuple[str, ...]):
+    # A study repeats the same few series thousands of times.
+    return series_estimate(refs_desc, judgements)
+
+
+def _pse_item(per_ref: dict[float, list[int]]) -> Item:
+    # The subject judged the box against each reference: the reference is the comparison,
+    # judged heavier whenever the box was judged lighter. PSE = perceived weight of the box.
+    levels = sorted(per_ref)
+    n_total = [per_ref[x][1] for x in levels]
+    n_ref_heavier = [per_ref[x][1] - per_ref[x][0] for x in levels]
+    try:
+        fit = fit_psychometric(levels, n_ref_heavier, n_total, n_boot=0)
+    except ValueError:
+        return ("perceived_weight_kg", "pse_not_converged", None, None)
+    if not fit.converged or not math.isfinite(fit.pse):
+        return ("perceived_weight_kg", "pse_not_converged", None, None)
+    return ("perceived_weight_kg", "pse_extrapolated" if fit.extrapolated else "pse", float(fit.pse), None)
+
+
+def iter_observations(db: Session, experiment: Experiment, *, progress=None) -> Iterator[list[dict[str, Any]]]:
+    """The experiment's observations, one list per session."""
+    protocol = Protocol.model_validate(experiment.protocol)
+    name = experiment.name
+    for data in iter_sessions(db, experiment, progress=progress):
+        yield session_observations(name, protocol, data)
+
+
+def observations(db: Session, experiment: Experiment) -> list[dict[str, Any]]:
+    """All observations of an experiment (for the analysis, which needs them all at once)."""
+    return [o for chunk in iter_observations(db, experiment) for o in chunk]
+
+
+def format_number(value: Any, *, integer: bool = False) -> str:
+    """A CSV cell: empty for None; shortest round-tripping text for floats; ints for ratings."""
+    if value is None:
+        return ""
+    if integer:
+        return str(int(value))
+    if isinstance(value, int) and not isinstance(value, bool):
+        return str(value)
+    return repr(float(value))
+
+
+def long_rows(experiment_name: str, protocol: Protocol, data: SessionData) -> list[list[str]]:
+    """One session's rows of the `long` format (the trial's cells formatted once per trial)."""
+    rows: list[list[str]] = []
+    units = MEASURE_UNITS
+    for base, items in session_trials(experiment_name, protocol, data):
+        prefix = [base["experiment"], base["subject"], format_number(base["session"]), format_number(base["trial"]),
+                  format_number(base["attempt"]), format_number(base["m1_kg"]), format_number(base["m2_kg"]),
+                  base["mass_law"], base["size"]]
+        for m, c, v, _ in items:
+            text = "" if v is None else str(int(v)) if m in RATING_MEASURES else repr(float(v))
+            rows.append([*prefix, m, c or "", text, units[m]])
+    return rows
+
+
+def long_cells(obs: dict[str, Any]) -> list[str]:
+    """One observation as the `long` format's cells."""
+    return LongFormatter().cells(obs)
+
+
+class LongFormatter:
+    """`long` cells of observations; the nine cells that name the trial are formatted once per trial."""
+
+    def __init__(self):
+        self._prefix: dict[tuple, list[str]] = {}
+
+    def cells(self, obs: dict[str, Any]) -> list[str]:
+        key = (obs["experiment"], obs["subject"], obs["session"], obs["trial"], obs["attempt"], obs["m1_kg"],
+               obs["m2_kg"], obs["mass_law"], obs["size"])
+        prefix = self._prefix.get(key)
+        if prefix is None:
+            if len(self._prefix) > 256:  # keys are per trial: old ones never come back
+                self._prefix.clear()
+            prefix = self._prefix[key] = [
+                obs["experiment"], obs["subject"], format_number(obs["session"]), format_number(obs["trial"]),
+                format_number(obs["attempt"]), format_number(obs["m1_kg"]), format_number(obs["m2_kg"]),
+                obs["mass_law"], obs["size"]]
+        value = obs["value"]
+        if value is None:
+            text = ""
+        elif obs["measure"] in RATING_MEASURES:
+            text = str(int(value))
+        else:
+            text = repr(float(value))
+        return [*prefix, obs["measure"], obs["criterion"] or "", text, obs["unit"]]
+
+
+def chunked(items: Sequence[Any], size: int) -> Iterator[Sequence[Any]]:
+    for start in range(0, len(items), size):
+        yield items[start:start + size]

@@ -1,0 +1,29 @@
+"""JSON API of exports: ``GET /api/v1/experiments/{id}/export?format=…``, streamed."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import StreamingResponse
+
+from app.accounts.deps import CurrentPrincipal
+from app.deps import DbSession, EntityId, get_database
+from app.experiments import service as experiments
+from app.exports import formats
+
+router = APIRouter(prefix="/api/v1", tags=["exports"])
+
+
+@router.get("/experiments/{experiment_id}/export", response_class=StreamingResponse,
+            responses={200: {"content": {t: {} for t in set(formats.MEDIA_TYPES.values())},
+                             "description": "the export file, streamed"}})
+def export_experiment(
+    experiment_id: EntityId, request: Request, db: DbSession, principal: CurrentPrincipal,
+    format: formats.ExportFormat = Query(description="long, wide, json, signals or bids"),
+    include_notes: bool = Query(False, description="json only: include the subjects' notes"),
+) -> StreamingResponse:
+    """Stream one export format of an experiment (see the README for the columns)."""
+    experiment = experiments.get_experiment(db, experiment_id)
+    name = formats.filename(experiment, format)
+    body = formats.stream(get_database(request), experiment.id, format, include_notes=include_notes)
+    return StreamingResponse(body, media_type=formats.MEDIA_TYPES[format],
+                             headers={"Content-Disposition": f'attachment; filename="{name}"'})

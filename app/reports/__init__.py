@@ -1,0 +1,1 @@
+"""The chapter's analysis of stored data and the self-contained HTML report."""

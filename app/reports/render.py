@@ -1,0 +1,329 @@
+"""The HTML report: one self-contained file (inline SVG figures, one <style>, no script, no links out).
+
+The served page carries its own Content-Security-Policy (:data:`REPORT_CSP`): the
+report's CSS and matplotlib's SVG use inline styles, which the app's policy
+(``style-src 'self'``) forbids. The report has no script at all, so for this response
+only styles may be inline, images only ``data:``, and nothing else may load.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import io
+import platform
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from jinja2 import Environment, FileSystemLoader, StrictUndefined, select_autoescape
+from sqlalchemy.orm import Session
+
+import app as _app_package
+from app import __version__
+from app.analysis import format_m_sd, format_p, format_t, no_leading_zero
+from app.errors import Invalid
+from app.experiments.models import Experiment
+from app.exports import repository as repo
+from app.protocols import CRITERION_LABELS, Protocol
+from app.reports.service import MEASURE_TITLES, MOTION_MEASURES, Analysis, analyze
+from app.sessions.rig import SIGNAL_NAMES, decode_signals
+
+REPORT_CSP = ("default-src 'none'; style-src 'unsafe-inline'; img-src data:; base-uri 'none'; "
+              "form-action 'none'; frame-ancestors 'none'")
+MAX_TRAJECTORIES = 12
+
+
+def _templates_dir() -> Path:
+    beside = Path(_app_package.__file__).resolve().parent.parent / "templates"
+    return beside if beside.is_dir() else Path.cwd() / "templates"
+
+
+_env = Environment(loader=FileSystemLoader(str(_templates_dir())), autoescape=select_autoescape(["html"]),
+                   undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+
+
+def _svg(fig) -> str:
+    """A matplotlib figure as an inline <svg> element (no XML prolog, no DOCTYPE)."""
+    import matplotlib.pyplot as plt
+
+    buf = io.StringIO()
+    fig.savefig(buf, format="svg", metadata={"Date": None})
+    plt.close(fig)
+    return _inline(buf.getvalue())
+
+
+def _inline(svg: str) -> str:
+    return svg[svg.index("<svg"):]
+
+
+def _num(x: Any, digits: int = 2) -> str:
+    if x is None:
+        return "–"
+    return f"{x:.{digits}f}"
+
+
+def _mass_text(r: dict[str, Any]) -> str:
+    if r.get("mass_law") in (None, "constant"):
+        return f"({r['m1_kg']:g}, {r['m2_kg']:g})"
+    return str(r["mass_law"])
+
+
+def _mass_key(r: dict[str, Any]) -> tuple:
+    return (r.get("mass_law"), r.get("m1_kg"), r.get("m2_kg"))
+
+
+def parse_trial_ids(text: str | None) -> list[int] | None:
+    """``"1,2"`` → ``[1, 2]``; None or blank → None (the default choice)."""
+    if text is None or not text.strip():
+        return None
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part.isdigit() or not 1 <= int(part) <= 2**31 - 1:
+            raise Invalid("trials", "must be trial ids separated by commas, e.g. 1,2")
+        out.append(int(part))
+    if len(out) > MAX_TRAJECTORIES:
+        raise Invalid("trials", f"must name at most {MAX_TRAJECTORIES} trials")
+    return out
+
+
+def _pivot(rows: list[dict[str, Any]], sizes: list[str], masses: list[tuple]) -> list[dict[str, Any]]:
+    cells = {(_mass_key(r), r.get("size")): r for r in rows}
+    out = []
+    for mk in masses:
+        label_row = next((r for (k, _), r in cells.items() if k == mk), None)
+        if label_row is None:
+            continue
+        out.append({"mass": _mass_text(label_row), "cells": [
+            (format_m_sd(c["mean"], c["sd"]) if (c := cells.get((mk, s))) and c["mean"] is not None else "–",
+             c["n"] if c else 0) for s in sizes]})
+    return out
+
+
+def _fig_perceived(perceived: list[dict[str, Any]], sizes: list[str]) -> str | None:
+    rows = [r for r in perceived if r["mean_kg"] is not None]
+    if not rows:
+        return None
+    from matplotlib.figure import Figure
+
+    masses = list(dict.fromkeys(_mass_text(r) for r in rows))
+    fig = Figure(figsize=(7.0, 3.2), constrained_layout=True)
+    ax = fig.subplots()
+    width = 0.8 / max(len(sizes), 1)
+    for j, size in enumerate(sizes):
+        xs, ys, es = [], [], []
+        for i, m in enumerate(masses):
+            r = next((r for r in rows if _mass_text(r) == m and r["size"] == size), None)
+            if r is not None:
+                xs.append(i + (j - (len(sizes) - 1) / 2) * width)
+                ys.append(r["mean_N"])
+                es.append(r["sd_N"] or 0.0)
+        ax.bar(xs, ys, width * 0.9, yerr=es, capsize=2, label=size)
+    ax.set_xticks(range(len(masses)), masses, rotation=45, ha="right", fontsize=7)
+    ax.set_ylabel("perceived weight (N)")
+    ax.set_xlabel("mass set (m1, m2) kg or law")
+    ax.legend(fontsize=7, title="box", title_fontsize=7)
+    ax.grid(True, axis="y", alpha=0.3)
+    return _svg(fig)
+
+
+def _fig_criteria(scores: list[dict[str, Any]]) -> str | None:
+    if not scores:
+        return None
+    from matplotlib.figure import Figure
+
+    criteria = list(dict.fromkeys(r["criterion"] for r in scores))
+    conds = list(dict.fromkeys(f"{_mass_text(r)} {r.get('size') or ''}".strip() for r in scores))
+    fig = Figure(figsize=(7.0, 3.2), constrained_layout=True)
+    ax = fig.subplots()
+    width = 0.8 / max(len(conds), 1)
+    for j, cond in enumerate(conds):
+        xs, ys = [], []
+        for i, c in enumerate(criteria):
+            r = next((r for r in scores if r["criterion"] == c
+                      and f"{_mass_text(r)} {r.get('size') or ''}".strip() == cond), None)
+            if r is not None and r["mean"] is not None:
+                xs.append(i + (j - (len(conds) - 1) / 2) * width)
+                ys.append(r["mean"])
+        ax.bar(xs, ys, width * 0.9, label=cond)
+    ax.set_xticks(range(len(criteria)), [CRITERION_LABELS.get(c, c) for c in criteria], fontsize=8)
+    ax.set_ylim(-3, 3)
+    ax.axhline(0, color="black", lw=0.8)
+    ax.set_ylabel("mean score (−3 … +3)")
+    ax.legend(fontsize=6, ncol=3)
+    return _svg(fig)
+
+
+def _trajectories(db: Session, experiment: Experiment, trial_ids: list[int] | None) -> list[dict[str, Any]]:
+    from sim_backend import SimResult
+    from sim_backend.plotting import trial_svg
+
+    pairs = repo.sessions_with_subjects(db, experiment.id)
+    code_of = {s.id: (subj.code, s.subject_index + 1) for s, subj in pairs}
+    trials = repo.trials_of_sessions(db, list(code_of), analysed_only=trial_ids is None)
+    if trial_ids is None:
+        chosen, seen = [], set()
+        for t in trials:
+            if t.n_samples and t.condition["size"] not in seen:
+                seen.add(t.condition["size"])
+                chosen.append(t)
+    else:
+        by_id = {t.id: t for t in trials}
+        missing = [i for i in trial_ids if i not in by_id]
+        if missing:
+            raise Invalid("trials", f"must be trials of this experiment (not {', '.join(map(str, missing))})")
+        chosen = [by_id[i] for i in trial_ids]
+    out = []
+    for t in chosen:
+        blob, encoding = repo.signal_blob(db, t.id)
+        code, session_no = code_of[t.session_id]
+        c = t.condition
+        caption = (f"Trial {t.id}: subject {code}, trial {t.slot + 1} (attempt {t.attempt}), "
+                   f"{_mass_text(c)}, {c['size']} box")
+        if blob is None or encoding is None:
+            out.append({"caption": caption, "svg": None})
+            continue
+        signals = decode_signals(blob, encoding)
+        res = SimResult(**{name: signals[name].astype(np.float64) for name in SIGNAL_NAMES})
+        out.append({"caption": caption, "svg": _inline(trial_svg(res))})
+    return out
+
+
+def _methods(experiment: Experiment, protocol: Protocol, db: Session, analysis: Analysis) -> dict[str, Any]:
+    import matplotlib
+    import scipy
+
+    pairs = repo.sessions_with_subjects(db, experiment.id)
+    ins = protocol.instruments
+    instruments = []
+    if ins.maneuverability:
+        instruments.append("maneuverability on a 5-point scale (+2 very easy & comfortable … −2 very uneasy & "
+                           "uncomfortable)")
+    if ins.performance is not None:
+        instruments.append("a 7-point rating (+3 best … −3 worst) on "
+                           + ", ".join(CRITERION_LABELS.get(c, c).lower() for c in ins.performance.criteria))
+    if ins.weight_estimation is not None:
+        w = ins.weight_estimation
+        refs = ", ".join(f"{r:g}" for r in sorted(w.references_kg, reverse=True))
+        if w.method == "descending_series":
+            instruments.append(f"perceived weight against reference weights ({refs} kg) presented in descending "
+                               "order until the box felt the same or heavier (censored outside the range)")
+        else:
+            instruments.append(f"perceived weight by the method of constant stimuli ({refs} kg, {w.repeats} "
+                               "presentation(s) each, forced choice; PSE of a logistic fit per subject × condition)")
+    order = protocol.order
+    return {
+        "n_subjects": len(pairs),
+        "n_complete": sum(1 for s, _ in pairs if s.status == "complete"),
+        "codes": ", ".join(subj.code for _, subj in pairs),
+        "masses": ", ".join(_mass_text({"mass_law": "constant" if m.kind == "constant" else m.name,
+                                        "m1_kg": m.m1_kg, "m2_kg": m.m2}) for m in protocol.mass_conditions),
+        "laws": [m for m in protocol.mass_conditions if m.kind == "exponential"],
+        "boxes": ", ".join(f"{b.name} {b.length_cm:g}×{b.width_cm:g}×{b.height_cm:g} cm" for b in protocol.box_sizes),
+        "n_conditions": len(protocol.conditions()), "repetitions": protocol.repetitions,
+        "n_trials": protocol.n_trials, "duration": protocol.trial_duration_s,
+        "order_method": order.method.replace("_", " ") + (f" by {order.block_by}" if order.block_by else ""),
+        "seed": order.seed, "max_run": order.max_run_same_size,
+        "session_seeds": [(subj.code, s.seed, s.schedule_sha256[:12]) for s, subj in pairs],
+        "instruments": instruments, "rig": protocol.rig.overrides(),
+        "software": (f"AssistLab {__version__} (Python {platform.python_version()}, NumPy {np.__version__}, "
+                     f"SciPy {scipy.__version__}, Matplotlib {matplotlib.__version__})"),
+        "attempts": analysis.experiment["attempts"],
+    }
+
+
+def _anova_table(a: dict[str, Any]) -> list[dict[str, Any]]:
+    out = []
+    for row in a["rows"]:
+        out.append({
+            "source": row["source"], "ss": _num(row["ss"], 3), "df": _df(row["df"]), "ms": _num(row["ms"], 3),
+            "F": _num(row["F"]), "p": _p_cell(row["p"]),
+            "np2": no_leading_zero(row["np2"], 2) if row["np2"] is not None else "–",
+            "eps": _num(row.get("eps_gg"), 3), "p_gg": _p_cell(row.get("p_gg")),
+            "df_error": _df(row.get("df_error")),
+        })
+    return out
+
+
+def _p_cell(p: float | None) -> str:
+    """The p column of an APA table: ``.444``, ``< .001``."""
+    if p is None:
+        return "–"
+    text = format_p(p)
+    return text[4:] if text.startswith("p = ") else text[2:]
+
+
+def _df(x: Any) -> str:
+    if x is None:
+        return "–"
+    return f"{x:.0f}" if float(x).is_integer() else f"{x:.2f}"
+
+
+def build_context(db: Session, experiment: Experiment, *, trial_ids: list[int] | None = None,
+                  compare_with: Experiment | None = None) -> dict[str, Any]:
+    """Everything the report template needs."""
+    protocol = Protocol.model_validate(experiment.protocol)
+    analysis = analyze(db, experiment, compare_with=compare_with)
+    sizes = [b.name for b in protocol.box_sizes]
+    masses = [(("constant" if m.kind == "constant" else m.name), m.m1_kg, m.m2) for m in protocol.mass_conditions]
+    man = analysis.maneuverability
+    man_rows = []
+    if man:
+        for r in man["rows"]:
+            man_rows.append({"size": r["size"], "rank": r["rank"], "mass": _mass_text(r), "n": r["n"],
+                             "msd": format_m_sd(r["mean"], r["sd"], signed=True), "sign": r["sign"],
+                             "optimum": r["optimum"]})
+    tables = []
+    number = 3
+    for m in MOTION_MEASURES:
+        if m in analysis.measures:
+            tables.append({"number": number, "title": MEASURE_TITLES[m], "rows": _pivot(analysis.measures[m], sizes,
+                                                                                      masses)})
+            number += 1
+    comparison = None
+    if analysis.comparison is not None:
+        comparison = {"error": analysis.comparison["error"], "experiment1": analysis.comparison["experiment1"],
+                      "experiment2": analysis.comparison["experiment2"], "tables": []}
+        for m, rows in analysis.comparison["tables"].items():
+            comparison["tables"].append({"number": number, "title": MEASURE_TITLES[m], "rows": [{
+                "pair": f"({r['m1_kg']:g}, {r['m2_kg']:g}) → {r['mass_law']}", "size": r["size"],
+                "m1": format_m_sd(r["mean1"], r["sd1"]) if r["mean1"] is not None else "–", "n1": r["n1"],
+                "m2": format_m_sd(r["mean2"], r["sd2"]) if r["mean2"] is not None else "–", "n2": r["n2"],
+                "change": f"{r['change_pct']:+.1f} %" if r["change_pct"] is not None else "–",
+                "test": (format_t(r["t"], r["df"], r["p"]) if r["t"] is not None else
+                         f"n/a ({r['n_paired']} paired subject(s))"),
+            } for r in rows]})
+            number += 1
+    perceived = [{
+        "mass": _mass_text(r), "size": r["size"], "n": r["n"], "n_below": r["n_below"], "n_above": r["n_above"],
+        "kg": format_m_sd(r["mean_kg"], r["sd_kg"], digits=3) if r["mean_kg"] is not None else "–",
+        "N": format_m_sd(r["mean_N"], r["sd_N"], digits=3) if r["mean_N"] is not None else "–",
+        "pct": _num(r["pct_of_m2g"], 1),
+    } for r in analysis.perceived_weight]
+    scores = [{"criterion": CRITERION_LABELS.get(r["criterion"], r["criterion"]), "cond": f"{_mass_text(r)}, "
+               f"{r.get('size')}", "n": r["n"], "msd": format_m_sd(r["mean"], r["sd"], signed=True)}
+              for r in analysis.criterion_scores]
+    excess = [{"cond": f"{_mass_text(r)}, {r.get('size')}", "n": r["n"], "plf": _num(r["plf_N"], 3),
+               "perceived": _num(r["perceived_N"], 3), "excess": format_m_sd(r["mean"], r["sd"], digits=3)
+               if r["mean"] is not None else "–", "n_censored": r["n_censored"]} for r in analysis.force_excess]
+    return {
+        "experiment": experiment, "protocol": protocol, "analysis": analysis, "sizes": sizes,
+        "methods": _methods(experiment, protocol, db, analysis), "maneuverability": man_rows,
+        "optimum": man["optimum"] if man else {}, "negative": man["negative"] if man else {},
+        "perceived": perceived, "fig_perceived": _fig_perceived(analysis.perceived_weight, sizes),
+        "tables": tables, "comparison": comparison, "scores": scores,
+        "fig_criteria": _fig_criteria(analysis.criterion_scores), "excess": excess,
+        "anovas": [{**a, "table": _anova_table(a)} for a in analysis.anovas],
+        "trajectories": _trajectories(db, experiment, trial_ids),
+        "generated_at": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "mass_text": _mass_text,
+    }
+
+
+def render_report(db: Session, experiment: Experiment, *, trial_ids: list[int] | None = None,
+                  compare_with: Experiment | None = None) -> str:
+    """The report as one HTML document."""
+    html = _env.get_template("reports/report.html").render(
+        **build_context(db, experiment, trial_ids=trial_ids, compare_with=compare_with))
+    return re.sub(r"\n\s*\n+", "\n", html)

@@ -1,0 +1,264 @@
+"""The chapter's analysis of stored data: summaries, Tables 2-7, Fig. 8 and 12, and the ANOVAs.
+
+``analyze_records`` works on observations (see ``app.exports.records``) and calls only
+``app.analysis``; ``analyze`` loads them from the database first. The report, the
+``analyze --json`` command and the API all show the numbers computed here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from app.analysis import (
+    anova,
+    compare_experiments,
+    criterion_scores,
+    describe,
+    force_excess,
+    format_f,
+    maneuverability_table,
+    measure_table,
+    perceived_weight_table,
+)
+from app.experiments.models import Experiment
+from app.exports import records as rec
+from app.protocols import Protocol
+from app.sessions.models import ExperimentSession, Trial
+
+#: Tables 3-5 (and 6-7 after the novel control).
+MOTION_MEASURES = ("peak_load_force", "peak_velocity", "peak_acceleration")
+MEASURE_TITLES = {"peak_load_force": "Peak load force (N)", "peak_velocity": "Peak velocity (m/s)",
+                  "peak_acceleration": "Peak acceleration (m/s²)", "maneuverability": "Maneuverability (−2 … +2)",
+                  "perceived_weight_kg": "Perceived weight (kg)", "performance": "Performance (−3 … +3)"}
+SUMMARY_KEYS = ("measure", "criterion", "m1_kg", "m2_kg", "mass_law", "size", "n", "mean", "sd", "n_censored")
+FACTORS = ("mass_law", "m1_kg", "m2_kg", "size")
+
+
+@dataclass
+class Analysis:
+    """Everything the report shows, as plain data (``as_json()`` for ``analyze --json``)."""
+
+    experiment: dict[str, Any]
+    n_subjects: int
+    n_observations: int
+    summaries: list[dict[str, Any]]
+    anovas: list[dict[str, Any]]
+    maneuverability: dict[str, Any] | None
+    perceived_weight: list[dict[str, Any]]
+    measures: dict[str, list[dict[str, Any]]]
+    criterion_scores: list[dict[str, Any]]
+    force_excess: list[dict[str, Any]]
+    comparison: dict[str, Any] | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def as_json(self) -> dict[str, Any]:
+        return _clean({
+            "experiment": self.experiment, "n_subjects": self.n_subjects, "n_observations": self.n_observations,
+            "summaries": self.summaries, "anovas": self.anovas, "maneuverability": self.maneuverability,
+            "perceived_weight": self.perceived_weight, "measures": self.measures,
+            "criterion_scores": self.criterion_scores, "force_excess": self.force_excess,
+            "comparison": self.comparison, "notes": self.notes,
+        })
+
+
+def _clean(value: Any) -> Any:
+    """JSON-safe: NaN and infinities become None, tuples lists, numpy scalars floats."""
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, bool) or value is None or isinstance(value, (str, int)):
+        return value
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    return x if math.isfinite(x) else None
+
+
+def _mass_label(r: dict[str, Any]) -> str:
+    if r.get("mass_law") == "constant":
+        return f"m1={r.get('m1_kg')}, m2={r.get('m2_kg')}"
+    return str(r.get("mass_law"))
+
+
+def _design(records: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str]]:
+    """The within factors of a measure, and the records with a ``mass`` column when needed.
+
+    Mass factors that vary and are fully crossed (Experiment 1's m1 × m2) stay separate
+    factors; otherwise (a mass law that sets m1, or an incomplete grid) the mass condition
+    is one factor, ``mass``.
+    """
+    varying = [k for k in ("mass_law", "m1_kg", "m2_kg") if len({r.get(k) for r in records}) >= 2]
+    within = []
+    if varying:
+        cells = {tuple(r.get(k) for k in varying) for r in records}
+        product = math.prod(len({r.get(k) for r in records}) for k in varying)
+        if len(cells) == product:
+            within = varying
+        else:
+            records = [{**r, "mass": _mass_label(r)} for r in records]
+            within = ["mass"]
+    if len({r.get("size") for r in records}) >= 2:
+        within.append("size")
+    return records, within
+
+
+def _run_anova(name: str, records: list[dict[str, Any]], *, dv_measure: str, within: list[str],
+               design: str, extra_notes: list[str] | None = None) -> dict[str, Any]:
+    out: dict[str, Any] = {"name": name, "measure": dv_measure, "design": design, "within": within,
+                           "subject": "subject", "rows": [], "notes": list(extra_notes or []), "apa": {},
+                           "error": None}
+    data = [{"subject": r["subject"], **{k: r.get(k) for k in within}, "value": r["value"]} for r in records]
+    try:
+        res = anova(data, dv="value", within=within, subject="subject")
+    except ValueError as exc:
+        out["error"] = str(exc)
+        return out
+    out["rows"] = [dict(row) for row in res.rows]
+    out["notes"] += list(res.notes)
+    for row in res.rows:
+        try:
+            out["apa"][row["source"]] = format_f(row)
+        except ValueError:  # no F test in this row (e.g. a subject row without error df)
+            pass
+    return out
+
+
+def analyze_records(observations: list[dict[str, Any]], *, experiment: dict[str, Any],
+                    compare: tuple[dict[str, Any], list[dict[str, Any]], Protocol, Protocol] | None = None
+                    ) -> Analysis:
+    """Run the chapter's analysis on observations.
+
+    ``compare``: ``(other experiment, its observations, this protocol, its protocol)``;
+    when one experiment has mass sets and the other exponential laws, Tables 6-7 get the
+    change from the sets (Experiment 1) to the laws (Experiment 2) with a paired t test
+    over the subjects (by code) in both.
+    """
+    obs = [o for o in observations if o["measure"] != "weight_judgement"]
+    by_measure: dict[str, list[dict[str, Any]]] = {}
+    for o in obs:
+        by_measure.setdefault(o["measure"], []).append(o)
+    subjects = sorted({o["subject"] for o in observations})
+    keys = ("measure", "criterion", "m1_kg", "m2_kg", "mass_law", "size")
+    censored: dict[tuple, int] = {}
+    for o in by_measure.get("perceived_weight_kg", []):
+        if o["value"] is None:
+            key = tuple(o.get(k) for k in keys)
+            censored[key] = censored.get(key, 0) + 1
+    summaries = []
+    for measure in sorted(by_measure):
+        for row in describe(by_measure[measure], by=list(keys)):
+            row["n_censored"] = censored.get(tuple(row[k] for k in keys), 0)
+            summaries.append({k: row[k] for k in SUMMARY_KEYS})
+
+    man = [o for o in by_measure.get("maneuverability", []) if o["mass_law"] == "constant"]
+    maneuverability = None
+    if man:
+        table = maneuverability_table(man)
+        maneuverability = {"rows": table.rows,
+                           "optimum": {k: [list(v) for v in vs] for k, vs in table.optimum.items()},
+                           "positive": {k: [list(v) for v in vs] for k, vs in table.positive.items()},
+                           "negative": {k: [list(v) for v in vs] for k, vs in table.negative.items()}}
+    weights = by_measure.get("perceived_weight_kg", [])
+    perceived = perceived_weight_table(weights) if weights else []
+    measures = {m: measure_table(by_measure[m], m) for m in MOTION_MEASURES if m in by_measure}
+    perf = by_measure.get("performance", [])
+    scores = criterion_scores(perf) if perf else []
+    excess_rows = (force_excess(by_measure.get("peak_load_force", []) + weights, weight_measure="perceived_weight_kg")
+                   if weights else [])
+    cond_keys = [k for k in FACTORS if any(r.get(k) is not None for r in excess_rows)]
+    excess = describe(excess_rows, by=cond_keys, value="excess_N") if excess_rows else []
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in excess_rows:
+        groups.setdefault(tuple(r.get(k) for k in cond_keys), []).append(r)
+    for row in excess:
+        group = groups.get(tuple(row[k] for k in cond_keys), [])
+        row["plf_N"] = _mean([r["plf_N"] for r in group])
+        row["perceived_N"] = _mean([r["perceived_N"] for r in group if r["perceived_N"] is not None])
+        row["n_censored"] = sum(1 for r in group if r["censored"])
+
+    anovas = []
+    uncensored = [o for o in weights if o["value"] is not None]
+    if uncensored:
+        n_cens = len(weights) - len(uncensored)
+        notes = [f"{n_cens} censored perceived weight(s) (outside the references) left out."] if n_cens else []
+        anovas.append(_run_anova("Perceived weight: size × subject (randomized block)", uncensored,
+                                 dv_measure="perceived_weight_kg", within=["size"], design="randomized block",
+                                 extra_notes=notes))
+    for m in MOTION_MEASURES:
+        rows, within = _design([o for o in by_measure.get(m, []) if o["value"] is not None])
+        if rows and within:
+            anovas.append(_run_anova(f"{MEASURE_TITLES[m]}: {' × '.join(within)} (repeated measures)", rows,
+                                     dv_measure=m, within=within, design="repeated measures"))
+    notes = []
+    comparison = None
+    if compare is not None:
+        comparison = _comparison(experiment, obs, *compare)
+    return Analysis(experiment=experiment, n_subjects=len(subjects), n_observations=len(observations),
+                    summaries=summaries, anovas=anovas, maneuverability=maneuverability,
+                    perceived_weight=perceived, measures=measures, criterion_scores=scores, force_excess=excess,
+                    comparison=comparison, notes=notes)
+
+
+def _mean(values: list[float]) -> float | None:
+    return sum(values) / len(values) if values else None
+
+
+def _comparison(experiment: dict[str, Any], obs: list[dict[str, Any]], other: dict[str, Any],
+                other_obs: list[dict[str, Any]], protocol: Protocol, other_protocol: Protocol) -> dict[str, Any]:
+    def laws(p: Protocol):
+        return [m for m in p.mass_conditions if m.kind == "exponential"]
+
+    if laws(protocol) and not laws(other_protocol):
+        exp1, exp2, p1, p2 = (other, other_obs, other_protocol), (experiment, obs, protocol), other_protocol, protocol
+    elif laws(other_protocol) and not laws(protocol):
+        exp1, exp2, p1, p2 = (experiment, obs, protocol), (other, other_obs, other_protocol), protocol, other_protocol
+    else:
+        return {"error": "a comparison needs one experiment with mass sets and one with exponential m1 laws",
+                "experiment1": None, "experiment2": None, "tables": {}}
+    sets = {(m.m1, m.m2) for m in p1.mass_conditions if m.kind == "constant"}
+    pairs = [((law.final, law.m2), law.name) for law in laws(p2)
+             if any(math.isclose(law.final, a) and math.isclose(law.m2, b) for a, b in sets)]
+    tables = {}
+    for m in MOTION_MEASURES:
+        tables[m] = compare_experiments(exp1[1], exp2[1], m, pairs)
+    return {"experiment1": exp1[0], "experiment2": exp2[0], "pairs": [[list(a), b] for a, b in pairs],
+            "tables": tables, "error": None if pairs else "no exponential law ends at one of the mass sets"}
+
+
+def experiment_summary(db: Session, experiment: Experiment) -> dict[str, Any]:
+    """Id, name, and the attempts by state (what the analysis used and what it left out)."""
+    rows = db.execute(
+        select(Trial.state, Trial.superseded, func.count())
+        .join(ExperimentSession, ExperimentSession.id == Trial.session_id)
+        .where(ExperimentSession.experiment_id == experiment.id)
+        .group_by(Trial.state, Trial.superseded)
+    ).all()
+    attempts = {"analysed": 0, "superseded": 0, "faulted": 0, "incomplete": 0}
+    for state, superseded, n in rows:
+        if superseded:
+            attempts["superseded"] += n
+        elif state == "complete":
+            attempts["analysed"] += n
+        elif state == "faulted":
+            attempts["faulted"] += n
+        else:
+            attempts["incomplete"] += n
+    return {"id": experiment.id, "name": experiment.name, "attempts": attempts}
+
+
+def analyze(db: Session, experiment: Experiment, *, compare_with: Experiment | None = None) -> Analysis:
+    """Load an experiment's observations and analyse them (optionally against another experiment)."""
+    summary = experiment_summary(db, experiment)
+    protocol = Protocol.model_validate(experiment.protocol)
+    compare = None
+    if compare_with is not None:
+        other_protocol = Protocol.model_validate(compare_with.protocol)
+        compare = (experiment_summary(db, compare_with), rec.observations(db, compare_with), protocol, other_protocol)
+    return analyze_records(rec.observations(db, experiment), experiment=summary, compare=compare)

@@ -1,0 +1,203 @@
+"""What the dashboard shows of sessions: read models built from the database alone.
+
+Everything here is read from the database (and, for a dry run, the process's runner), so
+the session runner page is the same after a reload, in another worker process, or after
+a server restart.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import dataclass, field
+from typing import Any
+
+from sqlalchemy.orm import Session
+
+from app.db import utcnow
+from app.experiments import service as experiments
+from app.protocols import MANEUVERABILITY_SCALE, PERFORMANCE_SCALE, Prompt, Protocol, next_prompt
+from app.responses.service import answer_dict
+from app.sessions import repository as repo
+from app.sessions.models import ExperimentSession, Trial
+from app.subjects import service as subjects
+
+OPEN_STATUSES = ("scheduled", "running", "paused")
+# A virtual session with no trial started or completed for this long is not being dry-run.
+DRY_RUN_IDLE_S = 10.0
+
+
+@dataclass
+class SessionRow:
+    id: int
+    subject_id: int
+    subject_code: str
+    operator: str
+    status: str
+    slots_complete: int
+    n_slots: int
+    started_at: dt.datetime | None
+    ended_at: dt.datetime | None
+
+    @property
+    def percent(self) -> int:
+        return round(100 * self.slots_complete / self.n_slots) if self.n_slots else 0
+
+
+def session_rows(db: Session, experiment_id: int) -> list[SessionRow]:
+    """The experiment's sessions with their progress, in enrolment order (two queries, no trials)."""
+    sessions = repo.list_sessions(db, experiment_id)
+    counts = repo.complete_counts(db, [s.id for s in sessions])
+    codes = {s.id: s.code for s in subjects.list_subjects(db)}
+    return [SessionRow(s.id, s.subject_id, codes.get(s.subject_id, "?"), s.operator, s.status, counts.get(s.id, 0),
+                       len(s.schedule["slots"]), s.started_at, s.ended_at) for s in sessions]
+
+
+@dataclass
+class TabletStatus:
+    paired: bool = False
+    online: bool = False
+    last_seen: dt.datetime | None = None
+
+
+def tablet_status(db: Session, session_id: int) -> TabletStatus:
+    """The paired tablet's status, from ``app.tablet.service.tablet_status(db, session_id)`` once
+    the tablet package provides it (a dict or an object with ``paired``, ``online``,
+    ``last_seen_at``); "not paired" while it does not."""
+    try:
+        from app.tablet.service import tablet_status as provided
+    except ImportError:
+        return TabletStatus()
+    status = provided(db, session_id)
+    if status is None:
+        return TabletStatus()
+    get = status.get if isinstance(status, dict) else (lambda name, default=None: getattr(status, name, default))
+    return TabletStatus(paired=bool(get("paired", False)), online=bool(get("online", False)),
+                        last_seen=get("last_seen_at", None) or get("last_seen", None))
+
+
+_RATING_WORDS = {**{v: w for v, w in MANEUVERABILITY_SCALE}}
+_PERFORMANCE_WORDS = {v: w for v, w in PERFORMANCE_SCALE}
+
+
+@dataclass
+class ResponseLine:
+    what: str
+    answer: str
+    at: dt.datetime
+
+
+def _response_lines(protocol: Protocol, responses: list[Any]) -> list[ResponseLine]:
+    w = protocol.instruments.weight_estimation
+    labels = w.labels() if w is not None else {}
+    lines = []
+    for r in responses:
+        if r.kind == "maneuverability":
+            value = int(r.value)
+            lines.append(ResponseLine("Maneuverability", f"{value:+d} {_RATING_WORDS.get(value, '')}".strip(), r.created_at))
+        elif r.kind == "performance":
+            value = int(r.value)
+            lines.append(ResponseLine(f"Performance · {r.criterion.replace('_', ' ')}",
+                                      f"{value:+d} {_PERFORMANCE_WORDS.get(value, '')}".strip(), r.created_at))
+        elif r.kind == "weight_judgement":
+            label = labels.get(r.reference_kg, "?")
+            lines.append(ResponseLine(f"Reference {label} ({r.reference_kg:g} kg)", r.judgement, r.created_at))
+        else:
+            lines.append(ResponseLine("Weight estimate", f"{r.value:g} kg", r.created_at))
+    return lines
+
+
+@dataclass
+class RunnerView:
+    """Everything the session runner page shows, at one instant."""
+
+    session: ExperimentSession
+    experiment_id: int
+    experiment_name: str
+    subject_code: str
+    protocol: Protocol
+    n_slots: int
+    slots_complete: int
+    eta_s: float | None
+    trial: Trial | None
+    responses: list[ResponseLine]
+    prompt: Prompt | None
+    attempts: list[Trial]
+    tablet: TabletStatus
+    dry_run_active: bool
+    now: dt.datetime = field(default_factory=utcnow)
+
+    @property
+    def percent(self) -> int:
+        return round(100 * self.slots_complete / self.n_slots) if self.n_slots else 0
+
+    @property
+    def is_open(self) -> bool:
+        return self.session.status in OPEN_STATUSES
+
+    @property
+    def can_run(self) -> bool:
+        return self.trial is not None and self.trial.state == "pending" and self.session.status in ("scheduled", "running")
+
+    @property
+    def can_rerun(self) -> bool:
+        return self.trial is not None and self.trial.state in ("faulted", "awaiting_responses") and self.is_open
+
+    @property
+    def polling(self) -> bool:
+        """Poll while something can change without this page's own action."""
+        return self.is_open
+
+    @property
+    def condition_text(self) -> str:
+        if self.trial is None:
+            return ""
+        c = self.trial.condition
+        if c["mass_law"] == "exponential":
+            m = c["mass"]
+            mass = f"law {c['mass_name']}: m1 = {m['amplitude']:g}·e^(−{m['rate']:g}t) + {m['final']:g} kg, m2 = {c['m2_kg']:g} kg"
+        else:
+            mass = f"m1 = {c['m1_kg']:g} kg, m2 = {c['m2_kg']:g} kg"
+        return f"{mass} · {c['size']} box"
+
+
+def _eta(db: Session, session: ExperimentSession, remaining: int, duration_s: float) -> float | None:
+    """Remaining slots × the mean time per slot so far (from completion times)."""
+    if remaining <= 0:
+        return 0.0
+    times = repo.completion_times(db, session.id)
+    if len(times) >= 2:
+        per_slot = (times[-1] - times[0]).total_seconds() / (len(times) - 1)
+    elif times and session.started_at is not None:
+        per_slot = (times[0] - session.started_at).total_seconds()
+    else:
+        return None
+    return remaining * max(per_slot, duration_s)
+
+
+def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -> RunnerView:
+    from app.sessions import service as sessions
+
+    session = sessions.get_session(db, session_id)
+    experiment = experiments.get_experiment(db, session.experiment_id)
+    protocol = Protocol.model_validate(experiment.protocol)
+    attempts = repo.attempts_of(db, session.id)
+    n_slots = len(session.schedule["slots"])
+    done = sum(1 for t in attempts if t.state == "complete" and not t.superseded)
+    trial = sessions.current_trial(db, session)
+    if session.operator == "virtual" and session.status == "running" and not dry_run_active:
+        # Another worker process may be dry-running it: recent activity says so.
+        stamps = [s for t in attempts for s in (t.started_at, t.completed_at) if s is not None]
+        dry_run_active = bool(stamps) and (utcnow() - max(stamps)).total_seconds() < DRY_RUN_IDLE_S
+    responses, prompt = [], None
+    if trial is not None:
+        stored = repo.responses_of_trial(db, trial.id)
+        responses = _response_lines(protocol, stored)
+        if trial.state == "awaiting_responses":
+            prompt = next_prompt(protocol, [answer_dict(r) for r in stored], trial_seed=trial.trial_seed)
+    return RunnerView(
+        session=session, experiment_id=experiment.id, experiment_name=experiment.name,
+        subject_code=subjects.get_subject(db, session.subject_id).code, protocol=protocol, n_slots=n_slots,
+        slots_complete=done, eta_s=_eta(db, session, n_slots - done, protocol.trial_duration_s), trial=trial,
+        responses=responses, prompt=prompt, attempts=attempts, tablet=tablet_status(db, session.id),
+        dry_run_active=dry_run_active,
+    )

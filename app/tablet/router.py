@@ -1,0 +1,73 @@
+"""JSON API of the tablet: pairing offers and status for the experimenter; state, answers, undo for the tablet."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Request, Response, status
+
+from app.accounts.deps import CurrentPrincipal, SubjectPrincipal
+from app.deps import DbSession, EntityId
+from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN
+from app.sessions import service as sessions
+from app.tablet import service
+from app.tablet.schemas import PairingCreated, TabletAck, TabletAnswer, TabletStatus, TabletUndo
+
+router = APIRouter(prefix="/api/v1", tags=["tablet"])
+tablet_api = APIRouter(prefix="/tablet/api", tags=["tablet"])
+
+
+def pairing_offer(request: Request, session_id: int, token: str, code: str, expires_at) -> PairingCreated:
+    """The offer as the experimenter gets it; the url is absolute (the host the experimenter used)."""
+    base = str(request.base_url).rstrip("/")
+    return PairingCreated(code=code, url=f"{base}/pair/{token}", expires_at=expires_at,
+                          qr_svg_url=f"/sessions/{session_id}/pairing/qr.svg?token={token}")
+
+
+@router.post("/sessions/{session_id}/pairing", response_model=PairingCreated, status_code=status.HTTP_201_CREATED)
+def create_pairing(session_id: EntityId, request: Request, db: DbSession, principal: CurrentPrincipal) -> PairingCreated:
+    """A one-time pairing offer (10 minutes) for this session's subject tablet."""
+    pairing, token, code = service.create_pairing(db, session_id, actor=principal.actor)
+    return pairing_offer(request, session_id, token, code, pairing.expires_at)
+
+
+@router.get("/sessions/{session_id}/tablet", response_model=TabletStatus)
+def tablet_status(session_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> TabletStatus:
+    """Whether a tablet is paired with the session, online, and when it was last seen."""
+    sessions.get_session(db, session_id)
+    return TabletStatus(**service.tablet_status(db, session_id))
+
+
+@tablet_api.get("/state")
+def tablet_state(db: DbSession, subject: SubjectPrincipal) -> dict:
+    """The paired tablet's screen: waiting, the remaining prompts of the current trial, or the end."""
+    assert subject.subject_session_id is not None
+    return service.tablet_state(db, subject.subject_session_id)
+
+
+@tablet_api.post("/answers", response_model=TabletAck, status_code=status.HTTP_201_CREATED)
+def submit_answer(
+    body: TabletAnswer,
+    db: DbSession,
+    subject: SubjectPrincipal,
+    response: Response,
+    idempotency_key: Annotated[str, Header(alias="Idempotency-Key", pattern=IDEMPOTENCY_KEY_PATTERN)],
+) -> TabletAck:
+    """One answer from the tablet; the same key again returns the first result (200)."""
+    assert subject.subject_session_id is not None
+    stored = service.submit_tablet_answer(db, subject.subject_session_id, body.model_dump(exclude_none=True),
+                                          key=idempotency_key, actor=subject.actor)
+    if stored.replayed:
+        response.status_code = status.HTTP_200_OK
+        response.headers["Idempotent-Replayed"] = "true"
+    db.flush()
+    return TabletAck(replayed=stored.replayed, retracted=stored.response.retracted_at is not None,
+                     state=service.tablet_state(db, subject.subject_session_id))
+
+
+@tablet_api.post("/undo", response_model=TabletAck)
+def undo(body: TabletUndo, db: DbSession, subject: SubjectPrincipal) -> TabletAck:
+    """Undo the trial's last answer (named by its key) while the trial is open; retrying is safe."""
+    assert subject.subject_session_id is not None
+    service.retract_tablet_answer(db, subject.subject_session_id, body.trial_id, key=body.key, actor=subject.actor)
+    return TabletAck(replayed=False, retracted=True, state=service.tablet_state(db, subject.subject_session_id))

@@ -1,0 +1,50 @@
+"""API schemas of the tablet: pairing offers, tablet status, the tablet's answers and undo."""
+
+from __future__ import annotations
+
+import datetime as dt
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+_STRICT = ConfigDict(extra="forbid")
+TrialId = Field(ge=1, le=2**31 - 1)
+
+
+class PairingCreated(BaseModel):
+    code: str = Field(description="6 characters to type at /pair (no 0/O, 1/I)")
+    url: str = Field(description="opening it pairs the browser that opens it (one time)")
+    expires_at: dt.datetime
+    qr_svg_url: str = Field(description="the url as a QR code (SVG), for the experimenter's screen")
+
+
+class TabletStatus(BaseModel):
+    paired: bool
+    online: bool
+    last_seen_at: dt.datetime | None
+
+
+class TabletAnswer(BaseModel):
+    """One tap on the tablet, for the trial the tablet was showing; a reference by its label."""
+
+    model_config = _STRICT
+    trial_id: int = TrialId
+    kind: Literal["maneuverability", "performance", "weight_judgement"]
+    value: int | None = Field(default=None, ge=-3, le=3)
+    criterion: str | None = Field(default=None, min_length=1, max_length=40)
+    reference_label: str | None = Field(default=None, pattern=r"^[A-Z]$")
+    judgement: Literal["heavier", "same", "lighter"] | None = None
+
+
+class TabletUndo(BaseModel):
+    model_config = _STRICT
+    trial_id: int = TrialId
+    key: str = Field(pattern=r"^[\x21-\x7e]{1,200}$", description="the Idempotency-Key of the answer to undo")
+
+
+class TabletAck(BaseModel):
+    """What the tablet learns from an answer: stored (or replayed), and its fresh state."""
+
+    replayed: bool
+    retracted: bool
+    state: dict
