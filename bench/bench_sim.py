@@ -136,10 +136,13 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
         np.array_equal(bp.metrics[name], b.metrics[name], equal_nan=True) for name in b.metrics.dtype.names
     )
 
-    child = subprocess.run(
-        [sys.executable, "-c", "from bench.bench_sim import _batch_memory_child as c; c()"],
-        capture_output=True, text=True, check=True,
-    )
+    # Twice: the first child may compile kernels into numba's cache (LLVM's memory counts in
+    # its max RSS); the second measures what a batch costs with the cache warm.
+    for _ in range(2):
+        child = subprocess.run(
+            [sys.executable, "-c", "from bench.bench_sim import _batch_memory_child as c; c()"],
+            capture_output=True, text=True, check=True,
+        )
     mem = json.loads(child.stdout.strip().splitlines()[-1])
     return [
         ("simulate, one 5 s trial at 1 kHz (median of 300)", f"{t_sim * 1e3:.3f} ms", "—", "<= 1 ms", t_sim <= 1e-3),
