@@ -6,7 +6,7 @@ UV     := $(VENV)/bin/uv
 HOST   ?= 127.0.0.1
 PORT   ?= 8000
 
-.PHONY: run test test-pg bench lock clean
+.PHONY: run test test-pg bench bench-load lock clean
 
 $(VENV)/bin/uv:
 	$(PYTHON) -m venv $(VENV)
@@ -24,13 +24,18 @@ $(VENV)/.test-installed: $(VENV)/.run-installed requirements-test.lock
 run: $(VENV)/.run-installed
 	$(VENV)/bin/assistlab migrate
 	$(VENV)/bin/assistlab demo
-	$(VENV)/bin/assistlab serve --host $(HOST) --port $(PORT)
+	ASSISTLAB_RIG=$${ASSISTLAB_RIG:-sim-paced} $(VENV)/bin/assistlab serve --host $(HOST) --port $(PORT)
 
 test: $(VENV)/.test-installed
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
 bench: $(VENV)/.test-installed
 	$(PY) -m bench
+
+# The server under a lab's load, then a ramp to saturation, on SQLite then PostgreSQL
+# (127.0.0.1:5432, user postgres): about 6 minutes, loopback only.
+bench-load: $(VENV)/.test-installed
+	$(PY) -m bench.load
 
 lock: $(VENV)/bin/uv
 	$(UV) pip compile -q pyproject.toml -o requirements.lock --python $(PY)

@@ -99,11 +99,22 @@ def require_admin(principal: Annotated[Principal, Depends(require_user)]) -> Pri
     return principal
 
 
-async def require_subject(request: Request, db: DbSession) -> Principal:
+async def _submitted_csrf_for_write(request: Request) -> str | None:
+    # Reading a form body needs the event loop; the database work of require_subject must
+    # not run there (it would block every other request while SQLite waits for a lock).
+    if request.method in SAFE_METHODS:
+        return None
+    return await _submitted_csrf_token(request)
+
+
+def require_subject(
+    request: Request, db: DbSession, submitted: Annotated[str | None, Depends(_submitted_csrf_for_write)]
+) -> Principal:
     """A paired subject tablet (its device cookie only); its writes must carry its CSRF token.
 
     An experimenter's own cookie or token is not a tablet: the tablet routes answer 401
     to anything but a device cookie, and the experimenter routes 403 to a device cookie.
+    A plain ``def``: FastAPI runs it in the thread pool, off the event loop.
     """
     from app.tablet.security import DEVICE_COOKIE, device_csrf_token
 
@@ -113,7 +124,6 @@ async def require_subject(request: Request, db: DbSession) -> Principal:
     if principal is None:
         raise Unauthorized("this tablet is not paired with a session")
     if writing:
-        submitted = await _submitted_csrf_token(request)
         expected = device_csrf_token(request.app.state.secret_key, device_token or "")
         if not submitted or not hmac.compare_digest(expected, submitted):
             raise Forbidden(CSRF_FAILED)

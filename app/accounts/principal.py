@@ -31,6 +31,9 @@ class Principal:
     login_session_id: int | None = None
     api_token_id: int | None = None
     subject_session_id: int | None = None
+    # The username as resolved: still readable after the request's transaction rolled back
+    # (which expires the ORM user), e.g. on an error page.
+    username: str | None = None
     # The paired tablet behind a ``subject`` principal (app.tablet.models.TabletDevice).
     tablet_device_id: int | None = None
     # Set when last_seen_at/last_used_at is stale enough to be worth a write.
@@ -48,6 +51,8 @@ class Principal:
     @property
     def actor(self) -> str:
         """The name written to the audit log for this caller's writes."""
+        if self.username is not None:
+            return self.username
         if self.user is not None:
             return self.user.username
         if self.subject_session_id is not None:

@@ -269,7 +269,7 @@ def resolve_principal(
             raise Unauthorized(INVALID_TOKEN)
         token, user = found
         principal = Principal(
-            kind="token", role=user.role, via="bearer", user=user, api_token_id=token.id,  # type: ignore[arg-type]
+            kind="token", role=user.role, via="bearer", user=user, username=user.username, api_token_id=token.id,  # type: ignore[arg-type]
             touch_due=token.last_used_at is None or now - token.last_used_at >= TOUCH_INTERVAL,
         )
     elif cookie_token and (user_principal := _login_session_principal(db, cookie_token, now)) is not None:
@@ -294,7 +294,7 @@ def _login_session_principal(db: Session, cookie_token: str, now: dt.datetime) -
     if login_session.expires_at <= now or not user.active:
         return None
     return Principal(
-        kind="user", role=user.role, via="cookie", user=user, login_session_id=login_session.id,  # type: ignore[arg-type]
+        kind="user", role=user.role, via="cookie", user=user, username=user.username, login_session_id=login_session.id,  # type: ignore[arg-type]
         touch_due=now - login_session.last_seen_at >= TOUCH_INTERVAL,
     )
 

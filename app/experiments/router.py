@@ -66,6 +66,8 @@ async def validate_protocol_file(file: UploadFile, principal: CurrentPrincipal) 
         raise Invalid("file", "must be at most 1 MB")
     try:
         json.loads(raw)
+    except RecursionError as exc:
+        raise Invalid("file", "is nested too deeply to be a protocol") from exc
     except (ValueError, UnicodeDecodeError) as exc:
         raise Invalid("file", f"is not valid JSON ({exc})") from exc
     return json.loads(service.parse_protocol_file(raw).to_json())
