@@ -20,7 +20,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     settings = get_settings()
     settings.resolved_secret_key()  # refuse a bad key here, before workers start
-    uvicorn.run("app.main:create_app", factory=True, host=args.host, port=args.port, workers=args.workers,
+    uvicorn.run("app.main:create_served_app", factory=True, host=args.host, port=args.port, workers=args.workers,
                 proxy_headers=True, log_level=args.log_level)
     return 0
 

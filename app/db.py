@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import datetime as dt
+import fcntl
+import os
+import threading
+import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -12,6 +16,8 @@ from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import DeclarativeBase, Session, sessionmaker
 from sqlalchemy.types import TypeDecorator
+
+from app.errors import ServiceBusy
 
 NAMING_CONVENTION = {
     "ix": "ix_%(column_0_label)s",
@@ -59,7 +65,69 @@ def utcnow() -> dt.datetime:
     return dt.datetime.now(dt.timezone.utc)
 
 
-def _configure_sqlite(engine: Engine) -> None:
+class WriterGate:
+    """Writers of one SQLite file take turns here before ``BEGIN IMMEDIATE``.
+
+    SQLite's own busy handler polls: a writer that finds the lock taken sleeps 1, 2, 5,
+    … up to 100 ms between tries, and a newcomer can take the lock while it sleeps, so
+    under steady writes a request can wait a second or more behind transactions of a few
+    milliseconds. Here a writer blocks instead: on a lock of its process (threads), then
+    on an exclusive ``flock`` of ``<database>-writer.lock`` (processes: uvicorn's
+    workers, the CLI, the rig's jobs), and the kernel wakes it the moment the holder's
+    transaction ends. The busy timeout still bounds the wait inside the process, and
+    SQLite's lock stays the real guarantee for any writer that does not come through
+    here (the sqlite3 shell, an older AssistLab).
+    """
+
+    def __init__(self, path: Path, timeout_s: float):
+        self.path = path.with_name(path.name + "-writer.lock")
+        self.timeout_s = timeout_s
+        self._threads = threading.Lock()
+        self._fd: int | None = None
+        self._pid = os.getpid()
+
+    def _file(self) -> int:
+        # a forked worker must not share the parent's open file description: flock
+        # locks belong to it, so parent and child would never exclude each other
+        if self._fd is None or self._pid != os.getpid():
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+            self._pid = os.getpid()
+        return self._fd
+
+    def acquire(self) -> None:
+        if not self._threads.acquire(timeout=self.timeout_s):
+            raise ServiceBusy(f"the database is busy: no write turn within {self.timeout_s:g} s; "
+                              "nothing was stored, retry the request")
+        try:
+            fd = self._file()
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                fcntl.flock(fd, fcntl.LOCK_EX)  # blocks without the GIL until the holder ends
+        except BaseException:
+            self._threads.release()
+            raise
+
+    def release(self) -> None:
+        try:
+            if self._fd is not None and self._pid == os.getpid():
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
+        finally:
+            self._threads.release()
+
+    def close(self) -> None:
+        """Close the lock file (`Database.dispose`); a later write opens it again."""
+        if not self._threads.acquire(timeout=self.timeout_s):
+            return  # a transaction is still open here: leave its lock file alone
+        try:
+            if self._fd is not None and self._pid == os.getpid():
+                os.close(self._fd)
+            self._fd = None
+        finally:
+            self._threads.release()
+
+
+def _configure_sqlite(engine: Engine, gate: WriterGate | None) -> None:
     # pysqlite's own transaction handling defers BEGIN and breaks SAVEPOINTs; SQLAlchemy's
     # documented recipe: switch it off and emit BEGIN ourselves. Writers take the lock up
     # front (BEGIN IMMEDIATE) so two writers never deadlock upgrading a read lock; readers
@@ -76,10 +144,37 @@ def _configure_sqlite(engine: Engine) -> None:
 
     @event.listens_for(engine, "begin")
     def _on_begin(conn):
-        if conn.get_execution_options().get("assistlab_write", False):
-            conn.exec_driver_sql("BEGIN IMMEDIATE")
-        else:
+        if not conn.get_execution_options().get("assistlab_write", False):
             conn.exec_driver_sql("BEGIN")
+            return
+        if gate is None:
+            conn.exec_driver_sql("BEGIN IMMEDIATE")
+            return
+        if not conn.info.get("assistlab_gate"):  # a second transaction on one checkout keeps its turn
+            gate.acquire()
+            conn.info["assistlab_gate"] = True
+        try:
+            conn.exec_driver_sql("BEGIN IMMEDIATE")
+        except BaseException:
+            conn.info.pop("assistlab_gate", None)
+            gate.release()
+            raise
+
+    if gate is not None:
+        # The turn ends when the connection goes back to the pool: after the DBAPI
+        # COMMIT or ROLLBACK has run (the engine's "commit" event fires before it).
+        @event.listens_for(engine, "checkin")
+        def _end(_dbapi_connection, record):
+            if record is not None and record.info.pop("assistlab_gate", False):
+                gate.release()
+
+
+_GATES: weakref.WeakKeyDictionary[Engine, WriterGate] = weakref.WeakKeyDictionary()
+
+
+def writer_gate(engine: Engine) -> WriterGate | None:
+    """The `WriterGate` of an SQLite file engine (None on PostgreSQL and in memory)."""
+    return _GATES.get(engine)
 
 
 def make_engine(url: str) -> Engine:
@@ -89,7 +184,11 @@ def make_engine(url: str) -> Engine:
         if parsed.database and parsed.database != ":memory:":
             Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
         engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000, "check_same_thread": False})
-        _configure_sqlite(engine)
+        on_disk = parsed.database and parsed.database != ":memory:" and not parsed.database.startswith("file:")
+        gate = WriterGate(Path(parsed.database), SQLITE_BUSY_TIMEOUT_MS / 1000) if on_disk else None
+        _configure_sqlite(engine, gate)
+        if gate is not None:
+            _GATES[engine] = gate
         return engine
     return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=10)
 
@@ -129,6 +228,9 @@ class Database:
 
     def dispose(self) -> None:
         self.engine.dispose()
+        gate = writer_gate(self.engine)
+        if gate is not None:
+            gate.close()
 
 
 def after_commit(session: Session, callback) -> None:

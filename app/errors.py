@@ -55,3 +55,15 @@ class TooManyRequests(AppError):
     def __init__(self, message: str, *, retry_after: int):
         super().__init__(message)
         self.retry_after = retry_after
+
+
+class ServiceBusy(AppError):
+    """The database could not take this write in time (its writers queued past the busy
+    timeout); nothing was stored and the request can be retried as it is."""
+
+    status_code = 503
+    code = "busy"
+
+    def __init__(self, message: str, *, retry_after: int = 1):
+        super().__init__(message)
+        self.retry_after = retry_after

@@ -9,12 +9,13 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
+from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from app import __version__
 from app.config import Settings, get_settings
 from app.db import Database
-from app.errors import AppError, TooManyRequests
+from app.errors import AppError, ServiceBusy, TooManyRequests
 from app.protocols import AnswerRejected, ProtocolError
 from app.validation import describe_errors
 
@@ -88,7 +89,7 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _app_error(request: Request, exc: AppError) -> JSONResponse:
         errors = [{"loc": [exc.field], "field": exc.field, "msg": exc.message, "type": exc.code}] if exc.field else []
         headers = {}
-        if isinstance(exc, TooManyRequests):
+        if isinstance(exc, (TooManyRequests, ServiceBusy)):
             headers["Retry-After"] = str(exc.retry_after)
         if exc.status_code == 401:
             headers["WWW-Authenticate"] = "Bearer"
@@ -111,6 +112,13 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _protocol_error(request: Request, exc: ProtocolError) -> JSONResponse:
         return JSONResponse(_error_body(str(exc), "invalid"), status_code=422)
 
+    @app.exception_handler(OperationalError)
+    async def _database_error(request: Request, exc: OperationalError) -> JSONResponse:
+        if "database is locked" in str(exc.orig):  # SQLite's busy timeout, from a writer outside the gate
+            return await _app_error(request, ServiceBusy("the database is busy: a write waited past its "
+                                                         "timeout; nothing was stored, retry the request"))
+        return await _unexpected(request, exc)
+
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         return JSONResponse(_error_body(str(exc.detail), "http_error"), status_code=exc.status_code,
@@ -120,6 +128,34 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s %s", request.method, request.url.path)
         return JSONResponse(_error_body("internal error; it has been logged", "internal_error"), status_code=500)
+
+
+class SecurityHeaders:
+    """Add `SECURITY_HEADERS` to every HTTP response that does not set them itself.
+
+    Plain ASGI rather than ``@app.middleware("http")``: Starlette's BaseHTTPMiddleware
+    runs the app in a task of its own and streams the response through a queue, which
+    costs every request time on the event loop.
+    """
+
+    _HEADERS = [(name.lower().encode(), value.encode()) for name, value in SECURITY_HEADERS.items()]
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+
+        async def send_with_headers(message):
+            if message["type"] == "http.response.start":
+                headers = list(message.get("headers") or [])
+                present = {name.lower() for name, _ in headers}
+                headers += [(name, value) for name, value in self._HEADERS if name not in present]
+                message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
 
 
 class BodySizeLimit:
@@ -184,8 +220,43 @@ async def _too_large(send, limit: int) -> None:
     await send({"type": "http.response.body", "body": body})
 
 
-def create_app(settings: Settings | None = None, *, database: Database | None = None) -> FastAPI:
-    """Build the application for ``settings`` (default: from the environment)."""
+def _prepare_worker() -> None:
+    """Warm this worker up before its first request.
+
+    Measured under the lab load of `bench.load`: a worker's first trial loads the
+    compiled kernels (0.8 s holding the GIL), its first page compiles the templates
+    (up to 0.4 s), and a full garbage collection walks every object of the imported
+    libraries (50–150 ms); each stalls all of the worker's requests, and a write among
+    them holds the SQLite lock meanwhile, so the other workers' writes queue too.
+    ``gc.freeze`` moves what exists after start-up into the permanent generation, so a
+    full collection walks only what requests create.
+    """
+    import gc
+
+    from app.sessions.rig import warm_up
+    from app.web.templating import environment
+
+    seconds = warm_up()
+    for name in environment.list_templates(extensions=("html",)):
+        environment.get_template(name)
+    gc.collect()
+    gc.freeze()
+    log.info("worker ready: kernels loaded in %.2f s, %d start-up objects frozen", seconds, gc.get_freeze_count())
+
+
+def create_served_app() -> FastAPI:
+    """The factory ``assistlab serve`` gives uvicorn: `create_app` with ``serving=True``."""
+    return create_app(serving=True)
+
+
+def create_app(settings: Settings | None = None, *, database: Database | None = None,
+               serving: bool = False) -> FastAPI:
+    """Build the application for ``settings`` (default: from the environment).
+
+    ``serving`` (what ``assistlab serve`` builds in each worker, `create_served_app`):
+    before the worker takes requests it loads the simulation kernels and freezes the
+    objects of its start-up out of the garbage collector's view (see `_prepare_worker`).
+    """
     from app.accounts.security import configure_password_hashing
 
     settings = settings or get_settings()
@@ -201,6 +272,8 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
 
         app.state.runner = TrialRunner(database, config=RigConfig.from_settings(settings), data_dir=settings.data_dir)
         app.state.runner.recover()
+        if serving:
+            _prepare_worker()
         try:
             yield
         finally:
@@ -222,13 +295,7 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
     app.state.secret_key = secret_key
     install_error_handlers(app)
 
-    @app.middleware("http")
-    async def security_headers(request: Request, call_next):
-        response = await call_next(request)
-        for name, value in SECURITY_HEADERS.items():
-            response.headers.setdefault(name, value)
-        return response
-
+    app.add_middleware(SecurityHeaders)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
 
     from app.accounts.router import api_router as accounts_router

@@ -290,7 +290,9 @@ class Phase:
         self.stop = threading.Event()
 
     def client(self) -> httpx.Client:
-        return httpx.Client(base_url=self.base_url, headers={"Authorization": f"Bearer {self.token}"},
+        # plain HTTP on loopback: no TLS context (building one costs ~20 ms of this
+        # process's CPU per client, which at a phase's start would delay every request)
+        return httpx.Client(verify=False, base_url=self.base_url, headers={"Authorization": f"Bearer {self.token}"},
                             timeout=10.0, limits=httpx.Limits(max_connections=4))
 
     def timed(self, http: httpx.Client, endpoint: str, method: str, url: str, **kw) -> httpx.Response | None:
@@ -348,8 +350,11 @@ class Phase:
 
     def dashboard(self, index: int, end: float) -> None:
         mine = [b for i, b in enumerate(self.boards) if i % N_DASHBOARDS == index]
-        next_poll = time.monotonic()
+        # dashboards opened at different moments: each polls on its own phase of the second
+        next_poll = time.monotonic() + index / N_DASHBOARDS
         with self.client() as http:
+            while time.monotonic() < next_poll and not self.stop.is_set():
+                time.sleep(0.01)
             while not self.stop.is_set() and time.monotonic() < end:
                 for board in mine:
                     self.advance(http, board)
@@ -427,9 +432,11 @@ def warm_up(base_url: str, token: str, boards: list[Board], acked: dict) -> None
             for b in boards:
                 if b.trial_id is None:
                     phase.advance(http, b)
-        for _ in range(20):
-            http.get(f"/api/v1/sessions/{boards[0].session_id}")
-            http.get(f"/sessions/{boards[0].session_id}")
+    for _ in range(8):  # a connection each: the kernel spreads them over the workers
+        with phase.client() as http:
+            for b in boards:
+                http.get(f"/api/v1/sessions/{b.session_id}")
+                http.get(f"/sessions/{b.session_id}")
 
 
 # -- reporting ------------------------------------------------------------------------------

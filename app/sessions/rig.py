@@ -158,3 +158,22 @@ def execute(protocol: Protocol, condition: dict[str, Any], session_seed: int, *,
     provenance["timing"] = recording.timing.to_dict()
     provenance["link"] = recording.link
     return RunOutcome(metrics, encode_signals(result), len(result), provenance, fault)
+
+
+def warm_up() -> float:
+    """Load the compiled simulation kernels into this process; returns the seconds it took.
+
+    The first trial a process simulates loads numba's cached machine code (about 0.8 s
+    here) while holding the GIL, and every request of that worker waits meanwhile,
+    including a write holding the SQLite lock that the other workers then queue on. The
+    server calls this once per worker before it accepts requests.
+    """
+    import time
+
+    from app.protocols import get_preset
+
+    t0 = time.perf_counter()
+    for preset in ("rahman2011-exp1", "rahman2011-exp2"):  # constant and exponential mass laws
+        protocol = get_preset(preset).model_copy(update={"trial_duration_s": 0.05})
+        execute(protocol, protocol.conditions()[0].to_dict(), 1, config=RigConfig(mode="sim"))
+    return time.perf_counter() - t0

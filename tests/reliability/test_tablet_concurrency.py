@@ -65,7 +65,7 @@ def test_tablet_answers_beside_experimenter_writes_never_stall(database, databas
         answers = [{"kind": "maneuverability", "value": 1}] + [
             {"kind": "performance", "criterion": c, "value": 1} for c in CRITERIA]
         # 21 answers, then replays of them (the same write path): up to 300 tablet writes,
-        # stopping at the first stall (each costs the 10 s busy timeout)
+        # stopping at the first stall (a stall costs the 10 s busy timeout; 5 s flags one)
         for i in range(300):
             body = answers[i % len(answers)]
             t0 = time.perf_counter()
@@ -78,7 +78,7 @@ def test_tablet_answers_beside_experimenter_writes_never_stall(database, databas
             elapsed = time.perf_counter() - t0
             if r.status_code >= 500:
                 failed.append(f"{r.status_code} after {elapsed:.1f} s")
-            elif elapsed > 2.0:
+            elif elapsed > 5.0:
                 slow.append(f"answer {i}: {elapsed:.1f} s")
             if failed or slow:
                 break

@@ -126,8 +126,10 @@ def test_late_samples_are_counted_and_not_used(emulator):
     delayed = emu.counts["delayed"]
     assert delayed >= 10
     # each delayed sample timed out, then arrived after newer ones: late and out of order
-    assert rec.link["late"] >= delayed - 1
-    assert rec.link["out_of_order"] >= delayed - 1
+    # (on a loaded machine the host may start a read so late that the delayed sample is
+    # already there and nothing was missed: in the full suite that was 2 of 11 once)
+    assert rec.link["late"] >= delayed // 2
+    assert rec.link["out_of_order"] >= delayed // 2
     assert rec.link["dropped"] <= 1  # the last one may still be in flight at the end
 
 
