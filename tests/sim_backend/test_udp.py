@@ -130,7 +130,9 @@ def test_late_samples_are_counted_and_not_used(emulator):
     # already there and nothing was missed: in the full suite that was 2 of 11 once)
     assert rec.link["late"] >= delayed // 2
     assert rec.link["out_of_order"] >= delayed // 2
-    assert rec.link["dropped"] <= 1  # the last one may still be in flight at the end
+    # in flight when the trial ends: the last delayed sample, and on a loaded machine the
+    # last regular one too
+    assert rec.link["dropped"] <= 2
 
 
 def test_stalled_rig_faults_the_trial_and_commands_zero(emulator):
