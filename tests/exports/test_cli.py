@@ -54,3 +54,15 @@ def test_the_installed_command_exports_to_stdout(database_url, study, tmp_path):
                        capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("experiment,subject,session,trial,attempt,") and r.stderr == ""
+
+
+def test_a_reader_that_goes_away_gets_no_traceback(database_url, study, tmp_path):
+    env = dict(os.environ, ASSISTLAB_DATABASE_URL=database_url, ASSISTLAB_DATA_DIR=str(tmp_path / "data"),
+               ASSISTLAB_ENVIRONMENT="test")
+    # `assistlab analyze Study --json | head -0`: the reader closes the pipe before any output
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "analyze", "Study", "--json"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) == 1
+    assert "Traceback" not in err and "BrokenPipe" not in err and "Exception ignored" not in err, err
