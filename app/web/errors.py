@@ -8,9 +8,14 @@ from urllib.parse import quote
 from fastapi import FastAPI, Request
 from fastapi.responses import RedirectResponse, Response
 
-from app.errors import AppError
+from app.errors import AppError, Unauthorized
 from app.web.deps import LoginRequired
 from app.web.templating import is_htmx, render
+
+
+def _browser_navigation(request: Request) -> bool:
+    """A browser loading a page (its Accept names HTML), not a script or an htmx swap."""
+    return "text/html" in request.headers.get("accept", "") and not is_htmx(request)
 
 
 def install_page_errors(app: FastAPI) -> None:
@@ -25,6 +30,11 @@ def install_page_errors(app: FastAPI) -> None:
 
     @app.exception_handler(AppError)
     async def _app_error(request: Request, exc: AppError) -> Response:
+        if (isinstance(exc, Unauthorized) and request.method == "GET" and _browser_navigation(request)
+                and "authorization" not in request.headers):
+            # a signed-out browser opening a link to a report or the QR code: the login
+            # page, then back here; scripts (no text/html in Accept) keep the JSON 401
+            return await _login_required(request, LoginRequired())
         if not getattr(request.state, "page", False):
             return await json_handler(request, exc)
         context = {"message": exc.message, "status_code": exc.status_code}

@@ -66,3 +66,13 @@ def test_report_trials_param_and_analysis_json_agree(api, study):
     plf = [s for s in body["summaries"] if s["measure"] == "peak_load_force" and s["m1_kg"] == 0.5
            and s["size"] == "large"][0]
     assert plf["mean"] == pytest.approx(3.35)
+
+
+def test_a_signed_out_browser_is_sent_to_the_login_page_and_back(client, study):
+    r = client.get(f"/experiments/{study}/report?trials=1", follow_redirects=False,
+                   headers={"Accept": "text/html,application/xhtml+xml,*/*;q=0.8"})
+    assert r.status_code == 303
+    assert r.headers["location"] == f"/login?next=%2Fexperiments%2F{study}%2Freport%3Ftrials%3D1"
+    # a script without a token still gets the JSON 401
+    r = client.get(f"/experiments/{study}/report", headers={"Accept": "application/json"})
+    assert r.status_code == 401 and r.json()["code"] == "unauthorized"
