@@ -181,11 +181,12 @@ def make_engine(url: str) -> Engine:
     """Create the engine for ``url``; SQLite files get their directory created."""
     parsed = make_url(url)
     if parsed.get_backend_name() == "sqlite":
-        if parsed.database and parsed.database != ":memory:":
+        on_disk = bool(parsed.database) and parsed.database != ":memory:"
+        if on_disk:
             Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
         engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000, "check_same_thread": False})
-        on_disk = parsed.database and parsed.database != ":memory:" and not parsed.database.startswith("file:")
-        gate = WriterGate(Path(parsed.database), SQLITE_BUSY_TIMEOUT_MS / 1000) if on_disk else None
+        plain_path = on_disk and not parsed.database.startswith("file:")  # not a URI filename
+        gate = WriterGate(Path(parsed.database), SQLITE_BUSY_TIMEOUT_MS / 1000) if plain_path else None
         _configure_sqlite(engine, gate)
         if gate is not None:
             _GATES[engine] = gate

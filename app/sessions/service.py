@@ -233,28 +233,28 @@ def rerun_trial(db: Session, trial_id: int, *, actor: str, reason: str = "") -> 
     return new
 
 
+def _move_session(db: Session, session_id: int, *, actor: str, source: str, target: str, action: str,
+                  verb: str) -> ExperimentSession:
+    session = get_session(db, session_id, for_update=True)
+    if session.status != source:
+        raise Conflict(f"session {session.id} cannot be {verb}: it is {session.status}")
+    session.status = target
+    db.flush()
+    audit.record(db, actor=actor, action=action, entity="session", entity_id=session.id,
+                 before={"status": source}, after={"status": target})
+    return session
+
+
 def pause_session(db: Session, session_id: int, *, actor: str) -> ExperimentSession:
     """running → paused: no trial may start until it is resumed (a run under way finishes)."""
-    session = get_session(db, session_id, for_update=True)
-    if session.status != "running":
-        raise Conflict(f"session {session.id} cannot be paused: it is {session.status}")
-    session.status = "paused"
-    db.flush()
-    audit.record(db, actor=actor, action="session.pause", entity="session", entity_id=session.id,
-                 before={"status": "running"}, after={"status": "paused"})
-    return session
+    return _move_session(db, session_id, actor=actor, source="running", target="paused",
+                         action="session.pause", verb="paused")
 
 
 def resume_session(db: Session, session_id: int, *, actor: str) -> ExperimentSession:
     """paused → running."""
-    session = get_session(db, session_id, for_update=True)
-    if session.status != "paused":
-        raise Conflict(f"session {session.id} cannot be resumed: it is {session.status}")
-    session.status = "running"
-    db.flush()
-    audit.record(db, actor=actor, action="session.resume", entity="session", entity_id=session.id,
-                 before={"status": "paused"}, after={"status": "running"})
-    return session
+    return _move_session(db, session_id, actor=actor, source="paused", target="running",
+                         action="session.resume", verb="resumed")
 
 
 def abandon_session(db: Session, session_id: int, *, actor: str, reason: str) -> ExperimentSession:
