@@ -16,6 +16,10 @@ def get(db: Session, experiment_id: int, *, for_update: bool = False) -> Experim
     return db.scalars(stmt).first()
 
 
+def protocol_sha256(db: Session, experiment_id: int) -> str | None:
+    return db.scalar(select(Experiment.protocol_sha256).where(Experiment.id == experiment_id))
+
+
 def get_by_name(db: Session, name: str) -> Experiment | None:
     return db.scalars(select(Experiment).where(Experiment.name == name)).first()
 

@@ -51,6 +51,27 @@ def get_experiment(db: Session, experiment_id: int, *, for_update: bool = False)
     return experiment
 
 
+# Parsed protocols by their SHA-256: a protocol is frozen once the experiment has
+# sessions, and every answer and trial run needs it; parsing its JSON each time was a
+# measurable share of an answer's cost (docs/reliability.md). Bounded; models are frozen.
+_PROTOCOL_CACHE: dict[str, Protocol] = {}
+_PROTOCOL_CACHE_SIZE = 128
+
+
+def protocol_of(db: Session, experiment_id: int) -> Protocol:
+    """The experiment's protocol, parsed once per distinct protocol (cached by SHA-256)."""
+    sha = repo.protocol_sha256(db, experiment_id)
+    if sha is None:
+        raise NotFound(f"experiment {experiment_id} not found")
+    protocol = _PROTOCOL_CACHE.get(sha)
+    if protocol is None:
+        protocol = Protocol.model_validate(get_experiment(db, experiment_id).protocol)
+        if len(_PROTOCOL_CACHE) >= _PROTOCOL_CACHE_SIZE:
+            _PROTOCOL_CACHE.clear()
+        _PROTOCOL_CACHE[sha] = protocol
+    return protocol
+
+
 def public(db: Session, experiment: Experiment) -> ExperimentPublic:
     return to_public(experiment, repo.session_counts(db, [experiment.id]).get(experiment.id, (0, 0)))
 

@@ -88,15 +88,22 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
         value=answer.get("value", answer.get("value_kg")), reference_kg=answer.get("reference_kg"),
         judgement=answer.get("judgement"), actor=actor,
     )
-    try:
-        with db.begin_nested():
-            db.add(response)
-    except IntegrityError:
-        # Another transaction stored the same key first (PostgreSQL: it waited for it).
-        existing = _find_by_key(db, trial.session_id, key)
-        if existing is None:
-            raise
-        return _replay(existing, trial, digest)
+    if db.get_bind().dialect.name == "sqlite":
+        # SQLite writers take turns from BEGIN IMMEDIATE on (app.db.WriterGate), so no
+        # other transaction can have stored this key since _find_by_key looked: insert
+        # straight away (a savepoint costs a measurable share of an answer).
+        db.add(response)
+        db.flush()
+    else:
+        try:
+            with db.begin_nested():
+                db.add(response)
+        except IntegrityError:
+            # Another transaction stored the same key first (PostgreSQL: it waited for it).
+            existing = _find_by_key(db, trial.session_id, key)
+            if existing is None:
+                raise
+            return _replay(existing, trial, digest)
     audit.record(db, actor=actor, action="response.create", entity="response", entity_id=response.id,
                  after={"trial_id": trial.id, "key": key, **answer})
     if instruments_done(protocol, trial, [*previous, response]):

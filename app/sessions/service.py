@@ -33,7 +33,7 @@ def _stale_run_grace_s() -> float:
 
 
 def protocol_of_session(db: Session, session: ExperimentSession) -> Protocol:
-    return Protocol.model_validate(experiments.get_experiment(db, session.experiment_id).protocol)
+    return experiments.protocol_of(db, session.experiment_id)
 
 
 def get_session(db: Session, session_id: int, *, for_update: bool = False) -> ExperimentSession:

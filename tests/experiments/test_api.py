@@ -139,3 +139,18 @@ def test_requires_authentication(client):
     assert client.get("/api/v1/experiments").status_code == 401
     assert client.post("/api/v1/experiments", json={"name": "A", "preset": "rahman2011-exp1"}).status_code == 401
     assert client.get("/api/v1/presets").status_code == 401
+
+
+def test_the_rules_read_the_protocol_as_it_is_now_not_as_first_parsed(api, database):
+    # protocol_of caches parsed protocols by their SHA-256: a PATCH (allowed before the
+    # first session) must be seen at once, never the earlier parse.
+    from app.experiments.service import protocol_of
+
+    e = api.post("/api/v1/experiments", json={"name": "Cached", "preset": "rahman2011-exp1"}).json()
+    with database.unit_of_work(write=False) as db:
+        first = protocol_of(db, e["id"])
+        assert protocol_of(db, e["id"]) is first  # parsed once
+    assert first.repetitions != 2
+    assert api.patch(f"/api/v1/experiments/{e['id']}", json={"protocol": protocol_doc(repetitions=2)}).status_code == 200
+    with database.unit_of_work(write=False) as db:
+        assert protocol_of(db, e["id"]).repetitions == 2
