@@ -439,6 +439,33 @@ def warm_up(base_url: str, token: str, boards: list[Board], acked: dict) -> None
                 http.get(f"/sessions/{b.session_id}")
 
 
+def idle_baseline(base_url: str, token: str, boards: list[Board], acked: dict, n: int = 100) -> dict[str, list[float]]:
+    """The same requests one at a time on the idle server, in the same run: what the
+    machine gives an answer without any contention (it varies from day to day on a
+    shared VM, so the load figures are read beside it)."""
+    phase = Phase(base_url, token, boards, rate=1, seconds=0, prefix=KEY_PREFIX, acked=acked, seed=2)
+    with phase.client() as http:
+        for board in boards:
+            for _ in range(3):
+                phase.timed(http, "GET session", "GET", f"/api/v1/sessions/{board.session_id}")
+                phase.timed(http, "GET session page", "GET", f"/sessions/{board.session_id}")
+        done = 0
+        while done < n:
+            job = next((j for j in (b.take() for b in boards) if j is not None), None)
+            if job is None:
+                break
+            trial_id, key, body = job
+            board = next(b for b in boards if b.trial_id == trial_id)
+            r = phase.timed(http, "POST answer", "POST", f"/api/v1/trials/{trial_id}/responses",
+                            json=body, headers={"Idempotency-Key": key})
+            if r is None or r.status_code not in (200, 201):
+                raise RuntimeError(f"idle baseline: POST answer {None if r is None else r.status_code}")
+            acked[key] = (r.json()["id"], board.session_id)
+            board.acked(trial_id)
+            done += 1
+    return phase.rec.latencies
+
+
 # -- reporting ------------------------------------------------------------------------------
 
 def pct(values: list[float], q: float) -> float:
@@ -505,6 +532,13 @@ def bench_backend(backend: str, args, out: list[str]) -> dict:
             boards = [Board(sid) for sid in session_ids]
             acked: dict[str, tuple[int, int]] = {}  # every acknowledged key of every phase
             warm_up(server.url, token, boards, acked)
+            idle = idle_baseline(server.url, token, boards, acked)
+            out.append(f"### {backend}: idle baseline (same run, one request at a time)\n\n"
+                       "| endpoint | requests | p50 ms | p99 ms |\n|---|---:|---:|---:|\n"
+                       + "\n".join(f"| {ep} | {len(v)} | {pct(v, 50):.1f} | {pct(v, 99):.1f} |"
+                                    for ep, v in sorted(idle.items())) + "\n")
+            print(out[-1], flush=True)
+            summary["idle_p50"] = pct(idle.get("POST answer", []), 50)
             lab = Phase(server.url, token, boards, rate=N_TABLETS / TABLET_INTERVAL_S, seconds=args.lab_seconds,
                         prefix=KEY_PREFIX, acked=acked, seed=1)
             stats = lab.run(server)
@@ -513,7 +547,10 @@ def bench_backend(backend: str, args, out: list[str]) -> dict:
             out.append(f"database check: {check}\n")
             summary["lab"] = {"p99": answer_p99(lab), "errors": sum(lab.rec.errors.values()), **check,
                               "rate": stats["answers"] / stats["elapsed"]}
-            print("\n".join(out[-2:]), flush=True)
+            out.append(f"answer p99 under lab load {summary['lab']['p99']:.1f} ms = "
+                       f"{summary['lab']['p99'] / summary['idle_p50']:.1f}x the idle p50 of this run "
+                       f"({summary['idle_p50']:.1f} ms); target {TARGET_P99_MS:.0f} ms\n")
+            print("\n".join(out[-3:]), flush=True)
 
             passed, reached = None, None
             for rate in args.ramp:
