@@ -633,7 +633,11 @@ class TrialProcess:
                 self.recording = msg[1]
                 return
             else:
-                raise RigError(f"trial process failed: {msg[1]}\n{msg[2]}")
+                # The reason is one line (it is stored as the trial's fault reason); the
+                # child's traceback goes with the exception, for the log.
+                err = RigError(f"trial process failed: {msg[1]}")
+                err.remote_traceback = msg[2]
+                raise err
 
     def wait(self, on_samples: Callable[[SampleChunk], None] | None = None,
              stop_event: Any = None, timeout: float | None = None) -> TrialRecording:

@@ -49,7 +49,8 @@ def run_trial_now(database: Database, trial_id: int, *, config: RigConfig | None
         outcome = rig.execute(protocol, condition, session_seed, rig_profile=rig_profile, config=config,
                               on_samples=writer)
     except Exception as exc:  # a broken rig must fault the trial, not lose it
-        log.exception("trial %s: the run failed", trial_id)
+        log.exception("trial %s: the run failed%s", trial_id,
+                      f"; in the trial process:\n{exc.remote_traceback}" if getattr(exc, "remote_traceback", None) else "")
         outcome = rig.RunOutcome(None, None, None, {"error": type(exc).__name__, "rig_mode": config.mode},
                                  f"rig error: {exc}")
     finally:

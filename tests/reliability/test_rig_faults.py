@@ -140,6 +140,8 @@ def test_rig_faults_fault_the_trial_keep_its_samples_and_the_server_carries_on(u
     assert http.post(f"/api/v1/trials/{second}/run").status_code == 202
     t2 = _wait(http, second)
     assert t2["state"] == "faulted" and t2["fault_reason"], t2
+    # one line naming the cause, for the experimenter; the traceback is in the server log
+    assert "\n" not in t2["fault_reason"] and "Traceback" not in t2["fault_reason"], t2["fault_reason"]
 
     # 3. a healthy rig again (the emulator as a process of its own, as in a lab): the next
     # attempt runs to the end. On a loaded 2-core machine a paced 1 kHz run can still fault
