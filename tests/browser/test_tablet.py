@@ -252,7 +252,10 @@ def test_reload_restart_undo_and_no_way_out(live_server, new_context, shot):
     # The whole page (HTML, CSS, scripts) stays under the 100 KB.
     weight = tablet.evaluate("() => performance.getEntriesByType('navigation').concat("
                              "performance.getEntriesByType('resource')).reduce((n, e) => n + e.encodedBodySize, 0)")
-    assert 50_000 < weight <= 100_000, weight
+    assert 20_000 < weight <= 100_000, weight
+    loaded = tablet.evaluate("() => performance.getEntriesByType('resource').map(e => e.name)")
+    assert any(n.endswith("/static/js/tablet.js") for n in loaded) and any(n.endswith("/app.css") for n in loaded)
+    assert not any("htmx" in n for n in loaded), loaded  # the tablet runs on tablet.js alone
     shot(tablet, "portrait-undo-available")
     tablet.click("#tablet-undo")
     tablet.wait_for_selector(".tablet-criterion:text-is('Motion')")

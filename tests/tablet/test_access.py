@@ -71,7 +71,9 @@ def test_state_never_carries_the_condition_or_a_reference_mass(app, api):
         "+2 very easy & comfortable", "+1 easy & comfortable", "0 borderline", "-1 uneasy & uncomfortable",
         "-2 very uneasy & uncomfortable"]
     page = tablet.client.get("/tablet").text
-    page = page[page.index('<div id="tablet"'):]  # the head names vendored files, e.g. htmx-2.0.11
+    assert "htmx" not in page[:page.index("<body")]  # the tablet runs on tablet.js alone
+    assert "/static/js/tablet.js" in page
+    page = page[page.index('<div id="tablet"'):]  # the head names vendored files
     for text in (json.dumps(state), page):
         assert "reference_kg" not in text and "condition" not in text and "m1" not in text
         assert t["condition_key"] not in text
