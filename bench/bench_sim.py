@@ -14,6 +14,7 @@ import numpy as np
 from sim_backend import AssistParams, ConstantMass, VirtualSubject, simulate, simulate_batch
 
 DURATION = 5.0
+BATCH_REPEATS = 5
 
 
 def python_baseline(params: AssistParams, m1: float, sp: np.ndarray, duration: float) -> list[float]:
@@ -120,18 +121,26 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
     threads = numba.get_num_threads()
     ps, ls, ss = conditions()
     simulate_batch(ps[:36], ls[:36], ss[:36], DURATION, parallel=False)  # compiled/cached
-    c0 = time.process_time()
-    t0 = time.perf_counter()
-    b = simulate_batch(ps, ls, ss, DURATION, parallel=False)
-    t_batch = time.perf_counter() - t0
-    c_batch = time.process_time() - c0  # CPU time: robust to other jobs on the machine
-    rate = len(b) / t_batch
-    faults = int(b.faulted.sum())
     simulate_batch(ps[:36], ls[:36], ss[:36], DURATION)
-    t0 = time.perf_counter()
-    bp = simulate_batch(ps, ls, ss, DURATION)  # the default: parallel=True, all threads
-    t_par = time.perf_counter() - t0
+    # This VM's speed drifts by up to ~60 % within minutes (other tenants on the host):
+    # each configuration runs BATCH_REPEATS times, interleaved, and the table gives the
+    # best run (as timeit does: interference only ever slows a run down) and the median.
+    t_ser, c_ser, t_pars = [], [], []
+    for _ in range(BATCH_REPEATS):
+        c0 = time.process_time()
+        t0 = time.perf_counter()
+        b = simulate_batch(ps, ls, ss, DURATION, parallel=False)
+        t_ser.append(time.perf_counter() - t0)
+        c_ser.append(time.process_time() - c0)
+        t0 = time.perf_counter()
+        bp = simulate_batch(ps, ls, ss, DURATION)  # the default: parallel=True, all threads
+        t_pars.append(time.perf_counter() - t0)
+    t_batch, c_batch, t_par = min(t_ser), min(c_ser), min(t_pars)
+    rate = len(b) / t_batch
+    rate_med = len(b) / statistics.median(t_ser)
+    faults = int(b.faulted.sum())
     rate_par = len(bp) / t_par
+    rate_par_med = len(bp) / statistics.median(t_pars)
     same = all(
         np.array_equal(bp.metrics[name], b.metrics[name], equal_nan=True) for name in b.metrics.dtype.names
     )
@@ -155,14 +164,16 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
         ),
         (
             f"simulate_batch, 3,600 trials (100 subjects x 36 conditions), default (parallel, {threads} threads)",
-            f"{rate_par:,.0f} trials/s ({t_par:.2f} s, {faults} faults, identical metrics to serial: {same})",
-            f"{rate:,.0f} trials/s (parallel=False); {1 / t_base:,.0f} trials/s (Python)",
+            f"{rate_par:,.0f} trials/s best of {BATCH_REPEATS} ({t_par:.2f} s; median {rate_par_med:,.0f}/s; "
+            f"{faults} faults, identical metrics to serial: {same})",
+            f"{rate:,.0f} trials/s best, {rate_med:,.0f} median (parallel=False); {1 / t_base:,.0f} trials/s (Python)",
             ">= 5,000 trials/s",
             rate_par >= 5000 and same,
         ),
         (
             "simulate_batch, same, parallel=False (one thread)",
-            f"{rate:,.0f} trials/s ({t_batch:.2f} s; {len(b) / c_batch:,.0f} trials per CPU-second)",
+            f"{rate:,.0f} trials/s best of {BATCH_REPEATS} ({t_batch:.2f} s; median {rate_med:,.0f}/s; "
+            f"{len(b) / c_batch:,.0f} trials per CPU-second)",
             f"{1 / t_base:,.0f} trials/s (Python)",
             "— (the target is for the default)",
             True,
