@@ -244,6 +244,12 @@ def _prepare_worker() -> None:
     log.info("worker ready: kernels loaded in %.2f s, %d start-up objects frozen", seconds, gc.get_freeze_count())
 
 
+def lost_run_check_interval_s(settings: Settings) -> float:
+    """How often each worker looks for lost trial runs: a third of the grace period
+    (ASSISTLAB_STALE_RUN_GRACE_S), between 0.1 and 10 s."""
+    return min(10.0, max(0.1, settings.stale_run_grace_s / 3))
+
+
 def create_served_app() -> FastAPI:
     """The factory ``assistlab serve`` gives uvicorn: `create_app` with ``serving=True``."""
     return create_app(serving=True)
@@ -272,6 +278,7 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
 
         app.state.runner = TrialRunner(database, config=RigConfig.from_settings(settings), data_dir=settings.data_dir)
         app.state.runner.recover()
+        app.state.runner.start_watchdog(lost_run_check_interval_s(settings))
         if serving:
             _prepare_worker()
         try:

@@ -79,6 +79,8 @@ class TrialRunner:
         self._futures: dict[int, Future] = {}
         self._dry_runs: dict[int, threading.Thread] = {}
         self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._watchdog: threading.Thread | None = None
 
     def submit(self, trial_id: int) -> Future:
         future = self._pool.submit(run_trial_now, self.database, trial_id, config=self.config,
@@ -125,5 +127,45 @@ class TrialRunner:
         except Exception:  # a database without tables yet: migrate first; don't crash start-up here
             log.exception("could not check for stale trial runs")
 
+    def check_lost_runs(self) -> int:
+        """Fault runs that can no longer be going (``reap_stale_runs``); returns how many.
+
+        A read first, so the usual answer (nothing is lost) takes no write turn.
+        """
+        from app.sessions.service import has_stale_runs, reap_stale_runs
+
+        with self.database.unit_of_work(write=False) as db:
+            if not has_stale_runs(db):
+                return 0
+        with self.database.unit_of_work(write=True) as db:
+            reaped = reap_stale_runs(db)
+        if reaped:
+            log.warning("faulted %d lost trial run(s): past their planned end and the grace period", reaped)
+        return reaped
+
+    def start_watchdog(self, interval_s: float) -> None:
+        """Check for lost runs every ``interval_s`` until `shutdown`.
+
+        Without it, a run lost while the server kept going, or lost shortly before a
+        restart (so not yet stale when `recover` ran), would show "running" until the
+        next restart: the runner page offers no action on a running trial.
+        """
+        def loop() -> None:
+            while not self._stop.wait(interval_s):
+                try:
+                    self.check_lost_runs()
+                except Exception:  # keep watching; the next check may succeed
+                    log.exception("could not check for lost trial runs")
+
+        self._watchdog = threading.Thread(target=loop, name="lost-run-watchdog", daemon=True)
+        self._watchdog.start()
+
+    @property
+    def watchdog_alive(self) -> bool:
+        return self._watchdog is not None and self._watchdog.is_alive()
+
     def shutdown(self) -> None:
+        self._stop.set()
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=5)
         self._pool.shutdown(wait=True, cancel_futures=False)

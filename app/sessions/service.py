@@ -270,22 +270,33 @@ def abandon_session(db: Session, session_id: int, *, actor: str, reason: str) ->
     return session
 
 
+def _stale_runs(db: Session, session_id: int | None, now: dt.datetime) -> list[Trial]:
+    stale = []
+    for trial in repo.running_trials(db):
+        if session_id is not None and trial.session_id != session_id:
+            continue
+        duration = protocol_of_session(db, get_session(db, trial.session_id)).trial_duration_s
+        if trial.started_at is None or (now - trial.started_at).total_seconds() > duration + _stale_run_grace_s():
+            stale.append(trial)
+    return stale
+
+
+def has_stale_runs(db: Session, *, now: dt.datetime | None = None) -> bool:
+    """Whether some run cannot still be going (a read: the watchdog's cheap check)."""
+    return bool(_stale_runs(db, None, now or utcnow()))
+
+
 def reap_stale_runs(db: Session, *, session_id: int | None = None, now: dt.datetime | None = None) -> int:
     """Fault runs that cannot still be going (their planned end is long past)."""
     now = now or utcnow()
     reaped = 0
-    for trial in repo.running_trials(db):
-        if session_id is not None and trial.session_id != session_id:
-            continue
-        session = get_session(db, trial.session_id)
-        duration = protocol_of_session(db, session).trial_duration_s
-        if trial.started_at is None or (now - trial.started_at).total_seconds() > duration + _stale_run_grace_s():
-            trial.state = "faulted"
-            trial.ended_at = now
-            trial.fault_reason = "the run did not finish (server restarted or rig process lost); re-run the trial"
-            audit.record(db, actor="system", action="trial.fault", entity="trial", entity_id=trial.id,
-                         before={"state": "running"}, after={"state": "faulted", "fault_reason": trial.fault_reason})
-            reaped += 1
+    for trial in _stale_runs(db, session_id, now):
+        trial.state = "faulted"
+        trial.ended_at = now
+        trial.fault_reason = "the run did not finish (server restarted or rig process lost); re-run the trial"
+        audit.record(db, actor="system", action="trial.fault", entity="trial", entity_id=trial.id,
+                     before={"state": "running"}, after={"state": "faulted", "fault_reason": trial.fault_reason})
+        reaped += 1
     if reaped:
         db.flush()
     return reaped

@@ -143,6 +143,42 @@ def test_stale_run_is_faulted_on_restart(app, api, database):
     assert api.post(f"/api/v1/trials/{t['id']}/rerun").status_code == 201
 
 
+def test_a_run_lost_while_the_server_keeps_going_is_faulted_by_the_watchdog(app, api, database):
+    # The rig process died (or the server restarted before the run looked lost, so the
+    # start-up check passed it): no request touches the trial, and the runner page offers
+    # no action on a running trial, so the watchdog must fault it by itself.
+    import datetime as dt
+    import time
+
+    from app.sessions import service
+    from app.sessions.models import Trial
+    from app.sessions.runner import TrialRunner
+
+    assert app.state.runner.watchdog_alive  # every served app watches (every few s)
+    lost = make_session(api, code="S01", name="E1")
+    alive = make_session(api, code="S02", name="E2")
+    _, t_lost = current(api, lost["id"])
+    _, t_alive = current(api, alive["id"])
+    with database.unit_of_work() as db:
+        service.begin_run(db, t_lost["id"], actor="test")  # marked running, but no run started
+        service.begin_run(db, t_alive["id"], actor="test")  # a run that may still be going
+        db.get(Trial, t_lost["id"]).started_at -= dt.timedelta(minutes=5)
+    watchdog = TrialRunner(database)
+    watchdog.start_watchdog(0.05)
+    try:
+        deadline = time.monotonic() + 10
+        while api.get(f"/api/v1/trials/{t_lost['id']}").json()["state"] == "running":
+            assert time.monotonic() < deadline, "the lost run was never faulted"
+            time.sleep(0.05)
+    finally:
+        watchdog.shutdown()
+    assert not watchdog.watchdog_alive
+    body = api.get(f"/api/v1/trials/{t_lost['id']}").json()
+    assert body["state"] == "faulted" and "re-run" in body["fault_reason"]
+    assert api.get(f"/api/v1/trials/{t_alive['id']}").json()["state"] == "running"  # within its time: left alone
+    assert api.post(f"/api/v1/trials/{t_lost['id']}/rerun").status_code == 201
+
+
 def test_virtual_dry_run_completes_session(api, database):
     from app.sessions.virtual import dry_run_session
 
