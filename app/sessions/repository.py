@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.responses.models import Response
-from app.sessions.models import ExperimentSession, Trial
+from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 
 
 def get_session(db: Session, session_id: int, *, for_update: bool = False) -> ExperimentSession | None:
@@ -90,6 +92,20 @@ def completion_times(db: Session, session_id: int) -> list:
 def trial_signals(db: Session, trial_id: int) -> tuple[bytes | None, str | None]:
     row = db.execute(select(Trial.signals, Trial.signals_encoding).where(Trial.id == trial_id)).first()
     return (row[0], row[1]) if row else (None, None)
+
+
+_SUMMARY_COLUMNS = ("id", "session_id", "slot", "attempt", "state", "superseded", "condition_key", "condition",
+                    "repetition", "fault_reason", "started_at", "ended_at", "completed_at", "n_samples",
+                    *METRIC_COLUMNS)
+
+
+def trial_summaries(db: Session, session_id: int) -> list[Any]:
+    """Every attempt of a session as read-only rows (attribute access like a Trial, but
+    no ORM identity or change tracking: several times cheaper for the 100+ attempts the
+    session JSON lists every dashboard poll), in slot and attempt order."""
+    table = Trial.__table__
+    return list(db.execute(select(*(table.c[name] for name in _SUMMARY_COLUMNS))
+                           .where(table.c.session_id == session_id).order_by(table.c.slot, table.c.attempt)))
 
 
 def attempts_of(db: Session, session_id: int) -> list[Trial]:

@@ -103,7 +103,7 @@ def trial_public(trial: Trial, *, responses=None, provenance: bool = False) -> T
 
 
 def session_public(db: Session, session: ExperimentSession) -> SessionPublic:
-    trials = repo.attempts_of(db, session.id)
+    trials = repo.trial_summaries(db, session.id)
     subject = subjects.get_subject(db, session.subject_id)
     n_slots = len(session.schedule["slots"])
     done = sum(1 for t in trials if t.state == "complete" and not t.superseded)

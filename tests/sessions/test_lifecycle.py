@@ -233,3 +233,22 @@ def test_signals_stored_as_compressed_float32(api, database):
     assert len(signals["t"]) == done["n_samples"]
     np.testing.assert_allclose(np.abs(signals["force"]).max(), done["metrics"]["peak_load_force"], rtol=1e-6)
     np.testing.assert_allclose(np.abs(signals["v"]).max(), done["metrics"]["peak_velocity"], rtol=1e-6)
+
+
+def test_the_session_json_lists_each_attempt_as_the_trial_json_shows_it(api):
+    # The session JSON reads its 100+ attempts as light rows, the trial JSON as an ORM
+    # object: the same fields must come out, metrics, times and fault reasons included.
+    s = make_session(api)
+    _, t = current(api, s["id"])
+    done = run(api, t["id"])
+    assert done["metrics"] is not None and done["started_at"] is not None
+    answer_all(api, t["id"])
+    _, second = current(api, s["id"])
+    run(api, second["id"])
+    again = api.post(f"/api/v1/trials/{second['id']}/rerun", json={"reason": "spoiled"})
+    assert again.status_code == 201
+    listed = api.get(f"/api/v1/sessions/{s['id']}").json()["trials"]
+    assert any(x["metrics"] for x in listed) and any(x["superseded"] for x in listed)
+    for entry in listed:
+        full = api.get(f"/api/v1/trials/{entry['id']}").json()
+        assert entry == {**full, "responses": None, "provenance": None}, entry["id"]
