@@ -276,15 +276,18 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
 
         from app.sessions.rig import RigConfig
 
-        app.state.runner = TrialRunner(database, config=RigConfig.from_settings(settings), data_dir=settings.data_dir)
-        app.state.runner.recover()
-        app.state.runner.start_watchdog(lost_run_check_interval_s(settings))
+        # this lifespan's own runner: a second lifespan of the same app (tests) must not
+        # leave the first runner's threads running when it ends
+        runner = TrialRunner(database, config=RigConfig.from_settings(settings), data_dir=settings.data_dir)
+        app.state.runner = runner
+        runner.recover()
+        runner.start_watchdog(lost_run_check_interval_s(settings))
         if serving:
             _prepare_worker()
         try:
             yield
         finally:
-            app.state.runner.shutdown()
+            runner.shutdown()
 
     app = FastAPI(
         title="AssistLab",

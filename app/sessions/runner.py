@@ -151,11 +151,15 @@ class TrialRunner:
         next restart: the runner page offers no action on a running trial.
         """
         def loop() -> None:
+            failing = None  # a database that stays down is logged once, not every interval
             while not self._stop.wait(interval_s):
                 try:
                     self.check_lost_runs()
-                except Exception:  # keep watching; the next check may succeed
-                    log.exception("could not check for lost trial runs")
+                    failing = None
+                except Exception as exc:  # keep watching; the next check may succeed
+                    if repr(exc) != failing:
+                        log.exception("could not check for lost trial runs")
+                    failing = repr(exc)
 
         self._watchdog = threading.Thread(target=loop, name="lost-run-watchdog", daemon=True)
         self._watchdog.start()

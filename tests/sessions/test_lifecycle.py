@@ -252,3 +252,19 @@ def test_the_session_json_lists_each_attempt_as_the_trial_json_shows_it(api):
     for entry in listed:
         full = api.get(f"/api/v1/trials/{entry['id']}").json()
         assert entry == {**full, "responses": None, "provenance": None}, entry["id"]
+
+
+def test_each_lifespan_stops_its_own_trial_runner(settings, database):
+    # Two lifespans of one app (as tests do): each one's end stops the runner it started.
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+
+    app = create_app(settings, database=database)
+    with TestClient(app):
+        first = app.state.runner
+        with TestClient(app):
+            second = app.state.runner
+            assert first is not second and first.watchdog_alive and second.watchdog_alive
+        assert not second.watchdog_alive and first.watchdog_alive
+    assert not first.watchdog_alive
