@@ -58,18 +58,24 @@ _PROTOCOL_CACHE: dict[str, Protocol] = {}
 _PROTOCOL_CACHE_SIZE = 128
 
 
+def parsed_protocol(experiment: Experiment) -> Protocol:
+    """The protocol of a loaded experiment, parsed once per distinct protocol."""
+    protocol = _PROTOCOL_CACHE.get(experiment.protocol_sha256)
+    if protocol is None:
+        protocol = Protocol.model_validate(experiment.protocol)
+        if len(_PROTOCOL_CACHE) >= _PROTOCOL_CACHE_SIZE:
+            _PROTOCOL_CACHE.clear()
+        _PROTOCOL_CACHE[experiment.protocol_sha256] = protocol
+    return protocol
+
+
 def protocol_of(db: Session, experiment_id: int) -> Protocol:
-    """The experiment's protocol, parsed once per distinct protocol (cached by SHA-256)."""
+    """The experiment's protocol without loading its row when it is cached (by SHA-256)."""
     sha = repo.protocol_sha256(db, experiment_id)
     if sha is None:
         raise NotFound(f"experiment {experiment_id} not found")
-    protocol = _PROTOCOL_CACHE.get(sha)
-    if protocol is None:
-        protocol = Protocol.model_validate(get_experiment(db, experiment_id).protocol)
-        if len(_PROTOCOL_CACHE) >= _PROTOCOL_CACHE_SIZE:
-            _PROTOCOL_CACHE.clear()
-        _PROTOCOL_CACHE[sha] = protocol
-    return protocol
+    cached = _PROTOCOL_CACHE.get(sha)
+    return cached if cached is not None else parsed_protocol(get_experiment(db, experiment_id))
 
 
 def public(db: Session, experiment: Experiment) -> ExperimentPublic:

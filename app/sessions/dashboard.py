@@ -179,7 +179,7 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
 
     session = sessions.get_session(db, session_id)
     experiment = experiments.get_experiment(db, session.experiment_id)
-    protocol = experiments.protocol_of(db, experiment.id)
+    protocol = experiments.parsed_protocol(experiment)
     attempts = repo.attempts_of(db, session.id)
     n_slots = len(session.schedule["slots"])
     done = sum(1 for t in attempts if t.state == "complete" and not t.superseded)

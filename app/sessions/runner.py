@@ -13,7 +13,6 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from app.db import Database
-from app.protocols import Protocol
 from app.sessions import live
 from app.sessions.rig import RigConfig
 
@@ -28,7 +27,7 @@ def run_trial_now(database: Database, trial_id: int, *, config: RigConfig | None
     should take seconds). On a paced rig, with ``data_dir``, the decimated samples go to
     the trial's live-trace file while it runs (see `app.sessions.live`).
     """
-    from app.experiments.service import get_experiment
+    from app.experiments.service import get_experiment, parsed_protocol
     from app.sessions import rig
     from app.sessions import service as sessions
 
@@ -36,7 +35,7 @@ def run_trial_now(database: Database, trial_id: int, *, config: RigConfig | None
         trial = sessions.get_trial(db, trial_id)
         session = sessions.get_session(db, trial.session_id)
         experiment = get_experiment(db, session.experiment_id)
-        protocol = Protocol.model_validate(experiment.protocol)
+        protocol = parsed_protocol(experiment)
         condition, session_seed, rig_profile = dict(trial.condition), session.seed, experiment.rig_profile
         operator = session.operator
     config = config or RigConfig()
@@ -116,14 +115,9 @@ class TrialRunner:
             return session_id in self._dry_runs
 
     def recover(self) -> None:
-        """Fault runs left behind by a previous process (see ``reap_stale_runs``)."""
-        from app.sessions.service import reap_stale_runs
-
+        """At start-up: fault runs left behind by a previous process (`check_lost_runs`)."""
         try:
-            with self.database.unit_of_work(write=True) as db:
-                reaped = reap_stale_runs(db)
-            if reaped:
-                log.warning("faulted %d trial run(s) left running by a previous server process", reaped)
+            self.check_lost_runs()
         except Exception:  # a database without tables yet: migrate first; don't crash start-up here
             log.exception("could not check for stale trial runs")
 
