@@ -24,6 +24,17 @@ import math
 
 import numpy as np
 from numba import get_num_threads, njit, prange
+from numba.core import types as _nbtypes
+from numba.extending import intrinsic
+
+
+def _kernel(**options):
+    # Every compiled function of the kernel: cached, and numpy's error model. Under it a
+    # float division by zero gives inf/nan (which a run's non-finite check turns into a
+    # fault; the parameters' validation rules it out anyway) instead of a zero test and a
+    # ZeroDivisionError branch before every division, which costs ~2 % of the batch and
+    # keeps LLVM from treating the arithmetic as straight-line code.
+    return njit(cache=True, error_model="numpy", **options)
 
 __all__ = [
     "SIGNALS",
@@ -81,35 +92,97 @@ FAULT_UNSTABLE = 3
 # any physically meaningful value, so no output changes within any tolerance.
 FLUSH = 1e-200
 
-# tanh from one exp (or expm1 near 0): within 2 ulp of libm's tanh (measured over
-# |z| <= 22 and 1e-300 <= |z|), about 2x cheaper, and the hold phase of a trial, where
-# |vd| ~ v_eps, spends most of its time here. |z| >= 22 gives exactly +-1 as libm does.
+# tanh without a libm call: exactly +-1 for |z| >= 22 (as libm), |z| itself below 2**-55,
+# Cephes' rational approximation for |z| < 0.625 and, above, (1 - e) / (1 + e) with
+# e = exp(-2|z|) from Cephes' exp (Cody-Waite reduction, a Pade form, 2**n by a bitcast),
+# both merged into one division. Within 3 ulp of numpy's tanh (tested). Inline
+# arithmetic instead of calls to exp/expm1 made the batch ~25 % faster (A/B, same
+# machine, interleaved): a call is a barrier across which every lane's live values are
+# spilled, and the hold phase of a trial (|vd| ~ v_eps) evaluates four of these a step.
 _TANH_SAT = 22.0
-# Below 2**-55 the expm1 branch gives exactly |z|: expm1(u) = u for |u| < 2**-54 (libm
-# returns its argument there: u is the correctly rounded result), 2 + e rounds to 2 and
-# -e / 2 is exact. So t = |z| is the same number without the call; it matters after the
-# release, where vd decays through ~400 decades (down to the flush threshold) and ~90 %
-# of those steps are in this range (tested: identical to the expm1 branch).
+# Below 2**-55, tanh(z) = z - z**3/3 + ... rounds to z, and the rational branch gives
+# exactly |z| (tested); the shortcut matters after the release, where vd decays through
+# ~400 decades (down to the flush threshold) and ~90 % of those steps are in this range,
+# and it keeps z * z there out of the subnormal range.
 _TANH_TINY = 2.0**-55
+_TANH_SMALL = 0.625
+# Cephes tanh.c (|x| < 0.625): tanh x = x + x^3 P(x^2) / Q(x^2)
+_TP0, _TP1, _TP2 = -9.64399179425052238628e-1, -9.92877231001918586564e1, -1.61468768441708447952e3
+_TQ0, _TQ1, _TQ2 = 1.12811678491632931402e2, 2.23548839060100448583e3, 4.84406305325125486048e3
+# Cephes exp.c: x = n ln2 + r (ln2 = C1 + C2), exp(r) = 1 + 2 r P(r^2) / (Q(r^2) - r P(r^2))
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93145751953125e-1
+_LN2_LO = 1.42860682030941723212e-6
+_EP0, _EP1, _EP2 = 1.26177193074810590878e-4, 3.02994407707441961300e-2, 9.99999999999999999910e-1
+_EQ0, _EQ1, _EQ2, _EQ3 = (3.00198505138664455042e-6, 2.52448340349684104192e-3,
+                          2.27265548208155028766e-1, 2.00000000000000000009e0)
+# x * log2(e) + 1.5 * 2**52 rounds to an integer n held in the low mantissa bits
+_ROUND_SHIFT = 6755399441055744.0
+# The 1/6 of the RK4 updates as a product (a rounding-level change, the same in every
+# path; ~3 % of the batch: a division's latency sits on each lane's dependency chain)
+_SIXTH = 1.0 / 6.0
 
 
-@njit(cache=True, inline="always")
+@intrinsic
+def _bits_to_float(typingctx, x):
+    # the int64's bits read as a float64 (no conversion)
+    sig = _nbtypes.float64(_nbtypes.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(_nbtypes.float64))
+
+    return sig, codegen
+
+
+@intrinsic
+def _float_to_bits(typingctx, x):
+    # the float64's bits read as an int64 (no conversion)
+    sig = _nbtypes.int64(_nbtypes.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], context.get_value_type(_nbtypes.int64))
+
+    return sig, codegen
+
+
+@_kernel(inline="always")
+def _tanh_small(az):
+    # tanh(az) for 0 <= az < 0.625
+    s = az * az
+    return az + az * s * ((_TP0 * s + _TP1) * s + _TP2) / (((s + _TQ0) * s + _TQ1) * s + _TQ2)
+
+
+@_kernel(inline="always")
+def _tanh_large(az):
+    # tanh(az) for 0.625 <= az < 22: e = exp(x), x = -2 az = n ln2 + r, e = 2**n (q + p) / (q - p)
+    x = -2.0 * az
+    kd = x * _LOG2E + _ROUND_SHIFT
+    n = kd - _ROUND_SHIFT
+    r = (x - n * _LN2_HI) - n * _LN2_LO
+    rr = r * r
+    p = r * ((_EP0 * rr + _EP1) * rr + _EP2)
+    q = ((_EQ0 * rr + _EQ1) * rr + _EQ2) * rr + _EQ3
+    # 2**n: the exponent field n + 1023 (n from kd's low bits; the shift drops the rest)
+    se = _bits_to_float((_float_to_bits(kd) + 1023) << 52) * (q + p)
+    qm = q - p
+    return (qm - se) / (qm + se)
+
+
+@_kernel(inline="always")
 def _tanh(z):
     az = abs(z)
     if az >= _TANH_SAT:
         t = 1.0
     elif az < _TANH_TINY:
         t = az
-    elif az > 0.55:
-        e = math.exp(-2.0 * az)
-        t = (1.0 - e) / (1.0 + e)
+    elif az < _TANH_SMALL:
+        t = _tanh_small(az)
     else:
-        e = math.expm1(-2.0 * az)
-        t = -e / (2.0 + e)
+        t = _tanh_large(az)
     return t if z >= 0.0 else -t
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _flush(s):
     # Flush-to-zero rule, see FLUSH.
     if abs(s) < FLUSH:
@@ -117,12 +190,12 @@ def _flush(s):
     return s
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _m1_at(lv, t, triggered, t_on):
     return _m1s(lv[0], lv[1], lv[2], lv[3], t, triggered, t_on)
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _m1s(kind, p0, p1, p2, t, triggered, t_on):
     # m1(t) of the packed law, on scalars (no arrays in the hot loop: no refcounting)
     if kind == 0.0:
@@ -132,7 +205,7 @@ def _m1s(kind, p0, p1, p2, t, triggered, t_on):
     return p0 + p1 * math.exp(-p2 * (t - t_on))
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _ctrl_pre(dt, gain, kind, p0, p1, p2, thr, im1, k, f, xd, vd, x, triggered, t_on):
     # controller sample, steps 2-3: command, trigger, m1 at the three RK4 times; whether
     # the RK4 of step 4 is trivial (vd = 0 and f = 0: every stage is exactly +-0, tanh(0)
@@ -155,22 +228,22 @@ def _ctrl_pre(dt, gain, kind, p0, p1, p2, thr, im1, k, f, xd, vd, x, triggered, 
     return vc, m1a, triggered, t_on, trivial, ia, ib, ic
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _ctrl_rate(f, r, ive, y, im):
     # dvd/dt at velocity y (Eq. 2-5), f held; divisions by m1 and v_eps as products with
     # reciprocals (a rounding-level difference, and the same in every code path)
     return (f - r * _tanh(y * ive)) * im
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _ctrl_post(dt, xd, vd, y2, y3, y4, k1v, k2v, k3v, k4v):
     # RK4 update of (xd, vd) from the stages (k1x = vd, k2x = y2, k3x = y3, k4x = y4)
-    xd1 = xd + dt * (vd + 2 * y2 + 2 * y3 + y4) / 6
-    vd1 = vd + dt * (k1v + 2 * k2v + 2 * k3v + k4v) / 6
+    xd1 = xd + dt * (vd + 2 * y2 + 2 * y3 + y4) * _SIXTH
+    vd1 = vd + dt * (k1v + 2 * k2v + 2 * k3v + k4v) * _SIXTH
     return _flush(xd1), _flush(vd1)
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _ctrl(dt, gain, r, ive, kind, p0, p1, p2, thr, im1, k, f, xd, vd, x, triggered, t_on):
     # controller_sample on scalars: pv[0], pv[1], pv[10], pv[9] and lv[0..5]; classical
     # RK4 on (xd, vd) with f held. The batch kernel runs the same pieces, stage by stage
@@ -191,7 +264,7 @@ def _ctrl(dt, gain, r, ive, kind, p0, p1, p2, thr, im1, k, f, xd, vd, x, trigger
     return vc, m1a, xd1, vd1, triggered, t_on
 
 
-@njit(cache=True)
+@_kernel()
 def controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on):
     """One controller sample (DOMAIN.md steps 2-4).
 
@@ -220,7 +293,7 @@ def controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on):
     return _ctrl(pv[0], pv[1], pv[10], pv[9], lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], k, f, xd, vd, x, triggered, t_on)
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _servo(dt, itau, x, v, vc):
     # servo_advance on scalars: pv[0], pv[8]
     k1x = v
@@ -234,12 +307,12 @@ def _servo(dt, itau, x, v, vc):
     y4 = v + dt * k3v
     k4x = y4
     k4v = (vc - y4) * itau
-    x1 = x + dt * (k1x + 2 * k2x + 2 * k3x + k4x) / 6
-    v1 = v + dt * (k1v + 2 * k2v + 2 * k3v + k4v) / 6
+    x1 = x + dt * (k1x + 2 * k2x + 2 * k3x + k4x) * _SIXTH
+    v1 = v + dt * (k1v + 2 * k2v + 2 * k3v + k4v) * _SIXTH
     return _flush(x1), _flush(v1)
 
 
-@njit(cache=True)
+@_kernel()
 def servo_advance(pv, x, v, vc):
     """One servo step (DOMAIN.md step 5): RK4 on (x, v) with vc held.
 
@@ -260,7 +333,7 @@ def servo_advance(pv, x, v, vc):
     return _servo(pv[0], pv[8], x, v, vc)
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _force(t, x, v, onset, T, D, K, B, mff, trel, ramp):
     # subject_force on scalars: sp[0..7]
     s = (t - onset) / T
@@ -286,7 +359,7 @@ def _force(t, x, v, onset, T, D, K, B, mff, trel, ramp):
     return f
 
 
-@njit(cache=True)
+@_kernel()
 def subject_force(t, x, v, sp):
     """Virtual operator's force at a sample (see :class:`sim_backend.VirtualSubject`).
 
@@ -319,7 +392,7 @@ _ST_FIXED = 3  # exact fixed point reached: every later sample repeats this stat
 _ST_END = 4  # k == n: last sample written
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _t_quiet(mode, nf, trel, ramp, dt):
     # time after which the source's force is exactly 0 for good
     if mode == 0:
@@ -329,7 +402,7 @@ def _t_quiet(mode, nf, trel, ramp, dt):
     return trel
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _source_force(mode, ftr, t, x, v, onset, T, D, K, B, mff, trel, ramp):
     # f_k (DOMAIN.md step 1): the trace's sample ftr (mode 0) or the virtual subject's
     # force from the sampled x_k, v_k (mode 1); sp unpacked as scalars
@@ -338,7 +411,7 @@ def _source_force(mode, ftr, t, x, v, onset, T, D, K, B, mff, trel, ramp):
     return _force(t, x, v, onset, T, D, K, B, mff, trel, ramp)
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _step_post(dt, itau, stroke, k, n, t_quiet, f, xd, vd, x, v, vc, xd1, vd1, rest):
     # Step k after the controller (DOMAIN.md step 5 and the run's checks): a_k, the servo
     # (skipped from rest, exactly 0 -> 0), and the status (_ST_*).
@@ -375,7 +448,7 @@ def _step_post(dt, itau, stroke, k, n, t_quiet, f, xd, vd, x, v, vc, xd1, vd1, r
     return a, x1, v1, status
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _step(dt, gain, itau, r, ive, stroke, kind, p0, p1, p2, thr, im1, f, k, n, t_quiet, xd, vd, x, v, triggered, t_on):
     # One step k of the model (DOMAIN.md steps 1-5): the only implementation, shared by
     # run_trial (all samples) and the batch kernels (metrics only). Returns the outputs
@@ -400,7 +473,7 @@ def _step(dt, gain, itau, r, ive, stroke, kind, p0, p1, p2, thr, im1, f, k, n, t
     return f, vc, m1k, a, xd1, vd1, x1, v1, triggered, t_on, status
 
 
-@njit(cache=True)
+@_kernel()
 def run_trial(pv, lv, mode, fs, sp, n, out):
     """Run one trial of n steps, writing samples 0..n into ``out``.
 
@@ -483,7 +556,7 @@ def run_trial(pv, lv, mode, fs, sp, n, out):
     return k + 1, code, fault_step, t_on
 
 
-@njit(cache=True)
+@_kernel()
 def _argmax_abs(y, m):
     best = -1.0
     idx = 0
@@ -495,7 +568,7 @@ def _argmax_abs(y, m):
     return best, idx
 
 
-@njit(cache=True)
+@_kernel()
 def trial_metrics_kernel(t, f, x, v, a, m, res):
     """Trial metrics from the first m samples into ``res`` (``METRIC_FIELDS``).
 
@@ -548,7 +621,7 @@ def trial_metrics_kernel(t, f, x, v, a, m, res):
 LANES = 4
 
 
-@njit(cache=True, inline="always")
+@_kernel(inline="always")
 def _lane_start(j, i, P, L, modes, fs_len, S, ns, st_f, st_i, st_b):
     # st_f[j]: xd, vd, x, v, t_on, t_quiet, pf, pvel, pa, pd
     # st_i[j]: trial, k, i_f, i_v, i_a, i_d
@@ -571,7 +644,7 @@ def _lane_start(j, i, P, L, modes, fs_len, S, ns, st_f, st_i, st_b):
     st_b[j] = False
 
 
-@njit(cache=True)
+@_kernel()
 def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, out_code, out_step, out_ton):
     # Metrics-only run of the trials ``tasks`` with LANES of them in flight, advanced
     # stage by stage across the lanes: the same scalar pieces as _step / _ctrl (so every
@@ -756,7 +829,7 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
                 active -= 1
 
 
-@njit(cache=True)
+@_kernel()
 def run_batch(P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_step, out_ton):
     """Run many trials, keeping metrics only (one thread, ``LANES`` trials interleaved).
 
@@ -787,7 +860,7 @@ def run_batch(P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_
     _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, out_code, out_step, out_ton)
 
 
-@njit(cache=True, parallel=True)
+@_kernel(parallel=True)
 def _run_batch_workers(nw, P, L, modes, fs_flat, fs_off, fs_len, S, ns, out_m, out_code, out_step, out_ton):
     ntr = ns.shape[0]
     nmax = 0

@@ -94,22 +94,22 @@ def test_batch_of_fewer_trials_than_lanes_or_threads():
 
 
 @njit(cache=True)
-def _tanh_expm1_branch(z):
-    # the expm1 branch of kernel._tanh, without the tiny-argument shortcut
-    az = abs(z)
-    e = math.expm1(-2.0 * az)
-    t = -e / (2.0 + e)
+def _rational_branch(z):
+    # the |z| < 0.625 branch of kernel._tanh, without the tiny-argument shortcut
+    t = kernel._tanh_small(abs(z))
     return t if z >= 0.0 else -t
 
 
 @njit(cache=True)
-def _kernel_tanh(z):
-    return kernel._tanh(z)
+def _kernel_tanh_many(z, out):
+    for i in range(z.shape[0]):
+        out[i] = kernel._tanh(z[i])
+    return out
 
 
 def test_tiny_tanh_shortcut_is_exact():
-    # below 2**-55 kernel._tanh returns |z| (sign restored) without calling expm1; that
-    # must be the number the expm1 branch gives
+    # below 2**-55 kernel._tanh returns |z| (sign restored) without the rational
+    # function; that must be the number the rational branch gives
     rng = np.random.default_rng(1)
     z = np.concatenate(
         [
@@ -119,8 +119,28 @@ def test_tiny_tanh_shortcut_is_exact():
         ]
     )
     z = np.concatenate([z, -z])
-    for v in z:
-        assert _kernel_tanh(v) == _tanh_expm1_branch(v) == v
+    got = _kernel_tanh_many(z, np.empty_like(z))
+    for v, t in zip(z, got):
+        assert t == _rational_branch(v) == v
+
+
+def test_kernel_tanh_is_within_3_ulp_of_numpy():
+    # the libm-free tanh of the friction term (rational below 0.625, Cephes' exp above,
+    # exactly +-1 from 22 on): odd, and within 3 ulp of numpy's tanh everywhere
+    rng = np.random.default_rng(2)
+    z = np.concatenate([
+        np.linspace(-30.0, 30.0, 400_001),
+        10.0 ** rng.uniform(-300, 1.5, 200_000),
+        np.nextafter(np.array([0.625, 22.0, 2.0**-55]), 0.0),
+        np.array([0.625, 22.0, 2.0**-55, 1e-310, 700.0, np.inf]),
+    ])
+    z = np.concatenate([z, -z])
+    got = _kernel_tanh_many(z, np.empty_like(z))
+    ref = np.tanh(z)
+    ulps = np.abs(got - ref) / np.spacing(np.abs(ref))
+    assert ulps.max() <= 3.0, (ulps.max(), z[ulps.argmax()])
+    assert np.all(got[np.abs(z) >= 22.0] == np.sign(z[np.abs(z) >= 22.0]))
+    assert np.array_equal(got[: z.size // 2], -got[z.size // 2:])
 
 
 def test_controller_shortcut_at_zero_velocity_and_force_matches_full_step():
