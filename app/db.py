@@ -203,7 +203,8 @@ class Database:
         self.is_sqlite = self.engine.dialect.name == "sqlite"
         self._read = sessionmaker(bind=self.engine, expire_on_commit=False)
         self._write = sessionmaker(
-            bind=self.engine.execution_options(assistlab_write=True), expire_on_commit=False
+            bind=self.engine.execution_options(assistlab_write=True), expire_on_commit=False,
+            info={"write": True},
         )
 
     def session(self, *, write: bool) -> Session:

@@ -15,6 +15,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from app import __version__
 from app.config import Settings, get_settings
 from app.db import Database
+from app.deps import UnitOfWorkRoute
 from app.errors import AppError, ServiceBusy, TooManyRequests
 from app.protocols import AnswerRejected, ProtocolError
 from app.validation import describe_errors
@@ -300,6 +301,7 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
         docs_url=None,
         redoc_url=None,
     )
+    app.router.route_class = UnitOfWorkRoute  # the app's own routes (/healthz) too
     app.state.settings = settings
     app.state.database = database
     app.state.secret_key = secret_key

@@ -4,17 +4,17 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Form, Request
+from fastapi import Form, Request
 from fastapi.responses import RedirectResponse, Response
 
 from app.accounts import cookies
 from app.accounts.deps import LoginDbSession, OptionalPrincipal
-from app.deps import DbSession
+from app.deps import DbSession, make_router
 from app.errors import TooManyRequests, Unauthorized
 from app.web.deps import PageUser
 from app.web.templating import render
 
-router = APIRouter(include_in_schema=False)
+router = make_router(include_in_schema=False)
 
 
 def _safe_next(target: str | None) -> str:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Request, Response, status
+from fastapi import Path, Request, Response, status
 
 from app.accounts import cookies, service
 from app.accounts.deps import AdminPrincipal, AnyPrincipal, CurrentPrincipal, LoginDbSession
@@ -12,11 +12,11 @@ from app.accounts.principal import Principal
 from app.accounts.schemas import (
     LoginRequest, LoginResult, PrincipalPublic, TokenCreate, TokenCreated, TokenPublic, UserCreate, UserPublic,
 )
-from app.deps import DbSession
+from app.deps import DbSession, make_router
 
-router = APIRouter(prefix="/api/v1/auth", tags=["auth"])
-tokens_router = APIRouter(prefix="/api/v1/tokens", tags=["auth"])
-users_router = APIRouter(prefix="/api/v1/users", tags=["users"])
+router = make_router(prefix="/api/v1/auth", tags=["auth"])
+tokens_router = make_router(prefix="/api/v1/tokens", tags=["auth"])
+users_router = make_router(prefix="/api/v1/users", tags=["users"])
 
 # Integer primary keys are 32-bit on PostgreSQL; larger ids are simply not found.
 TokenId = Annotated[int, Path(ge=1, le=2**31 - 1)]
@@ -88,7 +88,7 @@ def create_user(body: UserCreate, db: DbSession, principal: AdminPrincipal) -> U
     return UserPublic.model_validate(user)
 
 
-api_router = APIRouter()
+api_router = make_router()
 """Everything above, for ``app.include_router(api_router)``."""
 for _router in (router, tokens_router, users_router):
     api_router.include_router(_router)

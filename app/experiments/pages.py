@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, Request, UploadFile
+from fastapi import File, Form, Request, UploadFile
 from fastapi.responses import RedirectResponse, Response
 from pydantic import ValidationError
 
-from app.deps import DbSession, EntityId
+from app.deps import DbSession, EntityId, make_router
 from app.errors import AppError, Invalid
 from app.experiments import service
 from app.experiments.schemas import ExperimentCreate
@@ -20,7 +20,7 @@ from app.web.deps import PageUser
 from app.web.forms import blank_to_none, field_errors
 from app.web.templating import render
 
-router = APIRouter(include_in_schema=False)
+router = make_router(include_in_schema=False)
 
 MAX_PROTOCOL_BYTES = 1_000_000
 

@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import json
 
-from fastapi import APIRouter, Response, UploadFile, status
+from fastapi import Response, UploadFile, status
 
 from app.accounts.deps import CurrentPrincipal
-from app.deps import DbSession, EntityId
+from app.deps import DbSession, EntityId, make_router
 from app.errors import Invalid
 from app.experiments import service
 from app.experiments.schemas import ExperimentCreate, ExperimentPublic, ExperimentUpdate, PresetPublic
 
-router = APIRouter(prefix="/api/v1", tags=["experiments"])
+router = make_router(prefix="/api/v1", tags=["experiments"])
 
 
 @router.get("/presets", response_model=list[PresetPublic])

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Query, Request
+from fastapi import Query, Request
 from fastapi.responses import StreamingResponse
 
 from app.accounts.deps import CurrentPrincipal
-from app.deps import DbSession, EntityId, get_database
+from app.deps import DbSession, EntityId, get_database, make_router
 from app.experiments import service as experiments
 from app.exports import formats
 
-router = APIRouter(prefix="/api/v1", tags=["exports"])
+router = make_router(prefix="/api/v1", tags=["exports"])
 
 
 @router.get("/experiments/{experiment_id}/export", response_class=StreamingResponse,

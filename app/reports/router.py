@@ -4,15 +4,15 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Query
+from fastapi import Query
 from fastapi.responses import HTMLResponse
 
 from app.accounts.deps import CurrentPrincipal
-from app.deps import DbSession, EntityId
+from app.deps import DbSession, EntityId, make_router
 from app.experiments import service as experiments
 from app.reports import render, service
 
-router = APIRouter(tags=["reports"])
+router = make_router(tags=["reports"])
 
 
 @router.get("/experiments/{experiment_id}/report", response_class=HTMLResponse)

@@ -7,12 +7,12 @@ import hashlib
 import json
 from typing import Annotated
 
-from fastapi import APIRouter, Form, Request
+from fastapi import Form, Request
 from fastapi.responses import Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from app.db import Database, after_commit
-from app.deps import DbSession, EntityId
+from app.deps import DbSession, EntityId, make_router
 from app.errors import NotFound
 from app.sessions import dashboard, live, rig, service
 from app.sessions import repository as repo
@@ -20,7 +20,7 @@ from app.sessions.schemas import SessionAbandon, TrialRerun
 from app.web.deps import PageUser
 from app.web.templating import base_context, render, render_block
 
-router = APIRouter(include_in_schema=False)
+router = make_router(include_in_schema=False)
 
 TEMPLATE = "sessions/runner.html"
 # How often the trace stream looks for new samples and for the end of the run, s.

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Header, Request, Response, status
+from fastapi import Header, Request, Response, status
 
 from app.accounts.deps import CurrentPrincipal
-from app.deps import DbSession, EntityId
+from app.deps import DbSession, EntityId, make_router
 from app.db import after_commit
 from app.responses import service as responses
 from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN, Answer
@@ -15,7 +15,7 @@ from app.sessions import repository as repo
 from app.sessions import service
 from app.sessions.schemas import ResponsePublic, SessionAbandon, SessionCreate, SessionPublic, TrialPublic, TrialRerun
 
-router = APIRouter(prefix="/api/v1", tags=["sessions"])
+router = make_router(prefix="/api/v1", tags=["sessions"])
 
 
 @router.get("/experiments/{experiment_id}/sessions", response_model=list[SessionPublic])

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Form, Request
+from fastapi import Form, Request
 from fastapi.responses import RedirectResponse, Response
 from pydantic import ValidationError
 
-from app.deps import DbSession, EntityId
+from app.deps import DbSession, EntityId, make_router
 from app.errors import AppError
 from app.subjects import service
 from app.subjects.schemas import SubjectCreate, SubjectUpdate
@@ -16,7 +16,7 @@ from app.web.deps import PageUser
 from app.web.forms import blank_to_none, field_errors
 from app.web.templating import render
 
-router = APIRouter(include_in_schema=False)
+router = make_router(include_in_schema=False)
 
 EMPTY = {"code": "", "age": "", "sex": "", "handedness": "", "notes": "", "consent": False, "consent_by": ""}
 

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, status
+from fastapi import status
 
 from app.accounts.deps import CurrentPrincipal
-from app.deps import DbSession, EntityId
+from app.deps import DbSession, EntityId, make_router
 from app.subjects import service
 from app.subjects.schemas import SubjectCreate, SubjectPublic, SubjectUpdate
 
-router = APIRouter(prefix="/api/v1/subjects", tags=["subjects"])
+router = make_router(prefix="/api/v1/subjects", tags=["subjects"])
 
 
 @router.get("", response_model=list[SubjectPublic])

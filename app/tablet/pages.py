@@ -6,21 +6,21 @@ import io
 from typing import Annotated
 
 import segno
-from fastapi import APIRouter, Form, Query, Request, Response, status
+from fastapi import Form, Query, Request, Response, status
 from fastapi.responses import RedirectResponse
 
 from app.accounts.cookies import client_ip, cookie_secure
 from app.accounts.deps import CurrentPrincipal
 from app.accounts.service import resolve_subject_principal
 from app.db import Database
-from app.deps import DbSession, EntityId
+from app.deps import DbSession, EntityId, make_router
 from app.errors import NotFound, TooManyRequests, Unauthorized
 from app.tablet import security, service
 from app.tablet.router import pairing_offer
 from app.web.deps import PageUser
 from app.web.templating import render
 
-router = APIRouter(include_in_schema=False)
+router = make_router(include_in_schema=False)
 
 
 def _set_device_cookie(request: Request, response: Response, device_token: str) -> None:

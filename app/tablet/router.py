@@ -4,17 +4,17 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Header, Request, Response, status
+from fastapi import Header, Request, Response, status
 
 from app.accounts.deps import CurrentPrincipal, SubjectPrincipal
-from app.deps import DbSession, EntityId
+from app.deps import DbSession, EntityId, make_router
 from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN
 from app.sessions import service as sessions
 from app.tablet import service
 from app.tablet.schemas import PairingCreated, TabletAck, TabletAnswer, TabletStatus, TabletUndo
 
-router = APIRouter(prefix="/api/v1", tags=["tablet"])
-tablet_api = APIRouter(prefix="/tablet/api", tags=["tablet"])
+router = make_router(prefix="/api/v1", tags=["tablet"])
+tablet_api = make_router(prefix="/tablet/api", tags=["tablet"])
 
 
 def pairing_offer(request: Request, session_id: int, token: str, code: str, expires_at) -> PairingCreated:
