@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from collections.abc import Sequence
 
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import bindparam, delete, func, select, update
 from sqlalchemy.orm import Session
 
 from app.accounts.models import ApiToken, LoginFailure, LoginSession, User
@@ -38,10 +38,11 @@ def touch_login_session(db: Session, login_session_id: int, now: dt.datetime) ->
     db.execute(update(LoginSession).where(LoginSession.id == login_session_id).values(last_seen_at=now))
 
 
+_TOKEN_BY_HASH = select(ApiToken, User).join(User, User.id == ApiToken.user_id).where(ApiToken.token_hash == bindparam("h"))
+
+
 def get_api_token(db: Session, token_hash: str) -> tuple[ApiToken, User] | None:
-    row = db.execute(
-        select(ApiToken, User).join(User, User.id == ApiToken.user_id).where(ApiToken.token_hash == token_hash)
-    ).first()
+    row = db.execute(_TOKEN_BY_HASH, {"h": token_hash}).first()
     return None if row is None else (row[0], row[1])
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sqlalchemy import func, select
+from sqlalchemy import bindparam, func, select
 from sqlalchemy.orm import Session
 
 from app.experiments.models import Experiment
@@ -16,8 +16,11 @@ def get(db: Session, experiment_id: int, *, for_update: bool = False) -> Experim
     return db.scalars(stmt).first()
 
 
+_PROTOCOL_SHA256 = select(Experiment.protocol_sha256).where(Experiment.id == bindparam("id"))
+
+
 def protocol_sha256(db: Session, experiment_id: int) -> str | None:
-    return db.scalar(select(Experiment.protocol_sha256).where(Experiment.id == experiment_id))
+    return db.scalar(_PROTOCOL_SHA256, {"id": experiment_id})
 
 
 def get_by_name(db: Session, name: str) -> Experiment | None:

@@ -14,7 +14,7 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import bindparam, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -53,10 +53,11 @@ def instruments_done(protocol: Protocol, trial: Trial, responses: list[Response]
     return trial_complete(protocol, [answer_dict(r) for r in responses], trial_seed=trial.trial_seed)
 
 
+_BY_KEY = select(Response).where(Response.session_id == bindparam("session_id"), Response.idempotency_key == bindparam("key"))
+
+
 def _find_by_key(db: Session, session_id: int, key: str) -> Response | None:
-    return db.scalars(
-        select(Response).where(Response.session_id == session_id, Response.idempotency_key == key)
-    ).first()
+    return db.scalars(_BY_KEY, {"session_id": session_id, "key": key}).first()
 
 
 def _replay(existing: Response, trial: Trial, digest: str) -> StoredAnswer:
@@ -75,7 +76,7 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
     if trial.state != "awaiting_responses" or trial.superseded:
         state = "superseded" if trial.superseded else trial.state
         raise Conflict(f"trial {trial.id} is not awaiting responses (it is {state})")
-    session = sessions.get_session(db, trial.session_id, for_update=True)
+    session = sessions.get_session(db, trial.session_id, for_update=True, schedule=False)  # needed only at the trial's end
     protocol = sessions.protocol_of_session(db, session)
     previous = session_repo.responses_of_trial(db, trial.id)
     try:

@@ -36,8 +36,9 @@ def protocol_of_session(db: Session, session: ExperimentSession) -> Protocol:
     return experiments.protocol_of(db, session.experiment_id)
 
 
-def get_session(db: Session, session_id: int, *, for_update: bool = False) -> ExperimentSession:
-    session = repo.get_session(db, session_id, for_update=for_update)
+def get_session(db: Session, session_id: int, *, for_update: bool = False, schedule: bool = True) -> ExperimentSession:
+    """The session, or NotFound; ``schedule=False`` (with ``for_update``) defers loading the schedule until it is used."""
+    session = repo.get_session(db, session_id, for_update=for_update, schedule=schedule)
     if session is None:
         raise NotFound(f"session {session_id} not found")
     return session
