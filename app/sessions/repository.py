@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import bindparam, func, select
+from sqlalchemy import Text, bindparam, cast, func, select
 from sqlalchemy.orm import Session, defer
 
 from app.responses.models import Response
@@ -102,7 +102,7 @@ def trial_signals(db: Session, trial_id: int) -> tuple[bytes | None, str | None]
     return (row[0], row[1]) if row else (None, None)
 
 
-_SUMMARY_COLUMNS = ("id", "session_id", "slot", "attempt", "state", "superseded", "condition_key", "condition",
+_SUMMARY_COLUMNS = ("id", "session_id", "slot", "attempt", "state", "superseded", "condition_key",
                     "repetition", "fault_reason", "started_at", "ended_at", "completed_at", "n_samples",
                     *METRIC_COLUMNS)
 
@@ -110,15 +110,22 @@ _SUMMARY_COLUMNS = ("id", "session_id", "slot", "attempt", "state", "superseded"
 def trial_summaries(db: Session, session_id: int) -> list[Any]:
     """Every attempt of a session as read-only rows (attribute access like a Trial, but
     no ORM identity or change tracking: several times cheaper for the 100+ attempts the
-    session JSON lists every dashboard poll), in slot and attempt order."""
+    session JSON lists every dashboard poll), in slot and attempt order.
+
+    The condition comes as its JSON text (``condition_json``): a session's 100+ attempts
+    share a dozen conditions, so the caller decodes each distinct text once.
+    """
     table = Trial.__table__
-    return list(db.execute(select(*(table.c[name] for name in _SUMMARY_COLUMNS))
-                           .where(table.c.session_id == session_id).order_by(table.c.slot, table.c.attempt)))
+    columns = [*(table.c[name] for name in _SUMMARY_COLUMNS), cast(table.c.condition, Text).label("condition_json")]
+    return list(db.execute(select(*columns).where(table.c.session_id == session_id).order_by(table.c.slot, table.c.attempt)))
 
 
 def attempts_of(db: Session, session_id: int) -> list[Trial]:
-    """Every attempt of a session for display: without provenance (nor signals, deferred anyway)."""
-    from sqlalchemy.orm import defer
+    """Every attempt of a session for display: without provenance and condition (the list
+    shows the condition's key; decoding 100+ JSON conditions was a tenth of the runner
+    page), nor signals, deferred anyway. A deferred column loads when it is used."""
+    return list(db.scalars(_ATTEMPTS_OF, {"session_id": session_id}))
 
-    return list(db.scalars(select(Trial).options(defer(Trial.provenance)).where(Trial.session_id == session_id)
-                           .order_by(Trial.slot, Trial.attempt)))
+
+_ATTEMPTS_OF = (select(Trial).options(defer(Trial.provenance), defer(Trial.condition))
+                .where(Trial.session_id == bindparam("session_id")).order_by(Trial.slot, Trial.attempt))

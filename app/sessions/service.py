@@ -9,6 +9,7 @@ marked superseded. The session's ``current_slot`` points at the slot being worke
 from __future__ import annotations
 
 import datetime as dt
+import json
 from typing import Any
 
 from sqlalchemy.orm import Session
@@ -92,10 +93,12 @@ def _metrics(trial: Trial) -> Metrics | None:
     return Metrics(**{name: getattr(trial, name) for name in METRIC_COLUMNS})
 
 
-def trial_public(trial: Trial, *, responses=None, provenance: bool = False) -> TrialPublic:
+def trial_public(trial: Trial, *, responses=None, provenance: bool = False, condition=None) -> TrialPublic:
+    """The trial's JSON; ``condition`` given (already decoded) for a light row without one."""
     return TrialPublic(
         id=trial.id, session_id=trial.session_id, slot=trial.slot, attempt=trial.attempt, state=trial.state,
-        superseded=trial.superseded, condition_key=trial.condition_key, condition=trial.condition,
+        superseded=trial.superseded, condition_key=trial.condition_key,
+        condition=trial.condition if condition is None else condition,
         repetition=trial.repetition, fault_reason=trial.fault_reason, started_at=trial.started_at,
         ended_at=trial.ended_at, completed_at=trial.completed_at, metrics=_metrics(trial),
         n_samples=trial.n_samples, provenance=trial.provenance if provenance else None,
@@ -105,6 +108,9 @@ def trial_public(trial: Trial, *, responses=None, provenance: bool = False) -> T
 
 def session_public(db: Session, session: ExperimentSession) -> SessionPublic:
     trials = repo.trial_summaries(db, session.id)
+    conditions: dict[str, Any] = {}
+    for text in {t.condition_json for t in trials}:
+        conditions[text] = json.loads(text)
     subject = subjects.get_subject(db, session.subject_id)
     n_slots = len(session.schedule["slots"])
     done = sum(1 for t in trials if t.state == "complete" and not t.superseded)
@@ -114,7 +120,7 @@ def session_public(db: Session, session: ExperimentSession) -> SessionPublic:
         seed=session.seed, status=session.status, current_slot=session.current_slot, n_slots=n_slots,
         slots_complete=done, schedule_sha256=session.schedule_sha256, schedule=session.schedule,
         abandon_reason=session.abandon_reason, created_at=session.created_at, started_at=session.started_at,
-        ended_at=session.ended_at, trials=[trial_public(t) for t in trials],
+        ended_at=session.ended_at, trials=[trial_public(t, condition=conditions[t.condition_json]) for t in trials],
     )
 
 
