@@ -77,8 +77,20 @@ def conditions(n_subjects: int = 100):
     return ps, ls, ss
 
 
-def _batch_memory_child() -> None:
+def _peak_rss_mb() -> float:
+    # VmHWM, the high-water mark of this process's own memory. Not ru_maxrss: Linux keeps
+    # that across fork + exec, so a child started by a big parent (the `make bench`
+    # process, after the other benchmarks) reports at least the parent's RSS.
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
     import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _batch_memory_child() -> None:
     import tracemalloc
 
     ps, ls, ss = conditions()
@@ -87,7 +99,7 @@ def _batch_memory_child() -> None:
     b = simulate_batch(ps, ls, ss, DURATION)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    rss_mb = _peak_rss_mb()
     print(json.dumps({"tracemalloc_mb": peak / 2**20, "maxrss_mb": rss_mb, "rows": len(b)}))
 
 
@@ -180,7 +192,7 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
         ),
         (
             "batch peak memory, metrics only (subprocess)",
-            f"{mem['maxrss_mb']:.0f} MB max RSS",
+            f"{mem['maxrss_mb']:.0f} MB peak RSS (VmHWM)",
             f"{mem['tracemalloc_mb']:.2f} MB tracemalloc peak in the call",
             "<= 300 MB",
             mem["maxrss_mb"] <= 300,
