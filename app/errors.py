@@ -57,6 +57,13 @@ class TooManyRequests(AppError):
         self.retry_after = retry_after
 
 
+class Unavailable(AppError):
+    """A part of the server the request needs is not running (nothing was changed)."""
+
+    status_code = 503
+    code = "unavailable"
+
+
 class ServiceBusy(AppError):
     """The database could not take this write in time (its writers queued past the busy
     timeout); nothing was stored and the request can be retried as it is."""

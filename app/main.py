@@ -280,6 +280,7 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
         # this lifespan's own runner: a second lifespan of the same app (tests) must not
         # leave the first runner's threads running when it ends
         runner = TrialRunner(database, config=RigConfig.from_settings(settings), data_dir=settings.data_dir)
+        outer = getattr(app.state, "runner", None)
         app.state.runner = runner
         runner.recover()
         runner.start_watchdog(lost_run_check_interval_s(settings))
@@ -289,6 +290,10 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
             yield
         finally:
             runner.shutdown()
+            if getattr(app.state, "runner", None) is runner:
+                # no trial is handed to a runner that has stopped: the app gets back the
+                # runner of an outer lifespan, if one is still running, or none (503)
+                app.state.runner = outer
 
     app = FastAPI(
         title="AssistLab",

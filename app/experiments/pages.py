@@ -130,7 +130,10 @@ def start_dry_run(request: Request, experiment_id: EntityId, db: DbSession, prin
     from app.db import after_commit
     from app.sessions.virtual import create_dry_run_session
 
+    from app.sessions.runner import runner_of
+
+    runner = runner_of(request.app)
     session = create_dry_run_session(db, experiment_id, actor=principal.actor)
-    runner, session_id = request.app.state.runner, session.id
+    session_id = session.id
     after_commit(db, lambda: runner.start_dry_run(session_id))
     return RedirectResponse(f"/sessions/{session.id}", status_code=303)

@@ -16,6 +16,7 @@ from app.deps import DbSession, EntityId, make_router
 from app.errors import NotFound
 from app.sessions import dashboard, live, rig, service
 from app.sessions import repository as repo
+from app.sessions.runner import runner_of
 from app.sessions.schemas import SessionAbandon, TrialRerun
 from app.web.deps import PageUser
 from app.web.templating import base_context, render, render_block
@@ -28,7 +29,7 @@ TRACE_POLL_S = 0.2
 
 
 def _view(request: Request, db: DbSession, session_id: int) -> dashboard.RunnerView:
-    runner = request.app.state.runner
+    runner = runner_of(request.app)
     return dashboard.runner_view(db, session_id, dry_run_active=runner.dry_run_active(session_id))
 
 
@@ -65,9 +66,9 @@ def _trial_of(db: DbSession, session_id: int, trial_id: int):
 
 @router.post("/sessions/{session_id}/trials/{trial_id}/run")
 def run_trial(request: Request, session_id: EntityId, trial_id: EntityId, db: DbSession, principal: PageUser) -> Response:
+    runner = runner_of(request.app)
     _trial_of(db, session_id, trial_id)
     service.begin_run(db, trial_id, actor=principal.actor)
-    runner = request.app.state.runner
     after_commit(db, lambda: runner.submit(trial_id))
     return _live(request, db, session_id)
 
@@ -111,7 +112,7 @@ def dry_run(request: Request, session_id: EntityId, db: DbSession, principal: Pa
     from app.sessions.virtual import check_dry_runnable
 
     check_dry_runnable(db, session_id)
-    runner = request.app.state.runner
+    runner = runner_of(request.app)
     after_commit(db, lambda: runner.start_dry_run(session_id))
     return _live(request, db, session_id)
 

@@ -55,6 +55,16 @@ def get_trial(db: Session, trial_id: int, *, for_update: bool = False) -> Trial 
     return db.scalars(_TRIAL_BY_ID_FOR_UPDATE if for_update else _TRIAL_BY_ID, {"id": trial_id}).first()
 
 
+def lock_trials(db: Session, trial_ids: list[int]) -> list[Trial]:
+    """The trials, locked for update in id order (so two lockers never wait on each other
+    in a cycle), with their columns re-read once the locks are held."""
+    if not trial_ids:
+        return []
+    stmt = (select(Trial).where(Trial.id.in_(sorted(trial_ids))).order_by(Trial.id).with_for_update()
+            .execution_options(populate_existing=True))
+    return list(db.scalars(stmt))
+
+
 def trials_of(db: Session, session_id: int) -> list[Trial]:
     return list(db.scalars(select(Trial).where(Trial.session_id == session_id).order_by(Trial.slot, Trial.attempt)))
 

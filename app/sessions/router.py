@@ -13,6 +13,7 @@ from app.responses import service as responses
 from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN, Answer
 from app.sessions import repository as repo
 from app.sessions import service
+from app.sessions.runner import runner_of
 from app.sessions.schemas import ResponsePublic, SessionAbandon, SessionCreate, SessionPublic, TrialPublic, TrialRerun
 
 router = make_router(prefix="/api/v1", tags=["sessions"])
@@ -65,8 +66,8 @@ def get_trial(trial_id: EntityId, db: DbSession, principal: CurrentPrincipal) ->
 def run_trial(trial_id: EntityId, request: Request, db: DbSession, principal: CurrentPrincipal) -> TrialPublic:
     """Start the trial on the rig; 202 with state ``running``. Poll the trial (or the
     session) until it is ``awaiting_responses`` or ``faulted``."""
+    runner = runner_of(request.app)
     trial = service.begin_run(db, trial_id, actor=principal.actor)
-    runner = request.app.state.runner
     after_commit(db, lambda: runner.submit(trial_id))
     return service.trial_public(trial)
 

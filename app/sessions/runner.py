@@ -13,6 +13,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from app.db import Database
+from app.errors import Unavailable
 from app.sessions import live
 from app.sessions.rig import RigConfig
 
@@ -167,3 +168,17 @@ class TrialRunner:
         if self._watchdog is not None:
             self._watchdog.join(timeout=5)
         self._pool.shutdown(wait=True, cancel_futures=False)
+
+
+def runner_of(app) -> TrialRunner:
+    """The app's trial runner, started by its lifespan; `Unavailable` (503) if there is none.
+
+    ``assistlab serve`` always runs the lifespan; an app mounted without it (``uvicorn
+    --lifespan off``, a test client used outside its ``with`` block) cannot run trials.
+    """
+    runner = getattr(app.state, "runner", None)
+    if runner is None:
+        raise Unavailable("trials cannot run: the server's trial runner is not started "
+                          "(the app's lifespan did not run; `assistlab serve` runs it)")
+    return runner
+

@@ -296,8 +296,18 @@ def has_stale_runs(db: Session, *, now: dt.datetime | None = None) -> bool:
 def reap_stale_runs(db: Session, *, session_id: int | None = None, now: dt.datetime | None = None) -> int:
     """Fault runs that cannot still be going (their planned end is long past)."""
     now = now or utcnow()
+    stale = _stale_runs(db, session_id, now)
+    if not stale:
+        return 0
+    # Every row lock first (in id order), only then the audit chain's lock (PostgreSQL):
+    # reaping several runs used to take the chain's lock with the first fault and then
+    # wait for the next trial's row, while a request holding that row waited for the
+    # chain: a deadlock (seen in the crash test). A run that ended while we waited for
+    # its row is left alone.
     reaped = 0
-    for trial in _stale_runs(db, session_id, now):
+    for trial in repo.lock_trials(db, [t.id for t in stale]):
+        if trial.state != "running":
+            continue
         trial.state = "faulted"
         trial.ended_at = now
         trial.fault_reason = "the run did not finish (server restarted or rig process lost); re-run the trial"

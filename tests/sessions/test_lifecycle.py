@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from app.protocols import build_schedule, derive_session_seed, Protocol
 from tests.sessions.helpers import answer_all, current, make_session, run, small_protocol
 
@@ -268,3 +270,78 @@ def test_each_lifespan_stops_its_own_trial_runner(settings, database):
             assert first is not second and first.watchdog_alive and second.watchdog_alive
         assert not second.watchdog_alive and first.watchdog_alive
     assert not first.watchdog_alive
+
+
+def test_without_a_running_trial_runner_a_run_is_a_503_and_changes_nothing(settings, database):
+    # An app served without its lifespan (uvicorn --lifespan off), or after it ended, has
+    # no trial runner: starting a trial or a dry run says so (503) instead of a 500, and
+    # the trial stays pending. With the lifespan running, the same request runs it.
+    from fastapi.testclient import TestClient
+
+    from app.main import create_app
+    from tests.conftest import make_user
+
+    app = create_app(settings, database=database)
+    token = make_user(database)
+    with TestClient(app, headers={"Authorization": f"Bearer {token}"}) as c:
+        sid = make_session(c, protocol=small_protocol())["id"]
+        assert app.state.runner.watchdog_alive
+        with TestClient(app, headers={"Authorization": f"Bearer {token}"}):
+            pass  # a second lifespan ends: the first one's runner is the app's again
+        assert app.state.runner.watchdog_alive
+    c = TestClient(app, headers={"Authorization": f"Bearer {token}"})  # no lifespan now
+    _s, trial = current(c, sid)
+    r = c.post(f"/api/v1/trials/{trial['id']}/run")
+    assert r.status_code == 503
+    assert r.json()["code"] == "unavailable" and "trial runner is not started" in r.json()["detail"]
+    assert c.get(f"/api/v1/trials/{trial['id']}").json()["state"] == "pending"
+    with TestClient(app, headers={"Authorization": f"Bearer {token}"}) as c2:
+        done = run(c2, trial["id"])
+        assert done["state"] == "awaiting_responses"
+
+
+def test_reaping_several_lost_runs_does_not_deadlock_with_a_request_holding_one(api, database):
+    # PostgreSQL: the audit chain has one lock. The reaper used to take it with its first
+    # fault and then wait for the next lost trial's row, while a request that held that
+    # row waited for the chain: "deadlock detected", a 500 (seen in the crash test). Now
+    # the reaper locks every row first, so it waits without the chain's lock.
+    import datetime as dt
+    import threading
+    import time
+
+    from app.audit import service as audit
+    from app.sessions import repository as repo
+    from app.sessions import service
+    from app.sessions.models import Trial
+
+    if database.is_sqlite:
+        pytest.skip("SQLite runs one writer at a time: its writers never wait on each other's rows")
+    lost = []
+    for code in ("S01", "S02"):
+        s = make_session(api, code=code, name=f"E-{code}")
+        _, t = current(api, s["id"])
+        with database.unit_of_work() as db:
+            service.begin_run(db, t["id"], actor="test")  # marked running; nothing runs it
+            db.get(Trial, t["id"]).started_at -= dt.timedelta(minutes=5)
+        lost.append(t["id"])
+    holding, errors = threading.Event(), []
+
+    def request_holding_the_second_row():
+        try:
+            with database.unit_of_work() as db:
+                repo.lock_trials(db, [lost[1]])
+                holding.set()
+                time.sleep(1.0)  # the reaper runs meanwhile
+                audit.record(db, actor="test", action="test.touch", entity="trial", entity_id=lost[1])
+        except Exception as exc:  # noqa: BLE001 - the test reports it
+            errors.append(exc)
+
+    t1 = threading.Thread(target=request_holding_the_second_row)
+    t1.start()
+    assert holding.wait(10)
+    with database.unit_of_work() as db:
+        assert service.reap_stale_runs(db) == 2  # waits for the row, then faults both
+    t1.join(10)
+    assert errors == []
+    states = [api.get(f"/api/v1/trials/{tid}").json()["state"] for tid in lost]
+    assert states == ["faulted", "faulted"]
