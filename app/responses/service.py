@@ -76,7 +76,7 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
     if trial.state != "awaiting_responses" or trial.superseded:
         state = "superseded" if trial.superseded else trial.state
         raise Conflict(f"trial {trial.id} is not awaiting responses (it is {state})")
-    session = sessions.get_session(db, trial.session_id, for_update=True, schedule=False)  # needed only at the trial's end
+    session = sessions.get_session(db, trial.session_id, for_update=True)
     protocol = sessions.protocol_of_session(db, session)
     previous = session_repo.responses_of_trial(db, trial.id)
     try:

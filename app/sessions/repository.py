@@ -15,9 +15,6 @@ from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 # SQLAlchemy's compiled-statement cache saves (measured: a trial by id, 370 -> 220 us).
 _SESSION_BY_ID = select(ExperimentSession).where(ExperimentSession.id == bindparam("id"))
 _SESSION_BY_ID_FOR_UPDATE = _SESSION_BY_ID.with_for_update()
-# without the schedule (decoding its JSON is half the cost of loading a session); it loads
-# on first access
-_SESSION_BY_ID_FOR_UPDATE_LIGHT = _SESSION_BY_ID_FOR_UPDATE.options(defer(ExperimentSession.schedule))
 _TRIAL_BY_ID = select(Trial).where(Trial.id == bindparam("id"))
 _TRIAL_BY_ID_FOR_UPDATE = _TRIAL_BY_ID.with_for_update()
 _OPEN_RESPONSES_OF_TRIAL = (
@@ -25,12 +22,8 @@ _OPEN_RESPONSES_OF_TRIAL = (
 )
 
 
-def get_session(db: Session, session_id: int, *, for_update: bool = False, schedule: bool = True) -> ExperimentSession | None:
-    if for_update:
-        stmt = _SESSION_BY_ID_FOR_UPDATE if schedule else _SESSION_BY_ID_FOR_UPDATE_LIGHT
-    else:
-        stmt = _SESSION_BY_ID
-    return db.scalars(stmt, {"id": session_id}).first()
+def get_session(db: Session, session_id: int, *, for_update: bool = False) -> ExperimentSession | None:
+    return db.scalars(_SESSION_BY_ID_FOR_UPDATE if for_update else _SESSION_BY_ID, {"id": session_id}).first()
 
 
 def find_session(db: Session, experiment_id: int, subject_id: int) -> ExperimentSession | None:

@@ -37,9 +37,8 @@ def protocol_of_session(db: Session, session: ExperimentSession) -> Protocol:
     return experiments.protocol_of(db, session.experiment_id)
 
 
-def get_session(db: Session, session_id: int, *, for_update: bool = False, schedule: bool = True) -> ExperimentSession:
-    """The session, or NotFound; ``schedule=False`` (with ``for_update``) defers loading the schedule until it is used."""
-    session = repo.get_session(db, session_id, for_update=for_update, schedule=schedule)
+def get_session(db: Session, session_id: int, *, for_update: bool = False) -> ExperimentSession:
+    session = repo.get_session(db, session_id, for_update=for_update)
     if session is None:
         raise NotFound(f"session {session_id} not found")
     return session
@@ -108,9 +107,7 @@ def trial_public(trial: Trial, *, responses=None, provenance: bool = False, cond
 
 def session_public(db: Session, session: ExperimentSession) -> SessionPublic:
     trials = repo.trial_summaries(db, session.id)
-    conditions: dict[str, Any] = {}
-    for text in {t.condition_json for t in trials}:
-        conditions[text] = json.loads(text)
+    conditions = {text: json.loads(text) for text in {t.condition_json for t in trials}}
     subject = subjects.get_subject(db, session.subject_id)
     n_slots = len(session.schedule["slots"])
     done = sum(1 for t in trials if t.state == "complete" and not t.superseded)
