@@ -27,7 +27,14 @@ def _sqlite_path(url: URL) -> Path:
 
 
 def _pg_env(url: URL) -> tuple[list[str], dict[str, str]]:
-    args = ["--host", url.host or "127.0.0.1", "--port", str(url.port or 5432), "--username", url.username or "postgres"]
+    args = [
+        "--host",
+        url.host or "127.0.0.1",
+        "--port",
+        str(url.port or 5432),
+        "--username",
+        url.username or "postgres",
+    ]
     env = dict(os.environ)
     if url.password:
         env["PGPASSWORD"] = url.password  # never on the command line, where ps would show it
@@ -55,8 +62,12 @@ def backup(database_url: str, path: Path) -> Path:
         if shutil.which("pg_dump") is None:
             raise BackupError("pg_dump is not installed (PostgreSQL client tools are needed)")
         args, env = _pg_env(url)
-        proc = subprocess.run(["pg_dump", *args, "--format=custom", "--file", str(tmp), url.database or "postgres"],
-                              env=env, capture_output=True, text=True)
+        proc = subprocess.run(
+            ["pg_dump", *args, "--format=custom", "--file", str(tmp), url.database or "postgres"],
+            env=env,
+            capture_output=True,
+            text=True,
+        )
         if proc.returncode != 0:
             tmp.unlink(missing_ok=True)
             raise BackupError(f"pg_dump failed: {proc.stderr.strip()}")
@@ -88,8 +99,22 @@ def restore(database_url: str, path: Path) -> None:
         if shutil.which("pg_restore") is None:
             raise BackupError("pg_restore is not installed (PostgreSQL client tools are needed)")
         args, env = _pg_env(url)
-        proc = subprocess.run(["pg_restore", *args, "--clean", "--if-exists", "--no-owner", "--single-transaction",
-                               "--dbname", url.database or "postgres", str(path)], env=env, capture_output=True, text=True)
+        proc = subprocess.run(
+            [
+                "pg_restore",
+                *args,
+                "--clean",
+                "--if-exists",
+                "--no-owner",
+                "--single-transaction",
+                "--dbname",
+                url.database or "postgres",
+                str(path),
+            ],
+            env=env,
+            capture_output=True,
+            text=True,
+        )
         if proc.returncode != 0:
             raise BackupError(f"pg_restore failed: {proc.stderr.strip()}")
     else:

@@ -21,8 +21,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     settings = get_settings()
     settings.resolved_secret_key()  # refuse a bad key here, before workers start
-    uvicorn.run("app.main:create_served_app", factory=True, host=args.host, port=args.port, workers=args.workers,
-                proxy_headers=True, log_level=args.log_level)
+    uvicorn.run(
+        "app.main:create_served_app",
+        factory=True,
+        host=args.host,
+        port=args.port,
+        workers=args.workers,
+        proxy_headers=True,
+        log_level=args.log_level,
+    )
     return 0
 
 
@@ -77,8 +84,11 @@ def cmd_audit_verify(args: argparse.Namespace) -> int:
     if report.ok:
         print(f"audit chain ok: {report.checked} events verified")
         return 0
-    print(f"audit chain BROKEN at event {report.broken_seq}: {report.reason} "
-          f"({report.checked} events before it verified)", file=sys.stderr)
+    print(
+        f"audit chain BROKEN at event {report.broken_seq}: {report.reason} "
+        f"({report.checked} events before it verified)",
+        file=sys.stderr,
+    )
     return 1
 
 
@@ -123,8 +133,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         json.dump(result, sys.stdout, indent=2, ensure_ascii=False)
         sys.stdout.write("\n")
         return 0
-    print(f"{result['experiment']['name']}: {result['n_subjects']} subjects, "
-          f"{result['experiment']['attempts']['analysed']} trials analysed")
+    print(
+        f"{result['experiment']['name']}: {result['n_subjects']} subjects, "
+        f"{result['experiment']['attempts']['analysed']} trials analysed"
+    )
     for a in result["anovas"]:
         print(f"{a['name']}: " + (a["error"] or "; ".join(f"{k}: {v}" for k, v in a["apa"].items())))
     return 0
@@ -151,8 +163,13 @@ def cmd_export(args: argparse.Namespace) -> int:
     database = _database()
     with database.unit_of_work(write=False) as db:
         experiment_id = _experiment(db, args.experiment).id
-    chunks = formats.stream(database, experiment_id, args.format, include_notes=args.include_notes,
-                            progress=Progress(f"export {args.format}"))
+    chunks = formats.stream(
+        database,
+        experiment_id,
+        args.format,
+        include_notes=args.include_notes,
+        progress=Progress(f"export {args.format}"),
+    )
     if args.out == "-":
         for chunk in chunks:
             sys.stdout.buffer.write(chunk)
@@ -171,24 +188,35 @@ def cmd_import(args: argparse.Namespace) -> int:
 
     try:
         with _database().unit_of_work() as db, open(args.file, encoding="utf-8-sig", newline="") as lines:
-            result = import_long(db, args.experiment, lines, create=args.create, actor="cli",
-                                 source=args.file, progress=Progress("import"))
+            result = import_long(
+                db,
+                args.experiment,
+                lines,
+                create=args.create,
+                actor="cli",
+                source=args.file,
+                progress=Progress("import"),
+            )
     except ImportRejected as exc:
         for p in exc.problems:
             print(f"error: {args.file}: {p}", file=sys.stderr)
         print("error: nothing was imported", file=sys.stderr)
         return 1
     except UnicodeDecodeError as exc:
-        print(f"error: {args.file}: not UTF-8 text (byte {exc.start} cannot be decoded); nothing was imported",
-              file=sys.stderr)
+        print(
+            f"error: {args.file}: not UTF-8 text (byte {exc.start} cannot be decoded); nothing was imported",
+            file=sys.stderr,
+        )
         return 1
     except FileNotFoundError:
         print(f"error: {args.file}: no such file", file=sys.stderr)
         return 1
-    print(f"imported into {result.experiment_name!r} (id {result.experiment_id}"
-          f"{', created' if result.created_experiment else ''}): {result.sessions} sessions, {result.trials} trials, "
-          f"{result.responses} responses, {result.metrics} metrics; "
-          f"{len(result.subjects_created)} subjects created; {result.derived_skipped} derived rows recomputed")
+    print(
+        f"imported into {result.experiment_name!r} (id {result.experiment_id}"
+        f"{', created' if result.created_experiment else ''}): {result.sessions} sessions, {result.trials} trials, "
+        f"{result.responses} responses, {result.metrics} metrics; "
+        f"{len(result.subjects_created)} subjects created; {result.derived_skipped} derived rows recomputed"
+    )
     return 0
 
 

@@ -13,8 +13,17 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 # Values that must never sign cookies outside development: the ones in our own examples
 # (docker-compose, README) and the usual placeholders.
 KNOWN_DEFAULT_SECRETS = frozenset(
-    {"", "changeme", "change-me", "change-me-in-production", "secret", "dev", "development",
-     "assistlab", "please-change-me"}
+    {
+        "",
+        "changeme",
+        "change-me",
+        "change-me-in-production",
+        "secret",
+        "dev",
+        "development",
+        "assistlab",
+        "please-change-me",
+    }
 )
 
 

@@ -50,19 +50,19 @@ class UTCDateTime(TypeDecorator):
             return None
         if value.tzinfo is None:
             raise ValueError("naive datetime given to a UTCDateTime column")
-        return value.astimezone(dt.timezone.utc)
+        return value.astimezone(dt.UTC)
 
     def process_result_value(self, value, dialect):
         if value is None:
             return None
         if value.tzinfo is None:
-            return value.replace(tzinfo=dt.timezone.utc)
-        return value.astimezone(dt.timezone.utc)
+            return value.replace(tzinfo=dt.UTC)
+        return value.astimezone(dt.UTC)
 
 
 def utcnow() -> dt.datetime:
     """Now, as an aware UTC datetime."""
-    return dt.datetime.now(dt.timezone.utc)
+    return dt.datetime.now(dt.UTC)
 
 
 class WriterGate:
@@ -96,8 +96,10 @@ class WriterGate:
 
     def acquire(self) -> None:
         if not self._threads.acquire(timeout=self.timeout_s):
-            raise ServiceBusy(f"the database is busy: no write turn within {self.timeout_s:g} s; "
-                              "nothing was stored, retry the request")
+            raise ServiceBusy(
+                f"the database is busy: no write turn within {self.timeout_s:g} s; "
+                "nothing was stored, retry the request"
+            )
         try:
             fd = self._file()
             try:
@@ -203,7 +205,8 @@ class Database:
         self.is_sqlite = self.engine.dialect.name == "sqlite"
         self._read = sessionmaker(bind=self.engine, expire_on_commit=False)
         self._write = sessionmaker(
-            bind=self.engine.execution_options(assistlab_write=True), expire_on_commit=False,
+            bind=self.engine.execution_options(assistlab_write=True),
+            expire_on_commit=False,
             info={"write": True},
         )
 

@@ -39,28 +39,43 @@ def seed_demo(database: Database, settings: Settings, *, subjects: int = 6, out:
         exp1 = experiments.repo.get_by_name(db, DEMO_EXP1)
         if exp1 is None:
             exp1 = experiments.create_experiment(
-                db, ExperimentCreate(name=DEMO_EXP1, preset="rahman2011-exp1", seed=2011,
-                                     description="Virtual subjects from sim_backend's default cohort, run end to end."),
-                actor="demo")
+                db,
+                ExperimentCreate(
+                    name=DEMO_EXP1,
+                    preset="rahman2011-exp1",
+                    seed=2011,
+                    description="Virtual subjects from sim_backend's default cohort, run end to end.",
+                ),
+                actor="demo",
+            )
         if experiments.repo.get_by_name(db, DEMO_EXP2) is None:
-            experiments.create_experiment(db, ExperimentCreate(name=DEMO_EXP2, preset="rahman2011-exp2", seed=2012),
-                                          actor="demo")
+            experiments.create_experiment(
+                db, ExperimentCreate(name=DEMO_EXP2, preset="rahman2011-exp2", seed=2012), actor="demo"
+            )
         for i in range(1, subjects + 1):
             code = f"V{i:02d}"
             subject = subject_service.get_by_code(db, code)
             if subject is None:
                 subject = subject_service.create_subject(
-                    db, SubjectCreate(code=code, notes="virtual subject (sim_backend default cohort)",
-                                      consent=Consent(by="demo")), actor="demo")
+                    db,
+                    SubjectCreate(
+                        code=code, notes="virtual subject (sim_backend default cohort)", consent=Consent(by="demo")
+                    ),
+                    actor="demo",
+                )
             session = session_repo.find_session(db, exp1.id, subject.id)
             if session is None:
-                session = sessions.create_session(db, exp1.id, SessionCreate(subject_id=subject.id, operator="virtual"),
-                                                  actor="demo")
+                session = sessions.create_session(
+                    db, exp1.id, SessionCreate(subject_id=subject.id, operator="virtual"), actor="demo"
+                )
             if session.status not in ("complete", "abandoned"):
                 session_ids.append(session.id)
     for n, session_id in enumerate(session_ids, 1):
         print(f"demo: dry run of session {session_id} ({n}/{len(session_ids)}) ...", file=out, flush=True)
         dry_run_session(database, session_id)
     print("", file=out)
-    print(f"AssistLab demo ready. Experimenter login: {username} / {password or '(set on first run; see var/demo-login.txt)'}",
-          file=out, flush=True)
+    print(
+        f"AssistLab demo ready. Experimenter login: {username} / {password or '(set on first run; see var/demo-login.txt)'}",
+        file=out,
+        flush=True,
+    )

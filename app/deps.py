@@ -9,9 +9,9 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Path, Request
 from fastapi.routing import APIRoute
+from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 from starlette.responses import StreamingResponse
-from sqlalchemy.orm import Session
 
 from app.db import Database
 
@@ -94,6 +94,7 @@ class UnitOfWorkRoute(APIRoute):
 def make_router(**kwargs: Any) -> APIRouter:
     """An ``APIRouter`` whose routes are `UnitOfWorkRoute` (every router of the app is made here)."""
     return APIRouter(route_class=UnitOfWorkRoute, **kwargs)
+
 
 # Every id in a path: positive and within a 32-bit signed integer, so an absurd id is a
 # 422 naming the parameter, never a database overflow.

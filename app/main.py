@@ -107,7 +107,10 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(AnswerRejected)
     async def _answer_rejected(request: Request, exc: AnswerRejected) -> JSONResponse:
         msg = f"{exc.field} {exc.rule}"
-        return JSONResponse(_error_body(msg, "invalid", [{"loc": [exc.field], "field": exc.field, "msg": msg, "type": "invalid"}]), status_code=422)
+        return JSONResponse(
+            _error_body(msg, "invalid", [{"loc": [exc.field], "field": exc.field, "msg": msg, "type": "invalid"}]),
+            status_code=422,
+        )
 
     @app.exception_handler(ProtocolError)
     async def _protocol_error(request: Request, exc: ProtocolError) -> JSONResponse:
@@ -116,14 +119,21 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(OperationalError)
     async def _database_error(request: Request, exc: OperationalError) -> JSONResponse:
         if "database is locked" in str(exc.orig):  # SQLite's busy timeout, from a writer outside the gate
-            return await _app_error(request, ServiceBusy("the database is busy: a write waited past its "
-                                                         "timeout; nothing was stored, retry the request"))
+            return await _app_error(
+                request,
+                ServiceBusy(
+                    "the database is busy: a write waited past its timeout; nothing was stored, retry the request"
+                ),
+            )
         return await _unexpected(request, exc)
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        return JSONResponse(_error_body(str(exc.detail), "http_error"), status_code=exc.status_code,
-                            headers=getattr(exc, "headers", None))
+        return JSONResponse(
+            _error_body(str(exc.detail), "http_error"),
+            status_code=exc.status_code,
+            headers=getattr(exc, "headers", None),
+        )
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
@@ -256,8 +266,7 @@ def create_served_app() -> FastAPI:
     return create_app(serving=True)
 
 
-def create_app(settings: Settings | None = None, *, database: Database | None = None,
-               serving: bool = False) -> FastAPI:
+def create_app(settings: Settings | None = None, *, database: Database | None = None, serving: bool = False) -> FastAPI:
     """Build the application for ``settings`` (default: from the environment).
 
     ``serving`` (what ``assistlab serve`` builds in each worker, `create_served_app`):
@@ -273,9 +282,8 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        from app.sessions.runner import TrialRunner
-
         from app.sessions.rig import RigConfig
+        from app.sessions.runner import TrialRunner
 
         # this lifespan's own runner: a second lifespan of the same app (tests) must not
         # leave the first runner's threads running when it ends
@@ -324,7 +332,8 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
         app.include_router(router)
 
     from app.tablet.pages import router as tablet_pages_router
-    from app.tablet.router import router as tablet_router, tablet_api
+    from app.tablet.router import router as tablet_router
+    from app.tablet.router import tablet_api
 
     for router in (tablet_router, tablet_api, tablet_pages_router):  # the subject tablet (issue 4)
         app.include_router(router)

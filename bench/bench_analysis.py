@@ -45,30 +45,39 @@ def main() -> None:
     import pingouin as pg
 
     df = make_data()
-    ours_t, ours = _best_of(
-        lambda: anova(df, dv="plf", within=["mass_set", "size"], subject="subject"), 20
-    )
+    ours_t, ours = _best_of(lambda: anova(df, dv="plf", within=["mass_set", "size"], subject="subject"), 20)
     theirs_t, theirs = _best_of(
-        lambda: pg.rm_anova(df, dv="plf", within=["mass_set", "size"], subject="subject",
-                            effsize="ng2"),
+        lambda: pg.rm_anova(df, dv="plf", within=["mass_set", "size"], subject="subject", effsize="ng2"),
         5,
     )
     rel = 0.0
     for i, source in enumerate(["mass_set", "size", "mass_set * size"]):
         row = ours.row(source)
-        for key, col in (("ss", "SS"), ("F", "F"), ("p", "p_unc"), ("ges", "ng2"),
-                         ("eps_gg", "eps"), ("p_gg", "p_GG_corr")):
+        for key, col in (
+            ("ss", "SS"),
+            ("F", "F"),
+            ("p", "p_unc"),
+            ("ges", "ng2"),
+            ("eps_gg", "eps"),
+            ("p_gg", "p_GG_corr"),
+        ):
             ref = float(theirs[col].iloc[i])
             rel = max(rel, abs(row[key] - ref) / max(abs(ref), 1e-300))
     speedup = theirs_t / ours_t
     print("| figure | measured | baseline (same run) | target |")
     print("|---|---|---|---|")
-    print(f"| `anova` two-way RM, {len(df):,} rows | {ours_t * 1e3:.2f} ms "
-          f"| pingouin.rm_anova {theirs_t * 1e3:.2f} ms | ≥ {TARGET_SPEEDUP:.0f}× faster |")
-    print(f"| speed-up | {speedup:.1f}× | 1× | ≥ {TARGET_SPEEDUP:.0f}× "
-          f"({'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}) |")
-    print(f"| max relative difference (SS, F, p, ges, ε_GG, p_GG) | {rel:.1e} | 0 | ≤ 1e-8 "
-          f"({'met' if rel <= 1e-8 else 'NOT met'}) |")
+    print(
+        f"| `anova` two-way RM, {len(df):,} rows | {ours_t * 1e3:.2f} ms "
+        f"| pingouin.rm_anova {theirs_t * 1e3:.2f} ms | ≥ {TARGET_SPEEDUP:.0f}× faster |"
+    )
+    print(
+        f"| speed-up | {speedup:.1f}× | 1× | ≥ {TARGET_SPEEDUP:.0f}× "
+        f"({'met' if speedup >= TARGET_SPEEDUP else 'NOT met'}) |"
+    )
+    print(
+        f"| max relative difference (SS, F, p, ges, ε_GG, p_GG) | {rel:.1e} | 0 | ≤ 1e-8 "
+        f"({'met' if rel <= 1e-8 else 'NOT met'}) |"
+    )
 
 
 if __name__ == "__main__":

@@ -32,6 +32,8 @@ TARGET_SIGNALS_MBS = 50.0
 
 def _insert_study(database, name: str, n_subjects: int, *, signals: bool = False, seed: int = 0) -> int:
     """An Experiment 1 study with every trial complete; returns the experiment id."""
+    import zlib
+
     from app.experiments import service as experiments
     from app.experiments.schemas import ExperimentCreate
     from app.protocols import Protocol
@@ -44,15 +46,14 @@ def _insert_study(database, name: str, n_subjects: int, *, signals: bool = False
     from app.subjects import service as subjects
     from app.subjects.schemas import SubjectCreate
 
-    import zlib
-
     rng = np.random.default_rng(seed)
     refs = [round(0.01 * k, 2) for k in range(10, 0, -1)]
     n = 5001
     t = np.arange(n) * 0.001
     with database.unit_of_work() as db:
-        exp = experiments.create_experiment(db, ExperimentCreate(name=name, preset="rahman2011-exp1", seed=seed),
-                                            actor="bench")
+        exp = experiments.create_experiment(
+            db, ExperimentCreate(name=name, preset="rahman2011-exp1", seed=seed), actor="bench"
+        )
         Protocol.model_validate(exp.protocol)
         for i in range(n_subjects):
             code = f"{name[:3]}{i:03d}"
@@ -60,7 +61,7 @@ def _insert_study(database, name: str, n_subjects: int, *, signals: bool = False
             sess = sessions.create_session(db, exp.id, SessionCreate(subject_id=subj.id), actor="bench")
             for trial in srepo.trials_of(db, sess.id):
                 trial.state = "complete"
-                for k, metric in enumerate(METRIC_COLUMNS):
+                for metric in METRIC_COLUMNS:
                     setattr(trial, metric, float(rng.uniform(0.1, 3.0)))
                 if signals:
                     rows = [t] + [np.sin(t * (k + 1)) + 0.01 * rng.normal(size=n) for k in range(8)]
@@ -71,9 +72,20 @@ def _insert_study(database, name: str, n_subjects: int, *, signals: bool = False
                 answers += [("weight_judgement", None, None, r, "lighter") for r in refs[:stop]]
                 answers.append(("weight_judgement", None, None, refs[stop], "same"))
                 for j, (kind, crit, value, ref, judgement) in enumerate(answers):
-                    db.add(Response(session_id=sess.id, trial_id=trial.id, idempotency_key=f"b-{trial.id}-{j}",
-                                    payload_sha256="0" * 64, kind=kind, criterion=crit, value=value,
-                                    reference_kg=ref, judgement=judgement, actor="bench"))
+                    db.add(
+                        Response(
+                            session_id=sess.id,
+                            trial_id=trial.id,
+                            idempotency_key=f"b-{trial.id}-{j}",
+                            payload_sha256="0" * 64,
+                            kind=kind,
+                            criterion=crit,
+                            value=value,
+                            reference_kg=ref,
+                            judgement=judgement,
+                            actor="bench",
+                        )
+                    )
             sess.status = "complete"
             sess.current_slot = 36
             db.flush()
@@ -178,24 +190,34 @@ def main() -> None:
     def ok(flag: bool) -> str:
         return "yes" if flag else "**no**"
 
-    print(f"Studies inserted in {build_s:.1f} s (SQLite, {tmp}); {result.n_observations} observations in the "
-          f"10-subject study, {long_bytes / 1e6:.1f} MB of `long` CSV for 100 subjects.\n")
+    print(
+        f"Studies inserted in {build_s:.1f} s (SQLite, {tmp}); {result.n_observations} observations in the "
+        f"10-subject study, {long_bytes / 1e6:.1f} MB of `long` CSV for 100 subjects.\n"
+    )
     print("| benchmark | ours | baseline (same run) | target | met |")
     print("|---|---|---|---|---|")
-    print(f"| full analysis, 10 subjects × 36 trials (load + {len(result.summaries)} summaries + "
-          f"{len(result.anovas)} ANOVAs + tables) | {analysis_s * 1e3:.0f} ms | pandas groupby + pingouin rm_anova "
-          f"×4: {baseline_analysis_s * 1e3:.0f} ms | ≤ {TARGET_ANALYSIS_S * 1e3:.0f} ms | "
-          f"{ok(analysis_s <= TARGET_ANALYSIS_S)} |")
-    print(f"| `long` export, 100 subjects (3,600 trials, {len(long_rows):,} rows) | {long_s:.2f} s | "
-          f"DataFrame.to_csv in memory: {baseline_long_s:.2f} s (rows prebuilt) | ≤ {TARGET_LONG_S:.0f} s | "
-          f"{ok(long_s <= TARGET_LONG_S)} |")
-    print(f"| `long` export peak traced memory, 100 vs 10 subjects | {peak_100 / 1e6:.1f} MB vs "
-          f"{peak_10 / 1e6:.1f} MB | DataFrame.to_csv, 100 subjects: {peak_baseline / 1e6:.1f} MB | flat | "
-          f"{ok(peak_100 < 2.0 * peak_10 + 2e6)} |")
-    print(f"| `signals` zip, {len(blobs)} trials × 5001 samples × 9 signals ({zip_bytes / 1e6:.0f} MB) | "
-          f"{mbs:.0f} MB/s ({samples / signals_s / 1e6:.1f} M values/s) | np.savetxt %.9g, no zip: {base_mbs:.0f} MB/s "
-          f"({samples / baseline_signals_s / 1e6:.1f} M values/s) | ≥ {TARGET_SIGNALS_MBS:.0f} MB/s | "
-          f"{ok(mbs >= TARGET_SIGNALS_MBS)} |")
+    print(
+        f"| full analysis, 10 subjects × 36 trials (load + {len(result.summaries)} summaries + "
+        f"{len(result.anovas)} ANOVAs + tables) | {analysis_s * 1e3:.0f} ms | pandas groupby + pingouin rm_anova "
+        f"×4: {baseline_analysis_s * 1e3:.0f} ms | ≤ {TARGET_ANALYSIS_S * 1e3:.0f} ms | "
+        f"{ok(analysis_s <= TARGET_ANALYSIS_S)} |"
+    )
+    print(
+        f"| `long` export, 100 subjects (3,600 trials, {len(long_rows):,} rows) | {long_s:.2f} s | "
+        f"DataFrame.to_csv in memory: {baseline_long_s:.2f} s (rows prebuilt) | ≤ {TARGET_LONG_S:.0f} s | "
+        f"{ok(long_s <= TARGET_LONG_S)} |"
+    )
+    print(
+        f"| `long` export peak traced memory, 100 vs 10 subjects | {peak_100 / 1e6:.1f} MB vs "
+        f"{peak_10 / 1e6:.1f} MB | DataFrame.to_csv, 100 subjects: {peak_baseline / 1e6:.1f} MB | flat | "
+        f"{ok(peak_100 < 2.0 * peak_10 + 2e6)} |"
+    )
+    print(
+        f"| `signals` zip, {len(blobs)} trials × 5001 samples × 9 signals ({zip_bytes / 1e6:.0f} MB) | "
+        f"{mbs:.0f} MB/s ({samples / signals_s / 1e6:.1f} M values/s) | np.savetxt %.9g, no zip: {base_mbs:.0f} MB/s "
+        f"({samples / baseline_signals_s / 1e6:.1f} M values/s) | ≥ {TARGET_SIGNALS_MBS:.0f} MB/s | "
+        f"{ok(mbs >= TARGET_SIGNALS_MBS)} |"
+    )
     database.dispose()
 
 

@@ -39,7 +39,8 @@ def _study(database, n_subjects: int) -> tuple[int, list[int], int, int]:
     with database.unit_of_work() as db:
         accounts.create_user(db, "bench", PASSWORD, "experimenter", actor="bench")
         experiment = experiments.create_experiment(
-            db, ExperimentCreate(name="Bench study", preset="rahman2011-exp1"), actor="bench")
+            db, ExperimentCreate(name="Bench study", preset="rahman2011-exp1"), actor="bench"
+        )
         experiment_id = experiment.id
     session_ids = []
     for _ in range(n_subjects):
@@ -71,8 +72,9 @@ def _tablet_weight(client, app, session_id: int) -> tuple[int, int] | None:
     """(bytes of the tablet page and every asset it loads, number of files), or None."""
     from fastapi.testclient import TestClient
 
-    offer = client.post(f"/api/v1/sessions/{session_id}/pairing",
-                        headers={"X-CSRF-Token": client.cookies.get("assistlab_csrf")})
+    offer = client.post(
+        f"/api/v1/sessions/{session_id}/pairing", headers={"X-CSRF-Token": client.cookies.get("assistlab_csrf")}
+    )
     if offer.status_code not in (200, 201):
         return None
     tablet = TestClient(app)
@@ -97,7 +99,8 @@ def _answer_latency(client, trial_id: int, session_id: int, taps: int) -> np.nda
     digest, seen = "", 0
     refs = [0.10, 0.09, 0.08, 0.07, 0.06, 0.05, 0.04, 0.03, 0.02, 0.01]
     bodies = [{"kind": "maneuverability", "value": 1}] + [
-        {"kind": "weight_judgement", "reference_kg": r, "judgement": "lighter"} for r in refs]
+        {"kind": "weight_judgement", "reference_kg": r, "judgement": "lighter"} for r in refs
+    ]
     rng = random.Random(4)
     out = []
 
@@ -114,8 +117,11 @@ def _answer_latency(client, trial_id: int, session_id: int, taps: int) -> np.nda
         next_poll = time.monotonic() + 1.0
         time.sleep(rng.uniform(0.0, 1.0))
         t_tap = time.monotonic()
-        r = client.post(f"/api/v1/trials/{trial_id}/responses", json=body,
-                        headers={**csrf, "Idempotency-Key": f"bench-{trial_id}-{n}"})
+        r = client.post(
+            f"/api/v1/trials/{trial_id}/responses",
+            json=body,
+            headers={**csrf, "Idempotency-Key": f"bench-{trial_id}-{n}"},
+        )
         assert r.status_code == 201, r.text
         while True:
             time.sleep(max(0.0, next_poll - time.monotonic()))
@@ -147,8 +153,9 @@ def main() -> None:
         t0 = time.perf_counter()
         experiment_id, session_ids, live_id, trial_id = _study(database, n_subjects)
         build_s = time.perf_counter() - t0
-        settings = Settings(database_url=url, environment="test", data_dir=Path(tmp) / "data",
-                            secret_key="bench-secret-" + "k" * 40)
+        settings = Settings(
+            database_url=url, environment="test", data_dir=Path(tmp) / "data", secret_key="bench-secret-" + "k" * 40
+        )
         app = create_app(settings, database=database)
         with TestClient(app) as client:
             r = client.post("/login", data={"username": "bench", "password": PASSWORD}, follow_redirects=False)
@@ -168,8 +175,10 @@ def main() -> None:
             latency = _answer_latency(client, trial_id, live_id, taps)
         database.dispose()
 
-    print(f"{os.cpu_count()} CPUs; study: {n_subjects} virtual subjects × 36 trials built in {build_s:.0f} s; "
-          f"{repeats} requests a page, in-process ASGI (TestClient), ms\n")
+    print(
+        f"{os.cpu_count()} CPUs; study: {n_subjects} virtual subjects × 36 trials built in {build_s:.0f} s; "
+        f"{repeats} requests a page, in-process ASGI (TestClient), ms\n"
+    )
     print("| page | p50 ms | p95 ms | max ms | target p95 ≤ 50 ms |")
     print("|---|---|---|---|---|")
     for name, ms in rows:
@@ -180,11 +189,15 @@ def main() -> None:
         print("\ntablet page: not present (no pairing route answered); target ≤ 100 KB not measured")
     else:
         kb = weight[0] / 1024
-        print(f"\ntablet page: {kb:.1f} KB in {weight[1]} files, uncompressed "
-              f"(target ≤ 100 KB: {'met' if kb <= 100 else 'NOT met'})")
-    print(f"answer → dashboard (1 s poll, {len(latency)} taps): p50 {np.percentile(latency, 50):.2f} s, "
-          f"p95 {np.percentile(latency, 95):.2f} s, max {latency.max():.2f} s "
-          f"(target ≤ 2 s: {'met' if latency.max() <= 2.0 else 'NOT met'})")
+        print(
+            f"\ntablet page: {kb:.1f} KB in {weight[1]} files, uncompressed "
+            f"(target ≤ 100 KB: {'met' if kb <= 100 else 'NOT met'})"
+        )
+    print(
+        f"answer → dashboard (1 s poll, {len(latency)} taps): p50 {np.percentile(latency, 50):.2f} s, "
+        f"p95 {np.percentile(latency, 95):.2f} s, max {latency.max():.2f} s "
+        f"(target ≤ 2 s: {'met' if latency.max() <= 2.0 else 'NOT met'})"
+    )
 
 
 if __name__ == "__main__":

@@ -30,10 +30,16 @@ def _rig() -> SimulatedRig:
 
 
 def _row(name: str, late_us: np.ndarray, wall: float, cpu: float, misses: int | str) -> dict:
-    return {"loop": name, "seconds": round(wall, 2), "p50": float(np.percentile(late_us, 50)),
-            "p99": float(np.percentile(late_us, 99)), "max": float(late_us.max()),
-            "over_1ms": int(np.count_nonzero(late_us > 1000.0)), "misses": misses,
-            "cpu": cpu / wall}
+    return {
+        "loop": name,
+        "seconds": round(wall, 2),
+        "p50": float(np.percentile(late_us, 50)),
+        "p99": float(np.percentile(late_us, 99)),
+        "max": float(late_us.max()),
+        "over_1ms": int(np.count_nonzero(late_us > 1000.0)),
+        "misses": misses,
+        "cpu": cpu / wall,
+    }
 
 
 def _naive(seconds: float, until_tick: bool) -> dict:
@@ -65,39 +71,64 @@ def _naive(seconds: float, until_tick: bool) -> dict:
 def _loop(seconds: float, realtime_priority: bool) -> dict:
     rig = _rig()
     c0, w0 = time.process_time(), time.perf_counter()
-    rec = run_trial(rig, PARAMS, LAW, seconds, paced=True, max_consecutive_misses=1_000_000,
-                    realtime_priority=realtime_priority)
+    rec = run_trial(
+        rig, PARAMS, LAW, seconds, paced=True, max_consecutive_misses=1_000_000, realtime_priority=realtime_priority
+    )
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     t = rec.timing
     name = "RealtimeLoop, SCHED_FIFO" if t.realtime_priority else "RealtimeLoop (sleep + 300 µs spin)"
     if realtime_priority and not t.realtime_priority:
         name += " [FIFO refused]"
-    return {"loop": name, "seconds": round(t.wall_s, 2), "p50": t.lateness_us_p50,
-            "p99": t.lateness_us_p99, "max": t.lateness_us_max, "over_1ms": t.steps_late_over_1ms,
-            "misses": t.misses, "cpu": cpu / wall}
+    return {
+        "loop": name,
+        "seconds": round(t.wall_s, 2),
+        "p50": t.lateness_us_p50,
+        "p99": t.lateness_us_p99,
+        "max": t.lateness_us_max,
+        "over_1ms": t.steps_late_over_1ms,
+        "misses": t.misses,
+        "cpu": cpu / wall,
+    }
 
 
 def _udp(seconds: float) -> tuple[dict, dict]:
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_backend.rig_emulator", "--port", "0", "--realtime-priority",
-         "--exit-after", str(seconds + 30)], stdout=subprocess.PIPE, text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        [
+            sys.executable,
+            "-m",
+            "sim_backend.rig_emulator",
+            "--port",
+            "0",
+            "--realtime-priority",
+            "--exit-after",
+            str(seconds + 30),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         port = int(proc.stdout.readline().rsplit(":", 1)[1])
-        spec = {"kind": "udp", "host": "127.0.0.1", "port": port, "read_timeout_s": 0.0008,
-                "lost_after_s": 1.0}
+        spec = {"kind": "udp", "host": "127.0.0.1", "port": port, "read_timeout_s": 0.0008, "lost_after_s": 1.0}
         c0, w0 = time.process_time(), time.perf_counter()
-        rec = run_trial(spec, PARAMS, LAW, seconds, paced=True, max_consecutive_misses=1_000_000,
-                        realtime_priority=True)
+        rec = run_trial(
+            spec, PARAMS, LAW, seconds, paced=True, max_consecutive_misses=1_000_000, realtime_priority=True
+        )
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     finally:
         proc.terminate()
         proc.communicate(timeout=10)
     t = rec.timing
-    row = {"loop": "RealtimeLoop over UDP to rig_emulator" + (", FIFO" if t.realtime_priority else ""),
-           "seconds": round(t.wall_s, 2), "p50": t.lateness_us_p50, "p99": t.lateness_us_p99,
-           "max": t.lateness_us_max, "over_1ms": t.steps_late_over_1ms, "misses": t.misses,
-           "cpu": cpu / wall}
+    row = {
+        "loop": "RealtimeLoop over UDP to rig_emulator" + (", FIFO" if t.realtime_priority else ""),
+        "seconds": round(t.wall_s, 2),
+        "p50": t.lateness_us_p50,
+        "p99": t.lateness_us_p99,
+        "max": t.lateness_us_max,
+        "over_1ms": t.steps_late_over_1ms,
+        "misses": t.misses,
+        "cpu": cpu / wall,
+    }
     return row, rec.link
 
 
@@ -106,21 +137,38 @@ def main() -> None:
     rt_s = float(os.environ.get("BENCH_RT_SECONDS", "10"))
     base_s = float(os.environ.get("BENCH_BASELINE_SECONDS", "3"))
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    rows = [_naive(base_s, until_tick=False), _naive(base_s, until_tick=True),
-            _loop(rt_s, realtime_priority=False), _loop(rt_s, realtime_priority=True)]
+    rows = [
+        _naive(base_s, until_tick=False),
+        _naive(base_s, until_tick=True),
+        _loop(rt_s, realtime_priority=False),
+        _loop(rt_s, realtime_priority=True),
+    ]
     udp_row, link = _udp(min(rt_s, 5.0))
     rows.append(udp_row)
-    print(f"{os.cpu_count()} CPUs, load average {load:.2f} at start; lateness in µs "
-          "(step start − its tick); target p99 ≤ 200 µs, max ≤ 1000 µs\n")
+    print(
+        f"{os.cpu_count()} CPUs, load average {load:.2f} at start; lateness in µs "
+        "(step start − its tick); target p99 ≤ 200 µs, max ≤ 1000 µs\n"
+    )
     print("| loop | s | p50 | p99 | max | steps > 1 ms late | deadline misses | CPU (1 core) |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['loop']} | {r['seconds']} | {r['p50']:.1f} | {r['p99']:.1f} | {r['max']:.1f} "
-              f"| {r['over_1ms']} | {r['misses']} | {100 * r['cpu']:.0f} % |")
-    keys = ("sent", "received", "dropped", "late", "duplicated", "out_of_order", "timeouts",
-            "rtt_us_p50", "rtt_us_p99", "rtt_us_max")
-    print("\nUDP link:", json.dumps({k: (round(link[k], 1) if isinstance(link[k], float) else link[k])
-                                     for k in keys}))
+        print(
+            f"| {r['loop']} | {r['seconds']} | {r['p50']:.1f} | {r['p99']:.1f} | {r['max']:.1f} "
+            f"| {r['over_1ms']} | {r['misses']} | {100 * r['cpu']:.0f} % |"
+        )
+    keys = (
+        "sent",
+        "received",
+        "dropped",
+        "late",
+        "duplicated",
+        "out_of_order",
+        "timeouts",
+        "rtt_us_p50",
+        "rtt_us_p99",
+        "rtt_us_max",
+    )
+    print("\nUDP link:", json.dumps({k: (round(link[k], 1) if isinstance(link[k], float) else link[k]) for k in keys}))
     fifo = rows[3]
     ok = fifo["p99"] <= 200.0 and fifo["max"] <= 1000.0
     print(f"\ntarget (RealtimeLoop, SCHED_FIFO): {'met' if ok else 'NOT met'}")

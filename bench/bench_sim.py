@@ -153,16 +153,16 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
     faults = int(b.faulted.sum())
     rate_par = len(bp) / t_par
     rate_par_med = len(bp) / statistics.median(t_pars)
-    same = all(
-        np.array_equal(bp.metrics[name], b.metrics[name], equal_nan=True) for name in b.metrics.dtype.names
-    )
+    same = all(np.array_equal(bp.metrics[name], b.metrics[name], equal_nan=True) for name in b.metrics.dtype.names)
 
     # Twice: the first child may compile kernels into numba's cache (LLVM's memory counts in
     # its max RSS); the second measures what a batch costs with the cache warm.
     for _ in range(2):
         child = subprocess.run(
             [sys.executable, "-c", "from bench.bench_sim import _batch_memory_child as c; c()"],
-            capture_output=True, text=True, check=True,
+            capture_output=True,
+            text=True,
+            check=True,
         )
     mem = json.loads(child.stdout.strip().splitlines()[-1])
     return [

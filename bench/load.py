@@ -54,12 +54,16 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 # -- the study ------------------------------------------------------------------------------
 
+
 def _protocol() -> dict:
     from app.protocols import get_preset
 
     doc = get_preset("rahman2011-exp1").model_dump(mode="json")
-    doc.update(repetitions=3, trial_duration_s=0.5,  # 108 slots a session: never runs out
-               instruments={"maneuverability": True, "performance": {"criteria": CRITERIA}})
+    doc.update(
+        repetitions=3,
+        trial_duration_s=0.5,  # 108 slots a session: never runs out
+        instruments={"maneuverability": True, "performance": {"criteria": CRITERIA}},
+    )
     return doc
 
 
@@ -83,7 +87,8 @@ def seed_study(url: str) -> tuple[str, list[int]]:
             accounts.create_user(s, "bench", "bench-password-1", "experimenter", actor="bench")
             _t, token = accounts.create_api_token(s, "bench", name="load", actor="bench")
             e = experiments.create_experiment(
-                s, ExperimentCreate(name="Load study", protocol=Protocol.model_validate(_protocol())), actor="bench")
+                s, ExperimentCreate(name="Load study", protocol=Protocol.model_validate(_protocol())), actor="bench"
+            )
             ids = []
             for i in range(N_SUBJECTS):
                 subject = subjects.create_subject(s, SubjectCreate(code=f"L{i + 1:02d}"), actor="bench")
@@ -103,9 +108,11 @@ def check_database(url: str, acked: dict[str, tuple[int, int]], prefix: str) -> 
     db = Database(url)
     try:
         with db.unit_of_work(write=False) as s:
-            rows = s.execute(select(Response.session_id, Response.idempotency_key, Response.id, func.count())
-                             .where(Response.idempotency_key.like(f"{prefix}%"))
-                             .group_by(Response.session_id, Response.idempotency_key, Response.id)).all()
+            rows = s.execute(
+                select(Response.session_id, Response.idempotency_key, Response.id, func.count())
+                .where(Response.idempotency_key.like(f"{prefix}%"))
+                .group_by(Response.session_id, Response.idempotency_key, Response.id)
+            ).all()
     finally:
         db.dispose()
     stored: dict[str, list[int]] = defaultdict(list)
@@ -114,8 +121,13 @@ def check_database(url: str, acked: dict[str, tuple[int, int]], prefix: str) -> 
     lost = [k for k, (rid, _s) in acked.items() if stored.get(k) != [rid]]
     doubled = [k for k, ids in stored.items() if len(ids) > 1]
     unacked = [k for k in stored if k not in acked]
-    return {"acked": len(acked), "stored": sum(len(v) for v in stored.values()), "lost": len(lost),
-            "doubled": len(doubled), "stored_unacked": len(unacked)}
+    return {
+        "acked": len(acked),
+        "stored": sum(len(v) for v in stored.values()),
+        "lost": len(lost),
+        "doubled": len(doubled),
+        "stored_unacked": len(unacked),
+    }
 
 
 def audit_verify(url: str) -> str:
@@ -134,6 +146,7 @@ def audit_verify(url: str) -> str:
 
 # -- the server -----------------------------------------------------------------------------
 
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -146,13 +159,34 @@ class Server:
     def __init__(self, url: str, data_dir: Path, workers: int = 2):
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
-        env = dict(os.environ, ASSISTLAB_DATABASE_URL=url, ASSISTLAB_DATA_DIR=str(data_dir),
-                   ASSISTLAB_ENVIRONMENT="test", ASSISTLAB_SECRET_KEY="bench-load-secret-" + "k" * 40)
+        env = dict(
+            os.environ,
+            ASSISTLAB_DATABASE_URL=url,
+            ASSISTLAB_DATA_DIR=str(data_dir),
+            ASSISTLAB_ENVIRONMENT="test",
+            ASSISTLAB_SECRET_KEY="bench-load-secret-" + "k" * 40,
+        )
         self.log = open(data_dir / "server.log", "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(self.port),
-             "--workers", str(workers), "--log-level", "warning"],
-            env=env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True)
+            [
+                sys.executable,
+                "-m",
+                "app.cli",
+                "serve",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--workers",
+                str(workers),
+                "--log-level",
+                "warning",
+            ],
+            env=env,
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
@@ -213,6 +247,7 @@ def machine_busy() -> tuple[float, float]:
 
 # -- the load ---------------------------------------------------------------------------------
 
+
 @dataclass
 class Recorder:
     latencies: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
@@ -272,15 +307,28 @@ class Board:
 def _prompts(prefix: str, trial_id: int, given: set[tuple]) -> list[tuple[str, dict]]:
     bodies = [("m", {"kind": "maneuverability", "value": 1})]
     bodies += [(c, {"kind": "performance", "criterion": c, "value": (i % 7) - 3}) for i, c in enumerate(CRITERIA)]
-    return [(f"{prefix}t{trial_id}-{name}", body) for name, body in bodies
-            if (body["kind"], body.get("criterion")) not in given]
+    return [
+        (f"{prefix}t{trial_id}-{name}", body)
+        for name, body in bodies
+        if (body["kind"], body.get("criterion")) not in given
+    ]
 
 
 class Phase:
     """One measured run: tablets at ``rate`` answers/s in all, dashboards, for ``seconds``."""
 
-    def __init__(self, base_url: str, token: str, boards: list[Board], *, rate: float, seconds: float,
-                 prefix: str, acked: dict, seed: int):
+    def __init__(
+        self,
+        base_url: str,
+        token: str,
+        boards: list[Board],
+        *,
+        rate: float,
+        seconds: float,
+        prefix: str,
+        acked: dict,
+        seed: int,
+    ):
         self.base_url, self.token, self.boards = base_url, token, boards
         self.rate, self.seconds, self.prefix, self.acked = rate, seconds, prefix, acked
         self.rec = Recorder()
@@ -292,8 +340,13 @@ class Phase:
     def client(self) -> httpx.Client:
         # plain HTTP on loopback: no TLS context (building one costs ~20 ms of this
         # process's CPU per client, which at a phase's start would delay every request)
-        return httpx.Client(verify=False, base_url=self.base_url, headers={"Authorization": f"Bearer {self.token}"},
-                            timeout=10.0, limits=httpx.Limits(max_connections=4))
+        return httpx.Client(
+            verify=False,
+            base_url=self.base_url,
+            headers={"Authorization": f"Bearer {self.token}"},
+            timeout=10.0,
+            limits=httpx.Limits(max_connections=4),
+        )
 
     def timed(self, http: httpx.Client, endpoint: str, method: str, url: str, **kw) -> httpx.Response | None:
         if self.rec.requests >= MAX_REQUESTS:
@@ -324,8 +377,14 @@ class Phase:
                 next_at += rng.expovariate(per_tablet)
                 if mine and rng.random() < RETRY_SHARE:  # the tablet missed the ack: same key, same body
                     trial_id, key, body, rid = rng.choice(mine)
-                    r = self.timed(http, "POST answer (retry)", "POST", f"/api/v1/trials/{trial_id}/responses",
-                                   json=body, headers={"Idempotency-Key": key})
+                    r = self.timed(
+                        http,
+                        "POST answer (retry)",
+                        "POST",
+                        f"/api/v1/trials/{trial_id}/responses",
+                        json=body,
+                        headers={"Idempotency-Key": key},
+                    )
                     if r is not None and not (r.status_code == 200 and r.json()["id"] == rid):
                         self.rec.error(f"POST answer (retry): {r.status_code}")
                     continue
@@ -334,8 +393,14 @@ class Phase:
                     self.skipped += 1  # nothing to answer right now (the trial is being run)
                     continue
                 trial_id, key, body = job
-                r = self.timed(http, "POST answer", "POST", f"/api/v1/trials/{trial_id}/responses",
-                               json=body, headers={"Idempotency-Key": key})
+                r = self.timed(
+                    http,
+                    "POST answer",
+                    "POST",
+                    f"/api/v1/trials/{trial_id}/responses",
+                    json=body,
+                    headers={"Idempotency-Key": key},
+                )
                 if r is not None and r.status_code in (200, 201):
                     rid = r.json()["id"]
                     with self.rec.lock:
@@ -418,7 +483,8 @@ class Phase:
             "server_cpu": (server.cpu_seconds() - cpu0) / elapsed,  # in cores
             "client_cpu": ((own1.user - own0.user) + (own1.system - own0.system)) / elapsed,
             "machine_busy": (busy1[0] - busy0[0]) / max(1, busy1[1] - busy0[1]) * ncpu,
-            "answers": self.answers, "skipped": self.skipped,
+            "answers": self.answers,
+            "skipped": self.skipped,
         }
 
 
@@ -456,8 +522,14 @@ def idle_baseline(base_url: str, token: str, boards: list[Board], acked: dict, n
                 break
             trial_id, key, body = job
             board = next(b for b in boards if b.trial_id == trial_id)
-            r = phase.timed(http, "POST answer", "POST", f"/api/v1/trials/{trial_id}/responses",
-                            json=body, headers={"Idempotency-Key": key})
+            r = phase.timed(
+                http,
+                "POST answer",
+                "POST",
+                f"/api/v1/trials/{trial_id}/responses",
+                json=body,
+                headers={"Idempotency-Key": key},
+            )
             if r is None or r.status_code not in (200, 201):
                 raise RuntimeError(f"idle baseline: POST answer {None if r is None else r.status_code}")
             acked[key] = (r.json()["id"], board.session_id)
@@ -468,6 +540,7 @@ def idle_baseline(base_url: str, token: str, boards: list[Board], acked: dict, n
 
 # -- reporting ------------------------------------------------------------------------------
 
+
 def pct(values: list[float], q: float) -> float:
     if not values:
         return float("nan")
@@ -476,17 +549,23 @@ def pct(values: list[float], q: float) -> float:
 
 
 def table(title: str, phase: Phase, stats: dict) -> str:
-    lines = [f"### {title}", "",
-             f"{stats['elapsed']:.0f} s; answers acknowledged {stats['answers']} "
-             f"({stats['answers'] / stats['elapsed']:.1f}/s, offered {phase.rate:.0f}/s; {stats['skipped']} arrivals "
-             f"found no prompt open); CPU: server {stats['server_cpu']:.2f} cores, load generator "
-             f"{stats['client_cpu']:.2f}, whole machine {stats['machine_busy']:.2f} of {os.cpu_count()}", "",
-             "| endpoint | requests | req/s | p50 ms | p95 ms | p99 ms | max ms |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+    lines = [
+        f"### {title}",
+        "",
+        f"{stats['elapsed']:.0f} s; answers acknowledged {stats['answers']} "
+        f"({stats['answers'] / stats['elapsed']:.1f}/s, offered {phase.rate:.0f}/s; {stats['skipped']} arrivals "
+        f"found no prompt open); CPU: server {stats['server_cpu']:.2f} cores, load generator "
+        f"{stats['client_cpu']:.2f}, whole machine {stats['machine_busy']:.2f} of {os.cpu_count()}",
+        "",
+        "| endpoint | requests | req/s | p50 ms | p95 ms | p99 ms | max ms |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
     for endpoint in sorted(phase.rec.latencies):
         v = phase.rec.latencies[endpoint]
-        lines.append(f"| {endpoint} | {len(v)} | {len(v) / stats['elapsed']:.1f} | {pct(v, 50):.1f} | "
-                     f"{pct(v, 95):.1f} | {pct(v, 99):.1f} | {max(v):.1f} |")
+        lines.append(
+            f"| {endpoint} | {len(v)} | {len(v) / stats['elapsed']:.1f} | {pct(v, 50):.1f} | "
+            f"{pct(v, 95):.1f} | {pct(v, 99):.1f} | {max(v):.1f} |"
+        )
     errors = ", ".join(f"{k} ×{n}" for k, n in phase.rec.errors.most_common()) or "none"
     lines += ["", f"errors: {errors}", ""]
     return "\n".join(lines)
@@ -499,16 +578,22 @@ def answer_p99(phase: Phase) -> float:
 def limiting_factor(backend: str, stats: dict) -> str:
     ncpu = os.cpu_count() or 1
     if stats["machine_busy"] >= 0.9 * ncpu:
-        return (f"CPU: the machine was {stats['machine_busy']:.2f}/{ncpu} cores busy (server "
-                f"{stats['server_cpu']:.2f}, load generator {stats['client_cpu']:.2f}, the rest other jobs)")
+        return (
+            f"CPU: the machine was {stats['machine_busy']:.2f}/{ncpu} cores busy (server "
+            f"{stats['server_cpu']:.2f}, load generator {stats['client_cpu']:.2f}, the rest other jobs)"
+        )
     if stats["server_cpu"] >= 0.85 * 2:
         return f"CPU of the two server workers ({stats['server_cpu']:.2f} cores)"
-    lock = ("the SQLite write lock (every write request holds BEGIN IMMEDIATE; writes run one at a time)"
-            if backend == "sqlite" else "the audit chain's advisory lock (every write appends to one chain)")
+    lock = (
+        "the SQLite write lock (every write request holds BEGIN IMMEDIATE; writes run one at a time)"
+        if backend == "sqlite"
+        else "the audit chain's advisory lock (every write appends to one chain)"
+    )
     return f"not CPU (machine {stats['machine_busy']:.2f}/{ncpu} cores busy): most likely {lock}"
 
 
 # -- main -------------------------------------------------------------------------------------
+
 
 def bench_backend(backend: str, args, out: list[str]) -> dict:
     work = Path(tempfile.mkdtemp(prefix=f"assistlab-load-{backend}-"))
@@ -533,37 +618,65 @@ def bench_backend(backend: str, args, out: list[str]) -> dict:
             acked: dict[str, tuple[int, int]] = {}  # every acknowledged key of every phase
             warm_up(server.url, token, boards, acked)
             idle = idle_baseline(server.url, token, boards, acked)
-            out.append(f"### {backend}: idle baseline (same run, one request at a time)\n\n"
-                       "| endpoint | requests | p50 ms | p99 ms |\n|---|---:|---:|---:|\n"
-                       + "\n".join(f"| {ep} | {len(v)} | {pct(v, 50):.1f} | {pct(v, 99):.1f} |"
-                                    for ep, v in sorted(idle.items())) + "\n")
+            out.append(
+                f"### {backend}: idle baseline (same run, one request at a time)\n\n"
+                "| endpoint | requests | p50 ms | p99 ms |\n|---|---:|---:|---:|\n"
+                + "\n".join(
+                    f"| {ep} | {len(v)} | {pct(v, 50):.1f} | {pct(v, 99):.1f} |" for ep, v in sorted(idle.items())
+                )
+                + "\n"
+            )
             print(out[-1], flush=True)
             summary["idle_p50"] = pct(idle.get("POST answer", []), 50)
-            lab = Phase(server.url, token, boards, rate=N_TABLETS / TABLET_INTERVAL_S, seconds=args.lab_seconds,
-                        prefix=KEY_PREFIX, acked=acked, seed=1)
+            lab = Phase(
+                server.url,
+                token,
+                boards,
+                rate=N_TABLETS / TABLET_INTERVAL_S,
+                seconds=args.lab_seconds,
+                prefix=KEY_PREFIX,
+                acked=acked,
+                seed=1,
+            )
             stats = lab.run(server)
             check = check_database(url, acked, KEY_PREFIX)
             out.append(table(f"{backend}: lab load (50 tablets, 5 dashboards)", lab, stats))
             out.append(f"database check: {check}\n")
-            summary["lab"] = {"p99": answer_p99(lab), "errors": sum(lab.rec.errors.values()), **check,
-                              "rate": stats["answers"] / stats["elapsed"]}
-            out.append(f"answer p99 under lab load {summary['lab']['p99']:.1f} ms = "
-                       f"{summary['lab']['p99'] / summary['idle_p50']:.1f}x the idle p50 of this run "
-                       f"({summary['idle_p50']:.1f} ms); target {TARGET_P99_MS:.0f} ms\n")
+            summary["lab"] = {
+                "p99": answer_p99(lab),
+                "errors": sum(lab.rec.errors.values()),
+                **check,
+                "rate": stats["answers"] / stats["elapsed"],
+            }
+            out.append(
+                f"answer p99 under lab load {summary['lab']['p99']:.1f} ms = "
+                f"{summary['lab']['p99'] / summary['idle_p50']:.1f}x the idle p50 of this run "
+                f"({summary['idle_p50']:.1f} ms); target {TARGET_P99_MS:.0f} ms\n"
+            )
             print("\n".join(out[-3:]), flush=True)
 
             passed, reached = None, None
             for rate in args.ramp:
-                step = Phase(server.url, token, boards, rate=rate, seconds=args.step_seconds,
-                             prefix=KEY_PREFIX, acked=acked, seed=rate)
+                step = Phase(
+                    server.url,
+                    token,
+                    boards,
+                    rate=rate,
+                    seconds=args.step_seconds,
+                    prefix=KEY_PREFIX,
+                    acked=acked,
+                    seed=rate,
+                )
                 s_stats = step.run(server)
                 check = check_database(url, acked, KEY_PREFIX)  # cumulative: nothing earlier lost either
                 p99, errors = answer_p99(step), sum(step.rec.errors.values())
                 ok = p99 <= TARGET_P99_MS and errors == 0 and check["lost"] == check["doubled"] == 0
-                line = (f"| {rate} | {s_stats['answers'] / s_stats['elapsed']:.1f} | "
-                        f"{pct(step.rec.latencies.get('POST answer', []), 50):.1f} | {p99:.1f} | {errors} | "
-                        f"{check['lost']}/{check['doubled']} | {s_stats['server_cpu']:.2f} | "
-                        f"{s_stats['client_cpu']:.2f} | {s_stats['machine_busy']:.2f} | {'ok' if ok else 'over'} |")
+                line = (
+                    f"| {rate} | {s_stats['answers'] / s_stats['elapsed']:.1f} | "
+                    f"{pct(step.rec.latencies.get('POST answer', []), 50):.1f} | {p99:.1f} | {errors} | "
+                    f"{check['lost']}/{check['doubled']} | {s_stats['server_cpu']:.2f} | "
+                    f"{s_stats['client_cpu']:.2f} | {s_stats['machine_busy']:.2f} | {'ok' if ok else 'over'} |"
+                )
                 summary.setdefault("ramp", []).append(line)
                 print(line, flush=True)
                 if ok:
@@ -573,17 +686,29 @@ def bench_backend(backend: str, args, out: list[str]) -> dict:
                     break
             if not args.ramp:
                 return summary
-            out.append(f"### {backend}: stress (answer rate ramped, {args.step_seconds:.0f} s a step)\n\n"
-                       "| offered/s | answers/s | p50 ms | p99 ms | errors | lost/doubled | server CPU | "
-                       "generator CPU | machine CPU | |\n|---:|---:|---:|---:|---:|---|---:|---:|---:|---|\n"
-                       + "\n".join(summary.get("ramp", [])) + "\n")
+            out.append(
+                f"### {backend}: stress (answer rate ramped, {args.step_seconds:.0f} s a step)\n\n"
+                "| offered/s | answers/s | p50 ms | p99 ms | errors | lost/doubled | server CPU | "
+                "generator CPU | machine CPU | |\n|---:|---:|---:|---:|---:|---|---:|---:|---:|---|\n"
+                + "\n".join(summary.get("ramp", []))
+                + "\n"
+            )
             if passed:
-                out.append(f"saturation ({backend}): {passed[1]:.0f} answers/s within target "
-                           f"(offered {passed[0]}/s)" + (f"; at {reached[0]}/s: {limiting_factor(backend, reached[1])}"
-                                                        if reached else "; the ramp ended within target") + "\n")
+                out.append(
+                    f"saturation ({backend}): {passed[1]:.0f} answers/s within target "
+                    f"(offered {passed[0]}/s)"
+                    + (
+                        f"; at {reached[0]}/s: {limiting_factor(backend, reached[1])}"
+                        if reached
+                        else "; the ramp ended within target"
+                    )
+                    + "\n"
+                )
             else:
-                out.append(f"saturation ({backend}): below the first step; "
-                           f"{limiting_factor(backend, reached[1]) if reached else ''}\n")
+                out.append(
+                    f"saturation ({backend}): below the first step; "
+                    f"{limiting_factor(backend, reached[1]) if reached else ''}\n"
+                )
             print(out[-1], flush=True)
         finally:
             server.stop()
@@ -605,21 +730,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--backend", choices=("sqlite", "postgresql", "both"), default="both")
     ap.add_argument("--lab-seconds", type=float, default=60.0)
     ap.add_argument("--step-seconds", type=float, default=12.0)
-    ap.add_argument("--ramp", type=lambda s: [int(x) for x in s.split(",") if x.strip()],
-                    default=[25, 50, 100, 150, 200, 300, 400])
+    ap.add_argument(
+        "--ramp", type=lambda s: [int(x) for x in s.split(",") if x.strip()], default=[25, 50, 100, 150, 200, 300, 400]
+    )
     ap.add_argument("--quick", action="store_true", help="5 s phases, a short ramp (development)")
     args = ap.parse_args(argv)
     if args.quick:
         args.lab_seconds, args.step_seconds, args.ramp = 5.0, 4.0, [50, 200]
-    out = [f"## Load benchmark ({os.cpu_count()} CPUs; load average before start "
-           f"{os.getloadavg()[0]:.2f})\n"]
+    out = [f"## Load benchmark ({os.cpu_count()} CPUs; load average before start {os.getloadavg()[0]:.2f})\n"]
     print(out[0], flush=True)
     backends = ("sqlite", "postgresql") if args.backend == "both" else (args.backend,)
     summaries = [bench_backend(b, args, out) for b in backends]
     print("\n\n" + "\n".join(out))
-    failed = [s["backend"] for s in summaries
-              if s["lab"]["errors"] or s["lab"]["lost"] or s["lab"]["doubled"]
-              or (s["backend"] == "sqlite" and s["lab"]["p99"] > TARGET_P99_MS)]
+    failed = [
+        s["backend"]
+        for s in summaries
+        if s["lab"]["errors"]
+        or s["lab"]["lost"]
+        or s["lab"]["doubled"]
+        or (s["backend"] == "sqlite" and s["lab"]["p99"] > TARGET_P99_MS)
+    ]
     if failed:
         print(f"\nlab-load target missed on: {', '.join(failed)}")
     return 1 if failed else 0

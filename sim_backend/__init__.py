@@ -4,6 +4,8 @@ The model is DOMAIN.md "The model"; every run goes through the compiled kernel
 (:mod:`sim_backend.kernel`). See docs/sim_backend.md.
 """
 
+# The real-time rig path (docs/rig.md).
+from .calibration import RigProfile  # noqa: E402
 from .controller import Controller, ServoPlant
 from .metrics import TrialMetrics, trial_metrics
 from .params import (
@@ -14,14 +16,11 @@ from .params import (
     loop_spectral_radius,
     stability_report,
 )
-from .simulate import BatchResult, Fault, ForceTrace, SimResult, simulate, simulate_batch
-from .subjects import BOXES, DEFAULT_COHORT, PERFORMANCE_CRITERIA, Box, Cohort, VirtualSubject
-
-# The real-time rig path (docs/rig.md).
-from .calibration import RigProfile  # noqa: E402
 from .realtime import RealtimeLoop, TrialRecording, run_trial  # noqa: E402
 from .rig import Rig, RigError, RigLost, make_rig  # noqa: E402
+from .simulate import BatchResult, Fault, ForceTrace, SimResult, simulate, simulate_batch
 from .simulated_rig import SimulatedRig  # noqa: E402
+from .subjects import BOXES, DEFAULT_COHORT, PERFORMANCE_CRITERIA, Box, Cohort, VirtualSubject
 from .udp import UdpRig  # noqa: E402
 
 __all__ = [

@@ -10,8 +10,9 @@ that trial.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -68,8 +69,7 @@ class RigProfile:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
             raise ValueError("name: must be a non-empty string")
-        for f in ("force_gain_n_per_v", "force_offset_v", "metres_per_count",
-                  "velocity_v_per_mps", "command_limit_v"):
+        for f in ("force_gain_n_per_v", "force_offset_v", "metres_per_count", "velocity_v_per_mps", "command_limit_v"):
             object.__setattr__(self, f, _finite(f, getattr(self, f)))
         for f in ("force_gain_n_per_v", "metres_per_count", "velocity_v_per_mps"):
             if getattr(self, f) == 0.0:
@@ -100,7 +100,7 @@ class RigProfile:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "RigProfile":
+    def from_dict(cls, data: dict[str, Any]) -> RigProfile:
         """Build from `to_dict` output; unknown keys raise ValueError naming them.
 
         Parameters

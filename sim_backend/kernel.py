@@ -36,6 +36,7 @@ def _kernel(**options):
     # keeps LLVM from treating the arithmetic as straight-line code.
     return njit(cache=True, error_model="numpy", **options)
 
+
 __all__ = [
     "SIGNALS",
     "SUBJECT_FIELDS",
@@ -114,8 +115,12 @@ _LOG2E = 1.4426950408889634
 _LN2_HI = 6.93145751953125e-1
 _LN2_LO = 1.42860682030941723212e-6
 _EP0, _EP1, _EP2 = 1.26177193074810590878e-4, 3.02994407707441961300e-2, 9.99999999999999999910e-1
-_EQ0, _EQ1, _EQ2, _EQ3 = (3.00198505138664455042e-6, 2.52448340349684104192e-3,
-                          2.27265548208155028766e-1, 2.00000000000000000009e0)
+_EQ0, _EQ1, _EQ2, _EQ3 = (
+    3.00198505138664455042e-6,
+    2.52448340349684104192e-3,
+    2.27265548208155028766e-1,
+    2.00000000000000000009e0,
+)
 # x * log2(e) + 1.5 * 2**52 rounds to an integer n held in the low mantissa bits
 _ROUND_SHIFT = 6755399441055744.0
 # The 1/6 of the RK4 updates as a product (a rounding-level change, the same in every
@@ -290,7 +295,9 @@ def controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on):
     tuple
         ``(vc_k, m1(t_k), xd_{k+1}, vd_{k+1}, triggered, t_on)``.
     """
-    return _ctrl(pv[0], pv[1], pv[10], pv[9], lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], k, f, xd, vd, x, triggered, t_on)
+    return _ctrl(
+        pv[0], pv[1], pv[10], pv[9], lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], k, f, xd, vd, x, triggered, t_on
+    )
 
 
 @_kernel(inline="always")
@@ -430,15 +437,7 @@ def _step_post(dt, itau, stroke, k, n, t_quiet, f, xd, vd, x, v, vc, xd1, vd1, r
             status = _ST_NONFINITE
         elif abs(x1) > stroke:
             status = _ST_STROKE
-        elif (
-            f == 0.0
-            and vd == 0.0
-            and vd1 == 0.0
-            and xd1 == xd
-            and x1 == x
-            and v1 == v
-            and (k + 1) * dt >= t_quiet
-        ):
+        elif f == 0.0 and vd == 0.0 and vd1 == 0.0 and xd1 == xd and x1 == x and v1 == v and (k + 1) * dt >= t_quiet:
             # Exact shortcut: a fixed point with vd = 0 and the force 0 for good; every
             # later step maps the state to itself (all RK4 stages of the controller are
             # 0 whatever m1 is, the servo map is time-invariant), so only t and m1 change.
@@ -469,7 +468,9 @@ def _step(dt, gain, itau, r, ive, stroke, kind, p0, p1, p2, thr, im1, f, k, n, t
         vc, m1k, xd1, vd1, triggered, t_on = _ctrl(
             dt, gain, r, ive, kind, p0, p1, p2, thr, im1, k, f, xd, vd, x, triggered, t_on
         )
-    a, x1, v1, status = _step_post(dt, itau, stroke, k, n, t_quiet, f, xd, vd, x, v, vc, xd1, vd1, at_rest and not triggered)
+    a, x1, v1, status = _step_post(
+        dt, itau, stroke, k, n, t_quiet, f, xd, vd, x, v, vc, xd1, vd1, at_rest and not triggered
+    )
     return f, vc, m1k, a, xd1, vd1, x1, v1, triggered, t_on, status
 
 
@@ -658,7 +659,6 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
     st_b = np.zeros(LANES, dtype=np.bool_)
     w_f = np.empty(LANES)
     w_vc = np.empty(LANES)
-    w_ia = np.empty(LANES)
     w_ib = np.empty(LANES)
     w_ic = np.empty(LANES)
     w_k1 = np.empty(LANES)
@@ -760,7 +760,20 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
             xd1 = w_xd1[j]
             vd1 = w_vd1[j]
             a, x1, v1, status = _step_post(
-                dt, P[i, 8], P[i, 7], k, ns[i], st_f[j, 5], f, st_f[j, 0], st_f[j, 1], x, v, w_vc[j], xd1, vd1,
+                dt,
+                P[i, 8],
+                P[i, 7],
+                k,
+                ns[i],
+                st_f[j, 5],
+                f,
+                st_f[j, 0],
+                st_f[j, 1],
+                x,
+                v,
+                w_vc[j],
+                xd1,
+                vd1,
                 w_rest[j],
             )
             vbuf[j, k] = v

@@ -23,14 +23,14 @@ from __future__ import annotations
 import json
 import socket
 import time
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 __all__ = ["LslUnavailable", "LslOutlets", "STREAMS", "import_pylsl"]
 
-STREAMS = (("Force", "Force", "N"), ("Position", "Position", "m"),
-           ("Command", "Velocity", "m/s"))
+STREAMS = (("Force", "Force", "N"), ("Position", "Position", "m"), ("Command", "Velocity", "m/s"))
 
 
 class LslUnavailable(RuntimeError):
@@ -49,8 +49,8 @@ def import_pylsl() -> Any:
         import pylsl  # noqa: PLC0415 (optional dependency, imported on use)
     except (ImportError, OSError, RuntimeError) as exc:
         raise LslUnavailable(
-            "LSL streaming needs pylsl: pip install 'assistlab[lsl]' (or pylsl>=1.16); "
-            f"import failed: {exc}") from exc
+            f"LSL streaming needs pylsl: pip install 'assistlab[lsl]' (or pylsl>=1.16); import failed: {exc}"
+        ) from exc
     return pylsl
 
 
@@ -68,23 +68,22 @@ class LslOutlets:
         Nominal rate of the sample streams (the controller's 1/dt).
     """
 
-    def __init__(self, name: str = "AssistLab", source_id: str | None = None,
-                 rate_hz: float = 1000.0):
+    def __init__(self, name: str = "AssistLab", source_id: str | None = None, rate_hz: float = 1000.0):
         pylsl = import_pylsl()
         self._pylsl = pylsl
         self.name = name
         self.source_id = source_id or f"assistlab-{socket.gethostname()}"
         self.outlets: dict[str, Any] = {}
         for what, stype, unit in STREAMS:
-            info = pylsl.StreamInfo(f"{name}-{what}", stype, 1, rate_hz, pylsl.cf_double64,
-                                    f"{self.source_id}-{what}")
+            info = pylsl.StreamInfo(f"{name}-{what}", stype, 1, rate_hz, pylsl.cf_double64, f"{self.source_id}-{what}")
             ch = info.desc().append_child("channels").append_child("channel")
             ch.append_child_value("label", what.lower())
             ch.append_child_value("unit", unit)
             info.desc().append_child_value("manufacturer", "AssistLab")
             self.outlets[what] = pylsl.StreamOutlet(info, chunk_size=0, max_buffered=60)
-        info = pylsl.StreamInfo(f"{name}-Markers", "Markers", 1, pylsl.IRREGULAR_RATE,
-                                pylsl.cf_string, f"{self.source_id}-Markers")
+        info = pylsl.StreamInfo(
+            f"{name}-Markers", "Markers", 1, pylsl.IRREGULAR_RATE, pylsl.cf_string, f"{self.source_id}-Markers"
+        )
         self.outlets["Markers"] = pylsl.StreamOutlet(info)
         # LSL's clock and perf_counter are both CLOCK_MONOTONIC on Linux; measure the
         # offset anyway (it is 0 there) so other platforms map correctly.
@@ -105,8 +104,9 @@ class LslOutlets:
         """
         return np.asarray(perf_ns, dtype=float) / 1e9 + self.offset_s
 
-    def push(self, force: Sequence[float], position: Sequence[float],
-             command: Sequence[float], read_ns: Sequence[int]) -> None:
+    def push(
+        self, force: Sequence[float], position: Sequence[float], command: Sequence[float], read_ns: Sequence[int]
+    ) -> None:
         """Push one chunk of samples (equal lengths), stamped with their read times.
 
         Parameters
@@ -127,8 +127,7 @@ class LslOutlets:
         for what, values in (("Force", force), ("Position", position), ("Command", command)):
             self.outlets[what].push_chunk(np.asarray(values, dtype=np.float64).reshape(n, 1), ts)
 
-    def marker(self, text: str, info: Mapping[str, Any] | None = None,
-               perf_ns: int | None = None) -> None:
+    def marker(self, text: str, info: Mapping[str, Any] | None = None, perf_ns: int | None = None) -> None:
         """Push a marker, e.g. ``trial_start`` with the trial's info as JSON.
 
         Parameters

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping, Union
+from typing import Any
 
 import numpy as np
 
@@ -103,7 +104,7 @@ class AssistParams:
         return {k: float(getattr(self, k)) for k in self.__dataclass_fields__}
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "AssistParams":
+    def from_dict(cls, data: Mapping[str, Any]) -> AssistParams:
         """Build parameters from :meth:`to_dict` output.
 
         Parameters
@@ -129,8 +130,17 @@ class AssistParams:
         """
         return np.array(
             [
-                self.dt, self.gain, self.servo_tau, self.mu, self.m2, self.g, self.v_eps, self.stroke,
-                1.0 / self.servo_tau, 1.0 / self.v_eps, self.mu * self.m2 * self.g,
+                self.dt,
+                self.gain,
+                self.servo_tau,
+                self.mu,
+                self.m2,
+                self.g,
+                self.v_eps,
+                self.stroke,
+                1.0 / self.servo_tau,
+                1.0 / self.v_eps,
+                self.mu * self.m2 * self.g,
             ],
             dtype=np.float64,
         )
@@ -172,7 +182,7 @@ class ConstantMass:
         return {"kind": "constant", "m1": float(self.m1)}
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "ConstantMass":
+    def from_dict(cls, data: Mapping[str, Any]) -> ConstantMass:
         """Build the law from :meth:`to_dict` output.
 
         Parameters
@@ -241,7 +251,7 @@ class ExponentialMass:
         """Smallest m1 the law can take (``final``), kg."""
         return float(self.final)
 
-    def m1(self, t: Union[float, np.ndarray], t_on: float | None) -> Union[float, np.ndarray]:
+    def m1(self, t: float | np.ndarray, t_on: float | None) -> float | np.ndarray:
         """Evaluate the law.
 
         Parameters
@@ -280,7 +290,7 @@ class ExponentialMass:
         }
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "ExponentialMass":
+    def from_dict(cls, data: Mapping[str, Any]) -> ExponentialMass:
         """Build the law from :meth:`to_dict` output.
 
         Parameters
@@ -313,7 +323,7 @@ class ExponentialMass:
         return np.array([1.0, self.final, self.amplitude, self.rate, self.threshold, 0.0], dtype=np.float64)
 
 
-MassLaw = Union[ConstantMass, ExponentialMass]
+MassLaw = ConstantMass | ExponentialMass
 
 
 def law_from_dict(data: Mapping[str, Any]) -> MassLaw:
@@ -416,7 +426,5 @@ def stability_report(params: AssistParams, law: MassLaw | None = None) -> tuple[
     if law is not None:
         z = params.dt * params.resistance / (law.min_m1 * params.v_eps)
         if not z < RK4_REAL_AXIS_LIMIT:
-            return False, (
-                f"unstable resistance: dt*mu*m2*g/(m1*v_eps)={z:.4g} >= {RK4_REAL_AXIS_LIMIT:.4g}"
-            )
+            return False, (f"unstable resistance: dt*mu*m2*g/(m1*v_eps)={z:.4g} >= {RK4_REAL_AXIS_LIMIT:.4g}")
     return True, ""

@@ -20,8 +20,9 @@ import queue as queue_mod
 import sys
 import time
 import traceback
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -31,8 +32,13 @@ from .rig import Rig, RigError, RigLost, SampleTimeout, make_rig
 from .simulate import Fault, SimResult
 
 __all__ = [
-    "SIGNALS", "SampleChunk", "TimingStats", "TrialRecording", "RealtimeLoop",
-    "TrialProcess", "run_trial",
+    "SIGNALS",
+    "SampleChunk",
+    "TimingStats",
+    "TrialRecording",
+    "RealtimeLoop",
+    "TrialProcess",
+    "run_trial",
 ]
 
 SIGNALS = ("t", "force", "xd", "vd", "x", "v", "vc", "m1", "a")
@@ -265,10 +271,22 @@ class RealtimeLoop:
         If (params, law) lies outside the stable region: never drive it on a rig.
     """
 
-    def __init__(self, rig: Rig, params: AssistParams, law: MassLaw, duration: float, *,
-                 paced: bool = True, max_consecutive_misses: int = 20, spin_us: float = 300.0,
-                 chunk_size: int = 50, on_samples: Callable[[SampleChunk], None] | None = None,
-                 stop_event: Any = None, lsl: Any = None, realtime_priority: bool = False):
+    def __init__(
+        self,
+        rig: Rig,
+        params: AssistParams,
+        law: MassLaw,
+        duration: float,
+        *,
+        paced: bool = True,
+        max_consecutive_misses: int = 20,
+        spin_us: float = 300.0,
+        chunk_size: int = 50,
+        on_samples: Callable[[SampleChunk], None] | None = None,
+        stop_event: Any = None,
+        lsl: Any = None,
+        realtime_priority: bool = False,
+    ):
         ok, why = stability_report(params, law)
         if not ok:
             raise ValueError(f"params: outside the stable region ({why})")
@@ -330,8 +348,8 @@ class RealtimeLoop:
         chunk, on_samples, lsl = self.chunk_size, self.on_samples, self.lsl
         misses = timeouts = run = run_timeouts = longest = 0
         fault: Fault | None = None
-        m = 0   # samples recorded
-        sent = 0   # samples streamed
+        m = 0  # samples recorded
+        sent = 0  # samples streamed
         rt_before = _try_realtime_priority() if self.realtime_priority else None
         rt = rt_before is not None
         gc_was = gc.isenabled()
@@ -449,15 +467,17 @@ class RealtimeLoop:
                 pass
         flush(m)
         if lsl is not None:
-            lsl.marker("fault" if fault else "trial_end",
-                       {"reason": fault.reason, "step": fault.step} if fault else {"samples": m})
-        return self._record(sig, m, fault, exact_v, read_ns, late_ns, step_ns,
-                            misses, timeouts, longest, wall, rt)
+            lsl.marker(
+                "fault" if fault else "trial_end",
+                {"reason": fault.reason, "step": fault.step} if fault else {"samples": m},
+            )
+        return self._record(sig, m, fault, exact_v, read_ns, late_ns, step_ns, misses, timeouts, longest, wall, rt)
 
-    def _record(self, sig, m, fault, exact_v, read_ns, late_ns, step_ns, misses, timeouts,
-                longest, wall, rt) -> TrialRecording:
-        arrays = {s: sig[s][:max(m, 1)].copy() for s in SIGNALS}
-        if m == 0:   # faulted before the first sample: one sample at rest
+    def _record(
+        self, sig, m, fault, exact_v, read_ns, late_ns, step_ns, misses, timeouts, longest, wall, rt
+    ) -> TrialRecording:
+        arrays = {s: sig[s][: max(m, 1)].copy() for s in SIGNALS}
+        if m == 0:  # faulted before the first sample: one sample at rest
             for s in SIGNALS:
                 arrays[s][:] = 0.0
             arrays["force"][:] = math.nan
@@ -471,25 +491,35 @@ class RealtimeLoop:
             if smooth is not None:
                 arrays["v"], arrays["a"] = smooth
             prov["velocity_estimate"] = (
-                f"savgol(window={_SAVGOL_WINDOW}, order={_SAVGOL_ORDER}) of the encoder position")
-        result = SimResult(**arrays, fault=fault, t_on=self.controller.t_on,
-                           params=self.params, law=self.law)
+                f"savgol(window={_SAVGOL_WINDOW}, order={_SAVGOL_ORDER}) of the encoder position"
+            )
+        result = SimResult(**arrays, fault=fault, t_on=self.controller.t_on, params=self.params, law=self.law)
         stats_fn = getattr(self.rig, "stats", None)
         link = dict(stats_fn()) if callable(stats_fn) else {}
         la = late_ns[:m] if self.paced else np.zeros(0, dtype=np.int64)
         lp = _pct_us(la)
         sp = _pct_us(step_ns[:m])
         timing = TimingStats(
-            paced=self.paced, steps=m, misses=misses, sample_timeouts=timeouts,
-            longest_miss_run=longest, lateness_us_p50=lp[0], lateness_us_p99=lp[1],
-            lateness_us_max=lp[2], steps_late_over_1ms=int(np.count_nonzero(la > 1_000_000)),
-            step_us_p50=sp[0], step_us_p99=sp[1], step_us_max=sp[2], wall_s=wall,
-            realtime_priority=rt)
-        return TrialRecording(result=result, timing=timing, link=link, provenance=prov,
-                              read_ns=read_ns[:m].copy())
+            paced=self.paced,
+            steps=m,
+            misses=misses,
+            sample_timeouts=timeouts,
+            longest_miss_run=longest,
+            lateness_us_p50=lp[0],
+            lateness_us_p99=lp[1],
+            lateness_us_max=lp[2],
+            steps_late_over_1ms=int(np.count_nonzero(la > 1_000_000)),
+            step_us_p50=sp[0],
+            step_us_p99=sp[1],
+            step_us_max=sp[2],
+            wall_s=wall,
+            realtime_priority=rt,
+        )
+        return TrialRecording(result=result, timing=timing, link=link, provenance=prov, read_ns=read_ns[:m].copy())
 
 
 # --- the server's entry points ---------------------------------------------------
+
 
 def _build_rig(rig: Any, params: AssistParams) -> tuple[Rig, bool]:
     """(rig, made_here): a spec or a factory is built (and later closed) here."""
@@ -510,15 +540,34 @@ def _build_lsl(lsl: Any) -> tuple[Any, bool]:
     return lsl, False
 
 
-def _run_here(rig: Any, params: AssistParams, law: MassLaw, duration: float, *,
-              paced: bool, on_samples: Callable | None, stop_event: Any, lsl: Any,
-              trial_info: Mapping[str, Any] | None, **loop_options: Any) -> TrialRecording:
+def _run_here(
+    rig: Any,
+    params: AssistParams,
+    law: MassLaw,
+    duration: float,
+    *,
+    paced: bool,
+    on_samples: Callable | None,
+    stop_event: Any,
+    lsl: Any,
+    trial_info: Mapping[str, Any] | None,
+    **loop_options: Any,
+) -> TrialRecording:
     rig_obj, made = _build_rig(rig, params)
     outlets, made_lsl = _build_lsl(lsl)
     try:
         rig_obj.open()
-        loop = RealtimeLoop(rig_obj, params, law, duration, paced=paced, on_samples=on_samples,
-                            stop_event=stop_event, lsl=outlets, **loop_options)
+        loop = RealtimeLoop(
+            rig_obj,
+            params,
+            law,
+            duration,
+            paced=paced,
+            on_samples=on_samples,
+            stop_event=stop_event,
+            lsl=outlets,
+            **loop_options,
+        )
         rec = loop.run(trial_info)
     finally:
         if made:
@@ -530,15 +579,33 @@ def _run_here(rig: Any, params: AssistParams, law: MassLaw, duration: float, *,
     return rec
 
 
-def _child_main(q: Any, stop_event: Any, rig: Any, params: AssistParams, law: MassLaw,
-                duration: float, paced: bool, lsl: Any, trial_info: Any,
-                loop_options: dict[str, Any]) -> None:
+def _child_main(
+    q: Any,
+    stop_event: Any,
+    rig: Any,
+    params: AssistParams,
+    law: MassLaw,
+    duration: float,
+    paced: bool,
+    lsl: Any,
+    trial_info: Any,
+    loop_options: dict[str, Any],
+) -> None:
     # The step must not wait for the GIL behind the queue's feeder thread for long.
     sys.setswitchinterval(0.0002)
     try:
-        rec = _run_here(rig, params, law, duration, paced=paced,
-                        on_samples=lambda c: q.put(("samples", c)), stop_event=stop_event,
-                        lsl=lsl, trial_info=trial_info, **loop_options)
+        rec = _run_here(
+            rig,
+            params,
+            law,
+            duration,
+            paced=paced,
+            on_samples=lambda c: q.put(("samples", c)),
+            stop_event=stop_event,
+            lsl=lsl,
+            trial_info=trial_info,
+            **loop_options,
+        )
         q.put(("done", rec))
     except BaseException as exc:  # report everything; the parent raises it
         q.put(("error", f"{type(exc).__name__}: {exc}", traceback.format_exc()))
@@ -558,20 +625,42 @@ class TrialProcess:
         As for `run_trial`.
     """
 
-    def __init__(self, rig: Any, params: AssistParams, law: MassLaw, duration: float, *,
-                 paced: bool = True, lsl: Any = None,
-                 trial_info: Mapping[str, Any] | None = None, **loop_options: Any):
+    def __init__(
+        self,
+        rig: Any,
+        params: AssistParams,
+        law: MassLaw,
+        duration: float,
+        *,
+        paced: bool = True,
+        lsl: Any = None,
+        trial_info: Mapping[str, Any] | None = None,
+        **loop_options: Any,
+    ):
         ctx = mp.get_context("spawn")
         self._queue = ctx.Queue()
         self._stop = ctx.Event()
         self.duration = float(duration)
         self._proc = ctx.Process(
-            target=_child_main, name="assistlab-trial", daemon=True,
-            args=(self._queue, self._stop, rig, params, law, duration, paced, lsl,
-                  dict(trial_info or {}), loop_options))
+            target=_child_main,
+            name="assistlab-trial",
+            daemon=True,
+            args=(
+                self._queue,
+                self._stop,
+                rig,
+                params,
+                law,
+                duration,
+                paced,
+                lsl,
+                dict(trial_info or {}),
+                loop_options,
+            ),
+        )
         self.recording: TrialRecording | None = None
 
-    def start(self) -> "TrialProcess":
+    def start(self) -> TrialProcess:
         """Spawn the process (imports numpy and the kernel: ~1 s).
 
         Returns
@@ -591,8 +680,7 @@ class TrialProcess:
         """
         self._stop.set()
 
-    def chunks(self, timeout: float | None = None,
-               stop_event: Any = None) -> Iterator[SampleChunk]:
+    def chunks(self, timeout: float | None = None, stop_event: Any = None) -> Iterator[SampleChunk]:
         """Yield chunks as they arrive until the trial ends (then `recording` is set).
 
         Raises
@@ -621,10 +709,10 @@ class TrialProcess:
                 msg = self._queue.get(timeout=0.1)
             except queue_mod.Empty:
                 if not self._proc.is_alive() and self._queue.empty():
-                    raise RigError(f"trial process died (exit code {self._proc.exitcode})")
+                    raise RigError(f"trial process died (exit code {self._proc.exitcode})") from None
                 if time.monotonic() > deadline:
                     self.abort()
-                    raise RigError(f"trial process gave no result within {limit:.0f} s")
+                    raise RigError(f"trial process gave no result within {limit:.0f} s") from None
                 continue
             kind = msg[0]
             if kind == "samples":
@@ -639,8 +727,12 @@ class TrialProcess:
                 err.remote_traceback = msg[2]
                 raise err
 
-    def wait(self, on_samples: Callable[[SampleChunk], None] | None = None,
-             stop_event: Any = None, timeout: float | None = None) -> TrialRecording:
+    def wait(
+        self,
+        on_samples: Callable[[SampleChunk], None] | None = None,
+        stop_event: Any = None,
+        timeout: float | None = None,
+    ) -> TrialRecording:
         """Drain the chunks (passing each to on_samples) and return the recording.
 
         Parameters
@@ -679,11 +771,20 @@ class TrialProcess:
             self._proc.join(timeout=2.0)
 
 
-def run_trial(rig: Any, params: AssistParams, law: MassLaw, duration: float, *,
-              paced: bool = True, on_samples: Callable[[SampleChunk], None] | None = None,
-              in_process: bool = True, stop_event: Any = None, lsl: Any = None,
-              trial_info: Mapping[str, Any] | None = None,
-              **loop_options: Any) -> TrialRecording:
+def run_trial(
+    rig: Any,
+    params: AssistParams,
+    law: MassLaw,
+    duration: float,
+    *,
+    paced: bool = True,
+    on_samples: Callable[[SampleChunk], None] | None = None,
+    in_process: bool = True,
+    stop_event: Any = None,
+    lsl: Any = None,
+    trial_info: Mapping[str, Any] | None = None,
+    **loop_options: Any,
+) -> TrialRecording:
     """Run one trial on a rig; what the server calls.
 
     Parameters
@@ -719,13 +820,21 @@ def run_trial(rig: Any, params: AssistParams, law: MassLaw, duration: float, *,
     TrialRecording
     """
     if in_process:
-        return _run_here(rig, params, law, duration, paced=paced, on_samples=on_samples,
-                         stop_event=stop_event, lsl=lsl, trial_info=trial_info, **loop_options)
+        return _run_here(
+            rig,
+            params,
+            law,
+            duration,
+            paced=paced,
+            on_samples=on_samples,
+            stop_event=stop_event,
+            lsl=lsl,
+            trial_info=trial_info,
+            **loop_options,
+        )
     if not (isinstance(rig, Mapping) or callable(rig)) or isinstance(rig, Rig):
-        raise ValueError("rig: a spec dict (or a module-level factory) is needed to run "
-                         "the trial in its own process")
-    proc = TrialProcess(rig, params, law, duration, paced=paced, lsl=lsl,
-                        trial_info=trial_info, **loop_options).start()
+        raise ValueError("rig: a spec dict (or a module-level factory) is needed to run the trial in its own process")
+    proc = TrialProcess(rig, params, law, duration, paced=paced, lsl=lsl, trial_info=trial_info, **loop_options).start()
     rec = proc.wait(on_samples=on_samples, stop_event=stop_event)
     if isinstance(rig, Mapping):
         rec.provenance.setdefault("rig_spec", dict(rig))

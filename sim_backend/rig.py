@@ -8,7 +8,8 @@ in a process of its own.
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Protocol, runtime_checkable
+from collections.abc import Mapping
+from typing import Any, Protocol, runtime_checkable
 
 __all__ = ["Rig", "RigError", "RigLost", "SampleTimeout", "make_rig", "RIG_KINDS"]
 

@@ -32,8 +32,18 @@ import numpy as np
 
 from .calibration import Calibration, RigProfile
 from .udp import (
-    CMD_START, CMD_STOP, CMD_TARE, ST_CLAMPED, ST_CMD_GAP, ST_RUNNING, ST_SERVO_FAULT,
-    ST_TARE, Sample, pack_sample, seq_diff, unpack_command,
+    CMD_START,
+    CMD_STOP,
+    CMD_TARE,
+    ST_CLAMPED,
+    ST_CMD_GAP,
+    ST_RUNNING,
+    ST_SERVO_FAULT,
+    ST_TARE,
+    Sample,
+    pack_sample,
+    seq_diff,
+    unpack_command,
 )
 
 __all__ = ["RigEmulator", "main"]
@@ -76,11 +86,24 @@ class RigEmulator:
         answering altogether, or reports a servo alarm.
     """
 
-    def __init__(self, rig: Any, profile: RigProfile | None = None, *, host: str = "127.0.0.1",
-                 port: int = 0, sensor_offset_v: float = 0.1, noise_v: float = 0.0,
-                 origin_counts: int = 123_456, seed: int = 0, drop_every: int = 0,
-                 duplicate_every: int = 0, delay_every: int = 0, delay_s: float = 0.003,
-                 stall_after_s: float | None = None, fault_after_s: float | None = None):
+    def __init__(
+        self,
+        rig: Any,
+        profile: RigProfile | None = None,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        sensor_offset_v: float = 0.1,
+        noise_v: float = 0.0,
+        origin_counts: int = 123_456,
+        seed: int = 0,
+        drop_every: int = 0,
+        duplicate_every: int = 0,
+        delay_every: int = 0,
+        delay_s: float = 0.003,
+        stall_after_s: float | None = None,
+        fault_after_s: float | None = None,
+    ):
         self.rig = rig
         self.profile = profile or RigProfile()
         self.cal = Calibration(self.profile)
@@ -108,9 +131,18 @@ class RigEmulator:
         self._delayed: list[tuple[int, int, bytes, tuple]] = []
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self.counts = {"commands": 0, "malformed": 0, "samples": 0, "sent": 0, "dropped": 0,
-                       "duplicated": 0, "delayed": 0, "command_gaps": 0, "trials": 0,
-                       "stalled": False}
+        self.counts = {
+            "commands": 0,
+            "malformed": 0,
+            "samples": 0,
+            "sent": 0,
+            "dropped": 0,
+            "duplicated": 0,
+            "delayed": 0,
+            "command_gaps": 0,
+            "trials": 0,
+            "stalled": False,
+        }
 
     @property
     def address(self) -> tuple[str, int]:
@@ -255,7 +287,7 @@ class RigEmulator:
                 self.handle(data, peer)
         return dict(self.counts)
 
-    def start(self) -> "RigEmulator":
+    def start(self) -> RigEmulator:
         """Serve in a daemon thread (for tests); `shutdown` stops it.
 
         Returns
@@ -279,7 +311,7 @@ class RigEmulator:
             self._thread.join(timeout=2.0)
         self.sock.close()
 
-    def __enter__(self) -> "RigEmulator":
+    def __enter__(self) -> RigEmulator:
         return self.start()
 
     def __exit__(self, *exc: Any) -> None:
@@ -311,8 +343,9 @@ def main(argv: list[str] | None = None) -> int:
     int
         Exit status.
     """
-    ap = argparse.ArgumentParser(prog="python -m sim_backend.rig_emulator",
-                                 description="UDP rig emulator (loopback only).")
+    ap = argparse.ArgumentParser(
+        prog="python -m sim_backend.rig_emulator", description="UDP rig emulator (loopback only)."
+    )
     ap.add_argument("--host", default="127.0.0.1", help="loopback address to bind")
     ap.add_argument("--port", type=int, required=True, help="UDP port (0: a free one)")
     ap.add_argument("--subject-seed", type=int, default=0)
@@ -327,14 +360,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duplicate-every", type=int, default=0, metavar="K")
     ap.add_argument("--delay-every", type=int, default=0, metavar="K")
     ap.add_argument("--delay-ms", type=float, default=3.0)
-    ap.add_argument("--stall-after", type=float, default=None, metavar="S",
-                    help="stop answering after S s of trial time")
-    ap.add_argument("--fault-after", type=float, default=None, metavar="S",
-                    help="report a servo alarm after S s of trial time")
-    ap.add_argument("--exit-after", type=float, default=None, metavar="S",
-                    help="exit after S s of wall time")
-    ap.add_argument("--realtime-priority", action="store_true",
-                    help="run under SCHED_FIFO (needs CAP_SYS_NICE; skipped otherwise)")
+    ap.add_argument(
+        "--stall-after", type=float, default=None, metavar="S", help="stop answering after S s of trial time"
+    )
+    ap.add_argument(
+        "--fault-after", type=float, default=None, metavar="S", help="report a servo alarm after S s of trial time"
+    )
+    ap.add_argument("--exit-after", type=float, default=None, metavar="S", help="exit after S s of wall time")
+    ap.add_argument(
+        "--realtime-priority", action="store_true", help="run under SCHED_FIFO (needs CAP_SYS_NICE; skipped otherwise)"
+    )
     args = ap.parse_args(argv)
     if args.realtime_priority:
         try:
@@ -351,11 +386,19 @@ def main(argv: list[str] | None = None) -> int:
         profile = RigProfile.from_dict(json.loads(text))
     try:
         emu = RigEmulator(
-            _build_rig(args), profile, host=args.host, port=args.port,
-            sensor_offset_v=args.sensor_offset_v, noise_v=args.noise_v,
-            drop_every=args.drop_every, duplicate_every=args.duplicate_every,
-            delay_every=args.delay_every, delay_s=args.delay_ms / 1e3,
-            stall_after_s=args.stall_after, fault_after_s=args.fault_after)
+            _build_rig(args),
+            profile,
+            host=args.host,
+            port=args.port,
+            sensor_offset_v=args.sensor_offset_v,
+            noise_v=args.noise_v,
+            drop_every=args.drop_every,
+            duplicate_every=args.duplicate_every,
+            delay_every=args.delay_every,
+            delay_s=args.delay_ms / 1e3,
+            stall_after_s=args.stall_after,
+            fault_after_s=args.fault_after,
+        )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

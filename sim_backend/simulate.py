@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import functools
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -179,7 +180,7 @@ class SimResult:
         t_on: float | None = None,
         params: AssistParams | None = None,
         law: MassLaw | None = None,
-    ) -> "SimResult":
+    ) -> SimResult:
         """Build a result from per-step samples gathered elsewhere (e.g. a rig recording).
 
         Parameters
@@ -262,9 +263,7 @@ def _source_parts(source) -> tuple[int, np.ndarray, np.ndarray]:
     try:
         return source.kernel_source()
     except AttributeError:
-        raise TypeError(
-            f"source must be a ForceTrace or a VirtualSubject, got {type(source).__name__}"
-        ) from None
+        raise TypeError(f"source must be a ForceTrace or a VirtualSubject, got {type(source).__name__}") from None
 
 
 @functools.lru_cache(maxsize=1024)

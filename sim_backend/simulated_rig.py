@@ -6,7 +6,8 @@ same plant steps, same order); paced, it stands in for the hardware at 1 kHz.
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 __all__ = ["SimulatedRig", "source_force"]
 
@@ -69,7 +70,7 @@ class SimulatedRig:
         self.running = False
 
     @classmethod
-    def from_spec(cls, spec: Mapping[str, Any], params: Any = None) -> "SimulatedRig":
+    def from_spec(cls, spec: Mapping[str, Any], params: Any = None) -> SimulatedRig:
         """Build from ``{"subject_seed": 3, "box": "medium"}`` or ``{"force_trace": [...]}``.
 
         ``spec["params"]`` (a dict of `AssistParams` fields) overrides ``params``.
@@ -202,8 +203,7 @@ class SimulatedRig:
             Source type, seed, box, servo_tau, dt.
         """
         src = type(self.source).__name__
-        out: dict[str, Any] = {"kind": "sim", "source": src, "servo_tau": self.params.servo_tau,
-                               "dt": self.params.dt}
+        out: dict[str, Any] = {"kind": "sim", "source": src, "servo_tau": self.params.servo_tau, "dt": self.params.dt}
         if hasattr(self.source, "seed"):
             out["seed"] = self.source.seed
         if hasattr(self.source, "box"):

@@ -13,8 +13,7 @@ subject's variation is drawn from its seed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -335,7 +334,7 @@ class VirtualSubject:
         """
         return 1, np.zeros(0), self._vector
 
-    def with_box(self, box: str | Box) -> "VirtualSubject":
+    def with_box(self, box: str | Box) -> VirtualSubject:
         """The same person (same seed, cohort and overrides) with another box.
 
         Parameters

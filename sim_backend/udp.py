@@ -22,8 +22,9 @@ import struct
 import sys
 import time
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -31,12 +32,29 @@ from .calibration import Calibration, RigProfile
 from .rig import RigLost, SampleTimeout
 
 __all__ = [
-    "MAGIC", "VERSION", "KIND_SAMPLE", "KIND_COMMAND",
-    "SAMPLE_STRUCT", "COMMAND_STRUCT",
-    "CMD_TARE", "CMD_START", "CMD_STOP",
-    "ST_RUNNING", "ST_SERVO_FAULT", "ST_ESTOP", "ST_CMD_GAP", "ST_CLAMPED", "ST_TARE",
-    "Sample", "Command", "pack_sample", "unpack_sample", "pack_command", "unpack_command",
-    "LinkCounters", "UdpRig",
+    "MAGIC",
+    "VERSION",
+    "KIND_SAMPLE",
+    "KIND_COMMAND",
+    "SAMPLE_STRUCT",
+    "COMMAND_STRUCT",
+    "CMD_TARE",
+    "CMD_START",
+    "CMD_STOP",
+    "ST_RUNNING",
+    "ST_SERVO_FAULT",
+    "ST_ESTOP",
+    "ST_CMD_GAP",
+    "ST_CLAMPED",
+    "ST_TARE",
+    "Sample",
+    "Command",
+    "pack_sample",
+    "unpack_sample",
+    "pack_command",
+    "unpack_command",
+    "LinkCounters",
+    "UdpRig",
 ]
 
 MAGIC = b"AL"
@@ -44,25 +62,25 @@ VERSION = 1
 KIND_SAMPLE = 1
 KIND_COMMAND = 2
 
-SAMPLE_STRUCT = struct.Struct("<2sBBIQdiIHH")   # 36 bytes
-COMMAND_STRUCT = struct.Struct("<2sBBIQdHH")    # 28 bytes
+SAMPLE_STRUCT = struct.Struct("<2sBBIQdiIHH")  # 36 bytes
+COMMAND_STRUCT = struct.Struct("<2sBBIQdHH")  # 28 bytes
 assert SAMPLE_STRUCT.size == 36 and COMMAND_STRUCT.size == 28
 
 # COMMAND flags (host -> rig)
-CMD_TARE = 0x0001    # hold still, answer with a sample at rest (plant frozen, no push)
-CMD_START = 0x0002   # begin a trial: plant at rest at zero, subject clock t = 0; answer sample 0
-CMD_STOP = 0x0004    # zero velocity, end the trial; command_volts is ignored (0 V)
+CMD_TARE = 0x0001  # hold still, answer with a sample at rest (plant frozen, no push)
+CMD_START = 0x0002  # begin a trial: plant at rest at zero, subject clock t = 0; answer sample 0
+CMD_STOP = 0x0004  # zero velocity, end the trial; command_volts is ignored (0 V)
 
 # SAMPLE status flags (rig -> host)
-ST_RUNNING = 0x0001      # a trial is running (between START and STOP)
+ST_RUNNING = 0x0001  # a trial is running (between START and STOP)
 ST_SERVO_FAULT = 0x0002  # the servo amplifier reports an alarm
-ST_ESTOP = 0x0004        # the emergency stop is pressed
-ST_CMD_GAP = 0x0008      # the rig saw a gap in command seq since its previous sample
-ST_CLAMPED = 0x0010      # the rig clamped the command at its own limit
-ST_TARE = 0x0020         # a tare sample (answer to CMD_TARE)
+ST_ESTOP = 0x0004  # the emergency stop is pressed
+ST_CMD_GAP = 0x0008  # the rig saw a gap in command seq since its previous sample
+ST_CLAMPED = 0x0010  # the rig clamped the command at its own limit
+ST_TARE = 0x0020  # a tare sample (answer to CMD_TARE)
 
 _SEQ_MOD = 1 << 32
-_TIMESPEC = struct.Struct("@qq")   # struct timespec (64-bit Linux)
+_TIMESPEC = struct.Struct("@qq")  # struct timespec (64-bit Linux)
 # Python's socket module does not export it; the value is Linux's (asm-generic/socket.h)
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
 
@@ -114,8 +132,18 @@ def pack_sample(s: Sample) -> bytes:
     bytes
         36 bytes.
     """
-    return SAMPLE_STRUCT.pack(MAGIC, VERSION, KIND_SAMPLE, s.seq % _SEQ_MOD, s.t_ns,
-                              s.force_volts, s.encoder_counts, s.ack_seq % _SEQ_MOD, s.status, 0)
+    return SAMPLE_STRUCT.pack(
+        MAGIC,
+        VERSION,
+        KIND_SAMPLE,
+        s.seq % _SEQ_MOD,
+        s.t_ns,
+        s.force_volts,
+        s.encoder_counts,
+        s.ack_seq % _SEQ_MOD,
+        s.status,
+        0,
+    )
 
 
 def unpack_sample(buf: bytes) -> Sample | None:
@@ -152,8 +180,7 @@ def pack_command(c: Command) -> bytes:
     bytes
         28 bytes.
     """
-    return COMMAND_STRUCT.pack(MAGIC, VERSION, KIND_COMMAND, c.seq % _SEQ_MOD, c.t_ns,
-                               c.command_volts, c.flags, 0)
+    return COMMAND_STRUCT.pack(MAGIC, VERSION, KIND_COMMAND, c.seq % _SEQ_MOD, c.t_ns, c.command_volts, c.flags, 0)
 
 
 def unpack_command(buf: bytes) -> Command | None:
@@ -264,8 +291,7 @@ def _percentiles_us(ns: list[int]) -> dict[str, float]:
     if not ns:
         return {"p50": math.nan, "p99": math.nan, "max": math.nan}
     a = np.asarray(ns, dtype=float) / 1e3
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max())}
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
 class UdpRig:
@@ -287,9 +313,17 @@ class UdpRig:
         interfaces; port 0: any free port).
     """
 
-    def __init__(self, host: str, port: int, profile: RigProfile | None = None, *,
-                 read_timeout_s: float = 0.0005, lost_after_s: float = 0.05,
-                 local_host: str | None = None, local_port: int = 0):
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        profile: RigProfile | None = None,
+        *,
+        read_timeout_s: float = 0.0005,
+        lost_after_s: float = 0.05,
+        local_host: str | None = None,
+        local_port: int = 0,
+    ):
         if read_timeout_s <= 0:
             raise ValueError("read_timeout_s: must be > 0")
         if lost_after_s < read_timeout_s:
@@ -303,7 +337,7 @@ class UdpRig:
         self.link = LinkCounters()
         self._sock: socket.socket | None = None
         self._seq = 0
-        self._expect: int | None = None   # ack_seq of the sample answering the last command
+        self._expect: int | None = None  # ack_seq of the sample answering the last command
         self._current: Sample | None = None
         self._last_rx_ns = 0
         self._sent_ns: dict[int, int] = {}
@@ -380,7 +414,7 @@ class UdpRig:
                     volts.append(s.force_volts)
             self.calibration.tare(volts)
         s = None
-        for _ in range(5):   # START is idempotent at rest: resend if its answer is lost
+        for _ in range(5):  # START is idempotent at rest: resend if its answer is lost
             self._send(0.0, CMD_START)
             s = self._await(self._setup_wait_ns)
             if s is not None:
@@ -404,8 +438,7 @@ class UdpRig:
         if s is None:
             s = self._await(self.read_timeout_ns)
             if s is None:
-                raise SampleTimeout(
-                    f"no sample within {self.read_timeout_ns / 1e6:.3g} ms")
+                raise SampleTimeout(f"no sample within {self.read_timeout_ns / 1e6:.3g} ms")
         self._current = None
         cal = self.calibration
         return cal.force_n(s.force_volts), cal.position_m(s.encoder_counts)
@@ -464,11 +497,19 @@ class UdpRig:
         rtt = _percentiles_us(self._rtt_ns)
         L = self.link
         return {
-            "sent": self.sent, "received": L.received, "dropped": L.dropped,
-            "late": L.late, "duplicated": L.duplicated, "out_of_order": L.out_of_order,
-            "malformed": L.malformed, "timeouts": self._timeouts,
-            "rig_reported_command_gaps": self.cmd_gaps, "newest_seq": L.newest,
-            "rtt_us_p50": rtt["p50"], "rtt_us_p99": rtt["p99"], "rtt_us_max": rtt["max"],
+            "sent": self.sent,
+            "received": L.received,
+            "dropped": L.dropped,
+            "late": L.late,
+            "duplicated": L.duplicated,
+            "out_of_order": L.out_of_order,
+            "malformed": L.malformed,
+            "timeouts": self._timeouts,
+            "rig_reported_command_gaps": self.cmd_gaps,
+            "newest_seq": L.newest,
+            "rtt_us_p50": rtt["p50"],
+            "rtt_us_p99": rtt["p99"],
+            "rtt_us_max": rtt["max"],
             "clamped_commands": self.calibration.clamped,
         }
 
@@ -480,8 +521,12 @@ class UdpRig:
         dict
             Address, wire version, calibration.
         """
-        return {"kind": "udp", "address": f"{self.address[0]}:{self.address[1]}",
-                "wire_version": VERSION, "calibration": self.calibration.to_dict()}
+        return {
+            "kind": "udp",
+            "address": f"{self.address[0]}:{self.address[1]}",
+            "wire_version": VERSION,
+            "calibration": self.calibration.to_dict(),
+        }
 
     # --- internals ----------------------------------------------------------
     def _send(self, volts: float, flags: int) -> None:
@@ -576,7 +621,8 @@ class UdpRig:
             if now - self._last_rx_ns > self.lost_after_ns:
                 raise RigLost(
                     f"rig lost: no datagram for {(now - self._last_rx_ns) / 1e6:.1f} ms "
-                    f"(lost_after_s={self.lost_after_ns / 1e9:g})")
+                    f"(lost_after_s={self.lost_after_ns / 1e9:g})"
+                )
             left = deadline - now
             if left <= 0:
                 self._timeouts += 1

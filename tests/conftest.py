@@ -78,8 +78,12 @@ def database_url(make_database_url):
 def settings(database_url, tmp_path):
     from app.config import Settings
 
-    return Settings(database_url=database_url, environment="test", data_dir=tmp_path / "data",
-                    secret_key="test-secret-key-" + "x" * 40)
+    return Settings(
+        database_url=database_url,
+        environment="test",
+        data_dir=tmp_path / "data",
+        secret_key="test-secret-key-" + "x" * 40,
+    )
 
 
 @pytest.fixture

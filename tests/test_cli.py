@@ -10,15 +10,17 @@ import pytest
 
 
 def run_cli(args, env, stdin=None):
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], input=stdin, capture_output=True, text=True,
-                          env=env, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "app.cli", *args], input=stdin, capture_output=True, text=True, env=env, timeout=300
+    )
 
 
 @pytest.fixture
 def env(database_url, tmp_path):
     e = dict(os.environ)
-    e.update(ASSISTLAB_DATABASE_URL=database_url, ASSISTLAB_DATA_DIR=str(tmp_path / "data"),
-             ASSISTLAB_ENVIRONMENT="test")
+    e.update(
+        ASSISTLAB_DATABASE_URL=database_url, ASSISTLAB_DATA_DIR=str(tmp_path / "data"), ASSISTLAB_ENVIRONMENT="test"
+    )
     return e
 
 
@@ -69,7 +71,9 @@ def test_migrate_on_a_new_database(tmp_path):
 
 
 def test_unmigrated_database_error_is_clear(tmp_path):
-    env = dict(os.environ, ASSISTLAB_DATABASE_URL=f"sqlite:///{tmp_path / 'empty.db'}", ASSISTLAB_DATA_DIR=str(tmp_path))
+    env = dict(
+        os.environ, ASSISTLAB_DATABASE_URL=f"sqlite:///{tmp_path / 'empty.db'}", ASSISTLAB_DATA_DIR=str(tmp_path)
+    )
     r = run_cli(["create-token", "x"], env)
     assert r.returncode != 0 and "assistlab migrate" in r.stderr and "Traceback" not in r.stderr
 
@@ -97,7 +101,12 @@ def test_demo_seed_is_idempotent(env, database):
 
 
 def test_serve_refuses_known_default_secret_in_production(tmp_path):
-    env = dict(os.environ, ASSISTLAB_DATABASE_URL=f"sqlite:///{tmp_path / 'x.db'}", ASSISTLAB_DATA_DIR=str(tmp_path),
-               ASSISTLAB_ENVIRONMENT="production", ASSISTLAB_SECRET_KEY="changeme")
+    env = dict(
+        os.environ,
+        ASSISTLAB_DATABASE_URL=f"sqlite:///{tmp_path / 'x.db'}",
+        ASSISTLAB_DATA_DIR=str(tmp_path),
+        ASSISTLAB_ENVIRONMENT="production",
+        ASSISTLAB_SECRET_KEY="changeme",
+    )
     r = run_cli(["serve", "--port", "1"], env)
     assert r.returncode == 2 and "known default" in r.stderr

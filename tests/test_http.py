@@ -33,10 +33,20 @@ def test_huge_ids_are_not_500(api):
 
 def test_openapi_documents_the_issue_paths(client):
     paths = client.get("/openapi.json").json()["paths"]
-    for path in ["/api/v1/auth/login", "/api/v1/auth/logout", "/api/v1/experiments", "/api/v1/experiments/{experiment_id}",
-                 "/api/v1/presets", "/api/v1/subjects", "/api/v1/subjects/{subject_id}",
-                 "/api/v1/experiments/{experiment_id}/sessions", "/api/v1/sessions/{session_id}",
-                 "/api/v1/trials/{trial_id}/run", "/api/v1/trials/{trial_id}/rerun", "/api/v1/trials/{trial_id}/responses"]:
+    for path in [
+        "/api/v1/auth/login",
+        "/api/v1/auth/logout",
+        "/api/v1/experiments",
+        "/api/v1/experiments/{experiment_id}",
+        "/api/v1/presets",
+        "/api/v1/subjects",
+        "/api/v1/subjects/{subject_id}",
+        "/api/v1/experiments/{experiment_id}/sessions",
+        "/api/v1/sessions/{session_id}",
+        "/api/v1/trials/{trial_id}/run",
+        "/api/v1/trials/{trial_id}/rerun",
+        "/api/v1/trials/{trial_id}/responses",
+    ]:
         assert path in paths, path
     assert set(paths["/api/v1/experiments/{experiment_id}"]) >= {"get", "patch", "delete"}
 

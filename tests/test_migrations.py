@@ -54,6 +54,7 @@ def test_writers_take_the_lock_at_begin(database):
     if not database.is_sqlite:
         return
     import sqlite3
+
     from sqlalchemy import text
 
     first = database.session(write=True)

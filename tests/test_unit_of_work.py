@@ -55,8 +55,11 @@ def test_a_write_request_is_authenticated_without_waiting_for_the_write_lock(cli
         assert r.status_code == 401
         assert holder.is_alive() and not release.is_set()  # answered while the lock was held
         writer = {}
-        t = threading.Thread(target=lambda: writer.update(r=client.post(
-            "/api/v1/subjects", json={"code": "S-LOCK"}, headers={"Authorization": f"Bearer {token}"})))
+        t = threading.Thread(
+            target=lambda: writer.update(
+                r=client.post("/api/v1/subjects", json={"code": "S-LOCK"}, headers={"Authorization": f"Bearer {token}"})
+            )
+        )
         t.start()
         t.join(0.5)
         assert t.is_alive()  # the valid write waits for its turn

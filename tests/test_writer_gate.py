@@ -87,8 +87,9 @@ def test_another_process_waits_for_the_turn_and_then_writes(db, tmp_path):
     child = None
     with db.unit_of_work() as s:
         s.execute(text("INSERT INTO t VALUES (1, 'parent')"))
-        child = subprocess.Popen([sys.executable, "-c", CHILD, db.url], stdout=subprocess.PIPE, text=True,
-                                 cwd=os.getcwd())
+        child = subprocess.Popen(
+            [sys.executable, "-c", CHILD, db.url], stdout=subprocess.PIPE, text=True, cwd=os.getcwd()
+        )
         assert child.stdout.readline().strip() == "ready"
         lines: list[str] = []
         reader = threading.Thread(target=lambda: lines.extend(child.stdout), daemon=True)

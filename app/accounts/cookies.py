@@ -20,8 +20,9 @@ def client_ip(request: Request) -> str | None:
     return request.client.host if request.client else None
 
 
-def sign_in(db: Session, request: Request, response: Response, username: str, password: str
-            ) -> tuple[User, LoginSession, str]:
+def sign_in(
+    db: Session, request: Request, response: Response, username: str, password: str
+) -> tuple[User, LoginSession, str]:
     """Check the password, open a server-side session and set its cookies on ``response``.
 
     Returns the user, the login session and the session's CSRF token. Raises
@@ -32,8 +33,12 @@ def sign_in(db: Session, request: Request, response: Response, username: str, pa
     service.end_login_session(db, request.cookies.get(security.SESSION_COOKIE))
     login_session, token = service.start_login_session(db, user, request.headers.get("user-agent"), settings=settings)
     csrf_token = security.csrf_token_for(request.app.state.secret_key, token)
-    cookie = {"max_age": int(settings.session_hours * 3600), "path": "/", "samesite": "lax",
-              "secure": cookie_secure(request)}
+    cookie = {
+        "max_age": int(settings.session_hours * 3600),
+        "path": "/",
+        "samesite": "lax",
+        "secure": cookie_secure(request),
+    }
     response.set_cookie(security.SESSION_COOKIE, token, httponly=True, **cookie)
     # Readable by page scripts so htmx can echo it in the X-CSRF-Token header.
     response.set_cookie(security.CSRF_COOKIE, csrf_token, httponly=False, **cookie)

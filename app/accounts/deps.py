@@ -16,9 +16,20 @@ from app.deps import SAFE_METHODS, DbSession
 from app.errors import Forbidden, Unauthorized
 
 __all__ = [
-    "AdminPrincipal", "AnyPrincipal", "CurrentPrincipal", "LoginDbSession", "OptionalPrincipal", "Principal",
-    "SubjectPrincipal", "csrf_token_for_request", "get_login_db", "get_principal", "require_admin",
-    "require_principal", "require_subject", "require_user",
+    "AdminPrincipal",
+    "AnyPrincipal",
+    "CurrentPrincipal",
+    "LoginDbSession",
+    "OptionalPrincipal",
+    "Principal",
+    "SubjectPrincipal",
+    "csrf_token_for_request",
+    "get_login_db",
+    "get_principal",
+    "require_admin",
+    "require_principal",
+    "require_subject",
+    "require_user",
 ]
 
 CSRF_FAILED = "CSRF token missing or invalid"
@@ -44,7 +55,11 @@ def get_principal(request: Request, db: DbSession) -> Principal | None:
     from app.tablet.security import DEVICE_COOKIE
 
     writing = request.method not in SAFE_METHODS
-    cookie, bearer, device = request.cookies.get(security.SESSION_COOKIE), _bearer(request), request.cookies.get(DEVICE_COOKIE)
+    cookie, bearer, device = (
+        request.cookies.get(security.SESSION_COOKIE),
+        _bearer(request),
+        request.cookies.get(DEVICE_COOKIE),
+    )
     if not writing:
         principal = service.resolve_principal(db, cookie, bearer, touch=False, device_token=device)
         _touch_after_read(request, principal, writing)

@@ -32,16 +32,25 @@ def login_page(request: Request, principal: OptionalPrincipal, next: str = "/") 
 
 
 @router.post("/login")
-def login(request: Request, db: LoginDbSession, username: Annotated[str, Form()] = "",
-          password: Annotated[str, Form()] = "", next: Annotated[str, Form()] = "/") -> Response:
+def login(
+    request: Request,
+    db: LoginDbSession,
+    username: Annotated[str, Form()] = "",
+    password: Annotated[str, Form()] = "",
+    next: Annotated[str, Form()] = "/",
+) -> Response:
     """The same rules as ``POST /api/v1/auth/login``; on success 303 to the page asked for."""
     response = RedirectResponse(_safe_next(next), status_code=303)
     try:
         cookies.sign_in(db, request, response, username, password)
     except (Unauthorized, TooManyRequests) as exc:
         # Returned, not raised: the failed attempt (rate limiting) must still commit.
-        return render(request, "auth/login.html", {"next": _safe_next(next), "username": username,
-                                                   "error": exc.message}, status_code=exc.status_code)
+        return render(
+            request,
+            "auth/login.html",
+            {"next": _safe_next(next), "username": username, "error": exc.message},
+            status_code=exc.status_code,
+        )
     return response
 
 

@@ -25,7 +25,9 @@ def list_users(db: Session) -> Sequence[User]:
 
 def get_login_session(db: Session, token_hash: str) -> tuple[LoginSession, User] | None:
     row = db.execute(
-        select(LoginSession, User).join(User, User.id == LoginSession.user_id).where(LoginSession.token_hash == token_hash)
+        select(LoginSession, User)
+        .join(User, User.id == LoginSession.user_id)
+        .where(LoginSession.token_hash == token_hash)
     ).first()
     return None if row is None else (row[0], row[1])
 
@@ -38,7 +40,9 @@ def touch_login_session(db: Session, login_session_id: int, now: dt.datetime) ->
     db.execute(update(LoginSession).where(LoginSession.id == login_session_id).values(last_seen_at=now))
 
 
-_TOKEN_BY_HASH = select(ApiToken, User).join(User, User.id == ApiToken.user_id).where(ApiToken.token_hash == bindparam("h"))
+_TOKEN_BY_HASH = (
+    select(ApiToken, User).join(User, User.id == ApiToken.user_id).where(ApiToken.token_hash == bindparam("h"))
+)
 
 
 def get_api_token(db: Session, token_hash: str) -> tuple[ApiToken, User] | None:
@@ -51,7 +55,9 @@ def get_api_token_of_user(db: Session, user_id: int, token_id: int) -> ApiToken 
 
 
 def list_api_tokens(db: Session, user_id: int) -> Sequence[ApiToken]:
-    return db.scalars(select(ApiToken).where(ApiToken.user_id == user_id).order_by(ApiToken.created_at, ApiToken.id)).all()
+    return db.scalars(
+        select(ApiToken).where(ApiToken.user_id == user_id).order_by(ApiToken.created_at, ApiToken.id)
+    ).all()
 
 
 def touch_api_token(db: Session, token_id: int, now: dt.datetime) -> None:
@@ -66,7 +72,12 @@ def failure_times(db: Session, key: str, since: dt.datetime) -> Sequence[dt.date
 
 
 def count_failures(db: Session, key: str, since: dt.datetime) -> int:
-    return db.scalar(select(func.count()).select_from(LoginFailure).where(LoginFailure.key == key, LoginFailure.at > since)) or 0
+    return (
+        db.scalar(
+            select(func.count()).select_from(LoginFailure).where(LoginFailure.key == key, LoginFailure.at > since)
+        )
+        or 0
+    )
 
 
 def add_failures(db: Session, keys: Sequence[str], at: dt.datetime) -> None:

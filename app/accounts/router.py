@@ -10,7 +10,14 @@ from app.accounts import cookies, service
 from app.accounts.deps import AdminPrincipal, AnyPrincipal, CurrentPrincipal, LoginDbSession
 from app.accounts.principal import Principal
 from app.accounts.schemas import (
-    LoginRequest, LoginResult, PrincipalPublic, TokenCreate, TokenCreated, TokenPublic, UserCreate, UserPublic,
+    LoginRequest,
+    LoginResult,
+    PrincipalPublic,
+    TokenCreate,
+    TokenCreated,
+    TokenPublic,
+    UserCreate,
+    UserPublic,
 )
 from app.deps import DbSession, make_router
 
@@ -30,9 +37,14 @@ def _principal_public(principal: Principal) -> PrincipalPublic:
     return PrincipalPublic(kind=principal.kind, role=principal.role, via=principal.via, user=user)
 
 
-@router.post("/login", response_model=LoginResult,
-             responses={401: {"description": "Invalid username or password"},
-                        429: {"description": "Too many failed logins (see Retry-After)"}})
+@router.post(
+    "/login",
+    response_model=LoginResult,
+    responses={
+        401: {"description": "Invalid username or password"},
+        429: {"description": "Too many failed logins (see Retry-After)"},
+    },
+)
 def login(body: LoginRequest, request: Request, response: Response, db: LoginDbSession) -> LoginResult:
     """Check the password, open a server-side session and set its cookies."""
     user, login_session, csrf_token = cookies.sign_in(db, request, response, body.username, body.password)
@@ -66,8 +78,11 @@ def create_token(body: TokenCreate, db: DbSession, principal: CurrentPrincipal) 
     return TokenCreated.model_validate({**TokenPublic.model_validate(token).model_dump(), "token": plaintext})
 
 
-@tokens_router.delete("/{token_id}", status_code=status.HTTP_204_NO_CONTENT,
-                      responses={**_401, **_403, 404: {"description": "No such token of yours"}})
+@tokens_router.delete(
+    "/{token_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    responses={**_401, **_403, 404: {"description": "No such token of yours"}},
+)
 def revoke_token(token_id: TokenId, db: DbSession, principal: CurrentPrincipal) -> None:
     """Revoke one of the caller's tokens."""
     assert principal.user is not None
@@ -80,8 +95,12 @@ def list_users(db: DbSession, principal: AdminPrincipal) -> list[UserPublic]:
     return [UserPublic.model_validate(u) for u in service.list_users(db)]
 
 
-@users_router.post("", response_model=UserPublic, status_code=status.HTTP_201_CREATED,
-                   responses={**_401, **_403, 409: {"description": "Username already exists"}})
+@users_router.post(
+    "",
+    response_model=UserPublic,
+    status_code=status.HTTP_201_CREATED,
+    responses={**_401, **_403, 409: {"description": "Username already exists"}},
+)
 def create_user(body: UserCreate, db: DbSession, principal: AdminPrincipal) -> UserPublic:
     """Create an account (admin only)."""
     user = service.create_user(db, body.username, body.password, body.role, actor=principal.actor)

@@ -56,8 +56,10 @@ class UserCreate(BaseModel):
 
 class LoginResult(BaseModel):
     user: UserPublic
-    csrf_token: str = Field(description=f"Send as the {security.CSRF_HEADER} header (or form field "
-                                        f"{security.CSRF_FORM_FIELD}) on cookie-authenticated writes.")
+    csrf_token: str = Field(
+        description=f"Send as the {security.CSRF_HEADER} header (or form field "
+        f"{security.CSRF_FORM_FIELD}) on cookie-authenticated writes."
+    )
     expires_at: dt.datetime
 
 

@@ -23,10 +23,20 @@ from app.db import utcnow
 from app.errors import Conflict, Invalid, NotFound, TooManyRequests, Unauthorized
 
 __all__ = [
-    "Principal", "authenticate", "create_api_token", "create_user", "end_login_session",
-    "ensure_demo_user", "issue_api_token", "list_api_tokens", "list_users", "resolve_principal",
+    "Principal",
+    "authenticate",
+    "create_api_token",
+    "create_user",
+    "end_login_session",
+    "ensure_demo_user",
+    "issue_api_token",
+    "list_api_tokens",
+    "list_users",
+    "resolve_principal",
     "resolve_subject_principal",
-    "revoke_api_token", "start_login_session", "touch_principal",
+    "revoke_api_token",
+    "start_login_session",
+    "touch_principal",
 ]
 
 INVALID_CREDENTIALS = "invalid username or password"
@@ -66,7 +76,9 @@ def create_user(db: Session, username: str, password: str, role: str, actor: str
         raise Invalid("role", f"must be one of {', '.join(ROLES)}")
     if repository.get_user_by_username(db, name) is not None:
         raise Conflict("username already exists", field="username")
-    user = User(username=name, password_hash=security.hash_password(password), role=role, active=True, created_at=utcnow())
+    user = User(
+        username=name, password_hash=security.hash_password(password), role=role, active=True, created_at=utcnow()
+    )
     try:
         # A savepoint, so losing a race on the unique index leaves the transaction usable.
         with db.begin_nested():
@@ -146,15 +158,27 @@ def authenticate(
         repository.add_failures(db, keys, now)
         db.flush()
         if user is not None:
-            record(db, actor=user.username, action="login.fail", entity="user", entity_id=user.id,
-                   after={"client_ip": client_ip})
+            record(
+                db,
+                actor=user.username,
+                action="login.fail",
+                entity="user",
+                entity_id=user.id,
+                after={"client_ip": client_ip},
+            )
         raise Unauthorized(INVALID_CREDENTIALS)
 
     assert user is not None
     if security.needs_rehash(user.password_hash):
         user.password_hash = security.hash_password(password)
-        record(db, actor=user.username, action="user.password_rehash", entity="user", entity_id=user.id,
-               note="argon2 parameters changed")
+        record(
+            db,
+            actor=user.username,
+            action="user.password_rehash",
+            entity="user",
+            entity_id=user.id,
+            note="argon2 parameters changed",
+        )
     repository.delete_failures_for(db, keys[0])
     return user
 
@@ -177,8 +201,14 @@ def start_login_session(
     )
     db.add(login_session)
     db.flush()
-    record(db, actor=user.username, action="login", entity="login_session", entity_id=login_session.id,
-           after={"user_id": user.id, "expires_at": login_session.expires_at, "user_agent": login_session.user_agent})
+    record(
+        db,
+        actor=user.username,
+        action="login",
+        entity="login_session",
+        entity_id=login_session.id,
+        after={"user_id": user.id, "expires_at": login_session.expires_at, "user_agent": login_session.user_agent},
+    )
     return login_session, token
 
 
@@ -190,8 +220,14 @@ def end_login_session(db: Session, token: str | None) -> bool:
     if found is None:
         return False
     login_session, user = found
-    record(db, actor=user.username, action="logout", entity="login_session", entity_id=login_session.id,
-           before={"user_id": user.id})
+    record(
+        db,
+        actor=user.username,
+        action="logout",
+        entity="login_session",
+        entity_id=login_session.id,
+        before={"user_id": user.id},
+    )
     db.delete(login_session)
     db.flush()
     return True
@@ -206,13 +242,22 @@ def issue_api_token(db: Session, user: User, name: str = "cli", actor: str | Non
         raise Invalid("name", "must be 1 to 100 characters")
     plaintext = security.new_api_token()
     token = ApiToken(
-        user_id=user.id, name=name, token_hash=security.token_digest(plaintext),
-        prefix=plaintext[: security.TOKEN_DISPLAY_CHARS], created_at=utcnow(),
+        user_id=user.id,
+        name=name,
+        token_hash=security.token_digest(plaintext),
+        prefix=plaintext[: security.TOKEN_DISPLAY_CHARS],
+        created_at=utcnow(),
     )
     db.add(token)
     db.flush()
-    record(db, actor=actor or user.username, action="api_token.create", entity="api_token", entity_id=token.id,
-           after={"user_id": user.id, "name": token.name, "prefix": token.prefix})
+    record(
+        db,
+        actor=actor or user.username,
+        action="api_token.create",
+        entity="api_token",
+        entity_id=token.id,
+        after={"user_id": user.id, "name": token.name, "prefix": token.prefix},
+    )
     return token, plaintext
 
 
@@ -238,8 +283,15 @@ def revoke_api_token(db: Session, user: User, token_id: int, actor: str | None =
     if token.revoked_at is None:
         token.revoked_at = utcnow()
         db.flush()
-        record(db, actor=actor or user.username, action="api_token.revoke", entity="api_token", entity_id=token.id,
-               before={"revoked_at": None}, after={"revoked_at": token.revoked_at})
+        record(
+            db,
+            actor=actor or user.username,
+            action="api_token.revoke",
+            entity="api_token",
+            entity_id=token.id,
+            before={"revoked_at": None},
+            after={"revoked_at": token.revoked_at},
+        )
     return token
 
 
@@ -247,7 +299,11 @@ def revoke_api_token(db: Session, user: User, token_id: int, actor: str | None =
 
 
 def resolve_principal(
-    db: Session, cookie_token: str | None, bearer: str | None, *, touch: bool = True,
+    db: Session,
+    cookie_token: str | None,
+    bearer: str | None,
+    *,
+    touch: bool = True,
     device_token: str | None = None,
 ) -> Principal | None:
     """Who the request is from: a bearer token, else the session cookie, else a tablet's device cookie.
@@ -269,7 +325,12 @@ def resolve_principal(
             raise Unauthorized(INVALID_TOKEN)
         token, user = found
         principal = Principal(
-            kind="token", role=user.role, via="bearer", user=user, username=user.username, api_token_id=token.id,  # type: ignore[arg-type]
+            kind="token",
+            role=user.role,
+            via="bearer",
+            user=user,
+            username=user.username,
+            api_token_id=token.id,  # type: ignore[arg-type]
             touch_due=token.last_used_at is None or now - token.last_used_at >= TOUCH_INTERVAL,
         )
     elif cookie_token and (user_principal := _login_session_principal(db, cookie_token, now)) is not None:
@@ -294,7 +355,12 @@ def _login_session_principal(db: Session, cookie_token: str, now: dt.datetime) -
     if login_session.expires_at <= now or not user.active:
         return None
     return Principal(
-        kind="user", role=user.role, via="cookie", user=user, username=user.username, login_session_id=login_session.id,  # type: ignore[arg-type]
+        kind="user",
+        role=user.role,
+        via="cookie",
+        user=user,
+        username=user.username,
+        login_session_id=login_session.id,  # type: ignore[arg-type]
         touch_due=now - login_session.last_seen_at >= TOUCH_INTERVAL,
     )
 
@@ -309,8 +375,12 @@ def resolve_subject_principal(db: Session, device_token: str, *, now: dt.datetim
     if device is None or device.revoked_at is not None or device.expires_at <= now:
         return None
     return Principal(
-        kind="subject", role="subject", via="cookie", subject_session_id=device.session_id,
-        tablet_device_id=device.id, touch_due=now - device.last_seen_at >= DEVICE_TOUCH_INTERVAL,
+        kind="subject",
+        role="subject",
+        via="cookie",
+        subject_session_id=device.session_id,
+        tablet_device_id=device.id,
+        touch_due=now - device.last_seen_at >= DEVICE_TOUCH_INTERVAL,
     )
 
 

@@ -38,9 +38,7 @@ def as_columns(data: Any, names: Sequence[str]) -> dict[str, np.ndarray]:
         cols = {}
         for name in names:
             if name not in available:
-                raise ValueError(
-                    f"column {name!r} not found in data; available columns: {available}"
-                )
+                raise ValueError(f"column {name!r} not found in data; available columns: {available}")
             cols[name] = _as_1d(data[name], name)
     elif isinstance(data, Sequence) and not isinstance(data, (str, bytes)):
         cols = {}
@@ -58,8 +56,7 @@ def as_columns(data: Any, names: Sequence[str]) -> dict[str, np.ndarray]:
             cols[name] = _as_1d(values, name)
     else:
         raise ValueError(
-            "data must be a mapping of column name to sequence, or a sequence of mappings; "
-            f"got {type(data).__name__}"
+            f"data must be a mapping of column name to sequence, or a sequence of mappings; got {type(data).__name__}"
         )
     lengths = {name: len(col) for name, col in cols.items()}
     if len(set(lengths.values())) > 1:
@@ -102,9 +99,7 @@ def numeric_column(arr: np.ndarray, name: str, role: str = "dv") -> np.ndarray:
         try:
             out[i] = float(v)
         except (TypeError, ValueError):
-            raise ValueError(
-                f"column {name!r} ({role}) must be numeric; row {i} holds {v!r}"
-            ) from None
+            raise ValueError(f"column {name!r} ({role}) must be numeric; row {i} holds {v!r}") from None
     return out
 
 
@@ -140,6 +135,7 @@ def factorize(arr: np.ndarray, name: str) -> tuple[list, np.ndarray]:
     codes = np.fromiter(map(index.__getitem__, values), dtype=np.intp, count=len(values))
     return levels, codes
 
+
 @dataclass(frozen=True)
 class CellMeans:
     """Subject x cell table of means of a repeated-measures design, complete subjects only.
@@ -174,8 +170,7 @@ class CellMeans:
     all_subjects: list
 
 
-def cell_means(cols: dict[str, np.ndarray], dv: str, subject: str, within: list[str],
-               notes: list[str]) -> CellMeans:
+def cell_means(cols: dict[str, np.ndarray], dv: str, subject: str, within: list[str], notes: list[str]) -> CellMeans:
     """Average rows per subject x cell and drop subjects missing a cell, with notes.
 
     Raises
@@ -197,9 +192,7 @@ def cell_means(cols: dict[str, np.ndarray], dv: str, subject: str, within: list[
     coded = [factorize(cols[name][keep], name) for name in within]
     for name, (levels, _) in zip(within, coded):
         if len(levels) < 2:
-            raise ValueError(
-                f"within factor {name!r} needs at least 2 levels; found {len(levels)}: {levels}"
-            )
+            raise ValueError(f"within factor {name!r} needs at least 2 levels; found {len(levels)}: {levels}")
     shape = tuple(len(levels) for levels, _ in coded)
     n_cells = int(np.prod(shape))
     n_s = len(s_levels)
@@ -222,21 +215,27 @@ def cell_means(cols: dict[str, np.ndarray], dv: str, subject: str, within: list[
         for i in dropped[:10]:
             missing = np.flatnonzero(counts[i] == 0)
             where = ", ".join(
-                "/".join(str(coded[j][0][k]) for j, k in enumerate(np.unravel_index(m, shape)))
-                for m in missing[:3]
+                "/".join(str(coded[j][0][k]) for j, k in enumerate(np.unravel_index(m, shape))) for m in missing[:3]
             )
             more = f" and {missing.size - 3} more" if missing.size > 3 else ""
             described.append(f"{s_levels[i]!r} (missing {where}{more})")
         tail = f"; and {dropped.size - 10} more" if dropped.size > 10 else ""
         notes.append(
             f"Dropped {dropped.size} subject(s) with a missing cell (listwise deletion): "
-            + "; ".join(described) + tail + "."
+            + "; ".join(described)
+            + tail
+            + "."
         )
     if not complete.any():
         raise ValueError(f"no subject has a value in every cell of {within}; nothing to analyse")
     Y = sums[complete] / counts[complete]
     return CellMeans(
-        Y=Y, subjects=[s_levels[i] for i in np.flatnonzero(complete)],
-        levels=[lv for lv, _ in coded], shape=shape, keep_rows=keep, complete=complete,
-        subject_codes=s_codes, all_subjects=s_levels,
+        Y=Y,
+        subjects=[s_levels[i] for i in np.flatnonzero(complete)],
+        levels=[lv for lv, _ in coded],
+        shape=shape,
+        keep_rows=keep,
+        complete=complete,
+        subject_codes=s_codes,
+        all_subjects=s_levels,
     )

@@ -234,9 +234,7 @@ def _drop_missing_dv(y: np.ndarray, dv: str, notes: list[str]) -> np.ndarray:
 
 def _check_levels(name: str, levels: list, role: str) -> None:
     if len(levels) < 2:
-        raise ValueError(
-            f"{role} factor {name!r} needs at least 2 levels; found {len(levels)}: {levels}"
-        )
+        raise ValueError(f"{role} factor {name!r} needs at least 2 levels; found {len(levels)}: {levels}")
 
 
 def _orthonormal_contrasts(k: int) -> np.ndarray:
@@ -267,18 +265,13 @@ def _mean_note(counts: np.ndarray, n_rows: int, unit: str, notes: list[str]) -> 
     if used.size and used.max() > 1:
         lo, hi = int(used.min()), int(used.max())
         spread = f"{lo} per {unit}" if lo == hi else f"{lo}-{hi} per {unit}"
-        notes.append(
-            f"Averaged several trials per {unit}: {n_rows} rows into {used.size} means "
-            f"({spread})."
-        )
+        notes.append(f"Averaged several trials per {unit}: {n_rows} rows into {used.size} means ({spread}).")
 
 
 # --------------------------------------------------------------------------- between
 
 
-def _between_anova(
-    data: Any, dv: str, between: list[str], subject: str | None, ss_type: int
-) -> AnovaResult:
+def _between_anova(data: Any, dv: str, between: list[str], subject: str | None, ss_type: int) -> AnovaResult:
     notes: list[str] = []
     cols = as_columns(data, [dv, *between, *([subject] if subject else [])])
     y = numeric_column(cols[dv], dv)
@@ -299,8 +292,9 @@ def _between_anova(
     empty = np.flatnonzero(counts == 0)
     if empty.size:
         missing = [
-            ", ".join(f"{name}={coded[j][0][i]!r}" for j, (name, i) in
-                      enumerate(zip(between, np.unravel_index(e, shape))))
+            ", ".join(
+                f"{name}={coded[j][0][i]!r}" for j, (name, i) in enumerate(zip(between, np.unravel_index(e, shape)))
+            )
             for e in empty[:3]
         ]
         raise ValueError(
@@ -356,14 +350,27 @@ def _between_anova(
         np2 = _ratio(ss, ss + rss_full)
         rows.append(
             _row(
-                " * ".join(between[j] for j in term), ss, df, F=F, p=p, np2=np2,
-                df_error=df_resid, ss_error=rss_full, ges=np2,
+                " * ".join(between[j] for j in term),
+                ss,
+                df,
+                F=F,
+                p=p,
+                np2=np2,
+                df_error=df_resid,
+                ss_error=rss_full,
+                ges=np2,
             )
         )
     rows.append(_row("Residual", rss_full, df_resid))
     return AnovaResult(
-        rows=rows, notes=notes, design="between", dv=dv, between=tuple(between),
-        subject=subject, ss_type=ss_type, n_obs=n,
+        rows=rows,
+        notes=notes,
+        design="between",
+        dv=dv,
+        between=tuple(between),
+        subject=subject,
+        ss_type=ss_type,
+        n_obs=n,
         levels={name: levels for name, (levels, _) in zip(between, coded)},
     )
 
@@ -392,9 +399,7 @@ def _subject_means(y, codes, shape, subj_col, subject, between, notes):
 # --------------------------------------------------------------------------- within
 
 
-def _within_anova(
-    data: Any, dv: str, within: list[str], between: str | None, subject: str
-) -> AnovaResult:
+def _within_anova(data: Any, dv: str, within: list[str], between: str | None, subject: str) -> AnovaResult:
     notes: list[str] = []
     names = [dv, subject, *within, *([between] if between else [])]
     cols = as_columns(data, names)
@@ -423,10 +428,9 @@ def _within_anova(
         b_used = [b_levels[i] for i in present]
         if G < 2:
             raise ValueError(
-                f"between factor {between!r} needs at least 2 levels with complete subjects; "
-                f"found {G}: {b_used}"
+                f"between factor {between!r} needs at least 2 levels with complete subjects; found {G}: {b_used}"
             )
-        if G < n_b:
+        if n_b > G:
             lost = [b_levels[i] for i in range(n_b) if i not in set(present.tolist())]
             notes.append(f"Level(s) {lost} of {between!r} have no complete subject left.")
         n_g = np.bincount(g, minlength=G).astype(float)
@@ -434,9 +438,7 @@ def _within_anova(
         G, g, n_g = 1, np.zeros(N, dtype=np.intp), np.array([float(N)])
     df_s = N - G
     if df_s < 1:
-        raise ValueError(
-            f"needs more complete subjects than between groups ({G}); found {N}"
-        )
+        raise ValueError(f"needs more complete subjects than between groups ({G}); found {N}")
 
     onehot = np.zeros((N, G))
     onehot[np.arange(N), g] = 1.0
@@ -479,13 +481,26 @@ def _within_anova(
         gg, hf, w, p_w = sph
         p_gg = float(special.fdtrc(df * gg, df_err * gg, F)) if np.isfinite(F) else p
         p_hf = (
-            float(special.fdtrc(df * hf, df_err * hf, F)) if hf is not None and np.isfinite(F)
+            float(special.fdtrc(df * hf, df_err * hf, F))
+            if hf is not None and np.isfinite(F)
             else (p if hf is not None else None)
         )
         return _row(
-            source, ss, df, F=F, p=p, np2=_ratio(ss, ss + ss_err), df_error=df_err,
-            ss_error=ss_err, ges=_ratio(ss, ss + ss_error_total), eps_gg=gg, p_gg=p_gg,
-            eps_hf=hf, p_hf=p_hf, mauchly_w=w, p_mauchly=p_w,
+            source,
+            ss,
+            df,
+            F=F,
+            p=p,
+            np2=_ratio(ss, ss + ss_err),
+            df_error=df_err,
+            ss_error=ss_err,
+            ges=_ratio(ss, ss + ss_error_total),
+            eps_gg=gg,
+            p_gg=p_gg,
+            eps_hf=hf,
+            p_hf=p_hf,
+            mauchly_w=w,
+            p_mauchly=p_w,
         )
 
     rows = []
@@ -498,9 +513,16 @@ def _within_anova(
             _, d, _, _, ss_err, _ = effects[0]
             F, p = _f_test(ss_subjects, N - 1, ss_err, d * df_s)
             rows.append(
-                _row(subject, ss_subjects, N - 1, F=F, p=p,
-                     np2=_ratio(ss_subjects, ss_subjects + ss_err),
-                     df_error=d * df_s, ss_error=ss_err)
+                _row(
+                    subject,
+                    ss_subjects,
+                    N - 1,
+                    F=F,
+                    p=p,
+                    np2=_ratio(ss_subjects, ss_subjects + ss_err),
+                    df_error=d * df_s,
+                    ss_error=ss_err,
+                )
             )
         else:
             rows.append(_row(subject, ss_subjects, N - 1))
@@ -512,10 +534,17 @@ def _within_anova(
             if full_term == (0,):
                 F, p = _f_test(ss_between, G - 1, ss_subj_err, df_s)
                 rows.append(
-                    _row(source, ss_between, G - 1, F=F, p=p,
-                         np2=_ratio(ss_between, ss_between + ss_subj_err), df_error=df_s,
-                         ss_error=ss_subj_err,
-                         ges=_ratio(ss_between, ss_between + ss_error_total))
+                    _row(
+                        source,
+                        ss_between,
+                        G - 1,
+                        F=F,
+                        p=p,
+                        np2=_ratio(ss_between, ss_between + ss_subj_err),
+                        df_error=df_s,
+                        ss_error=ss_subj_err,
+                        ges=_ratio(ss_between, ss_between + ss_error_total),
+                    )
                 )
                 continue
             w_term = tuple(j - 1 for j in full_term if j > 0)
@@ -533,9 +562,17 @@ def _within_anova(
     if between is not None:
         levels[between] = b_used
     return AnovaResult(
-        rows=rows, notes=notes, design="mixed" if between else "within", dv=dv,
-        between=(between,) if between else (), within=tuple(within), subject=subject,
-        ss_type=None, n_subjects=N, n_obs=int(Y.size), levels=levels,
+        rows=rows,
+        notes=notes,
+        design="mixed" if between else "within",
+        dv=dv,
+        between=(between,) if between else (),
+        within=tuple(within),
+        subject=subject,
+        ss_type=None,
+        n_subjects=N,
+        n_obs=int(Y.size),
+        levels=levels,
     )
 
 
@@ -563,10 +600,7 @@ def _sphericity(R: np.ndarray, df_resid: int, n_cells: int):
     w = float(np.exp(log_w))
     dof = d * (d + 1) / 2 - 1
     f = 1 - (2 * d**2 + d + 2) / (6 * d * df_resid)
-    w2 = (
-        (d + 2) * (d - 1) * (d - 2) * (2 * d**3 + 6 * d**2 + 3 * n_cells + 2)
-        / (288 * (df_resid * d * f) ** 2)
-    )
+    w2 = (d + 2) * (d - 1) * (d - 2) * (2 * d**3 + 6 * d**2 + 3 * n_cells + 2) / (288 * (df_resid * d * f) ** 2)
     chi_sq = -df_resid * f * log_w
     p1 = special.chdtrc(dof, chi_sq)
     p2 = special.chdtrc(dof + 4, chi_sq)

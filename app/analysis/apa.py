@@ -55,7 +55,7 @@ def format_p(p: float | None, digits: int = 3) -> str:
     """
     if _missing(p):
         return "p = n/a"
-    floor = 10.0 ** -digits
+    floor = 10.0**-digits
     if p < floor:
         return f"p < {no_leading_zero(floor, digits)}"
     if p >= 1.0 - floor / 2:
@@ -125,8 +125,7 @@ def format_t(t: float, df: float, p: float, digits: int = 2) -> str:
     return f"t({_df(float(df), False)}) = {t:.{digits}f}, {format_p(p)}"
 
 
-def format_chi2(chi2: float, df: float, p: float, w: float | None = None,
-                digits: int = 2) -> str:
+def format_chi2(chi2: float, df: float, p: float, w: float | None = None, digits: int = 2) -> str:
     """APA chi-square (e.g. Friedman): ``"χ²(2) = 2.33, p = .311, W = .11"``.
 
     Parameters
@@ -146,8 +145,7 @@ def format_chi2(chi2: float, df: float, p: float, w: float | None = None,
     return text
 
 
-def format_m_sd(mean: float | None, sd: float | None, digits: int = 2,
-                signed: bool = False) -> str:
+def format_m_sd(mean: float | None, sd: float | None, digits: int = 2, signed: bool = False) -> str:
     """Mean (SD): ``"2.60 (0.12)"``; ``signed=True`` gives ``"+2.00 (0.00)"``.
 
     Parameters

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import combinations
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 from scipy import stats
@@ -134,8 +135,15 @@ def friedman(data: Any, dv: str, within: str | Sequence[str], subject: str) -> F
         w = q / (n * (k - 1))
         p = float(stats.chi2.sf(q, k - 1))
     return FriedmanResult(
-        source=name, chi2=float(q), df=k - 1, p=p, kendall_w=float(w), n=n, k=k,
-        levels=cm.levels[0], notes=notes,
+        source=name,
+        chi2=float(q),
+        df=k - 1,
+        p=p,
+        kendall_w=float(w),
+        n=n,
+        k=k,
+        levels=cm.levels[0],
+        notes=notes,
     )
 
 
@@ -262,8 +270,9 @@ def pairwise_wilcoxon(
             r = stats.rankdata(np.abs(nz))
             rbc = float((r[nz > 0].sum() - r[nz < 0].sum()) / r.sum())
         rows.append(
-            dict(a=levels[i], b=levels[j], n=int(d.size), w=w, p=p, p_adj=None, rbc=rbc,
-                 median_diff=float(np.median(d)))
+            dict(
+                a=levels[i], b=levels[j], n=int(d.size), w=w, p=p, p_adj=None, rbc=rbc, median_diff=float(np.median(d))
+            )
         )
     adjusted = adjust_pvalues([r["p"] for r in rows], method)
     for r, padj in zip(rows, adjusted):

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -42,9 +43,7 @@ class SeriesEstimate:
     stop_index: int | None
 
 
-def series_estimate(
-    references_desc: Sequence[float], judgements: Sequence[str]
-) -> SeriesEstimate:
+def series_estimate(references_desc: Sequence[float], judgements: Sequence[str]) -> SeriesEstimate:
     """Perceived weight from the chapter's descending series of reference weights.
 
     The references (e.g. 0.10, 0.09, ... 0.01 kg) are presented heaviest first; each
@@ -98,9 +97,7 @@ def series_estimate(
         if mark != "lighter":
             break  # judgements after the stopping one are ignored
     if len(marks) > refs.size:
-        raise ValueError(
-            f"{len(marks)} judgements for {refs.size} references; one judgement per reference"
-        )
+        raise ValueError(f"{len(marks)} judgements for {refs.size} references; one judgement per reference")
     # The stopping rule has one implementation, the protocol's (it drives the tablet's
     # prompts); this function adds the analysis' input checks and its result type.
     from app.protocols.instruments import series_outcome
@@ -108,8 +105,7 @@ def series_estimate(
     outcome = series_outcome(refs.tolist(), marks)
     if not outcome.done:
         raise ValueError(
-            f"the series ended after {len(marks)} of {refs.size} references without a "
-            "'same' or 'heavier' judgement"
+            f"the series ended after {len(marks)} of {refs.size} references without a 'same' or 'heavier' judgement"
         )
     stop = None if outcome.censored == "below" else outcome.steps - 1
     value = None if outcome.estimate_kg is None else float(outcome.estimate_kg)
@@ -140,8 +136,14 @@ class PerceivedWeightSummary:
 
     def as_dict(self) -> dict[str, Any]:
         """Fields as a plain dict."""
-        return dict(n=self.n, mean_kg=self.mean_kg, sd_kg=self.sd_kg, n_below=self.n_below,
-                    n_above=self.n_above, n_total=self.n_total)
+        return dict(
+            n=self.n,
+            mean_kg=self.mean_kg,
+            sd_kg=self.sd_kg,
+            n_below=self.n_below,
+            n_above=self.n_above,
+            n_total=self.n_total,
+        )
 
 
 def _observation(obs: Any, i: int) -> tuple[float | None, str | None]:

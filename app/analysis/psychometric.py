@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy import special, stats
@@ -105,8 +105,7 @@ def _deviance(k, n, mu):
     return 2.0 * dev.sum(axis=-1)
 
 
-def _irls(model: str, x: np.ndarray, k: np.ndarray, n: np.ndarray, max_iter: int = 100,
-          tol: float = 1e-11):
+def _irls(model: str, x: np.ndarray, k: np.ndarray, n: np.ndarray, max_iter: int = 100, tol: float = 1e-11):
     """Fisher scoring for B binomial GLMs at once.
 
     ``x`` (L,), ``k`` (B, L), ``n`` (L,). Returns b0, b1, converged, each (B,).
@@ -144,11 +143,8 @@ def _irls_loop(model, x, k, n, max_iter, tol):
                 break
             nb0 = np.where(worse, 0.5 * (nb0 + b0[a]), nb0)
             nb1 = np.where(worse, 0.5 * (nb1 + b1[a]), nb1)
-            ndev = np.where(
-                worse, _deviance(k[a], n, _cdf(model, nb0[:, None] + nb1[:, None] * x)), ndev
-            )
-        step = np.maximum(np.abs(nb0 - b0[a]) / (1.0 + np.abs(nb0)),
-                          np.abs(nb1 - b1[a]) / (1.0 + np.abs(nb1)))
+            ndev = np.where(worse, _deviance(k[a], n, _cdf(model, nb0[:, None] + nb1[:, None] * x)), ndev)
+        step = np.maximum(np.abs(nb0 - b0[a]) / (1.0 + np.abs(nb0)), np.abs(nb1 - b1[a]) / (1.0 + np.abs(nb1)))
         b0[a], b1[a], dev[a] = nb0, nb1, ndev
         done = (step < tol) & np.isfinite(nb0) & np.isfinite(nb1)
         converged[a[done]] = True
@@ -220,8 +216,7 @@ def fit_psychometric(
     n = np.asarray(n_total, dtype=float)
     if not (x.ndim == k.ndim == n.ndim == 1) or not (x.size == k.size == n.size):
         raise ValueError(
-            "levels, n_heavier and n_total must be 1-D of equal length; got "
-            f"{x.shape}, {k.shape}, {n.shape}"
+            f"levels, n_heavier and n_total must be 1-D of equal length; got {x.shape}, {k.shape}, {n.shape}"
         )
     if not np.isfinite(x).all():
         raise ValueError("levels must be finite numbers")
@@ -234,8 +229,7 @@ def fit_psychometric(
         raise ValueError("n_total must be at least 1 at every level")
     if ((k < 0) | (k > n)).any():
         bad = int(np.flatnonzero((k < 0) | (k > n))[0])
-        raise ValueError(f"n_heavier must lie in 0..n_total; level {x[bad]} has {k[bad]:g}"
-                         f" of {n[bad]:g}")
+        raise ValueError(f"n_heavier must lie in 0..n_total; level {x[bad]} has {k[bad]:g} of {n[bad]:g}")
     if not isinstance(n_boot, (int, np.integer)) or n_boot < 0:
         raise ValueError(f"n_boot must be a non-negative integer; got {n_boot!r}")
     if not 0.0 < ci < 1.0:
@@ -249,8 +243,13 @@ def fit_psychometric(
     p_dev = float(stats.chi2.sf(deviance, df)) if df > 0 else None
     mu_c = np.clip(mu, _TINY, 1.0 - 1e-16)
     loglik = float(
-        (special.gammaln(n + 1) - special.gammaln(k + 1) - special.gammaln(n - k + 1)
-         + special.xlogy(k, mu_c) + special.xlogy(n - k, 1.0 - mu_c)).sum()
+        (
+            special.gammaln(n + 1)
+            - special.gammaln(k + 1)
+            - special.gammaln(n - k + 1)
+            + special.xlogy(k, mu_c)
+            + special.xlogy(n - k, 1.0 - mu_c)
+        ).sum()
     )
     q75 = float(_quantile(model, 0.75))
     pse = -b0 / b1
@@ -273,10 +272,25 @@ def fit_psychometric(
             jnd_ci = tuple(float(v) for v in np.quantile(jnd_b, [lo, hi]))
 
     return PsychometricFit(
-        model=model, pse=float(pse), jnd=float(jnd), slope=float(slope), intercept=b0,
-        coef=b1, deviance=deviance, df=df, p_deviance=p_dev, log_likelihood=loglik,
+        model=model,
+        pse=float(pse),
+        jnd=float(jnd),
+        slope=float(slope),
+        intercept=b0,
+        coef=b1,
+        deviance=deviance,
+        df=df,
+        p_deviance=p_dev,
+        log_likelihood=loglik,
         converged=converged,
         extrapolated=bool(not (x.min() <= pse <= x.max())) if np.isfinite(pse) else True,
-        ci=ci, pse_ci=pse_ci, jnd_ci=jnd_ci, n_boot=int(n_boot), n_boot_failed=failed,
-        seed=seed, levels=x, n_heavier=k.astype(int), n_total=n.astype(int),
+        ci=ci,
+        pse_ci=pse_ci,
+        jnd_ci=jnd_ci,
+        n_boot=int(n_boot),
+        n_boot_failed=failed,
+        seed=seed,
+        levels=x,
+        n_heavier=k.astype(int),
+        n_total=n.astype(int),
     )

@@ -192,8 +192,14 @@ def maneuverability_table(
     rows, optimum, positive, negative = [], {}, {}, {}
     for size in sorted({c["size"] for c in cells}, key=_sort_key):
         group = [c for c in cells if c["size"] == size and c["mean"] is not None]
-        group.sort(key=lambda c: (-c["mean"], c["sd"] if c["sd"] is not None else math.inf,
-                                  _sort_key(c["m2_kg"]), _sort_key(c["m1_kg"])))
+        group.sort(
+            key=lambda c: (
+                -c["mean"],
+                c["sd"] if c["sd"] is not None else math.inf,
+                _sort_key(c["m2_kg"]),
+                _sort_key(c["m1_kg"]),
+            )
+        )
         top = group[0]["mean"] if group else None
         for c in group:
             rank = 1 + sum(1 for o in group if o["mean"] > c["mean"])
@@ -237,20 +243,20 @@ def perceived_weight_table(
         m2_kg = _number(m2.pop(), "m2_kg") if len(m2) == 1 else None
         mean_n = None if summary.mean_kg is None else summary.mean_kg * g
         m2g = None if m2_kg is None else m2_kg * g
-        rows.append({
-            **dict(zip(keys, key)),
-            **summary.as_dict(),
-            "mean_N": mean_n,
-            "sd_N": None if summary.sd_kg is None else summary.sd_kg * g,
-            "m2g_N": m2g,
-            "pct_of_m2g": None if mean_n is None or not m2g else 100.0 * mean_n / m2g,
-        })
+        rows.append(
+            {
+                **dict(zip(keys, key)),
+                **summary.as_dict(),
+                "mean_N": mean_n,
+                "sd_N": None if summary.sd_kg is None else summary.sd_kg * g,
+                "m2g_N": m2g,
+                "pct_of_m2g": None if mean_n is None or not m2g else 100.0 * mean_n / m2g,
+            }
+        )
     return rows
 
 
-def measure_table(
-    records: Iterable[Mapping[str, Any]], measure: str, value: str = "value"
-) -> list[dict[str, Any]]:
+def measure_table(records: Iterable[Mapping[str, Any]], measure: str, value: str = "value") -> list[dict[str, Any]]:
     """Mean (SD) and n of one measure per condition (Tables 3-7).
 
     Parameters
@@ -327,8 +333,7 @@ def compare_experiments(
         sizes = {k[2] for k in by1 if _close(k[0], m1) and _close(k[1], m2)}
         sizes |= {k[1] for k in by2 if k[0] == law}
         for size in sorted(sizes, key=_sort_key):
-            s1 = next((v for k, v in by1.items()
-                       if _close(k[0], m1) and _close(k[1], m2) and k[2] == size), {})
+            s1 = next((v for k, v in by1.items() if _close(k[0], m1) and _close(k[1], m2) and k[2] == size), {})
             s2 = by2.get((law, size), {})
             n1, mean1, sd1 = _mean_sd(list(s1.values()))
             n2, mean2, sd2 = _mean_sd(list(s2.values()))
@@ -339,14 +344,28 @@ def compare_experiments(
                 df = int(d.size - 1)
                 res = stats.ttest_rel([s2[s] for s in both], [s1[s] for s in both])
                 t, p = float(res.statistic), float(res.pvalue)
-            rows.append({
-                "m1_kg": m1, "m2_kg": m2, "mass_law": law, "size": size,
-                "n1": n1, "mean1": mean1, "sd1": sd1, "n2": n2, "mean2": mean2, "sd2": sd2,
-                "change_pct": (100.0 * (mean2 - mean1) / mean1
-                               if mean1 not in (None, 0.0) and mean2 is not None else None),
-                "n_paired": int(d.size), "mean_diff": float(d.mean()) if d.size else None,
-                "t": t, "df": df, "p": p,
-            })
+            rows.append(
+                {
+                    "m1_kg": m1,
+                    "m2_kg": m2,
+                    "mass_law": law,
+                    "size": size,
+                    "n1": n1,
+                    "mean1": mean1,
+                    "sd1": sd1,
+                    "n2": n2,
+                    "mean2": mean2,
+                    "sd2": sd2,
+                    "change_pct": (
+                        100.0 * (mean2 - mean1) / mean1 if mean1 not in (None, 0.0) and mean2 is not None else None
+                    ),
+                    "n_paired": int(d.size),
+                    "mean_diff": float(d.mean()) if d.size else None,
+                    "t": t,
+                    "df": df,
+                    "p": p,
+                }
+            )
     return rows
 
 
@@ -380,8 +399,7 @@ def criterion_scores(
     keys = _present_keys(recs, CONDITION_KEYS)
     rows = describe(recs, by=["criterion", *keys], value=value)
     order = {c: i for i, c in enumerate(CRITERIA)}
-    return sorted(rows, key=lambda r: (order.get(r["criterion"], len(order)),
-                                       _sort_key(r["criterion"])))
+    return sorted(rows, key=lambda r: (order.get(r["criterion"], len(order)), _sort_key(r["criterion"])))
 
 
 def force_excess(
@@ -415,27 +433,26 @@ def force_excess(
     force = [r for r in recs if r.get("measure") == force_measure]
     weight = [r for r in recs if r.get("measure") == weight_measure]
     keys = ["subject", *_present_keys(force + weight, CONDITION_KEYS)]
-    plf = {k: [_number(r.get(value), f"{force_measure} of {k}") for r in grp]
-           for k, grp in _groups(force, keys)}
+    plf = {k: [_number(r.get(value), f"{force_measure} of {k}") for r in grp] for k, grp in _groups(force, keys)}
     rows = []
     for key, grp in _groups(weight, keys):
         forces = [f for f in plf.get(key, []) if f is not None]
         if not forces:
             continue
-        summary = summarize_perceived_weight(
-            {"value_kg": r.get(value), "censored": r.get("censored")} for r in grp
-        )
+        summary = summarize_perceived_weight({"value_kg": r.get(value), "censored": r.get("censored")} for r in grp)
         plf_n = float(np.mean(forces))
         censored = None
         if summary.n == 0:
             censored = "below" if summary.n_below >= summary.n_above else "above"
         perceived_kg = summary.mean_kg
-        rows.append({
-            **dict(zip(keys, key)),
-            "plf_N": plf_n,
-            "perceived_kg": perceived_kg,
-            "perceived_N": None if perceived_kg is None else perceived_kg * g,
-            "excess_N": None if perceived_kg is None else plf_n - perceived_kg * g,
-            "censored": censored,
-        })
+        rows.append(
+            {
+                **dict(zip(keys, key)),
+                "plf_N": plf_n,
+                "perceived_kg": perceived_kg,
+                "perceived_N": None if perceived_kg is None else perceived_kg * g,
+                "excess_N": None if perceived_kg is None else plf_n - perceived_kg * g,
+                "censored": censored,
+            }
+        )
     return rows

@@ -27,7 +27,7 @@ _PG_AUDIT_LOCK = 0x417564  # "Aud"
 
 def _json_default(value: Any) -> Any:
     if isinstance(value, dt.datetime):
-        return value.astimezone(dt.timezone.utc).isoformat()
+        return value.astimezone(dt.UTC).isoformat()
     if isinstance(value, dt.date):
         return value.isoformat()
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
@@ -42,7 +42,7 @@ def jsonable(value: Any) -> Any:
 
 def canonical_content(event: AuditEvent) -> str:
     """The canonical JSON of a row's content (everything but its own hash)."""
-    at = event.at.astimezone(dt.timezone.utc).isoformat(timespec="microseconds")
+    at = event.at.astimezone(dt.UTC).isoformat(timespec="microseconds")
     payload = {
         "seq": event.seq,
         "at": at,
@@ -126,7 +126,9 @@ def verify(db: Session, *, batch: int = 2000) -> ChainReport:
             return ChainReport(ok=True, checked=checked)
         for event in rows:
             if event.seq != expected_seq:
-                return ChainReport(False, checked, event.seq, f"row {expected_seq} is missing (next row is {event.seq})")
+                return ChainReport(
+                    False, checked, event.seq, f"row {expected_seq} is missing (next row is {event.seq})"
+                )
             if event.prev_hash != prev_hash:
                 return ChainReport(False, checked, event.seq, "prev_hash does not match the previous row's hash")
             if content_hash(event) != event.hash:

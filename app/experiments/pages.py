@@ -32,10 +32,17 @@ def experiments_page(request: Request, db: DbSession, principal: PageUser) -> Re
 
 def _new_form(request: Request, *, values: dict, errors: dict, status_code: int = 200) -> Response:
     presets = service.list_presets()
-    return render(request, "experiments/new.html",
-                  {"presets": presets, "values": values, "errors": errors,
-                   "preset_json": {p.name: json.dumps(p.protocol, indent=2) for p in presets}},
-                  status_code=status_code)
+    return render(
+        request,
+        "experiments/new.html",
+        {
+            "presets": presets,
+            "values": values,
+            "errors": errors,
+            "preset_json": {p.name: json.dumps(p.protocol, indent=2) for p in presets},
+        },
+        status_code=status_code,
+    )
 
 
 @router.get("/experiments/new")
@@ -69,15 +76,26 @@ def _read_protocol(source: str, upload: UploadFile | None, text: str) -> object:
 
 @router.post("/experiments/new")
 def create_experiment(
-    request: Request, db: DbSession, principal: PageUser,
-    name: Annotated[str, Form()] = "", description: Annotated[str, Form()] = "",
-    source: Annotated[str, Form()] = "preset", preset: Annotated[str, Form()] = "",
-    protocol_json: Annotated[str, Form()] = "", seed: Annotated[str, Form()] = "",
+    request: Request,
+    db: DbSession,
+    principal: PageUser,
+    name: Annotated[str, Form()] = "",
+    description: Annotated[str, Form()] = "",
+    source: Annotated[str, Form()] = "preset",
+    preset: Annotated[str, Form()] = "",
+    protocol_json: Annotated[str, Form()] = "",
+    seed: Annotated[str, Form()] = "",
     protocol_file: Annotated[UploadFile | None, File()] = None,
 ) -> Response:
     """Create from a preset, an uploaded protocol file or pasted JSON; errors beside their fields."""
-    values = {"name": name, "description": description, "source": source, "preset": preset,
-              "protocol_json": protocol_json, "seed": seed}
+    values = {
+        "name": name,
+        "description": description,
+        "source": source,
+        "preset": preset,
+        "protocol_json": protocol_json,
+        "seed": seed,
+    }
     try:
         body: dict = {"name": name.strip(), "description": description, "seed": blank_to_none(seed)}
         if source == "preset":
@@ -95,9 +113,13 @@ def _experiment_context(db: DbSession, experiment_id: int) -> dict:
     protocol = Protocol.model_validate(experiment.protocol)
     sessions = dashboard.session_rows(db, experiment_id)
     taken = {s.subject_id for s in sessions}
-    return {"experiment": experiment, "protocol": protocol, "sessions": sessions,
-            "free_subjects": [s for s in subjects.list_subjects(db) if s.id not in taken],
-            "polling": any(s.status == "running" for s in sessions)}
+    return {
+        "experiment": experiment,
+        "protocol": protocol,
+        "sessions": sessions,
+        "free_subjects": [s for s in subjects.list_subjects(db) if s.id not in taken],
+        "polling": any(s.status == "running" for s in sessions),
+    }
 
 
 @router.get("/experiments/{experiment_id}")
@@ -108,8 +130,14 @@ def experiment_page(request: Request, experiment_id: EntityId, db: DbSession, pr
 
 
 @router.post("/experiments/{experiment_id}/sessions")
-def start_session(request: Request, experiment_id: EntityId, db: DbSession, principal: PageUser,
-                  subject_id: Annotated[str, Form()] = "", operator: Annotated[str, Form()] = "person") -> Response:
+def start_session(
+    request: Request,
+    experiment_id: EntityId,
+    db: DbSession,
+    principal: PageUser,
+    subject_id: Annotated[str, Form()] = "",
+    operator: Annotated[str, Form()] = "person",
+) -> Response:
     from app.sessions import service as sessions
     from app.sessions.schemas import SessionCreate
 
@@ -128,9 +156,8 @@ def start_session(request: Request, experiment_id: EntityId, db: DbSession, prin
 def start_dry_run(request: Request, experiment_id: EntityId, db: DbSession, principal: PageUser) -> Response:
     """A new virtual subject, its session, and the dry run started once that has committed."""
     from app.db import after_commit
-    from app.sessions.virtual import create_dry_run_session
-
     from app.sessions.runner import runner_of
+    from app.sessions.virtual import create_dry_run_session
 
     runner = runner_of(request.app)
     session = create_dry_run_session(db, experiment_id, actor=principal.actor)

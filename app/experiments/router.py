@@ -37,7 +37,9 @@ def get_experiment(experiment_id: EntityId, db: DbSession, principal: CurrentPri
 
 
 @router.patch("/experiments/{experiment_id}", response_model=ExperimentPublic)
-def update_experiment(experiment_id: EntityId, data: ExperimentUpdate, db: DbSession, principal: CurrentPrincipal) -> ExperimentPublic:
+def update_experiment(
+    experiment_id: EntityId, data: ExperimentUpdate, db: DbSession, principal: CurrentPrincipal
+) -> ExperimentPublic:
     experiment = service.update_experiment(db, experiment_id, data, actor=principal.actor)
     return service.public(db, experiment)
 
@@ -48,14 +50,20 @@ def delete_experiment(experiment_id: EntityId, db: DbSession, principal: Current
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
-@router.get("/experiments/{experiment_id}/protocol", response_class=Response,
-            responses={200: {"content": {"application/json": {}}, "description": "the protocol as a JSON file"}})
+@router.get(
+    "/experiments/{experiment_id}/protocol",
+    response_class=Response,
+    responses={200: {"content": {"application/json": {}}, "description": "the protocol as a JSON file"}},
+)
 def export_protocol(experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> Response:
     experiment = service.get_experiment(db, experiment_id)
     protocol = service.Protocol.model_validate(experiment.protocol)
     filename = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in experiment.name) + ".protocol.json"
-    return Response(protocol.to_json(indent=2), media_type="application/json",
-                    headers={"Content-Disposition": f'attachment; filename="{filename}"'})
+    return Response(
+        protocol.to_json(indent=2),
+        media_type="application/json",
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+    )
 
 
 @router.post("/protocols/validate", response_model=dict)

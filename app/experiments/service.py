@@ -19,18 +19,34 @@ _TRANSITIONS = {("draft", "active"), ("active", "closed"), ("draft", "closed")}
 
 
 def _snapshot(e: Experiment) -> dict[str, Any]:
-    return {"name": e.name, "description": e.description, "status": e.status,
-            "protocol_sha256": e.protocol_sha256, "preset": e.preset, "rig_profile": e.rig_profile}
+    return {
+        "name": e.name,
+        "description": e.description,
+        "status": e.status,
+        "protocol_sha256": e.protocol_sha256,
+        "preset": e.preset,
+        "rig_profile": e.rig_profile,
+    }
 
 
 def to_public(e: Experiment, counts: tuple[int, int] = (0, 0)) -> ExperimentPublic:
     protocol = Protocol.model_validate(e.protocol)
     return ExperimentPublic(
-        id=e.id, name=e.name, description=e.description, preset=e.preset, status=e.status,
-        protocol=e.protocol, protocol_sha256=e.protocol_sha256, rig_profile=e.rig_profile,
-        n_conditions=len(protocol.conditions()), n_trials_per_session=protocol.n_trials,
-        sessions_total=counts[0], sessions_complete=counts[1], created_by=e.created_by,
-        created_at=e.created_at, updated_at=e.updated_at,
+        id=e.id,
+        name=e.name,
+        description=e.description,
+        preset=e.preset,
+        status=e.status,
+        protocol=e.protocol,
+        protocol_sha256=e.protocol_sha256,
+        rig_profile=e.rig_profile,
+        n_conditions=len(protocol.conditions()),
+        n_trials_per_session=protocol.n_trials,
+        sessions_total=counts[0],
+        sessions_complete=counts[1],
+        created_by=e.created_by,
+        created_at=e.created_at,
+        updated_at=e.updated_at,
     )
 
 
@@ -38,9 +54,15 @@ def list_presets() -> list[PresetPublic]:
     out = []
     for name in sorted(PRESETS):
         protocol = get_preset(name)
-        out.append(PresetPublic(name=name, title=protocol.title, description=protocol.description,
-                                n_conditions=len(protocol.conditions()),
-                                protocol=protocol.model_dump(mode="json")))
+        out.append(
+            PresetPublic(
+                name=name,
+                title=protocol.title,
+                description=protocol.description,
+                n_conditions=len(protocol.conditions()),
+                protocol=protocol.model_dump(mode="json"),
+            )
+        )
     return out
 
 
@@ -126,14 +148,24 @@ def create_experiment(db: Session, data: ExperimentCreate, *, actor: str) -> Exp
         # subject codes the same orders. A shared protocol file keeps its own seed.
         protocol = protocol.with_seed(secrets.randbits(62))
     experiment = Experiment(
-        name=data.name, description=data.description or protocol.description,
-        protocol=protocol.model_dump(mode="json"), protocol_sha256=protocol.sha256(),
-        preset=data.preset, status="draft", created_by=actor,
+        name=data.name,
+        description=data.description or protocol.description,
+        protocol=protocol.model_dump(mode="json"),
+        protocol_sha256=protocol.sha256(),
+        preset=data.preset,
+        status="draft",
+        created_by=actor,
     )
     db.add(experiment)
     db.flush()
-    audit.record(db, actor=actor, action="experiment.create", entity="experiment",
-                 entity_id=experiment.id, after=_snapshot(experiment))
+    audit.record(
+        db,
+        actor=actor,
+        action="experiment.create",
+        entity="experiment",
+        entity_id=experiment.id,
+        after=_snapshot(experiment),
+    )
     return experiment
 
 
@@ -168,8 +200,15 @@ def update_experiment(db: Session, experiment_id: int, data: ExperimentUpdate, *
     after = _snapshot(experiment)
     if after != before:
         db.flush()
-        audit.record(db, actor=actor, action="experiment.update", entity="experiment",
-                     entity_id=experiment.id, before=before, after=after)
+        audit.record(
+            db,
+            actor=actor,
+            action="experiment.update",
+            entity="experiment",
+            entity_id=experiment.id,
+            before=before,
+            after=after,
+        )
     return experiment
 
 
@@ -181,11 +220,11 @@ def delete_experiment(db: Session, experiment_id: int, *, actor: str) -> None:
     before = _snapshot(experiment)
     db.delete(experiment)
     db.flush()
-    audit.record(db, actor=actor, action="experiment.delete", entity="experiment",
-                 entity_id=experiment_id, before=before)
+    audit.record(
+        db, actor=actor, action="experiment.delete", entity="experiment", entity_id=experiment_id, before=before
+    )
 
 
 def parse_protocol_file(text: str | bytes) -> Protocol:
     """Validate an uploaded protocol JSON file (errors re-raised as pydantic's)."""
     return Protocol.from_json(text)
-

@@ -29,10 +29,14 @@ from app.sessions.models import METRIC_COLUMNS
 
 ExportFormat = Literal["long", "wide", "json", "signals", "bids"]
 FORMATS: tuple[str, ...] = ("long", "wide", "json", "signals", "bids")
-MEDIA_TYPES = {"long": "text/csv; charset=utf-8", "wide": "text/csv; charset=utf-8",
-               "json": "application/json", "signals": "application/zip", "bids": "application/zip"}
-SUFFIXES = {"long": ".long.csv", "wide": ".wide.csv", "json": ".json", "signals": ".signals.zip",
-            "bids": ".bids.zip"}
+MEDIA_TYPES = {
+    "long": "text/csv; charset=utf-8",
+    "wide": "text/csv; charset=utf-8",
+    "json": "application/json",
+    "signals": "application/zip",
+    "bids": "application/zip",
+}
+SUFFIXES = {"long": ".long.csv", "wide": ".wide.csv", "json": ".json", "signals": ".signals.zip", "bids": ".bids.zip"}
 METRIC_DESCRIPTIONS = {
     "peak_load_force": "peak load force, max |f| over the trial",
     "peak_velocity": "peak slider velocity, max |v|",
@@ -45,16 +49,26 @@ METRIC_DESCRIPTIONS = {
     "lag_plf_to_peak_displacement": "time from the peak load force to the peak displacement",
     "movement_onset": "time the box started to move",
 }
-SIGNAL_UNITS = {"t": "s", "force": "N", "xd": "m", "vd": "m/s", "x": "m", "v": "m/s", "vc": "m/s", "m1": "kg",
-                "a": "m/s^2"}
+SIGNAL_UNITS = {
+    "t": "s",
+    "force": "N",
+    "xd": "m",
+    "vd": "m/s",
+    "x": "m",
+    "v": "m/s",
+    "vc": "m/s",
+    "m1": "kg",
+    "a": "m/s^2",
+}
 
 
 def filename(experiment: Experiment, fmt: str) -> str:
     return re.sub(r"[^A-Za-z0-9_-]+", "_", experiment.name).strip("_") + SUFFIXES[fmt]
 
 
-def stream(database: Database, experiment_id: int, fmt: str, *, include_notes: bool = False,
-           progress=None) -> Iterator[bytes]:
+def stream(
+    database: Database, experiment_id: int, fmt: str, *, include_notes: bool = False, progress=None
+) -> Iterator[bytes]:
     """The export ``fmt`` of an experiment as chunks of bytes, in a read transaction of its own."""
     writer = _WRITERS[fmt]
     with database.unit_of_work(write=False) as db:
@@ -126,19 +140,24 @@ def write_wide(db: Session, experiment: Experiment, *, progress=None, **_: Any) 
     measures = measure_columns(protocol)
     columns = [(c["key"], m, k) for c in conditions for m, k in measures]
     out = _CsvChunks()
-    out.writer.writerow(["subject", "session", *(f"{_measure_name(m, k)}__{condition_label(c)}"
-                                                 for c in conditions for m, k in measures)])
+    out.writer.writerow(
+        [
+            "subject",
+            "session",
+            *(f"{_measure_name(m, k)}__{condition_label(c)}" for c in conditions for m, k in measures),
+        ]
+    )
     yield out.take()
-    key_of = {(rec.mass_law_name(c), c["m1_kg"], c["m2_kg"], c["size"]): c["key"]
-              for c in conditions}
+    key_of = {(rec.mass_law_name(c), c["m1_kg"], c["m2_kg"], c["size"]): c["key"] for c in conditions}
     for data in rec.iter_sessions(db, experiment, progress=progress):
         sums: dict[tuple, list[float]] = {}
         for o in rec.session_observations(experiment.name, protocol, data):
             if o["value"] is None or o["measure"] == "weight_judgement":
                 continue
             key = key_of.get((o["mass_law"], o["m1_kg"], o["m2_kg"], o["size"]))
-            sums.setdefault((key, o["measure"], o["criterion"] if o["measure"] == "performance" else None),
-                            []).append(o["value"])
+            sums.setdefault((key, o["measure"], o["criterion"] if o["measure"] == "performance" else None), []).append(
+                o["value"]
+            )
         cells = []
         for col in columns:
             values = sums.get(col)
@@ -152,7 +171,7 @@ def write_wide(db: Session, experiment: Experiment, *, progress=None, **_: Any) 
 
 def _json_default(value: Any) -> Any:
     if isinstance(value, dt.datetime):
-        return value.astimezone(dt.timezone.utc).isoformat()
+        return value.astimezone(dt.UTC).isoformat()
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
@@ -160,26 +179,37 @@ def _dumps(value: Any) -> str:
     return json.dumps(value, default=_json_default, ensure_ascii=False, sort_keys=True)
 
 
-def write_json(db: Session, experiment: Experiment, *, include_notes: bool = False, progress=None,
-               **_: Any) -> Iterator[bytes]:
+def write_json(
+    db: Session, experiment: Experiment, *, include_notes: bool = False, progress=None, **_: Any
+) -> Iterator[bytes]:
     """`json`: the whole experiment, every attempt in any state, subjects by code only."""
     head = {
-        "format": "assistlab.experiment", "format_version": 1,
-        "provenance": {"exported_at": dt.datetime.now(dt.timezone.utc), "assistlab": __version__,
-                       "python": platform.python_version(), "include_notes": include_notes},
+        "format": "assistlab.experiment",
+        "format_version": 1,
+        "provenance": {
+            "exported_at": dt.datetime.now(dt.UTC),
+            "assistlab": __version__,
+            "python": platform.python_version(),
+            "include_notes": include_notes,
+        },
         "experiment": {
-            "id": experiment.id, "name": experiment.name, "description": experiment.description,
-            "preset": experiment.preset, "status": experiment.status, "protocol_sha256": experiment.protocol_sha256,
-            "rig_profile": experiment.rig_profile, "created_by": experiment.created_by,
-            "created_at": experiment.created_at, "updated_at": experiment.updated_at,
+            "id": experiment.id,
+            "name": experiment.name,
+            "description": experiment.description,
+            "preset": experiment.preset,
+            "status": experiment.status,
+            "protocol_sha256": experiment.protocol_sha256,
+            "rig_profile": experiment.rig_profile,
+            "created_by": experiment.created_by,
+            "created_at": experiment.created_at,
+            "updated_at": experiment.updated_at,
         },
         "protocol": experiment.protocol,
     }
     pairs = repo.sessions_with_subjects(db, experiment.id)
     subjects = []
     for _, s in pairs:
-        subject = {"code": s.code, "age": s.age, "sex": s.sex, "handedness": s.handedness,
-                   "consent_at": s.consent_at}
+        subject = {"code": s.code, "age": s.age, "sex": s.sex, "handedness": s.handedness, "consent_at": s.consent_at}
         if include_notes:
             subject["notes"] = s.notes
         subjects.append(subject)
@@ -190,10 +220,19 @@ def write_json(db: Session, experiment: Experiment, *, include_notes: bool = Fal
     for data in rec.iter_sessions(db, experiment, analysed_only=False, progress=progress):
         s = data.session
         body = {
-            "id": s.id, "subject": data.subject.code, "subject_index": s.subject_index, "seed": s.seed,
-            "status": s.status, "operator": s.operator, "current_slot": s.current_slot,
-            "schedule": s.schedule, "schedule_sha256": s.schedule_sha256, "created_by": s.created_by,
-            "created_at": s.created_at, "started_at": s.started_at, "ended_at": s.ended_at,
+            "id": s.id,
+            "subject": data.subject.code,
+            "subject_index": s.subject_index,
+            "seed": s.seed,
+            "status": s.status,
+            "operator": s.operator,
+            "current_slot": s.current_slot,
+            "schedule": s.schedule,
+            "schedule_sha256": s.schedule_sha256,
+            "created_by": s.created_by,
+            "created_at": s.created_at,
+            "started_at": s.started_at,
+            "ended_at": s.ended_at,
             "abandon_reason": s.abandon_reason,
             "trials": [_trial_json(t, data.responses.get(t.id, [])) for t in data.trials],
         }
@@ -204,16 +243,37 @@ def write_json(db: Session, experiment: Experiment, *, include_notes: bool = Fal
 
 def _trial_json(t, responses) -> dict[str, Any]:
     return {
-        "id": t.id, "trial": t.slot + 1, "slot": t.slot, "attempt": t.attempt, "condition_key": t.condition_key,
-        "condition": t.condition, "repetition": t.repetition, "trial_seed": t.trial_seed, "state": t.state,
-        "superseded": t.superseded, "fault_reason": t.fault_reason, "started_at": t.started_at,
-        "ended_at": t.ended_at, "completed_at": t.completed_at,
+        "id": t.id,
+        "trial": t.slot + 1,
+        "slot": t.slot,
+        "attempt": t.attempt,
+        "condition_key": t.condition_key,
+        "condition": t.condition,
+        "repetition": t.repetition,
+        "trial_seed": t.trial_seed,
+        "state": t.state,
+        "superseded": t.superseded,
+        "fault_reason": t.fault_reason,
+        "started_at": t.started_at,
+        "ended_at": t.ended_at,
+        "completed_at": t.completed_at,
         "metrics": {name: getattr(t, name) for name in METRIC_COLUMNS},
-        "n_samples": t.n_samples, "signals_encoding": t.signals_encoding, "provenance": t.provenance,
+        "n_samples": t.n_samples,
+        "signals_encoding": t.signals_encoding,
+        "provenance": t.provenance,
         "responses": [
-            {"id": r.id, "kind": r.kind, "criterion": r.criterion, "value": r.value, "reference_kg": r.reference_kg,
-             "judgement": r.judgement, "idempotency_key": r.idempotency_key, "actor": r.actor,
-             "created_at": r.created_at, "retracted_at": r.retracted_at}
+            {
+                "id": r.id,
+                "kind": r.kind,
+                "criterion": r.criterion,
+                "value": r.value,
+                "reference_kg": r.reference_kg,
+                "judgement": r.judgement,
+                "idempotency_key": r.idempotency_key,
+                "actor": r.actor,
+                "created_at": r.created_at,
+                "retracted_at": r.retracted_at,
+            }
             for r in responses
         ],
     }
@@ -311,8 +371,22 @@ def write_signals(db: Session, experiment: Experiment, *, progress=None, **_: An
 
     sink = _Sink()
     index = _CsvChunks()
-    index.writer.writerow(["file", "subject", "session", "trial", "attempt", "state", "superseded", "m1_kg", "m2_kg",
-                           "mass_law", "size", "n_samples"])
+    index.writer.writerow(
+        [
+            "file",
+            "subject",
+            "session",
+            "trial",
+            "attempt",
+            "state",
+            "superseded",
+            "m1_kg",
+            "m2_kg",
+            "mass_law",
+            "size",
+            "n_samples",
+        ]
+    )
     # Stored, not deflated: float text compresses about 2.3× at a fifth of the speed,
     # and the stream is meant to run at disk / LAN speed.
     with zipfile.ZipFile(sink, mode="w", compression=zipfile.ZIP_STORED) as zf:
@@ -328,16 +402,33 @@ def write_signals(db: Session, experiment: Experiment, *, progress=None, **_: An
                 name = f"sub-{code}/trial-{t.slot + 1:03d}_attempt-{t.attempt}.csv"
                 zf.writestr(name, signals_csv(decode_signals(blob, encoding)))
                 c = t.condition
-                index.writer.writerow([name, code, session_no, t.slot + 1, t.attempt, t.state,
-                                       str(t.superseded).lower(), rec.format_number(c["m1_kg"]),
-                                       rec.format_number(c["m2_kg"]), rec.mass_law_name(c), c["size"], t.n_samples])
+                index.writer.writerow(
+                    [
+                        name,
+                        code,
+                        session_no,
+                        t.slot + 1,
+                        t.attempt,
+                        t.state,
+                        str(t.superseded).lower(),
+                        rec.format_number(c["m1_kg"]),
+                        rec.format_number(c["m2_kg"]),
+                        rec.mass_law_name(c),
+                        c["size"],
+                        t.n_samples,
+                    ]
+                )
                 yield sink.drain()
             db.expunge_all()
             if progress is not None:
                 progress.advance()
         zf.writestr("index.csv", index.take())
-        zf.writestr("README.txt", "One CSV per trial attempt (t, force, xd, vd, x, v, vc, m1, a; units: "
-                    + ", ".join(f"{k} {v}" for k, v in SIGNAL_UNITS.items()) + ").\nindex.csv lists them.\n")
+        zf.writestr(
+            "README.txt",
+            "One CSV per trial attempt (t, force, xd, vd, x, v, vc, m1, a; units: "
+            + ", ".join(f"{k} {v}" for k, v in SIGNAL_UNITS.items())
+            + ").\nindex.csv lists them.\n",
+        )
     if progress is not None:
         progress.finish()
     yield sink.drain()
@@ -355,21 +446,42 @@ def bids_columns(protocol: Protocol) -> dict[str, dict[str, Any]]:
     }
     ins = protocol.instruments
     if ins.maneuverability:
-        cols["maneuverability"] = {"Description": "maneuverability rating, 5-point scale", "Units": "score",
-                                   "Levels": {"2": "very easy & comfortable", "1": "easy & comfortable",
-                                              "0": "borderline", "-1": "uneasy & uncomfortable",
-                                              "-2": "very uneasy & uncomfortable"}}
+        cols["maneuverability"] = {
+            "Description": "maneuverability rating, 5-point scale",
+            "Units": "score",
+            "Levels": {
+                "2": "very easy & comfortable",
+                "1": "easy & comfortable",
+                "0": "borderline",
+                "-1": "uneasy & uncomfortable",
+                "-2": "very uneasy & uncomfortable",
+            },
+        }
     if ins.performance is not None:
         for c in ins.performance.criteria:
             cols[f"performance_{c}"] = {
                 "Description": f"rating of the system on {CRITERION_LABELS.get(c, c).lower()}, 7-point scale",
-                "Units": "score", "Levels": {"3": "best", "2": "better", "1": "good", "0": "alike", "-1": "bad",
-                                             "-2": "worse", "-3": "worst"}}
+                "Units": "score",
+                "Levels": {
+                    "3": "best",
+                    "2": "better",
+                    "1": "good",
+                    "0": "alike",
+                    "-1": "bad",
+                    "-2": "worse",
+                    "-3": "worst",
+                },
+            }
     if ins.weight_estimation is not None:
-        cols["perceived_weight_kg"] = {"Description": "perceived weight of the box (series estimate, direct "
-                                       "estimate, or the condition's constant-stimuli PSE)", "Units": "kg"}
-        cols["perceived_weight_note"] = {"Description": "censored_below / censored_above (outside the references), "
-                                         "pse / pse_extrapolated / pse_not_converged, or n/a"}
+        cols["perceived_weight_kg"] = {
+            "Description": "perceived weight of the box (series estimate, direct "
+            "estimate, or the condition's constant-stimuli PSE)",
+            "Units": "kg",
+        }
+        cols["perceived_weight_note"] = {
+            "Description": "censored_below / censored_above (outside the references), "
+            "pse / pse_extrapolated / pse_not_converged, or n/a"
+        }
     for m in METRIC_COLUMNS:
         cols[m] = {"Description": METRIC_DESCRIPTIONS[m], "Units": rec.METRIC_UNITS[m]}
     return cols
@@ -390,13 +502,30 @@ def write_bids(db: Session, experiment: Experiment, *, progress=None, **_: Any) 
     columns = bids_columns(protocol)
     sink = _Sink()
     with zipfile.ZipFile(sink, mode="w", compression=zipfile.ZIP_DEFLATED) as zf:
-        zf.writestr("dataset_description.json", json.dumps({
-            "Name": experiment.name, "BIDSVersion": "1.9.0", "DatasetType": "raw",
-            "GeneratedBy": [{"Name": "AssistLab", "Version": __version__}],
-        }, indent=2, ensure_ascii=False))
-        zf.writestr(f"task-{task}_beh.json", json.dumps({
-            "TaskName": experiment.name, "TaskDescription": experiment.description or protocol.description,
-        }, indent=2, ensure_ascii=False))
+        zf.writestr(
+            "dataset_description.json",
+            json.dumps(
+                {
+                    "Name": experiment.name,
+                    "BIDSVersion": "1.9.0",
+                    "DatasetType": "raw",
+                    "GeneratedBy": [{"Name": "AssistLab", "Version": __version__}],
+                },
+                indent=2,
+                ensure_ascii=False,
+            ),
+        )
+        zf.writestr(
+            f"task-{task}_beh.json",
+            json.dumps(
+                {
+                    "TaskName": experiment.name,
+                    "TaskDescription": experiment.description or protocol.description,
+                },
+                indent=2,
+                ensure_ascii=False,
+            ),
+        )
         participants = _CsvChunks(delimiter="\t")
         participants.writer.writerow(["participant_id", "age", "sex", "handedness"])
         seen: set[str] = set()
@@ -406,8 +535,7 @@ def write_bids(db: Session, experiment: Experiment, *, progress=None, **_: Any) 
                 label += "x"
             seen.add(label)
             s = data.subject
-            participants.writer.writerow([f"sub-{label}", _tsv_cell(s.age), _tsv_cell(s.sex),
-                                          _tsv_cell(s.handedness)])
+            participants.writer.writerow([f"sub-{label}", _tsv_cell(s.age), _tsv_cell(s.sex), _tsv_cell(s.handedness)])
             rows = _bids_rows(rec.session_observations(experiment.name, protocol, data), columns)
             table = _CsvChunks(delimiter="\t")
             table.writer.writerow(list(columns))
@@ -417,12 +545,18 @@ def write_bids(db: Session, experiment: Experiment, *, progress=None, **_: Any) 
             zf.writestr(stem + ".json", json.dumps(columns, indent=2, ensure_ascii=False))
             yield sink.drain()
         zf.writestr("participants.tsv", participants.take())
-        zf.writestr("participants.json", json.dumps({
-            "participant_id": {"Description": "sub-<subject code> (pseudonymous; non-alphanumerics removed)"},
-            "age": {"Description": "age", "Units": "year"},
-            "sex": {"Description": "sex as recorded"},
-            "handedness": {"Description": "handedness as recorded"},
-        }, indent=2))
+        zf.writestr(
+            "participants.json",
+            json.dumps(
+                {
+                    "participant_id": {"Description": "sub-<subject code> (pseudonymous; non-alphanumerics removed)"},
+                    "age": {"Description": "age", "Units": "year"},
+                    "sex": {"Description": "sex as recorded"},
+                    "handedness": {"Description": "handedness as recorded"},
+                },
+                indent=2,
+            ),
+        )
     yield sink.drain()
 
 
@@ -434,9 +568,18 @@ def _bids_rows(observations: list[dict[str, Any]], columns: dict[str, Any]) -> l
         if o["trial"] is None:
             pse[cond] = (o["value"], o["criterion"])
             continue
-        row = trials.setdefault((o["trial"], o["attempt"]), {
-            "trial": o["trial"], "attempt": o["attempt"], "m1_kg": o["m1_kg"], "m2_kg": o["m2_kg"],
-            "mass_law": o["mass_law"], "size": o["size"], "_cond": cond})
+        row = trials.setdefault(
+            (o["trial"], o["attempt"]),
+            {
+                "trial": o["trial"],
+                "attempt": o["attempt"],
+                "m1_kg": o["m1_kg"],
+                "m2_kg": o["m2_kg"],
+                "mass_law": o["mass_law"],
+                "size": o["size"],
+                "_cond": cond,
+            },
+        )
         m = o["measure"]
         if m == "performance":
             row[f"performance_{o['criterion']}"] = o["value"]
@@ -448,10 +591,16 @@ def _bids_rows(observations: list[dict[str, Any]], columns: dict[str, Any]) -> l
     for row in trials.values():
         if "perceived_weight_kg" in columns and row["_cond"] in pse and "perceived_weight_kg" not in row:
             row["perceived_weight_kg"], row["perceived_weight_note"] = pse[row["_cond"]]
-        out.append([_tsv_cell(row.get(c), integer=c in ("trial", "attempt") or c == "maneuverability"
-                              or c.startswith("performance_")) for c in columns])
+        out.append(
+            [
+                _tsv_cell(
+                    row.get(c),
+                    integer=c in ("trial", "attempt") or c == "maneuverability" or c.startswith("performance_"),
+                )
+                for c in columns
+            ]
+        )
     return out
 
 
-_WRITERS = {"long": write_long, "wide": write_wide, "json": write_json, "signals": write_signals,
-            "bids": write_bids}
+_WRITERS = {"long": write_long, "wide": write_wide, "json": write_json, "signals": write_signals, "bids": write_bids}

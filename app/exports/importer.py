@@ -169,7 +169,7 @@ def parse_rows(lines: Iterable[str], problems: _Problems) -> tuple[list[Row], se
             problems.add(line, "-", f"has {len(cells)} cells; the header has {len(header)}")
             continue
 
-        def get(name: str) -> str:
+        def get(name: str, cells: list[str] = cells) -> str:
             return cells[index[name]].strip() if name in index else ""
 
         subject = get("subject")
@@ -203,8 +203,22 @@ def parse_rows(lines: Iterable[str], problems: _Problems) -> tuple[list[Row], se
             nums[name] = _int(text) if text else None
             if text and nums[name] is None:
                 problems.add(line, name, "must be a positive integer")
-        rows.append(Row(line, subject, m1 or 0.0, m2 or 0.0, law, size, measure, criterion, value,
-                        nums["session"], nums["trial"], nums["attempt"]))
+        rows.append(
+            Row(
+                line,
+                subject,
+                m1 or 0.0,
+                m2 or 0.0,
+                law,
+                size,
+                measure,
+                criterion,
+                value,
+                nums["session"],
+                nums["trial"],
+                nums["attempt"],
+            )
+        )
     return rows, set(index)
 
 
@@ -214,8 +228,14 @@ def _mass_condition(law: str, m1: float, m2: float) -> dict[str, Any]:
     match = _EXP_NAME.match(law)
     if match:
         final, amplitude, rate, threshold, m2_text = (float(g) for g in match.groups())
-        return {"kind": "exponential", "final": final, "amplitude": amplitude, "rate": rate,
-                "threshold": threshold, "m2": m2_text}
+        return {
+            "kind": "exponential",
+            "final": final,
+            "amplitude": amplitude,
+            "rate": rate,
+            "threshold": threshold,
+            "m2": m2_text,
+        }
     return {"kind": "exponential", "label": law, "final": m1, "m2": m2, **_LAW_DEFAULTS}
 
 
@@ -245,10 +265,9 @@ def protocol_for(rows: list[Row], problems: _Problems) -> Protocol | None:
     doc: dict[str, Any] = {
         "title": "Imported data",
         "description": "Built from the distinct conditions of an imported file; box dimensions are the "
-                       "chapter's for large/medium/small and unknown (10×6×5 cm placeholders) otherwise.",
+        "chapter's for large/medium/small and unknown (10×6×5 cm placeholders) otherwise.",
         "mass_conditions": list(masses.values()),
-        "box_sizes": [boxes.get(s, {"name": s, "length_cm": 10.0, "width_cm": 6.0, "height_cm": 5.0})
-                      for s in sizes],
+        "box_sizes": [boxes.get(s, {"name": s, "length_cm": 10.0, "width_cm": 6.0, "height_cm": 5.0}) for s in sizes],
         "instruments": {"maneuverability": maneuverability},
         "order": {"method": "fixed", "seed": 0},
     }
@@ -257,7 +276,8 @@ def protocol_for(rows: list[Row], problems: _Problems) -> Protocol | None:
     if weight:
         doc["instruments"]["weight_estimation"] = {
             "method": "descending_series",
-            "references_kg": sorted(refs, reverse=True) if refs else list(CHAPTER_REFERENCES_KG)}
+            "references_kg": sorted(refs, reverse=True) if refs else list(CHAPTER_REFERENCES_KG),
+        }
     problems.raise_if_any()
     try:
         return Protocol.model_validate(doc)
@@ -274,8 +294,12 @@ def _close(a: float, b: float) -> bool:
 def _match_condition(protocol: Protocol, r: Row) -> dict[str, Any] | None:
     for c in protocol.conditions():
         d = c.to_dict()
-        if (rec.mass_law_name(d) == r.mass_law and _close(d["m1_kg"], r.m1_kg) and _close(d["m2_kg"], r.m2_kg)
-                and d["size"] == r.size):
+        if (
+            rec.mass_law_name(d) == r.mass_law
+            and _close(d["m1_kg"], r.m1_kg)
+            and _close(d["m2_kg"], r.m2_kg)
+            and d["size"] == r.size
+        ):
             return d
     return None
 
@@ -289,12 +313,20 @@ class _Trial:
     rows: list[Row] = field(default_factory=list)
 
 
-_FIELD_COLUMNS = {"value": "value", "value_kg": "value", "reference_kg": "value", "criterion": "criterion",
-                  "judgement": "criterion", "kind": "measure", "reference_label": "value"}
+_FIELD_COLUMNS = {
+    "value": "value",
+    "value_kg": "value",
+    "reference_kg": "value",
+    "criterion": "criterion",
+    "judgement": "criterion",
+    "kind": "measure",
+    "reference_label": "value",
+}
 
 
-def _answers(protocol: Protocol, t: _Trial, problems: _Problems) -> tuple[list[tuple[Row, dict]], dict[str, float],
-                                                                          int]:
+def _answers(
+    protocol: Protocol, t: _Trial, problems: _Problems
+) -> tuple[list[tuple[Row, dict]], dict[str, float], int]:
     """The trial's answers (checked against the protocol's rules), its metrics, and derived rows skipped."""
     has_judgements = any(r.measure == "weight_judgement" for r in t.rows)
     weight = protocol.instruments.weight_estimation
@@ -341,8 +373,16 @@ def _int_value(x: float | None) -> Any:
     return int(x) if x is not None and float(x).is_integer() else x
 
 
-def import_long(db: Session, experiment_ref: str, text_lines: Iterable[str], *, create: bool, actor: str,
-                source: str = "file", progress=None) -> ImportResult:
+def import_long(
+    db: Session,
+    experiment_ref: str,
+    text_lines: Iterable[str],
+    *,
+    create: bool,
+    actor: str,
+    source: str = "file",
+    progress=None,
+) -> ImportResult:
     """Check every row, then store the file's observations (the caller's transaction commits)."""
     problems = _Problems()
     digest = hashlib.sha256()
@@ -369,8 +409,10 @@ def import_long(db: Session, experiment_ref: str, text_lines: Iterable[str], *, 
         protocol = protocol_for(rows, problems)
         assert protocol is not None
         experiment = experiments.create_experiment(
-            db, ExperimentCreate(name=experiment_ref, protocol=protocol,
-                                 description=f"Imported from {source}."), actor=actor)
+            db,
+            ExperimentCreate(name=experiment_ref, protocol=protocol, description=f"Imported from {source}."),
+            actor=actor,
+        )
         created = True
     if experiment.status == "closed":
         raise Conflict(f"experiment {experiment.name!r} is closed")
@@ -384,9 +426,12 @@ def import_long(db: Session, experiment_ref: str, text_lines: Iterable[str], *, 
     for r in rows:
         condition = _match_condition(protocol, r)
         if condition is None:
-            problems.add(r.line, "m1_kg" if r.mass_law == "constant" else "mass_law",
-                         f"no condition of {experiment.name!r} has mass {r.mass_law} ({r.m1_kg:g}, {r.m2_kg:g}) "
-                         f"and box {r.size!r}")
+            problems.add(
+                r.line,
+                "m1_kg" if r.mass_law == "constant" else "mass_law",
+                f"no condition of {experiment.name!r} has mass {r.mass_law} ({r.m1_kg:g}, {r.m2_kg:g}) "
+                f"and box {r.size!r}",
+            )
             continue
         subject_order.setdefault(r.subject, r.session)
         if by_trial and r.trial is None:
@@ -402,10 +447,16 @@ def import_long(db: Session, experiment_ref: str, text_lines: Iterable[str], *, 
         elif t.condition["key"] != condition["key"]:
             problems.add(r.line, "trial", f"trial {r.trial} of {r.subject} is in another condition on an earlier line")
             continue
-        if not by_trial and r.measure in ("maneuverability", *METRIC_COLUMNS) and any(
-                o.measure == r.measure for o in t.rows):
-            problems.add(r.line, "measure", f"a second {r.measure} for {r.subject} in this condition: "
-                                            "add a trial column to tell the trials apart")
+        if (
+            not by_trial
+            and r.measure in ("maneuverability", *METRIC_COLUMNS)
+            and any(o.measure == r.measure for o in t.rows)
+        ):
+            problems.add(
+                r.line,
+                "measure",
+                f"a second {r.measure} for {r.subject} in this condition: add a trial column to tell the trials apart",
+            )
             continue
         t.rows.append(r)
     problems.raise_if_any()
@@ -430,16 +481,16 @@ def import_long(db: Session, experiment_ref: str, text_lines: Iterable[str], *, 
                 problems.add(first_line.get(code, 2), "subject", f"subject {code!r} does not exist (pass --create)")
                 continue
         elif session_repo.find_session(db, experiment.id, subject.id) is not None:
-            problems.add(first_line.get(code, 2), "subject",
-                         f"subject {code!r} already has a session in {experiment.name!r}")
+            problems.add(
+                first_line.get(code, 2), "subject", f"subject {code!r} already has a session in {experiment.name!r}"
+            )
             continue
         if subject is not None:
             subject_ids[code] = subject.id
     problems.raise_if_any()
     for code in codes:
         if code not in subject_ids:
-            subject_ids[code] = subjects.create_subject(db, SubjectCreate(code=code, notes="imported"),
-                                                        actor=actor).id
+            subject_ids[code] = subjects.create_subject(db, SubjectCreate(code=code, notes="imported"), actor=actor).id
             result.subjects_created.append(code)
 
     provenance = {"source": "import", "file": source, "file_sha256": digest.hexdigest(), "imported_by": actor}
@@ -462,14 +513,29 @@ def import_long(db: Session, experiment_ref: str, text_lines: Iterable[str], *, 
                 slot_of[slot] = True
                 rep = seen_rep.get(t.condition["key"], 0)
                 seen_rep[t.condition["key"]] = rep + 1
-                slots.append(ScheduleSlot(index=slot, condition_key=t.condition["key"], repetition=rep,
-                                          trial_seed=derive_trial_seed(seed, slot)))
+                slots.append(
+                    ScheduleSlot(
+                        index=slot,
+                        condition_key=t.condition["key"],
+                        repetition=rep,
+                        trial_seed=derive_trial_seed(seed, slot),
+                    )
+                )
         schedule = Schedule(method="import", seed=seed, subject_index=index, slots=tuple(slots))
         session = ExperimentSession(
-            experiment_id=experiment.id, subject_id=subject_ids[code], subject_index=index, seed=seed,
-            schedule=schedule.model_dump(mode="json"), schedule_sha256=schedule_sha256(schedule),
-            status="complete", current_slot=(max(s.index for s in slots) + 1) if slots else 0, operator="person",
-            created_by=actor, created_at=now, started_at=None, ended_at=now,
+            experiment_id=experiment.id,
+            subject_id=subject_ids[code],
+            subject_index=index,
+            seed=seed,
+            schedule=schedule.model_dump(mode="json"),
+            schedule_sha256=schedule_sha256(schedule),
+            status="complete",
+            current_slot=(max(s.index for s in slots) + 1) if slots else 0,
+            operator="person",
+            created_by=actor,
+            created_at=now,
+            started_at=None,
+            ended_at=now,
         )
         db.add(session)
         db.flush()
@@ -481,23 +547,40 @@ def import_long(db: Session, experiment_ref: str, text_lines: Iterable[str], *, 
             trial_seed = derive_trial_seed(seed, slot)
             if t.attempt > 1:
                 trial_seed = derive_trial_seed(trial_seed, t.attempt)
-            trial = Trial(session_id=session.id, slot=slot, attempt=t.attempt, condition_key=t.condition["key"],
-                          condition=t.condition, repetition=reps.get(slot, 0), trial_seed=trial_seed,
-                          state="complete", completed_at=now, provenance={**provenance, "line": t.rows[0].line},
-                          **metrics)
+            trial = Trial(
+                session_id=session.id,
+                slot=slot,
+                attempt=t.attempt,
+                condition_key=t.condition["key"],
+                condition=t.condition,
+                repetition=reps.get(slot, 0),
+                trial_seed=trial_seed,
+                state="complete",
+                completed_at=now,
+                provenance={**provenance, "line": t.rows[0].line},
+                **metrics,
+            )
             db.add(trial)
             pending.append((trial, answers))
             result.metrics += len(metrics)
         db.flush()
         for trial, answers in pending:
             for r, answer in answers:
-                db.add(Response(session_id=session.id, trial_id=trial.id,
-                                idempotency_key=f"import-{digest.hexdigest()[:16]}-{r.line}",
-                                payload_sha256=payload_sha256(answer), kind=answer["kind"],
-                                criterion=answer.get("criterion"),
-                                value=answer.get("value", answer.get("value_kg")),
-                                reference_kg=answer.get("reference_kg"), judgement=answer.get("judgement"),
-                                actor=actor, created_at=now))
+                db.add(
+                    Response(
+                        session_id=session.id,
+                        trial_id=trial.id,
+                        idempotency_key=f"import-{digest.hexdigest()[:16]}-{r.line}",
+                        payload_sha256=payload_sha256(answer),
+                        kind=answer["kind"],
+                        criterion=answer.get("criterion"),
+                        value=answer.get("value", answer.get("value_kg")),
+                        reference_kg=answer.get("reference_kg"),
+                        judgement=answer.get("judgement"),
+                        actor=actor,
+                        created_at=now,
+                    )
+                )
                 result.responses += 1
             result.trials += 1
             if progress is not None:
@@ -508,10 +591,22 @@ def import_long(db: Session, experiment_ref: str, text_lines: Iterable[str], *, 
         experiment.status = "active"
     result.derived_skipped = derived
     db.flush()
-    audit.record(db, actor=actor, action="experiment.import", entity="experiment", entity_id=experiment.id,
-                 after={"file": source, "file_sha256": digest.hexdigest(), "created": created,
-                        "subjects_created": result.subjects_created, "sessions": result.sessions,
-                        "trials": result.trials, "responses": result.responses})
+    audit.record(
+        db,
+        actor=actor,
+        action="experiment.import",
+        entity="experiment",
+        entity_id=experiment.id,
+        after={
+            "file": source,
+            "file_sha256": digest.hexdigest(),
+            "created": created,
+            "subjects_created": result.subjects_created,
+            "sessions": result.sessions,
+            "trials": result.trials,
+            "responses": result.responses,
+        },
+    )
     if progress is not None:
         progress.finish()
     return result

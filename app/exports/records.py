@@ -26,8 +26,21 @@ from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 from app.subjects.models import Subject
 
 #: The columns of the `long` format, in order.
-LONG_COLUMNS = ("experiment", "subject", "session", "trial", "attempt", "m1_kg", "m2_kg", "mass_law", "size",
-                "measure", "criterion", "value", "unit")
+LONG_COLUMNS = (
+    "experiment",
+    "subject",
+    "session",
+    "trial",
+    "attempt",
+    "m1_kg",
+    "m2_kg",
+    "mass_law",
+    "size",
+    "measure",
+    "criterion",
+    "value",
+    "unit",
+)
 #: Measures that are answers, in the order they are written for a trial.
 RESPONSE_MEASURES = ("maneuverability", "performance", "weight_judgement", "perceived_weight_kg")
 RATING_MEASURES = ("maneuverability", "performance")
@@ -43,8 +56,13 @@ METRIC_UNITS = {
     "lag_plf_to_peak_displacement": "s",
     "movement_onset": "s",
 }
-MEASURE_UNITS = {"maneuverability": "score", "performance": "score", "weight_judgement": "kg",
-                 "perceived_weight_kg": "kg", **METRIC_UNITS}
+MEASURE_UNITS = {
+    "maneuverability": "score",
+    "performance": "score",
+    "weight_judgement": "kg",
+    "perceived_weight_kg": "kg",
+    **METRIC_UNITS,
+}
 MEASURES = (*RESPONSE_MEASURES, *METRIC_COLUMNS)
 #: ``criterion`` of a perceived weight: censored series, or how a constant-stimuli PSE came out.
 CENSORED_CRITERIA = {"below": "censored_below", "above": "censored_above"}
@@ -88,8 +106,9 @@ class SessionData:
         return condition if condition is not None else self.conditions[trial.condition_key]
 
 
-def iter_sessions(db: Session, experiment: Experiment, *, analysed_only: bool = True, batch: int = 10,
-                  progress=None) -> Iterator[SessionData]:
+def iter_sessions(
+    db: Session, experiment: Experiment, *, analysed_only: bool = True, batch: int = 10, progress=None
+) -> Iterator[SessionData]:
     """Sessions in enrolment order with their trials and responses, loaded ``batch`` at a time.
 
     ``analysed_only`` gives the analysed attempts as plain rows (fast, read-only);
@@ -103,7 +122,7 @@ def iter_sessions(db: Session, experiment: Experiment, *, analysed_only: bool = 
     if progress is not None:
         progress.start(len(pairs))
     for start in range(0, len(pairs), batch):
-        chunk = pairs[start:start + batch]
+        chunk = pairs[start : start + batch]
         ids = [s.id for s, _ in chunk]
         if analysed_only:
             trials = repo.analysed_trial_rows(db, ids)
@@ -121,8 +140,13 @@ def iter_sessions(db: Session, experiment: Experiment, *, analysed_only: bool = 
         for t in trials:
             by_session.setdefault(t.session_id, []).append(t)
         for session, subject in chunk:
-            yield SessionData(session, subject, by_session.get(session.id, []),
-                              {t.id: by_trial.get(t.id, []) for t in by_session.get(session.id, [])}, conditions)
+            yield SessionData(
+                session,
+                subject,
+                by_session.get(session.id, []),
+                {t.id: by_trial.get(t.id, []) for t in by_session.get(session.id, [])},
+                conditions,
+            )
             if progress is not None:
                 progress.advance()
         db.expunge_all()
@@ -130,13 +154,19 @@ def iter_sessions(db: Session, experiment: Experiment, *, analysed_only: bool = 
         progress.finish()
 
 
-def _base(experiment_name: str, subject_code: str, session_no: int, trial: Trial | None,
-          condition: dict[str, Any]) -> dict[str, Any]:
+def _base(
+    experiment_name: str, subject_code: str, session_no: int, trial: Trial | None, condition: dict[str, Any]
+) -> dict[str, Any]:
     return {
-        "experiment": experiment_name, "subject": subject_code, "session": session_no,
-        "trial": None if trial is None else trial.slot + 1, "attempt": None if trial is None else trial.attempt,
-        "m1_kg": float(condition["m1_kg"]), "m2_kg": float(condition["m2_kg"]),
-        "mass_law": mass_law_name(condition), "size": condition["size"],
+        "experiment": experiment_name,
+        "subject": subject_code,
+        "session": session_no,
+        "trial": None if trial is None else trial.slot + 1,
+        "attempt": None if trial is None else trial.attempt,
+        "m1_kg": float(condition["m1_kg"]),
+        "m2_kg": float(condition["m2_kg"]),
+        "mass_law": mass_law_name(condition),
+        "size": condition["size"],
     }
 
 
@@ -156,12 +186,16 @@ def session_observations(experiment_name: str, protocol: Protocol, data: Session
     trial number. Each observation is a dict of the `long` columns plus ``censored``.
     """
     units = MEASURE_UNITS
-    return [{**base, "measure": m, "criterion": c, "value": v, "unit": units[m], "censored": z}
-            for base, items in session_trials(experiment_name, protocol, data) for m, c, v, z in items]
+    return [
+        {**base, "measure": m, "criterion": c, "value": v, "unit": units[m], "censored": z}
+        for base, items in session_trials(experiment_name, protocol, data)
+        for m, c, v, z in items
+    ]
 
 
-def session_trials(experiment_name: str, protocol: Protocol, data: SessionData) -> list[tuple[dict[str, Any],
-                                                                                             list[Item]]]:
+def session_trials(
+    experiment_name: str, protocol: Protocol, data: SessionData
+) -> list[tuple[dict[str, Any], list[Item]]]:
     """:func:`session_observations` grouped by trial: ``(trial columns, [(measure, criterion, value, censored)])``."""
     weight = protocol.instruments.weight_estimation
     refs_desc = tuple(sorted(weight.references_kg, reverse=True)) if weight is not None else ()
@@ -193,8 +227,7 @@ def session_trials(experiment_name: str, protocol: Protocol, data: SessionData) 
             items.append(("perceived_weight_kg", None, float(direct), None))
         elif judgements and series:
             est = _series(refs_desc, tuple(judgements))
-            items.append(("perceived_weight_kg", CENSORED_CRITERIA.get(est.censored or ""), est.value_kg,
-                          est.censored))
+            items.append(("perceived_weight_kg", CENSORED_CRITERIA.get(est.censored or ""), est.value_kg, est.censored))
         for name in METRIC_COLUMNS:
             value = getattr(trial, name)
             if value is not None:
@@ -255,9 +288,17 @@ def long_rows(experiment_name: str, protocol: Protocol, data: SessionData) -> li
     rows: list[list[str]] = []
     units = MEASURE_UNITS
     for base, items in session_trials(experiment_name, protocol, data):
-        prefix = [base["experiment"], base["subject"], format_number(base["session"]), format_number(base["trial"]),
-                  format_number(base["attempt"]), format_number(base["m1_kg"]), format_number(base["m2_kg"]),
-                  base["mass_law"], base["size"]]
+        prefix = [
+            base["experiment"],
+            base["subject"],
+            format_number(base["session"]),
+            format_number(base["trial"]),
+            format_number(base["attempt"]),
+            format_number(base["m1_kg"]),
+            format_number(base["m2_kg"]),
+            base["mass_law"],
+            base["size"],
+        ]
         for m, c, v, _ in items:
             text = "" if v is None else str(int(v)) if m in RATING_MEASURES else repr(float(v))
             rows.append([*prefix, m, c or "", text, units[m]])
@@ -276,16 +317,32 @@ class LongFormatter:
         self._prefix: dict[tuple, list[str]] = {}
 
     def cells(self, obs: dict[str, Any]) -> list[str]:
-        key = (obs["experiment"], obs["subject"], obs["session"], obs["trial"], obs["attempt"], obs["m1_kg"],
-               obs["m2_kg"], obs["mass_law"], obs["size"])
+        key = (
+            obs["experiment"],
+            obs["subject"],
+            obs["session"],
+            obs["trial"],
+            obs["attempt"],
+            obs["m1_kg"],
+            obs["m2_kg"],
+            obs["mass_law"],
+            obs["size"],
+        )
         prefix = self._prefix.get(key)
         if prefix is None:
             if len(self._prefix) > 256:  # keys are per trial: old ones never come back
                 self._prefix.clear()
             prefix = self._prefix[key] = [
-                obs["experiment"], obs["subject"], format_number(obs["session"]), format_number(obs["trial"]),
-                format_number(obs["attempt"]), format_number(obs["m1_kg"]), format_number(obs["m2_kg"]),
-                obs["mass_law"], obs["size"]]
+                obs["experiment"],
+                obs["subject"],
+                format_number(obs["session"]),
+                format_number(obs["trial"]),
+                format_number(obs["attempt"]),
+                format_number(obs["m1_kg"]),
+                format_number(obs["m2_kg"]),
+                obs["mass_law"],
+                obs["size"],
+            ]
         value = obs["value"]
         if value is None:
             text = ""
@@ -298,4 +355,4 @@ class LongFormatter:
 
 def chunked(items: Sequence[Any], size: int) -> Iterator[Sequence[Any]]:
     for start in range(0, len(items), size):
-        yield items[start:start + size]
+        yield items[start : start + size]

@@ -28,8 +28,9 @@ def sessions_with_subjects(db: Session, experiment_id: int) -> list[tuple[Experi
     return [(s, subj) for s, subj in rows]
 
 
-def trials_of_sessions(db: Session, session_ids: Sequence[int], *, analysed_only: bool,
-                       with_signals: bool = False) -> list[Trial]:
+def trials_of_sessions(
+    db: Session, session_ids: Sequence[int], *, analysed_only: bool, with_signals: bool = False
+) -> list[Trial]:
     """Trials of these sessions in (session, slot, attempt) order.
 
     ``analysed_only``: the complete, non-superseded attempts (what the analysis uses).
@@ -52,8 +53,14 @@ def analysed_trial_rows(db: Session, session_ids: Sequence[int]):
     if not session_ids:
         return []
     return db.execute(
-        select(Trial.id, Trial.session_id, Trial.slot, Trial.attempt, Trial.condition_key,
-               *(getattr(Trial, m) for m in METRIC_COLUMNS))
+        select(
+            Trial.id,
+            Trial.session_id,
+            Trial.slot,
+            Trial.attempt,
+            Trial.condition_key,
+            *(getattr(Trial, m) for m in METRIC_COLUMNS),
+        )
         .where(Trial.session_id.in_(list(session_ids)), Trial.state == "complete", Trial.superseded.is_(False))
         .order_by(Trial.session_id, Trial.slot, Trial.attempt)
     ).all()
@@ -68,8 +75,14 @@ def response_rows(db: Session, trial_ids: Sequence[int]):
     if not trial_ids:
         return []
     return db.execute(
-        select(Response.trial_id, Response.kind, Response.criterion, Response.value, Response.reference_kg,
-               Response.judgement)
+        select(
+            Response.trial_id,
+            Response.kind,
+            Response.criterion,
+            Response.value,
+            Response.reference_kg,
+            Response.judgement,
+        )
         .where(Response.trial_id.in_(list(trial_ids)), Response.retracted_at.is_(None))
         .order_by(Response.trial_id, Response.id)
     ).all()

@@ -13,11 +13,18 @@ from app.exports import formats
 router = make_router(prefix="/api/v1", tags=["exports"])
 
 
-@router.get("/experiments/{experiment_id}/export", response_class=StreamingResponse,
-            responses={200: {"content": {t: {} for t in set(formats.MEDIA_TYPES.values())},
-                             "description": "the export file, streamed"}})
+@router.get(
+    "/experiments/{experiment_id}/export",
+    response_class=StreamingResponse,
+    responses={
+        200: {"content": {t: {} for t in set(formats.MEDIA_TYPES.values())}, "description": "the export file, streamed"}
+    },
+)
 def export_experiment(
-    experiment_id: EntityId, request: Request, db: DbSession, principal: CurrentPrincipal,
+    experiment_id: EntityId,
+    request: Request,
+    db: DbSession,
+    principal: CurrentPrincipal,
     format: formats.ExportFormat = Query(description="long, wide, json, signals or bids"),
     include_notes: bool = Query(False, description="json only: include the subjects' notes"),
 ) -> StreamingResponse:
@@ -25,5 +32,6 @@ def export_experiment(
     experiment = experiments.get_experiment(db, experiment_id)
     name = formats.filename(experiment, format)
     body = formats.stream(get_database(request), experiment.id, format, include_notes=include_notes)
-    return StreamingResponse(body, media_type=formats.MEDIA_TYPES[format],
-                             headers={"Content-Disposition": f'attachment; filename="{name}"'})
+    return StreamingResponse(
+        body, media_type=formats.MEDIA_TYPES[format], headers={"Content-Disposition": f'attachment; filename="{name}"'}
+    )

@@ -89,8 +89,15 @@ def rahman2011_exp2(seed: int = 0) -> Protocol:
     Protocol
     """
     laws = [
-        {"kind": "exponential", "label": label, "final": final, "amplitude": 6.0, "rate": 6.0,
-         "threshold": 0.01, "m2": 0.03}
+        {
+            "kind": "exponential",
+            "label": label,
+            "final": final,
+            "amplitude": 6.0,
+            "rate": 6.0,
+            "threshold": 0.01,
+            "m2": 0.03,
+        }
         for label, final in (("1.a", 0.5), ("2.a", 1.0))
     ]
     return Protocol.model_validate(

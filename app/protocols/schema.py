@@ -9,11 +9,11 @@ from typing import Annotated, Any, Literal
 
 from pydantic import (
     BaseModel,
-    ValidationError,
     ConfigDict,
     Discriminator,
     Field,
     Tag,
+    ValidationError,
     ValidationInfo,
     field_validator,
 )
@@ -118,7 +118,7 @@ def validation_problems(error: ValidationError) -> list[FieldProblem]:
     out = []
     for item in describe_errors(list(error.errors(include_url=False))):
         field, msg = item["field"], item["msg"]
-        rule = msg[len(field) + 1:] if msg.startswith(field + " ") else msg
+        rule = msg[len(field) + 1 :] if msg.startswith(field + " ") else msg
         out.append(FieldProblem(field=field, rule=rule))
     return out
 

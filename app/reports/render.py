@@ -29,8 +29,10 @@ from app.protocols import CRITERION_LABELS, Protocol
 from app.reports.service import MEASURE_TITLES, MOTION_MEASURES, Analysis, analyze
 from app.sessions.rig import SIGNAL_NAMES, decode_signals
 
-REPORT_CSP = ("default-src 'none'; style-src 'unsafe-inline'; img-src data:; base-uri 'none'; "
-              "form-action 'none'; frame-ancestors 'none'")
+REPORT_CSP = (
+    "default-src 'none'; style-src 'unsafe-inline'; img-src data:; base-uri 'none'; "
+    "form-action 'none'; frame-ancestors 'none'"
+)
 MAX_TRAJECTORIES = 12
 
 
@@ -39,8 +41,13 @@ def _templates_dir() -> Path:
     return beside if beside.is_dir() else Path.cwd() / "templates"
 
 
-_env = Environment(loader=FileSystemLoader(str(_templates_dir())), autoescape=select_autoescape(["html"]),
-                   undefined=StrictUndefined, trim_blocks=True, lstrip_blocks=True)
+_env = Environment(
+    loader=FileSystemLoader(str(_templates_dir())),
+    autoescape=select_autoescape(["html"]),
+    undefined=StrictUndefined,
+    trim_blocks=True,
+    lstrip_blocks=True,
+)
 
 
 def _svg(fig) -> str:
@@ -54,7 +61,7 @@ def _svg(fig) -> str:
 
 
 def _inline(svg: str) -> str:
-    return svg[svg.index("<svg"):]
+    return svg[svg.index("<svg") :]
 
 
 def _num(x: Any, digits: int = 2) -> str:
@@ -95,9 +102,18 @@ def _pivot(rows: list[dict[str, Any]], sizes: list[str], masses: list[tuple]) ->
         label_row = next((r for (k, _), r in cells.items() if k == mk), None)
         if label_row is None:
             continue
-        out.append({"mass": _mass_text(label_row), "cells": [
-            (format_m_sd(c["mean"], c["sd"]) if (c := cells.get((mk, s))) and c["mean"] is not None else "–",
-             c["n"] if c else 0) for s in sizes]})
+        out.append(
+            {
+                "mass": _mass_text(label_row),
+                "cells": [
+                    (
+                        format_m_sd(c["mean"], c["sd"]) if (c := cells.get((mk, s))) and c["mean"] is not None else "–",
+                        c["n"] if c else 0,
+                    )
+                    for s in sizes
+                ],
+            }
+        )
     return out
 
 
@@ -141,8 +157,10 @@ def _fig_criteria(scores: list[dict[str, Any]]) -> str | None:
     for j, cond in enumerate(conds):
         xs, ys = [], []
         for i, c in enumerate(criteria):
-            r = next((r for r in scores if r["criterion"] == c
-                      and f"{_mass_text(r)} {r.get('size') or ''}".strip() == cond), None)
+            r = next(
+                (r for r in scores if r["criterion"] == c and f"{_mass_text(r)} {r.get('size') or ''}".strip() == cond),
+                None,
+            )
             if r is not None and r["mean"] is not None:
                 xs.append(i + (j - (len(conds) - 1) / 2) * width)
                 ys.append(r["mean"])
@@ -179,8 +197,9 @@ def _trajectories(db: Session, experiment: Experiment, trial_ids: list[int] | No
         blob, encoding = repo.signal_blob(db, t.id)
         code, session_no = code_of[t.session_id]
         c = t.condition
-        caption = (f"Trial {t.id}: subject {code}, trial {t.slot + 1} (attempt {t.attempt}), "
-                   f"{_mass_text(c)}, {c['size']} box")
+        caption = (
+            f"Trial {t.id}: subject {code}, trial {t.slot + 1} (attempt {t.attempt}), {_mass_text(c)}, {c['size']} box"
+        )
         if blob is None or encoding is None:
             out.append({"caption": caption, "svg": None})
             continue
@@ -198,37 +217,52 @@ def _methods(experiment: Experiment, protocol: Protocol, db: Session, analysis: 
     ins = protocol.instruments
     instruments = []
     if ins.maneuverability:
-        instruments.append("maneuverability on a 5-point scale (+2 very easy & comfortable … −2 very uneasy & "
-                           "uncomfortable)")
+        instruments.append(
+            "maneuverability on a 5-point scale (+2 very easy & comfortable … −2 very uneasy & uncomfortable)"
+        )
     if ins.performance is not None:
-        instruments.append("a 7-point rating (+3 best … −3 worst) on "
-                           + ", ".join(CRITERION_LABELS.get(c, c).lower() for c in ins.performance.criteria))
+        instruments.append(
+            "a 7-point rating (+3 best … −3 worst) on "
+            + ", ".join(CRITERION_LABELS.get(c, c).lower() for c in ins.performance.criteria)
+        )
     if ins.weight_estimation is not None:
         w = ins.weight_estimation
         refs = ", ".join(f"{r:g}" for r in sorted(w.references_kg, reverse=True))
         if w.method == "descending_series":
-            instruments.append(f"perceived weight against reference weights ({refs} kg) presented in descending "
-                               "order until the box felt the same or heavier (censored outside the range)")
+            instruments.append(
+                f"perceived weight against reference weights ({refs} kg) presented in descending "
+                "order until the box felt the same or heavier (censored outside the range)"
+            )
         else:
-            instruments.append(f"perceived weight by the method of constant stimuli ({refs} kg, {w.repeats} "
-                               "presentation(s) each, forced choice; PSE of a logistic fit per subject × condition)")
+            instruments.append(
+                f"perceived weight by the method of constant stimuli ({refs} kg, {w.repeats} "
+                "presentation(s) each, forced choice; PSE of a logistic fit per subject × condition)"
+            )
     order = protocol.order
     return {
         "n_subjects": len(pairs),
         "n_complete": sum(1 for s, _ in pairs if s.status == "complete"),
         "codes": ", ".join(subj.code for _, subj in pairs),
-        "masses": ", ".join(_mass_text({"mass_law": "constant" if m.kind == "constant" else m.name,
-                                        "m1_kg": m.m1_kg, "m2_kg": m.m2}) for m in protocol.mass_conditions),
+        "masses": ", ".join(
+            _mass_text({"mass_law": "constant" if m.kind == "constant" else m.name, "m1_kg": m.m1_kg, "m2_kg": m.m2})
+            for m in protocol.mass_conditions
+        ),
         "laws": [m for m in protocol.mass_conditions if m.kind == "exponential"],
         "boxes": ", ".join(f"{b.name} {b.length_cm:g}×{b.width_cm:g}×{b.height_cm:g} cm" for b in protocol.box_sizes),
-        "n_conditions": len(protocol.conditions()), "repetitions": protocol.repetitions,
-        "n_trials": protocol.n_trials, "duration": protocol.trial_duration_s,
+        "n_conditions": len(protocol.conditions()),
+        "repetitions": protocol.repetitions,
+        "n_trials": protocol.n_trials,
+        "duration": protocol.trial_duration_s,
         "order_method": order.method.replace("_", " ") + (f" by {order.block_by}" if order.block_by else ""),
-        "seed": order.seed, "max_run": order.max_run_same_size,
+        "seed": order.seed,
+        "max_run": order.max_run_same_size,
         "session_seeds": [(subj.code, s.seed, s.schedule_sha256[:12]) for s, subj in pairs],
-        "instruments": instruments, "rig": protocol.rig.overrides(),
-        "software": (f"AssistLab {__version__} (Python {platform.python_version()}, NumPy {np.__version__}, "
-                     f"SciPy {scipy.__version__}, Matplotlib {matplotlib.__version__})"),
+        "instruments": instruments,
+        "rig": protocol.rig.overrides(),
+        "software": (
+            f"AssistLab {__version__} (Python {platform.python_version()}, NumPy {np.__version__}, "
+            f"SciPy {scipy.__version__}, Matplotlib {matplotlib.__version__})"
+        ),
         "attempts": analysis.experiment["attempts"],
     }
 
@@ -236,13 +270,20 @@ def _methods(experiment: Experiment, protocol: Protocol, db: Session, analysis: 
 def _anova_table(a: dict[str, Any]) -> list[dict[str, Any]]:
     out = []
     for row in a["rows"]:
-        out.append({
-            "source": row["source"], "ss": _num(row["ss"], 3), "df": _df(row["df"]), "ms": _num(row["ms"], 3),
-            "F": _num(row["F"]), "p": _p_cell(row["p"]),
-            "np2": no_leading_zero(row["np2"], 2) if row["np2"] is not None else "–",
-            "eps": _num(row.get("eps_gg"), 3), "p_gg": _p_cell(row.get("p_gg")),
-            "df_error": _df(row.get("df_error")),
-        })
+        out.append(
+            {
+                "source": row["source"],
+                "ss": _num(row["ss"], 3),
+                "df": _df(row["df"]),
+                "ms": _num(row["ms"], 3),
+                "F": _num(row["F"]),
+                "p": _p_cell(row["p"]),
+                "np2": no_leading_zero(row["np2"], 2) if row["np2"] is not None else "–",
+                "eps": _num(row.get("eps_gg"), 3),
+                "p_gg": _p_cell(row.get("p_gg")),
+                "df_error": _df(row.get("df_error")),
+            }
+        )
     return out
 
 
@@ -260,8 +301,9 @@ def _df(x: Any) -> str:
     return f"{x:.0f}" if float(x).is_integer() else f"{x:.2f}"
 
 
-def build_context(db: Session, experiment: Experiment, *, trial_ids: list[int] | None = None,
-                  compare_with: Experiment | None = None) -> dict[str, Any]:
+def build_context(
+    db: Session, experiment: Experiment, *, trial_ids: list[int] | None = None, compare_with: Experiment | None = None
+) -> dict[str, Any]:
     """Everything the report template needs."""
     protocol = Protocol.model_validate(experiment.protocol)
     analysis = analyze(db, experiment, compare_with=compare_with)
@@ -271,59 +313,119 @@ def build_context(db: Session, experiment: Experiment, *, trial_ids: list[int] |
     man_rows = []
     if man:
         for r in man["rows"]:
-            man_rows.append({"size": r["size"], "rank": r["rank"], "mass": _mass_text(r), "n": r["n"],
-                             "msd": format_m_sd(r["mean"], r["sd"], signed=True), "sign": r["sign"],
-                             "optimum": r["optimum"]})
+            man_rows.append(
+                {
+                    "size": r["size"],
+                    "rank": r["rank"],
+                    "mass": _mass_text(r),
+                    "n": r["n"],
+                    "msd": format_m_sd(r["mean"], r["sd"], signed=True),
+                    "sign": r["sign"],
+                    "optimum": r["optimum"],
+                }
+            )
     tables = []
     number = 3
     for m in MOTION_MEASURES:
         if m in analysis.measures:
-            tables.append({"number": number, "title": MEASURE_TITLES[m], "rows": _pivot(analysis.measures[m], sizes,
-                                                                                      masses)})
+            tables.append(
+                {"number": number, "title": MEASURE_TITLES[m], "rows": _pivot(analysis.measures[m], sizes, masses)}
+            )
             number += 1
     comparison = None
     if analysis.comparison is not None:
-        comparison = {"error": analysis.comparison["error"], "experiment1": analysis.comparison["experiment1"],
-                      "experiment2": analysis.comparison["experiment2"], "tables": []}
+        comparison = {
+            "error": analysis.comparison["error"],
+            "experiment1": analysis.comparison["experiment1"],
+            "experiment2": analysis.comparison["experiment2"],
+            "tables": [],
+        }
         for m, rows in analysis.comparison["tables"].items():
-            comparison["tables"].append({"number": number, "title": MEASURE_TITLES[m], "rows": [{
-                "pair": f"({r['m1_kg']:g}, {r['m2_kg']:g}) → {r['mass_law']}", "size": r["size"],
-                "m1": format_m_sd(r["mean1"], r["sd1"]) if r["mean1"] is not None else "–", "n1": r["n1"],
-                "m2": format_m_sd(r["mean2"], r["sd2"]) if r["mean2"] is not None else "–", "n2": r["n2"],
-                "change": f"{r['change_pct']:+.1f} %" if r["change_pct"] is not None else "–",
-                "test": (format_t(r["t"], r["df"], r["p"]) if r["t"] is not None else
-                         f"n/a ({r['n_paired']} paired subject(s))"),
-            } for r in rows]})
+            comparison["tables"].append(
+                {
+                    "number": number,
+                    "title": MEASURE_TITLES[m],
+                    "rows": [
+                        {
+                            "pair": f"({r['m1_kg']:g}, {r['m2_kg']:g}) → {r['mass_law']}",
+                            "size": r["size"],
+                            "m1": format_m_sd(r["mean1"], r["sd1"]) if r["mean1"] is not None else "–",
+                            "n1": r["n1"],
+                            "m2": format_m_sd(r["mean2"], r["sd2"]) if r["mean2"] is not None else "–",
+                            "n2": r["n2"],
+                            "change": f"{r['change_pct']:+.1f} %" if r["change_pct"] is not None else "–",
+                            "test": (
+                                format_t(r["t"], r["df"], r["p"])
+                                if r["t"] is not None
+                                else f"n/a ({r['n_paired']} paired subject(s))"
+                            ),
+                        }
+                        for r in rows
+                    ],
+                }
+            )
             number += 1
-    perceived = [{
-        "mass": _mass_text(r), "size": r["size"], "n": r["n"], "n_below": r["n_below"], "n_above": r["n_above"],
-        "kg": format_m_sd(r["mean_kg"], r["sd_kg"], digits=3) if r["mean_kg"] is not None else "–",
-        "N": format_m_sd(r["mean_N"], r["sd_N"], digits=3) if r["mean_N"] is not None else "–",
-        "pct": _num(r["pct_of_m2g"], 1),
-    } for r in analysis.perceived_weight]
-    scores = [{"criterion": CRITERION_LABELS.get(r["criterion"], r["criterion"]), "cond": f"{_mass_text(r)}, "
-               f"{r.get('size')}", "n": r["n"], "msd": format_m_sd(r["mean"], r["sd"], signed=True)}
-              for r in analysis.criterion_scores]
-    excess = [{"cond": f"{_mass_text(r)}, {r.get('size')}", "n": r["n"], "plf": _num(r["plf_N"], 3),
-               "perceived": _num(r["perceived_N"], 3), "excess": format_m_sd(r["mean"], r["sd"], digits=3)
-               if r["mean"] is not None else "–", "n_censored": r["n_censored"]} for r in analysis.force_excess]
+    perceived = [
+        {
+            "mass": _mass_text(r),
+            "size": r["size"],
+            "n": r["n"],
+            "n_below": r["n_below"],
+            "n_above": r["n_above"],
+            "kg": format_m_sd(r["mean_kg"], r["sd_kg"], digits=3) if r["mean_kg"] is not None else "–",
+            "N": format_m_sd(r["mean_N"], r["sd_N"], digits=3) if r["mean_N"] is not None else "–",
+            "pct": _num(r["pct_of_m2g"], 1),
+        }
+        for r in analysis.perceived_weight
+    ]
+    scores = [
+        {
+            "criterion": CRITERION_LABELS.get(r["criterion"], r["criterion"]),
+            "cond": f"{_mass_text(r)}, {r.get('size')}",
+            "n": r["n"],
+            "msd": format_m_sd(r["mean"], r["sd"], signed=True),
+        }
+        for r in analysis.criterion_scores
+    ]
+    excess = [
+        {
+            "cond": f"{_mass_text(r)}, {r.get('size')}",
+            "n": r["n"],
+            "plf": _num(r["plf_N"], 3),
+            "perceived": _num(r["perceived_N"], 3),
+            "excess": format_m_sd(r["mean"], r["sd"], digits=3) if r["mean"] is not None else "–",
+            "n_censored": r["n_censored"],
+        }
+        for r in analysis.force_excess
+    ]
     return {
-        "experiment": experiment, "protocol": protocol, "analysis": analysis, "sizes": sizes,
-        "methods": _methods(experiment, protocol, db, analysis), "maneuverability": man_rows,
-        "optimum": man["optimum"] if man else {}, "negative": man["negative"] if man else {},
-        "perceived": perceived, "fig_perceived": _fig_perceived(analysis.perceived_weight, sizes),
-        "tables": tables, "comparison": comparison, "scores": scores,
-        "fig_criteria": _fig_criteria(analysis.criterion_scores), "excess": excess,
+        "experiment": experiment,
+        "protocol": protocol,
+        "analysis": analysis,
+        "sizes": sizes,
+        "methods": _methods(experiment, protocol, db, analysis),
+        "maneuverability": man_rows,
+        "optimum": man["optimum"] if man else {},
+        "negative": man["negative"] if man else {},
+        "perceived": perceived,
+        "fig_perceived": _fig_perceived(analysis.perceived_weight, sizes),
+        "tables": tables,
+        "comparison": comparison,
+        "scores": scores,
+        "fig_criteria": _fig_criteria(analysis.criterion_scores),
+        "excess": excess,
         "anovas": [{**a, "table": _anova_table(a)} for a in analysis.anovas],
         "trajectories": _trajectories(db, experiment, trial_ids),
-        "generated_at": dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "generated_at": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "mass_text": _mass_text,
     }
 
 
-def render_report(db: Session, experiment: Experiment, *, trial_ids: list[int] | None = None,
-                  compare_with: Experiment | None = None) -> str:
+def render_report(
+    db: Session, experiment: Experiment, *, trial_ids: list[int] | None = None, compare_with: Experiment | None = None
+) -> str:
     """The report as one HTML document."""
     html = _env.get_template("reports/report.html").render(
-        **build_context(db, experiment, trial_ids=trial_ids, compare_with=compare_with))
+        **build_context(db, experiment, trial_ids=trial_ids, compare_with=compare_with)
+    )
     return re.sub(r"\n\s*\n+", "\n", html)

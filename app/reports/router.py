@@ -17,9 +17,12 @@ router = make_router(tags=["reports"])
 
 @router.get("/experiments/{experiment_id}/report", response_class=HTMLResponse)
 def report_page(
-    experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal,
-    trials: str | None = Query(None, description="trial ids for the trajectories, e.g. 1,2 "
-                                                 "(default: the first trial of each box size)"),
+    experiment_id: EntityId,
+    db: DbSession,
+    principal: CurrentPrincipal,
+    trials: str | None = Query(
+        None, description="trial ids for the trajectories, e.g. 1,2 (default: the first trial of each box size)"
+    ),
     compare: int | None = Query(None, ge=1, le=2**31 - 1, description="another experiment's id (Tables 6-7)"),
 ) -> HTMLResponse:
     """The self-contained HTML report, with a CSP of its own (see ``render.REPORT_CSP``)."""
@@ -31,7 +34,9 @@ def report_page(
 
 @router.get("/api/v1/experiments/{experiment_id}/analysis", tags=["reports"])
 def analysis_json(
-    experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal,
+    experiment_id: EntityId,
+    db: DbSession,
+    principal: CurrentPrincipal,
     compare: int | None = Query(None, ge=1, le=2**31 - 1),
 ) -> dict[str, Any]:
     """Every summary and ANOVA of the report, as ``assistlab analyze --json`` prints them."""

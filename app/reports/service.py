@@ -32,9 +32,14 @@ from app.sessions.models import ExperimentSession, Trial
 
 #: Tables 3-5 (and 6-7 after the novel control).
 MOTION_MEASURES = ("peak_load_force", "peak_velocity", "peak_acceleration")
-MEASURE_TITLES = {"peak_load_force": "Peak load force (N)", "peak_velocity": "Peak velocity (m/s)",
-                  "peak_acceleration": "Peak acceleration (m/s²)", "maneuverability": "Maneuverability (−2 … +2)",
-                  "perceived_weight_kg": "Perceived weight (kg)", "performance": "Performance (−3 … +3)"}
+MEASURE_TITLES = {
+    "peak_load_force": "Peak load force (N)",
+    "peak_velocity": "Peak velocity (m/s)",
+    "peak_acceleration": "Peak acceleration (m/s²)",
+    "maneuverability": "Maneuverability (−2 … +2)",
+    "perceived_weight_kg": "Perceived weight (kg)",
+    "performance": "Performance (−3 … +3)",
+}
 SUMMARY_KEYS = ("measure", "criterion", "m1_kg", "m2_kg", "mass_law", "size", "n", "mean", "sd", "n_censored")
 FACTORS = ("mass_law", "m1_kg", "m2_kg", "size")
 
@@ -57,13 +62,22 @@ class Analysis:
     notes: list[str] = field(default_factory=list)
 
     def as_json(self) -> dict[str, Any]:
-        return _clean({
-            "experiment": self.experiment, "n_subjects": self.n_subjects, "n_observations": self.n_observations,
-            "summaries": self.summaries, "anovas": self.anovas, "maneuverability": self.maneuverability,
-            "perceived_weight": self.perceived_weight, "measures": self.measures,
-            "criterion_scores": self.criterion_scores, "force_excess": self.force_excess,
-            "comparison": self.comparison, "notes": self.notes,
-        })
+        return _clean(
+            {
+                "experiment": self.experiment,
+                "n_subjects": self.n_subjects,
+                "n_observations": self.n_observations,
+                "summaries": self.summaries,
+                "anovas": self.anovas,
+                "maneuverability": self.maneuverability,
+                "perceived_weight": self.perceived_weight,
+                "measures": self.measures,
+                "criterion_scores": self.criterion_scores,
+                "force_excess": self.force_excess,
+                "comparison": self.comparison,
+                "notes": self.notes,
+            }
+        )
 
 
 def _clean(value: Any) -> Any:
@@ -109,11 +123,26 @@ def _design(records: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[s
     return records, within
 
 
-def _run_anova(name: str, records: list[dict[str, Any]], *, dv_measure: str, within: list[str],
-               design: str, extra_notes: list[str] | None = None) -> dict[str, Any]:
-    out: dict[str, Any] = {"name": name, "measure": dv_measure, "design": design, "within": within,
-                           "subject": "subject", "rows": [], "notes": list(extra_notes or []), "apa": {},
-                           "error": None}
+def _run_anova(
+    name: str,
+    records: list[dict[str, Any]],
+    *,
+    dv_measure: str,
+    within: list[str],
+    design: str,
+    extra_notes: list[str] | None = None,
+) -> dict[str, Any]:
+    out: dict[str, Any] = {
+        "name": name,
+        "measure": dv_measure,
+        "design": design,
+        "within": within,
+        "subject": "subject",
+        "rows": [],
+        "notes": list(extra_notes or []),
+        "apa": {},
+        "error": None,
+    }
     data = [{"subject": r["subject"], **{k: r.get(k) for k in within}, "value": r["value"]} for r in records]
     try:
         res = anova(data, dv="value", within=within, subject="subject")
@@ -130,9 +159,12 @@ def _run_anova(name: str, records: list[dict[str, Any]], *, dv_measure: str, wit
     return out
 
 
-def analyze_records(observations: list[dict[str, Any]], *, experiment: dict[str, Any],
-                    compare: tuple[dict[str, Any], list[dict[str, Any]], Protocol, Protocol] | None = None
-                    ) -> Analysis:
+def analyze_records(
+    observations: list[dict[str, Any]],
+    *,
+    experiment: dict[str, Any],
+    compare: tuple[dict[str, Any], list[dict[str, Any]], Protocol, Protocol] | None = None,
+) -> Analysis:
     """Run the chapter's analysis on observations.
 
     ``compare``: ``(other experiment, its observations, this protocol, its protocol)``;
@@ -161,17 +193,22 @@ def analyze_records(observations: list[dict[str, Any]], *, experiment: dict[str,
     maneuverability = None
     if man:
         table = maneuverability_table(man)
-        maneuverability = {"rows": table.rows,
-                           "optimum": {k: [list(v) for v in vs] for k, vs in table.optimum.items()},
-                           "positive": {k: [list(v) for v in vs] for k, vs in table.positive.items()},
-                           "negative": {k: [list(v) for v in vs] for k, vs in table.negative.items()}}
+        maneuverability = {
+            "rows": table.rows,
+            "optimum": {k: [list(v) for v in vs] for k, vs in table.optimum.items()},
+            "positive": {k: [list(v) for v in vs] for k, vs in table.positive.items()},
+            "negative": {k: [list(v) for v in vs] for k, vs in table.negative.items()},
+        }
     weights = by_measure.get("perceived_weight_kg", [])
     perceived = perceived_weight_table(weights) if weights else []
     measures = {m: measure_table(by_measure[m], m) for m in MOTION_MEASURES if m in by_measure}
     perf = by_measure.get("performance", [])
     scores = criterion_scores(perf) if perf else []
-    excess_rows = (force_excess(by_measure.get("peak_load_force", []) + weights, weight_measure="perceived_weight_kg")
-                   if weights else [])
+    excess_rows = (
+        force_excess(by_measure.get("peak_load_force", []) + weights, weight_measure="perceived_weight_kg")
+        if weights
+        else []
+    )
     cond_keys = [k for k in FACTORS if any(r.get(k) is not None for r in excess_rows)]
     excess = describe(excess_rows, by=cond_keys, value="excess_N") if excess_rows else []
     groups: dict[tuple, list[dict[str, Any]]] = {}
@@ -188,30 +225,60 @@ def analyze_records(observations: list[dict[str, Any]], *, experiment: dict[str,
     if uncensored:
         n_cens = len(weights) - len(uncensored)
         notes = [f"{n_cens} censored perceived weight(s) (outside the references) left out."] if n_cens else []
-        anovas.append(_run_anova("Perceived weight: size × subject (randomized block)", uncensored,
-                                 dv_measure="perceived_weight_kg", within=["size"], design="randomized block",
-                                 extra_notes=notes))
+        anovas.append(
+            _run_anova(
+                "Perceived weight: size × subject (randomized block)",
+                uncensored,
+                dv_measure="perceived_weight_kg",
+                within=["size"],
+                design="randomized block",
+                extra_notes=notes,
+            )
+        )
     for m in MOTION_MEASURES:
         rows, within = _design([o for o in by_measure.get(m, []) if o["value"] is not None])
         if rows and within:
-            anovas.append(_run_anova(f"{MEASURE_TITLES[m]}: {' × '.join(within)} (repeated measures)", rows,
-                                     dv_measure=m, within=within, design="repeated measures"))
+            anovas.append(
+                _run_anova(
+                    f"{MEASURE_TITLES[m]}: {' × '.join(within)} (repeated measures)",
+                    rows,
+                    dv_measure=m,
+                    within=within,
+                    design="repeated measures",
+                )
+            )
     notes = []
     comparison = None
     if compare is not None:
         comparison = _comparison(experiment, obs, *compare)
-    return Analysis(experiment=experiment, n_subjects=len(subjects), n_observations=len(observations),
-                    summaries=summaries, anovas=anovas, maneuverability=maneuverability,
-                    perceived_weight=perceived, measures=measures, criterion_scores=scores, force_excess=excess,
-                    comparison=comparison, notes=notes)
+    return Analysis(
+        experiment=experiment,
+        n_subjects=len(subjects),
+        n_observations=len(observations),
+        summaries=summaries,
+        anovas=anovas,
+        maneuverability=maneuverability,
+        perceived_weight=perceived,
+        measures=measures,
+        criterion_scores=scores,
+        force_excess=excess,
+        comparison=comparison,
+        notes=notes,
+    )
 
 
 def _mean(values: list[float]) -> float | None:
     return sum(values) / len(values) if values else None
 
 
-def _comparison(experiment: dict[str, Any], obs: list[dict[str, Any]], other: dict[str, Any],
-                other_obs: list[dict[str, Any]], protocol: Protocol, other_protocol: Protocol) -> dict[str, Any]:
+def _comparison(
+    experiment: dict[str, Any],
+    obs: list[dict[str, Any]],
+    other: dict[str, Any],
+    other_obs: list[dict[str, Any]],
+    protocol: Protocol,
+    other_protocol: Protocol,
+) -> dict[str, Any]:
     def laws(p: Protocol):
         return [m for m in p.mass_conditions if m.kind == "exponential"]
 
@@ -220,16 +287,28 @@ def _comparison(experiment: dict[str, Any], obs: list[dict[str, Any]], other: di
     elif laws(other_protocol) and not laws(protocol):
         exp1, exp2, p1, p2 = (experiment, obs, protocol), (other, other_obs, other_protocol), protocol, other_protocol
     else:
-        return {"error": "a comparison needs one experiment with mass sets and one with exponential m1 laws",
-                "experiment1": None, "experiment2": None, "tables": {}}
+        return {
+            "error": "a comparison needs one experiment with mass sets and one with exponential m1 laws",
+            "experiment1": None,
+            "experiment2": None,
+            "tables": {},
+        }
     sets = {(m.m1, m.m2) for m in p1.mass_conditions if m.kind == "constant"}
-    pairs = [((law.final, law.m2), law.name) for law in laws(p2)
-             if any(math.isclose(law.final, a) and math.isclose(law.m2, b) for a, b in sets)]
+    pairs = [
+        ((law.final, law.m2), law.name)
+        for law in laws(p2)
+        if any(math.isclose(law.final, a) and math.isclose(law.m2, b) for a, b in sets)
+    ]
     tables = {}
     for m in MOTION_MEASURES:
         tables[m] = compare_experiments(exp1[1], exp2[1], m, pairs)
-    return {"experiment1": exp1[0], "experiment2": exp2[0], "pairs": [[list(a), b] for a, b in pairs],
-            "tables": tables, "error": None if pairs else "no exponential law ends at one of the mass sets"}
+    return {
+        "experiment1": exp1[0],
+        "experiment2": exp2[0],
+        "pairs": [[list(a), b] for a, b in pairs],
+        "tables": tables,
+        "error": None if pairs else "no exponential law ends at one of the mass sets",
+    }
 
 
 def experiment_summary(db: Session, experiment: Experiment) -> dict[str, Any]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, Union
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -12,7 +12,9 @@ _STRICT = ConfigDict(extra="forbid")
 class ManeuverabilityAnswer(BaseModel):
     model_config = _STRICT
     kind: Literal["maneuverability"]
-    value: int = Field(ge=-2, le=2, description="5-point scale: +2 very easy & comfortable … −2 very uneasy & uncomfortable")
+    value: int = Field(
+        ge=-2, le=2, description="5-point scale: +2 very easy & comfortable … −2 very uneasy & uncomfortable"
+    )
 
 
 class PerformanceAnswer(BaseModel):
@@ -36,7 +38,7 @@ class WeightEstimateAnswer(BaseModel):
 
 
 Answer = Annotated[
-    Union[ManeuverabilityAnswer, PerformanceAnswer, WeightJudgementAnswer, WeightEstimateAnswer],
+    ManeuverabilityAnswer | PerformanceAnswer | WeightJudgementAnswer | WeightEstimateAnswer,
     Field(discriminator="kind"),
 ]
 

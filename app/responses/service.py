@@ -53,7 +53,9 @@ def instruments_done(protocol: Protocol, trial: Trial, responses: list[Response]
     return trial_complete(protocol, [answer_dict(r) for r in responses], trial_seed=trial.trial_seed)
 
 
-_BY_KEY = select(Response).where(Response.session_id == bindparam("session_id"), Response.idempotency_key == bindparam("key"))
+_BY_KEY = select(Response).where(
+    Response.session_id == bindparam("session_id"), Response.idempotency_key == bindparam("key")
+)
 
 
 def _find_by_key(db: Session, session_id: int, key: str) -> Response | None:
@@ -84,10 +86,16 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
     except AnswerRejected as exc:
         raise Invalid(exc.field, exc.rule) from exc
     response = Response(
-        session_id=trial.session_id, trial_id=trial.id, idempotency_key=key, payload_sha256=digest,
-        kind=answer["kind"], criterion=answer.get("criterion"),
-        value=answer.get("value", answer.get("value_kg")), reference_kg=answer.get("reference_kg"),
-        judgement=answer.get("judgement"), actor=actor,
+        session_id=trial.session_id,
+        trial_id=trial.id,
+        idempotency_key=key,
+        payload_sha256=digest,
+        kind=answer["kind"],
+        criterion=answer.get("criterion"),
+        value=answer.get("value", answer.get("value_kg")),
+        reference_kg=answer.get("reference_kg"),
+        judgement=answer.get("judgement"),
+        actor=actor,
     )
     if db.get_bind().dialect.name == "sqlite":
         # SQLite writers take turns from BEGIN IMMEDIATE on (app.db.WriterGate), so no
@@ -105,8 +113,14 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
             if existing is None:
                 raise
             return _replay(existing, trial, digest)
-    audit.record(db, actor=actor, action="response.create", entity="response", entity_id=response.id,
-                 after={"trial_id": trial.id, "key": key, **answer})
+    audit.record(
+        db,
+        actor=actor,
+        action="response.create",
+        entity="response",
+        entity_id=response.id,
+        after={"trial_id": trial.id, "key": key, **answer},
+    )
     if instruments_done(protocol, trial, [*previous, response]):
         sessions.complete_trial(db, session, trial)
         db.flush()
@@ -142,7 +156,13 @@ def retract_last_answer(db: Session, trial_id: int, actor: str, *, key: str | No
         raise Conflict("only the latest answer of the trial can be undone")
     last.retracted_at = utcnow()
     db.flush()
-    audit.record(db, actor=actor, action="response.retract", entity="response", entity_id=last.id,
-                 before={"retracted_at": None}, after={"trial_id": trial.id, "key": last.idempotency_key,
-                                                      "retracted_at": last.retracted_at})
+    audit.record(
+        db,
+        actor=actor,
+        action="response.retract",
+        entity="response",
+        entity_id=last.id,
+        before={"retracted_at": None},
+        after={"trial_id": trial.id, "key": last.idempotency_key, "retracted_at": last.retracted_at},
+    )
     return last

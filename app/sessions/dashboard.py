@@ -48,8 +48,20 @@ def session_rows(db: Session, experiment_id: int) -> list[SessionRow]:
     sessions = repo.list_sessions(db, experiment_id)
     counts = repo.complete_counts(db, [s.id for s in sessions])
     codes = {s.id: s.code for s in subjects.list_subjects(db)}
-    return [SessionRow(s.id, s.subject_id, codes.get(s.subject_id, "?"), s.operator, s.status, counts.get(s.id, 0),
-                       len(s.schedule["slots"]), s.started_at, s.ended_at) for s in sessions]
+    return [
+        SessionRow(
+            s.id,
+            s.subject_id,
+            codes.get(s.subject_id, "?"),
+            s.operator,
+            s.status,
+            counts.get(s.id, 0),
+            len(s.schedule["slots"]),
+            s.started_at,
+            s.ended_at,
+        )
+        for s in sessions
+    ]
 
 
 @dataclass
@@ -71,8 +83,11 @@ def tablet_status(db: Session, session_id: int) -> TabletStatus:
     if status is None:
         return TabletStatus()
     get = status.get if isinstance(status, dict) else (lambda name, default=None: getattr(status, name, default))
-    return TabletStatus(paired=bool(get("paired", False)), online=bool(get("online", False)),
-                        last_seen=get("last_seen_at", None) or get("last_seen", None))
+    return TabletStatus(
+        paired=bool(get("paired", False)),
+        online=bool(get("online", False)),
+        last_seen=get("last_seen_at", None) or get("last_seen", None),
+    )
 
 
 _RATING_WORDS = {**{v: w for v, w in MANEUVERABILITY_SCALE}}
@@ -93,11 +108,18 @@ def _response_lines(protocol: Protocol, responses: list[Any]) -> list[ResponseLi
     for r in responses:
         if r.kind == "maneuverability":
             value = int(r.value)
-            lines.append(ResponseLine("Maneuverability", f"{value:+d} {_RATING_WORDS.get(value, '')}".strip(), r.created_at))
+            lines.append(
+                ResponseLine("Maneuverability", f"{value:+d} {_RATING_WORDS.get(value, '')}".strip(), r.created_at)
+            )
         elif r.kind == "performance":
             value = int(r.value)
-            lines.append(ResponseLine(f"Performance · {r.criterion.replace('_', ' ')}",
-                                      f"{value:+d} {_PERFORMANCE_WORDS.get(value, '')}".strip(), r.created_at))
+            lines.append(
+                ResponseLine(
+                    f"Performance · {r.criterion.replace('_', ' ')}",
+                    f"{value:+d} {_PERFORMANCE_WORDS.get(value, '')}".strip(),
+                    r.created_at,
+                )
+            )
         elif r.kind == "weight_judgement":
             label = labels.get(r.reference_kg, "?")
             lines.append(ResponseLine(f"Reference {label} ({r.reference_kg:g} kg)", r.judgement, r.created_at))
@@ -136,7 +158,9 @@ class RunnerView:
 
     @property
     def can_run(self) -> bool:
-        return self.trial is not None and self.trial.state == "pending" and self.session.status in ("scheduled", "running")
+        return (
+            self.trial is not None and self.trial.state == "pending" and self.session.status in ("scheduled", "running")
+        )
 
     @property
     def can_rerun(self) -> bool:
@@ -195,9 +219,18 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
         if trial.state == "awaiting_responses":
             prompt = next_prompt(protocol, [answer_dict(r) for r in stored], trial_seed=trial.trial_seed)
     return RunnerView(
-        session=session, experiment_id=experiment.id, experiment_name=experiment.name,
-        subject_code=subjects.get_subject(db, session.subject_id).code, protocol=protocol, n_slots=n_slots,
-        slots_complete=done, eta_s=_eta(db, session, n_slots - done, protocol.trial_duration_s), trial=trial,
-        responses=responses, prompt=prompt, attempts=attempts, tablet=tablet_status(db, session.id),
+        session=session,
+        experiment_id=experiment.id,
+        experiment_name=experiment.name,
+        subject_code=subjects.get_subject(db, session.subject_id).code,
+        protocol=protocol,
+        n_slots=n_slots,
+        slots_complete=done,
+        eta_s=_eta(db, session, n_slots - done, protocol.trial_duration_s),
+        trial=trial,
+        responses=responses,
+        prompt=prompt,
+        attempts=attempts,
+        tablet=tablet_status(db, session.id),
         dry_run_active=dry_run_active,
     )

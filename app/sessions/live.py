@@ -47,8 +47,9 @@ class LiveTraceWriter:
         first = (-chunk.start) % self.every  # keep sample indices on the global grid
         if first >= n:
             return
-        picked = {name: _finite(np.asarray(chunk.signals[name][first::self.every]).tolist())
-                  for name in TRACE_SIGNALS}
+        picked = {
+            name: _finite(np.asarray(chunk.signals[name][first :: self.every]).tolist()) for name in TRACE_SIGNALS
+        }
         self._file.write(json.dumps(picked, separators=(",", ":")) + "\n")
         self._file.flush()
 

@@ -35,13 +35,18 @@ def _view(request: Request, db: DbSession, session_id: int) -> dashboard.RunnerV
 
 def _live(request: Request, db: DbSession, session_id: int, *, status_code: int = 200) -> Response:
     """The runner's ``live`` block (what every action and the 1 s poll swap in)."""
-    return render(request, TEMPLATE, {"view": _view(request, db, session_id), "digest": ""},
-                  fragment="live", force_fragment=True, status_code=status_code)
+    return render(
+        request,
+        TEMPLATE,
+        {"view": _view(request, db, session_id), "digest": ""},
+        fragment="live",
+        force_fragment=True,
+        status_code=status_code,
+    )
 
 
 @router.get("/sessions/{session_id}")
-def runner_page(request: Request, session_id: EntityId, db: DbSession, principal: PageUser,
-                v: str = "") -> Response:
+def runner_page(request: Request, session_id: EntityId, db: DbSession, principal: PageUser, v: str = "") -> Response:
     """The session runner; for htmx (the 1 s poll) its ``live`` block, or 204 if unchanged.
 
     The block carries a digest of itself; a poll that sends the same digest gets 204
@@ -50,7 +55,9 @@ def runner_page(request: Request, session_id: EntityId, db: DbSession, principal
     view = _view(request, db, session_id)
     context = {"view": view, "digest": ""}
     if request.headers.get("hx-request") == "true":
-        digest = hashlib.sha256(render_block(TEMPLATE, "live", {**base_context(request), **context}).encode()).hexdigest()[:16]
+        digest = hashlib.sha256(
+            render_block(TEMPLATE, "live", {**base_context(request), **context}).encode()
+        ).hexdigest()[:16]
         if v == digest:
             return Response(status_code=204, headers={"Vary": "HX-Request", "Cache-Control": "no-store"})
         context["digest"] = digest
@@ -65,7 +72,9 @@ def _trial_of(db: DbSession, session_id: int, trial_id: int):
 
 
 @router.post("/sessions/{session_id}/trials/{trial_id}/run")
-def run_trial(request: Request, session_id: EntityId, trial_id: EntityId, db: DbSession, principal: PageUser) -> Response:
+def run_trial(
+    request: Request, session_id: EntityId, trial_id: EntityId, db: DbSession, principal: PageUser
+) -> Response:
     runner = runner_of(request.app)
     _trial_of(db, session_id, trial_id)
     service.begin_run(db, trial_id, actor=principal.actor)
@@ -74,8 +83,14 @@ def run_trial(request: Request, session_id: EntityId, trial_id: EntityId, db: Db
 
 
 @router.post("/sessions/{session_id}/trials/{trial_id}/rerun")
-def rerun_trial(request: Request, session_id: EntityId, trial_id: EntityId, db: DbSession, principal: PageUser,
-                reason: Annotated[str, Form()] = "") -> Response:
+def rerun_trial(
+    request: Request,
+    session_id: EntityId,
+    trial_id: EntityId,
+    db: DbSession,
+    principal: PageUser,
+    reason: Annotated[str, Form()] = "",
+) -> Response:
     _trial_of(db, session_id, trial_id)
     data = TrialRerun.model_validate({"reason": reason})
     service.rerun_trial(db, trial_id, actor=principal.actor, reason=data.reason)
@@ -95,8 +110,9 @@ def resume(request: Request, session_id: EntityId, db: DbSession, principal: Pag
 
 
 @router.post("/sessions/{session_id}/abandon")
-def abandon(request: Request, session_id: EntityId, db: DbSession, principal: PageUser,
-            reason: Annotated[str, Form()] = "") -> Response:
+def abandon(
+    request: Request, session_id: EntityId, db: DbSession, principal: PageUser, reason: Annotated[str, Form()] = ""
+) -> Response:
     from app.errors import Invalid
 
     if not reason.strip():
@@ -131,8 +147,9 @@ def _stored(database: Database, trial_id: int) -> dict:
 
 
 @router.get("/sessions/{session_id}/trials/{trial_id}/trace")
-def trace_stream(request: Request, session_id: EntityId, trial_id: EntityId, db: DbSession,
-                 principal: PageUser) -> StreamingResponse:
+def trace_stream(
+    request: Request, session_id: EntityId, trial_id: EntityId, db: DbSession, principal: PageUser
+) -> StreamingResponse:
     """Server-sent events: ``chunk`` (decimated samples while the trial runs, from the live-trace
     file any worker writes), then ``final`` (the stored signal, decimated) and ``end``."""
     _trial_of(db, session_id, trial_id)
@@ -156,5 +173,6 @@ def trace_stream(request: Request, session_id: EntityId, trial_id: EntityId, db:
                 return
             await asyncio.sleep(TRACE_POLL_S)
 
-    return StreamingResponse(events(), media_type="text/event-stream",
-                             headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"})
+    return StreamingResponse(
+        events(), media_type="text/event-stream", headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"}
+    )

@@ -10,7 +10,6 @@ from sqlalchemy.orm import Session, defer
 from app.responses.models import Response
 from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 
-
 # The statements of every answer, built once: constructing a select() costs more than
 # SQLAlchemy's compiled-statement cache saves (measured: a trial by id, 370 -> 220 us).
 _SESSION_BY_ID = select(ExperimentSession).where(ExperimentSession.id == bindparam("id"))
@@ -18,7 +17,9 @@ _SESSION_BY_ID_FOR_UPDATE = _SESSION_BY_ID.with_for_update()
 _TRIAL_BY_ID = select(Trial).where(Trial.id == bindparam("id"))
 _TRIAL_BY_ID_FOR_UPDATE = _TRIAL_BY_ID.with_for_update()
 _OPEN_RESPONSES_OF_TRIAL = (
-    select(Response).where(Response.trial_id == bindparam("trial_id"), Response.retracted_at.is_(None)).order_by(Response.id)
+    select(Response)
+    .where(Response.trial_id == bindparam("trial_id"), Response.retracted_at.is_(None))
+    .order_by(Response.id)
 )
 
 
@@ -40,7 +41,11 @@ def count_sessions(db: Session, experiment_id: int) -> int:
 
 def list_sessions(db: Session, experiment_id: int) -> list[ExperimentSession]:
     return list(
-        db.scalars(select(ExperimentSession).where(ExperimentSession.experiment_id == experiment_id).order_by(ExperimentSession.subject_index))
+        db.scalars(
+            select(ExperimentSession)
+            .where(ExperimentSession.experiment_id == experiment_id)
+            .order_by(ExperimentSession.subject_index)
+        )
     )
 
 
@@ -53,8 +58,13 @@ def lock_trials(db: Session, trial_ids: list[int]) -> list[Trial]:
     in a cycle), with their columns re-read once the locks are held."""
     if not trial_ids:
         return []
-    stmt = (select(Trial).where(Trial.id.in_(sorted(trial_ids))).order_by(Trial.id).with_for_update()
-            .execution_options(populate_existing=True))
+    stmt = (
+        select(Trial)
+        .where(Trial.id.in_(sorted(trial_ids)))
+        .order_by(Trial.id)
+        .with_for_update()
+        .execution_options(populate_existing=True)
+    )
     return list(db.scalars(stmt))
 
 
@@ -94,10 +104,13 @@ def complete_counts(db: Session, session_ids: list[int]) -> dict[int, int]:
 
 def completion_times(db: Session, session_id: int) -> list:
     """When each completed trial of the session was completed, oldest first."""
-    return list(db.scalars(
-        select(Trial.completed_at).where(Trial.session_id == session_id, Trial.state == "complete",
-                                         Trial.completed_at.is_not(None)).order_by(Trial.completed_at)
-    ))
+    return list(
+        db.scalars(
+            select(Trial.completed_at)
+            .where(Trial.session_id == session_id, Trial.state == "complete", Trial.completed_at.is_not(None))
+            .order_by(Trial.completed_at)
+        )
+    )
 
 
 def trial_signals(db: Session, trial_id: int) -> tuple[bytes | None, str | None]:
@@ -105,9 +118,22 @@ def trial_signals(db: Session, trial_id: int) -> tuple[bytes | None, str | None]
     return (row[0], row[1]) if row else (None, None)
 
 
-_SUMMARY_COLUMNS = ("id", "session_id", "slot", "attempt", "state", "superseded", "condition_key",
-                    "repetition", "fault_reason", "started_at", "ended_at", "completed_at", "n_samples",
-                    *METRIC_COLUMNS)
+_SUMMARY_COLUMNS = (
+    "id",
+    "session_id",
+    "slot",
+    "attempt",
+    "state",
+    "superseded",
+    "condition_key",
+    "repetition",
+    "fault_reason",
+    "started_at",
+    "ended_at",
+    "completed_at",
+    "n_samples",
+    *METRIC_COLUMNS,
+)
 
 
 def trial_summaries(db: Session, session_id: int) -> list[Any]:
@@ -120,7 +146,9 @@ def trial_summaries(db: Session, session_id: int) -> list[Any]:
     """
     table = Trial.__table__
     columns = [*(table.c[name] for name in _SUMMARY_COLUMNS), cast(table.c.condition, Text).label("condition_json")]
-    return list(db.execute(select(*columns).where(table.c.session_id == session_id).order_by(table.c.slot, table.c.attempt)))
+    return list(
+        db.execute(select(*columns).where(table.c.session_id == session_id).order_by(table.c.slot, table.c.attempt))
+    )
 
 
 def attempts_of(db: Session, session_id: int) -> list[Trial]:
@@ -130,5 +158,9 @@ def attempts_of(db: Session, session_id: int) -> list[Trial]:
     return list(db.scalars(_ATTEMPTS_OF, {"session_id": session_id}))
 
 
-_ATTEMPTS_OF = (select(Trial).options(defer(Trial.provenance), defer(Trial.condition))
-                .where(Trial.session_id == bindparam("session_id")).order_by(Trial.slot, Trial.attempt))
+_ATTEMPTS_OF = (
+    select(Trial)
+    .options(defer(Trial.provenance), defer(Trial.condition))
+    .where(Trial.session_id == bindparam("session_id"))
+    .order_by(Trial.slot, Trial.attempt)
+)

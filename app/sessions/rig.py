@@ -32,8 +32,12 @@ def mass_law(condition: dict[str, Any]):
     mass = condition["mass"]
     if mass["kind"] == "constant":
         return ConstantMass(m1=float(mass["m1"]))
-    return ExponentialMass(final=float(mass["final"]), amplitude=float(mass["amplitude"]),
-                           rate=float(mass["rate"]), threshold=float(mass["threshold"]))
+    return ExponentialMass(
+        final=float(mass["final"]),
+        amplitude=float(mass["amplitude"]),
+        rate=float(mass["rate"]),
+        threshold=float(mass["threshold"]),
+    )
 
 
 def box(condition: dict[str, Any]) -> Box:
@@ -68,8 +72,13 @@ class RigConfig:
         return self.mode != "sim"
 
 
-def rig_spec(session_seed: int, condition: dict[str, Any], *, config: RigConfig | None = None,
-             rig_profile: dict[str, Any] | None = None) -> dict[str, Any]:
+def rig_spec(
+    session_seed: int,
+    condition: dict[str, Any],
+    *,
+    config: RigConfig | None = None,
+    rig_profile: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The picklable description of the rig for one trial.
 
     The simulation is pushed by the session's virtual operator; a real rig by the
@@ -113,9 +122,15 @@ class RunOutcome:
     fault: str | None
 
 
-def execute(protocol: Protocol, condition: dict[str, Any], session_seed: int, *,
-            rig_profile: dict[str, Any] | None = None, config: RigConfig | None = None,
-            on_samples: Callable[[Any], None] | None = None) -> RunOutcome:
+def execute(
+    protocol: Protocol,
+    condition: dict[str, Any],
+    session_seed: int,
+    *,
+    rig_profile: dict[str, Any] | None = None,
+    config: RigConfig | None = None,
+    on_samples: Callable[[Any], None] | None = None,
+) -> RunOutcome:
     """Run one trial on the rig and summarise it. Never raises for a rig fault.
 
     ``rig_profile`` (the experiment's calibration) is recorded in the provenance and
@@ -130,8 +145,12 @@ def execute(protocol: Protocol, condition: dict[str, Any], session_seed: int, *,
     law = mass_law(condition)
     spec = rig_spec(session_seed, condition, config=config, rig_profile=rig_profile)
     provenance = {
-        "software": {"assistlab": __version__, "sim_backend": getattr(sim_backend, "__version__", __version__),
-                     "numpy": np.__version__, "python": platform.python_version()},
+        "software": {
+            "assistlab": __version__,
+            "sim_backend": getattr(sim_backend, "__version__", __version__),
+            "numpy": np.__version__,
+            "python": platform.python_version(),
+        },
         "rig": _jsonable_spec(spec),
         "model": {"params": params.to_dict(), "mass_law": law.to_dict()},
         "duration_s": protocol.trial_duration_s,
@@ -142,8 +161,17 @@ def execute(protocol: Protocol, condition: dict[str, Any], session_seed: int, *,
         # A real rig faults after the loop's default run of missed deadlines (safety); the
         # simulation loses nothing by a late step, so a busy PC only slows its trace down.
         misses = {} if config.mode == "udp" else {"max_consecutive_misses": SIM_PACED_MAX_MISSES}
-        recording = run_trial(spec, params, law, protocol.trial_duration_s, paced=True, in_process=False,
-                              on_samples=on_samples, chunk_size=100, **misses)
+        recording = run_trial(
+            spec,
+            params,
+            law,
+            protocol.trial_duration_s,
+            paced=True,
+            in_process=False,
+            on_samples=on_samples,
+            chunk_size=100,
+            **misses,
+        )
     else:
         recording = run_trial(spec, params, law, protocol.trial_duration_s, paced=False)
     result = recording.result
@@ -153,8 +181,11 @@ def execute(protocol: Protocol, condition: dict[str, Any], session_seed: int, *,
     if len(result) < 2:
         return RunOutcome(None, None, len(result), provenance, fault or "no samples recorded")
     # Numbers only: a faulted run's summary also carries its reason (a string) and flags.
-    metrics = {k: (float(v) if np.isfinite(v) else None) for k, v in trial_metrics(result).as_dict().items()
-               if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)}
+    metrics = {
+        k: (float(v) if np.isfinite(v) else None)
+        for k, v in trial_metrics(result).as_dict().items()
+        if isinstance(v, (int, float, np.floating)) and not isinstance(v, bool)
+    }
     provenance["timing"] = recording.timing.to_dict()
     provenance["link"] = recording.link
     return RunOutcome(metrics, encode_signals(result), len(result), provenance, fault)

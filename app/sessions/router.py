@@ -7,8 +7,8 @@ from typing import Annotated
 from fastapi import Header, Request, Response, status
 
 from app.accounts.deps import CurrentPrincipal
-from app.deps import DbSession, EntityId, make_router
 from app.db import after_commit
+from app.deps import DbSession, EntityId, make_router
 from app.responses import service as responses
 from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN, Answer
 from app.sessions import repository as repo
@@ -28,7 +28,9 @@ def list_sessions(experiment_id: EntityId, db: DbSession, principal: CurrentPrin
 
 
 @router.post("/experiments/{experiment_id}/sessions", response_model=SessionPublic, status_code=status.HTTP_201_CREATED)
-def create_session(experiment_id: EntityId, data: SessionCreate, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
+def create_session(
+    experiment_id: EntityId, data: SessionCreate, db: DbSession, principal: CurrentPrincipal
+) -> SessionPublic:
     session = service.create_session(db, experiment_id, data, actor=principal.actor)
     return service.session_public(db, session)
 
@@ -39,7 +41,9 @@ def get_session(session_id: EntityId, db: DbSession, principal: CurrentPrincipal
 
 
 @router.post("/sessions/{session_id}/abandon", response_model=SessionPublic)
-def abandon_session(session_id: EntityId, data: SessionAbandon, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
+def abandon_session(
+    session_id: EntityId, data: SessionAbandon, db: DbSession, principal: CurrentPrincipal
+) -> SessionPublic:
     session = service.abandon_session(db, session_id, actor=principal.actor, reason=data.reason)
     return service.session_public(db, session)
 
@@ -73,14 +77,22 @@ def run_trial(trial_id: EntityId, request: Request, db: DbSession, principal: Cu
 
 
 @router.post("/trials/{trial_id}/rerun", response_model=TrialPublic, status_code=status.HTTP_201_CREATED)
-def rerun_trial(trial_id: EntityId, db: DbSession, principal: CurrentPrincipal, data: TrialRerun | None = None) -> TrialPublic:
+def rerun_trial(
+    trial_id: EntityId, db: DbSession, principal: CurrentPrincipal, data: TrialRerun | None = None
+) -> TrialPublic:
     """A new attempt of a faulted or spoiled trial; the old attempt is kept (superseded)."""
     new = service.rerun_trial(db, trial_id, actor=principal.actor, reason=data.reason if data else "")
     return service.trial_public(new)
 
 
-@router.post("/trials/{trial_id}/responses", response_model=ResponsePublic, status_code=status.HTTP_201_CREATED,
-             responses={200: {"model": ResponsePublic, "description": "replay of an earlier request with the same Idempotency-Key"}})
+@router.post(
+    "/trials/{trial_id}/responses",
+    response_model=ResponsePublic,
+    status_code=status.HTTP_201_CREATED,
+    responses={
+        200: {"model": ResponsePublic, "description": "replay of an earlier request with the same Idempotency-Key"}
+    },
+)
 def submit_response(
     trial_id: EntityId,
     answer: Answer,

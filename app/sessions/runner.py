@@ -20,8 +20,9 @@ from app.sessions.rig import RigConfig
 log = logging.getLogger("assistlab.runner")
 
 
-def run_trial_now(database: Database, trial_id: int, *, config: RigConfig | None = None,
-                  data_dir: Path | None = None) -> None:
+def run_trial_now(
+    database: Database, trial_id: int, *, config: RigConfig | None = None, data_dir: Path | None = None
+) -> None:
     """Run one trial (already marked running) and store its outcome; the job body.
 
     A session with a virtual operator always runs on the instant simulation (a dry run
@@ -46,21 +47,31 @@ def run_trial_now(database: Database, trial_id: int, *, config: RigConfig | None
     if config.paced and data_dir is not None:
         writer = live.LiveTraceWriter(live.live_path(data_dir, trial_id))
     try:
-        outcome = rig.execute(protocol, condition, session_seed, rig_profile=rig_profile, config=config,
-                              on_samples=writer)
+        outcome = rig.execute(
+            protocol, condition, session_seed, rig_profile=rig_profile, config=config, on_samples=writer
+        )
     except Exception as exc:  # a broken rig must fault the trial, not lose it
-        log.exception("trial %s: the run failed%s", trial_id,
-                      f"; in the trial process:\n{exc.remote_traceback}" if getattr(exc, "remote_traceback", None) else "")
-        outcome = rig.RunOutcome(None, None, None, {"error": type(exc).__name__, "rig_mode": config.mode},
-                                 f"rig error: {exc}")
+        log.exception(
+            "trial %s: the run failed%s",
+            trial_id,
+            f"; in the trial process:\n{exc.remote_traceback}" if getattr(exc, "remote_traceback", None) else "",
+        )
+        outcome = rig.RunOutcome(
+            None, None, None, {"error": type(exc).__name__, "rig_mode": config.mode}, f"rig error: {exc}"
+        )
     finally:
         if writer is not None:
             writer.close()
     with database.unit_of_work(write=True) as db:
         sessions.record_run_outcome(
-            db, trial_id, metrics=outcome.metrics, signals=outcome.signals,
+            db,
+            trial_id,
+            metrics=outcome.metrics,
+            signals=outcome.signals,
             signals_encoding=rig.SIGNALS_ENCODING if outcome.signals is not None else None,
-            n_samples=outcome.n_samples, provenance=outcome.provenance, fault=outcome.fault,
+            n_samples=outcome.n_samples,
+            provenance=outcome.provenance,
+            fault=outcome.fault,
         )
     if writer is not None:
         # Stored now: streams read the signal from the database from here on.
@@ -70,8 +81,9 @@ def run_trial_now(database: Database, trial_id: int, *, config: RigConfig | None
 class TrialRunner:
     """A small pool of worker threads that run trials for this server process."""
 
-    def __init__(self, database: Database, *, workers: int = 2, config: RigConfig | None = None,
-                 data_dir: Path | None = None):
+    def __init__(
+        self, database: Database, *, workers: int = 2, config: RigConfig | None = None, data_dir: Path | None = None
+    ):
         self.database = database
         self.config = config or RigConfig()
         self.data_dir = data_dir
@@ -83,8 +95,7 @@ class TrialRunner:
         self._watchdog: threading.Thread | None = None
 
     def submit(self, trial_id: int) -> Future:
-        future = self._pool.submit(run_trial_now, self.database, trial_id, config=self.config,
-                                   data_dir=self.data_dir)
+        future = self._pool.submit(run_trial_now, self.database, trial_id, config=self.config, data_dir=self.data_dir)
         self._futures[trial_id] = future
         future.add_done_callback(lambda f: self._futures.pop(trial_id, None))
         return future
@@ -145,6 +156,7 @@ class TrialRunner:
         restart (so not yet stale when `recover` ran), would show "running" until the
         next restart: the runner page offers no action on a running trial.
         """
+
         def loop() -> None:
             failing = None  # a database that stays down is logged once, not every interval
             while not self._stop.wait(interval_s):
@@ -178,7 +190,8 @@ def runner_of(app) -> TrialRunner:
     """
     runner = getattr(app.state, "runner", None)
     if runner is None:
-        raise Unavailable("trials cannot run: the server's trial runner is not started "
-                          "(the app's lifespan did not run; `assistlab serve` runs it)")
+        raise Unavailable(
+            "trials cannot run: the server's trial runner is not started "
+            "(the app's lifespan did not run; `assistlab serve` runs it)"
+        )
     return runner
-

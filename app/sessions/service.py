@@ -24,6 +24,7 @@ from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 from app.sessions.schemas import Metrics, ResponsePublic, SessionCreate, SessionPublic, TrialPublic
 from app.subjects import service as subjects
 
+
 # A run not finished this long after its planned end is taken as lost (server restart,
 # rig process killed) and faulted, so the trial can be re-run. Settings:
 # ASSISTLAB_STALE_RUN_GRACE_S.
@@ -65,24 +66,49 @@ def create_session(db: Session, experiment_id: int, data: SessionCreate, *, acto
     schedule = build_schedule(protocol, seed, subject_index=subject_index)
     conditions = {c.key: c for c in protocol.conditions()}
     session = ExperimentSession(
-        experiment_id=experiment.id, subject_id=subject.id, subject_index=subject_index, seed=seed,
-        schedule=schedule.model_dump(mode="json"), schedule_sha256=schedule_sha256(schedule),
-        status="scheduled", current_slot=0, operator=data.operator, created_by=actor,
+        experiment_id=experiment.id,
+        subject_id=subject.id,
+        subject_index=subject_index,
+        seed=seed,
+        schedule=schedule.model_dump(mode="json"),
+        schedule_sha256=schedule_sha256(schedule),
+        status="scheduled",
+        current_slot=0,
+        operator=data.operator,
+        created_by=actor,
     )
     db.add(session)
     db.flush()
     for slot in schedule.slots:
-        db.add(Trial(
-            session_id=session.id, slot=slot.index, attempt=1, condition_key=slot.condition_key,
-            condition=conditions[slot.condition_key].to_dict(), repetition=slot.repetition,
-            trial_seed=slot.trial_seed, state="pending",
-        ))
+        db.add(
+            Trial(
+                session_id=session.id,
+                slot=slot.index,
+                attempt=1,
+                condition_key=slot.condition_key,
+                condition=conditions[slot.condition_key].to_dict(),
+                repetition=slot.repetition,
+                trial_seed=slot.trial_seed,
+                state="pending",
+            )
+        )
     if experiment.status == "draft":
         experiment.status = "active"
     db.flush()
-    audit.record(db, actor=actor, action="session.create", entity="session", entity_id=session.id,
-                 after={"experiment_id": experiment.id, "subject_id": subject.id, "seed": seed,
-                        "schedule_sha256": session.schedule_sha256, "operator": data.operator})
+    audit.record(
+        db,
+        actor=actor,
+        action="session.create",
+        entity="session",
+        entity_id=session.id,
+        after={
+            "experiment_id": experiment.id,
+            "subject_id": subject.id,
+            "seed": seed,
+            "schedule_sha256": session.schedule_sha256,
+            "operator": data.operator,
+        },
+    )
     return session
 
 
@@ -95,12 +121,22 @@ def _metrics(trial: Trial) -> Metrics | None:
 def trial_public(trial: Trial, *, responses=None, provenance: bool = False, condition=None) -> TrialPublic:
     """The trial's JSON; ``condition`` given (already decoded) for a light row without one."""
     return TrialPublic(
-        id=trial.id, session_id=trial.session_id, slot=trial.slot, attempt=trial.attempt, state=trial.state,
-        superseded=trial.superseded, condition_key=trial.condition_key,
+        id=trial.id,
+        session_id=trial.session_id,
+        slot=trial.slot,
+        attempt=trial.attempt,
+        state=trial.state,
+        superseded=trial.superseded,
+        condition_key=trial.condition_key,
         condition=trial.condition if condition is None else condition,
-        repetition=trial.repetition, fault_reason=trial.fault_reason, started_at=trial.started_at,
-        ended_at=trial.ended_at, completed_at=trial.completed_at, metrics=_metrics(trial),
-        n_samples=trial.n_samples, provenance=trial.provenance if provenance else None,
+        repetition=trial.repetition,
+        fault_reason=trial.fault_reason,
+        started_at=trial.started_at,
+        ended_at=trial.ended_at,
+        completed_at=trial.completed_at,
+        metrics=_metrics(trial),
+        n_samples=trial.n_samples,
+        provenance=trial.provenance if provenance else None,
         responses=None if responses is None else [ResponsePublic.model_validate(r) for r in responses],
     )
 
@@ -112,12 +148,24 @@ def session_public(db: Session, session: ExperimentSession) -> SessionPublic:
     n_slots = len(session.schedule["slots"])
     done = sum(1 for t in trials if t.state == "complete" and not t.superseded)
     return SessionPublic(
-        id=session.id, experiment_id=session.experiment_id, subject_id=session.subject_id,
-        subject_code=subject.code, subject_index=session.subject_index, operator=session.operator,
-        seed=session.seed, status=session.status, current_slot=session.current_slot, n_slots=n_slots,
-        slots_complete=done, schedule_sha256=session.schedule_sha256, schedule=session.schedule,
-        abandon_reason=session.abandon_reason, created_at=session.created_at, started_at=session.started_at,
-        ended_at=session.ended_at, trials=[trial_public(t, condition=conditions[t.condition_json]) for t in trials],
+        id=session.id,
+        experiment_id=session.experiment_id,
+        subject_id=session.subject_id,
+        subject_code=subject.code,
+        subject_index=session.subject_index,
+        operator=session.operator,
+        seed=session.seed,
+        status=session.status,
+        current_slot=session.current_slot,
+        n_slots=n_slots,
+        slots_complete=done,
+        schedule_sha256=session.schedule_sha256,
+        schedule=session.schedule,
+        abandon_reason=session.abandon_reason,
+        created_at=session.created_at,
+        started_at=session.started_at,
+        ended_at=session.ended_at,
+        trials=[trial_public(t, condition=conditions[t.condition_json]) for t in trials],
     )
 
 
@@ -158,14 +206,28 @@ def begin_run(db: Session, trial_id: int, *, actor: str) -> Trial:
         session.status = "running"
         session.started_at = now
     db.flush()
-    audit.record(db, actor=actor, action="trial.run", entity="trial", entity_id=trial.id,
-                 before={"state": "pending"}, after={"state": "running"})
+    audit.record(
+        db,
+        actor=actor,
+        action="trial.run",
+        entity="trial",
+        entity_id=trial.id,
+        before={"state": "pending"},
+        after={"state": "running"},
+    )
     return trial
 
 
 def record_run_outcome(
-    db: Session, trial_id: int, *, metrics: dict[str, float] | None, signals: bytes | None,
-    signals_encoding: str | None, n_samples: int | None, provenance: dict[str, Any], fault: str | None,
+    db: Session,
+    trial_id: int,
+    *,
+    metrics: dict[str, float] | None,
+    signals: bytes | None,
+    signals_encoding: str | None,
+    n_samples: int | None,
+    provenance: dict[str, Any],
+    fault: str | None,
     actor: str = "rig",
 ) -> Trial | None:
     """Store a finished run: running → awaiting_responses (or complete), or → faulted.
@@ -195,10 +257,15 @@ def record_run_outcome(
         if instruments_done(protocol, trial, []):
             complete_trial(db, session, trial)
     db.flush()
-    audit.record(db, actor=actor, action="trial.finish", entity="trial", entity_id=trial.id,
-                 before={"state": "running"},
-                 after={"state": trial.state, "fault_reason": trial.fault_reason, "metrics": metrics,
-                        "n_samples": n_samples})
+    audit.record(
+        db,
+        actor=actor,
+        action="trial.finish",
+        entity="trial",
+        entity_id=trial.id,
+        before={"state": "running"},
+        after={"state": trial.state, "fault_reason": trial.fault_reason, "metrics": metrics, "n_samples": n_samples},
+    )
     return trial
 
 
@@ -225,40 +292,61 @@ def rerun_trial(db: Session, trial_id: int, *, actor: str, reason: str = "") -> 
     _require_current(db, session, trial)
     trial.superseded = True
     new = Trial(
-        session_id=session.id, slot=trial.slot, attempt=trial.attempt + 1, condition_key=trial.condition_key,
-        condition=trial.condition, repetition=trial.repetition,
-        trial_seed=derive_trial_seed(trial.trial_seed, trial.attempt + 1), state="pending",
+        session_id=session.id,
+        slot=trial.slot,
+        attempt=trial.attempt + 1,
+        condition_key=trial.condition_key,
+        condition=trial.condition,
+        repetition=trial.repetition,
+        trial_seed=derive_trial_seed(trial.trial_seed, trial.attempt + 1),
+        state="pending",
     )
     db.add(new)
     db.flush()
-    audit.record(db, actor=actor, action="trial.rerun", entity="trial", entity_id=trial.id,
-                 before={"state": trial.state, "attempt": trial.attempt},
-                 after={"new_trial_id": new.id, "attempt": new.attempt, "reason": reason})
+    audit.record(
+        db,
+        actor=actor,
+        action="trial.rerun",
+        entity="trial",
+        entity_id=trial.id,
+        before={"state": trial.state, "attempt": trial.attempt},
+        after={"new_trial_id": new.id, "attempt": new.attempt, "reason": reason},
+    )
     return new
 
 
-def _move_session(db: Session, session_id: int, *, actor: str, source: str, target: str, action: str,
-                  verb: str) -> ExperimentSession:
+def _move_session(
+    db: Session, session_id: int, *, actor: str, source: str, target: str, action: str, verb: str
+) -> ExperimentSession:
     session = get_session(db, session_id, for_update=True)
     if session.status != source:
         raise Conflict(f"session {session.id} cannot be {verb}: it is {session.status}")
     session.status = target
     db.flush()
-    audit.record(db, actor=actor, action=action, entity="session", entity_id=session.id,
-                 before={"status": source}, after={"status": target})
+    audit.record(
+        db,
+        actor=actor,
+        action=action,
+        entity="session",
+        entity_id=session.id,
+        before={"status": source},
+        after={"status": target},
+    )
     return session
 
 
 def pause_session(db: Session, session_id: int, *, actor: str) -> ExperimentSession:
     """running → paused: no trial may start until it is resumed (a run under way finishes)."""
-    return _move_session(db, session_id, actor=actor, source="running", target="paused",
-                         action="session.pause", verb="paused")
+    return _move_session(
+        db, session_id, actor=actor, source="running", target="paused", action="session.pause", verb="paused"
+    )
 
 
 def resume_session(db: Session, session_id: int, *, actor: str) -> ExperimentSession:
     """paused → running."""
-    return _move_session(db, session_id, actor=actor, source="paused", target="running",
-                         action="session.resume", verb="resumed")
+    return _move_session(
+        db, session_id, actor=actor, source="paused", target="running", action="session.resume", verb="resumed"
+    )
 
 
 def abandon_session(db: Session, session_id: int, *, actor: str, reason: str) -> ExperimentSession:
@@ -269,8 +357,15 @@ def abandon_session(db: Session, session_id: int, *, actor: str, reason: str) ->
     session.abandon_reason = reason
     session.ended_at = utcnow()
     db.flush()
-    audit.record(db, actor=actor, action="session.abandon", entity="session", entity_id=session.id,
-                 before=before, after={"status": "abandoned", "reason": reason})
+    audit.record(
+        db,
+        actor=actor,
+        action="session.abandon",
+        entity="session",
+        entity_id=session.id,
+        before=before,
+        after={"status": "abandoned", "reason": reason},
+    )
     return session
 
 
@@ -308,8 +403,15 @@ def reap_stale_runs(db: Session, *, session_id: int | None = None, now: dt.datet
         trial.state = "faulted"
         trial.ended_at = now
         trial.fault_reason = "the run did not finish (server restarted or rig process lost); re-run the trial"
-        audit.record(db, actor="system", action="trial.fault", entity="trial", entity_id=trial.id,
-                     before={"state": "running"}, after={"state": "faulted", "fault_reason": trial.fault_reason})
+        audit.record(
+            db,
+            actor="system",
+            action="trial.fault",
+            entity="trial",
+            entity_id=trial.id,
+            before={"state": "running"},
+            after={"state": "faulted", "fault_reason": trial.fault_reason},
+        )
         reaped += 1
     if reaped:
         db.flush()

@@ -37,13 +37,16 @@ def virtual_answers(db: Session, protocol: Protocol, session, trial) -> list[dic
     answers: list[dict[str, Any]] = []
     while (prompt := next_prompt(protocol, answers, trial_seed=trial.trial_seed)) is not None:
         if prompt.kind == "maneuverability":
-            answers.append({"kind": "maneuverability", "value": int(subject.rate_maneuverability(result, params, law, rng=rng))})
+            answers.append(
+                {"kind": "maneuverability", "value": int(subject.rate_maneuverability(result, params, law, rng=rng))}
+            )
         elif prompt.kind == "performance":
             value = subject.rate_performance(result, params, law, prompt.criterion, rng=rng)
             answers.append({"kind": "performance", "criterion": prompt.criterion, "value": int(value)})
         else:
-            judgement = subject.judge_weight(params, prompt.reference_kg, rng=rng,
-                                             allow_same=prompt.method != "constant_stimuli")
+            judgement = subject.judge_weight(
+                params, prompt.reference_kg, rng=rng, allow_same=prompt.method != "constant_stimuli"
+            )
             answers.append({"kind": "weight_judgement", "reference_kg": prompt.reference_kg, "judgement": judgement})
     return answers
 
@@ -97,8 +100,9 @@ def create_dry_run_session(db: Session, experiment_id: int, *, actor: str):
     while subjects.get_by_code(db, code := f"V{experiment.id}-{n:02d}") is not None:
         n += 1
     subject = subjects.create_subject(db, SubjectCreate(code=code, notes="virtual subject for a dry run"), actor=actor)
-    return sessions.create_session(db, experiment.id, SessionCreate(subject_id=subject.id, operator="virtual"),
-                                   actor=actor)
+    return sessions.create_session(
+        db, experiment.id, SessionCreate(subject_id=subject.id, operator="virtual"), actor=actor
+    )
 
 
 def check_dry_runnable(db: Session, session_id: int):

@@ -22,8 +22,13 @@ EMPTY = {"code": "", "age": "", "sex": "", "handedness": "", "notes": "", "conse
 
 
 def _body(code: str, age: str, sex: str, handedness: str, notes: str, consent: str, consent_by: str, who: str) -> dict:
-    body = {"code": code.strip(), "age": blank_to_none(age), "sex": blank_to_none(sex),
-            "handedness": blank_to_none(handedness), "notes": notes}
+    body = {
+        "code": code.strip(),
+        "age": blank_to_none(age),
+        "sex": blank_to_none(sex),
+        "handedness": blank_to_none(handedness),
+        "notes": notes,
+    }
     if consent:
         body["consent"] = {"by": consent_by.strip() or who}
     return body
@@ -36,48 +41,94 @@ def subjects_page(request: Request, db: DbSession, principal: PageUser) -> Respo
 
 @router.post("/subjects")
 def register_subject(
-    request: Request, db: DbSession, principal: PageUser,
-    code: Annotated[str, Form()] = "", age: Annotated[str, Form()] = "", sex: Annotated[str, Form()] = "",
-    handedness: Annotated[str, Form()] = "", notes: Annotated[str, Form()] = "",
-    consent: Annotated[str, Form()] = "", consent_by: Annotated[str, Form()] = "",
+    request: Request,
+    db: DbSession,
+    principal: PageUser,
+    code: Annotated[str, Form()] = "",
+    age: Annotated[str, Form()] = "",
+    sex: Annotated[str, Form()] = "",
+    handedness: Annotated[str, Form()] = "",
+    notes: Annotated[str, Form()] = "",
+    consent: Annotated[str, Form()] = "",
+    consent_by: Annotated[str, Form()] = "",
 ) -> Response:
-    values = {"code": code, "age": age, "sex": sex, "handedness": handedness, "notes": notes,
-              "consent": bool(consent), "consent_by": consent_by}
+    values = {
+        "code": code,
+        "age": age,
+        "sex": sex,
+        "handedness": handedness,
+        "notes": notes,
+        "consent": bool(consent),
+        "consent_by": consent_by,
+    }
     try:
-        data = SubjectCreate.model_validate(_body(code, age, sex, handedness, notes, consent, consent_by, principal.actor))
+        data = SubjectCreate.model_validate(
+            _body(code, age, sex, handedness, notes, consent, consent_by, principal.actor)
+        )
         service.create_subject(db, data, actor=principal.actor)
     except (ValidationError, AppError) as exc:
         if isinstance(exc, AppError) and exc.status_code not in (409, 422):
             raise
-        return render(request, "subjects/list.html", {"subjects": service.list_subjects(db), "values": values,
-                                                      "errors": field_errors(exc)}, status_code=422)
+        return render(
+            request,
+            "subjects/list.html",
+            {"subjects": service.list_subjects(db), "values": values, "errors": field_errors(exc)},
+            status_code=422,
+        )
     return RedirectResponse("/subjects", status_code=303)
 
 
 @router.get("/subjects/{subject_id}")
 def subject_page(request: Request, subject_id: EntityId, db: DbSession, principal: PageUser) -> Response:
     subject = service.get_subject(db, subject_id)
-    values = {"code": subject.code, "age": "" if subject.age is None else str(subject.age), "sex": subject.sex or "",
-              "handedness": subject.handedness or "", "notes": subject.notes, "consent": False, "consent_by": ""}
+    values = {
+        "code": subject.code,
+        "age": "" if subject.age is None else str(subject.age),
+        "sex": subject.sex or "",
+        "handedness": subject.handedness or "",
+        "notes": subject.notes,
+        "consent": False,
+        "consent_by": "",
+    }
     return render(request, "subjects/edit.html", {"subject": subject, "values": values, "errors": {}, "saved": False})
 
 
 @router.post("/subjects/{subject_id}")
 def update_subject(
-    request: Request, subject_id: EntityId, db: DbSession, principal: PageUser,
-    code: Annotated[str, Form()] = "", age: Annotated[str, Form()] = "", sex: Annotated[str, Form()] = "",
-    handedness: Annotated[str, Form()] = "", notes: Annotated[str, Form()] = "",
-    consent: Annotated[str, Form()] = "", consent_by: Annotated[str, Form()] = "",
+    request: Request,
+    subject_id: EntityId,
+    db: DbSession,
+    principal: PageUser,
+    code: Annotated[str, Form()] = "",
+    age: Annotated[str, Form()] = "",
+    sex: Annotated[str, Form()] = "",
+    handedness: Annotated[str, Form()] = "",
+    notes: Annotated[str, Form()] = "",
+    consent: Annotated[str, Form()] = "",
+    consent_by: Annotated[str, Form()] = "",
 ) -> Response:
     subject = service.get_subject(db, subject_id)
-    values = {"code": code, "age": age, "sex": sex, "handedness": handedness, "notes": notes,
-              "consent": bool(consent), "consent_by": consent_by}
+    values = {
+        "code": code,
+        "age": age,
+        "sex": sex,
+        "handedness": handedness,
+        "notes": notes,
+        "consent": bool(consent),
+        "consent_by": consent_by,
+    }
     try:
-        data = SubjectUpdate.model_validate(_body(code, age, sex, handedness, notes, consent, consent_by, principal.actor))
+        data = SubjectUpdate.model_validate(
+            _body(code, age, sex, handedness, notes, consent, consent_by, principal.actor)
+        )
         service.update_subject(db, subject_id, data, actor=principal.actor)
     except (ValidationError, AppError) as exc:
         if isinstance(exc, AppError) and exc.status_code not in (409, 422):
             raise
-        return render(request, "subjects/edit.html", {"subject": subject, "values": values,
-                                                      "errors": field_errors(exc), "saved": False}, status_code=422)
+        return render(
+            request,
+            "subjects/edit.html",
+            {"subject": subject, "values": values, "errors": field_errors(exc), "saved": False},
+            status_code=422,
+        )
     return RedirectResponse(f"/subjects/{subject_id}?saved=1", status_code=303)

@@ -28,5 +28,7 @@ def get_subject(subject_id: EntityId, db: DbSession, principal: CurrentPrincipal
 
 
 @router.patch("/{subject_id}", response_model=SubjectPublic)
-def update_subject(subject_id: EntityId, data: SubjectUpdate, db: DbSession, principal: CurrentPrincipal) -> SubjectPublic:
+def update_subject(
+    subject_id: EntityId, data: SubjectUpdate, db: DbSession, principal: CurrentPrincipal
+) -> SubjectPublic:
     return SubjectPublic.model_validate(service.update_subject(db, subject_id, data, actor=principal.actor))

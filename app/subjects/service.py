@@ -55,8 +55,9 @@ def create_subject(db: Session, data: SubjectCreate, *, actor: str) -> Subject:
         _apply_consent(subject, data.consent)
     db.add(subject)
     db.flush()
-    audit.record(db, actor=actor, action="subject.create", entity="subject", entity_id=subject.id,
-                 after=_snapshot(subject))
+    audit.record(
+        db, actor=actor, action="subject.create", entity="subject", entity_id=subject.id, after=_snapshot(subject)
+    )
     return subject
 
 
@@ -77,6 +78,7 @@ def update_subject(db: Session, subject_id: int, data: SubjectUpdate, *, actor: 
     after = _snapshot(subject)
     if after != before:
         db.flush()
-        audit.record(db, actor=actor, action="subject.update", entity="subject", entity_id=subject.id,
-                     before=before, after=after)
+        audit.record(
+            db, actor=actor, action="subject.update", entity="subject", entity_id=subject.id, before=before, after=after
+        )
     return subject

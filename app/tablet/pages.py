@@ -25,8 +25,15 @@ router = make_router(include_in_schema=False)
 
 def _set_device_cookie(request: Request, response: Response, device_token: str) -> None:
     settings = request.app.state.settings
-    response.set_cookie(security.DEVICE_COOKIE, device_token, max_age=int(settings.session_hours * 3600), path="/",
-                        httponly=True, samesite="lax", secure=cookie_secure(request))
+    response.set_cookie(
+        security.DEVICE_COOKIE,
+        device_token,
+        max_age=int(settings.session_hours * 3600),
+        path="/",
+        httponly=True,
+        samesite="lax",
+        secure=cookie_secure(request),
+    )
 
 
 def _paired(request: Request, device_token: str) -> RedirectResponse:
@@ -48,15 +55,23 @@ def pair_form(request: Request) -> Response:
 @router.post("/pair")
 def pair_with_code(request: Request, db: DbSession, code: Annotated[str, Form(max_length=40)] = "") -> Response:
     try:
-        _device, device_token = service.exchange_code(db, code, request.headers.get("user-agent"), client_ip(request),
-                                                      settings=request.app.state.settings)
+        _device, device_token = service.exchange_code(
+            db, code, request.headers.get("user-agent"), client_ip(request), settings=request.app.state.settings
+        )
     except Unauthorized:
         # The failure row must be committed: answer normally (the form again), not by raising.
-        return _pair_form(request, error="That code did not work. Check it, or ask for a new one.", code=code,
-                          status_code=status.HTTP_401_UNAUTHORIZED)
+        return _pair_form(
+            request,
+            error="That code did not work. Check it, or ask for a new one.",
+            code=code,
+            status_code=status.HTTP_401_UNAUTHORIZED,
+        )
     except TooManyRequests:
-        return _pair_form(request, error="Too many wrong codes. Wait a few minutes, then try again.",
-                          status_code=status.HTTP_429_TOO_MANY_REQUESTS)
+        return _pair_form(
+            request,
+            error="Too many wrong codes. Wait a few minutes, then try again.",
+            status_code=status.HTTP_429_TOO_MANY_REQUESTS,
+        )
     return _paired(request, device_token)
 
 
@@ -72,11 +87,15 @@ def pair_with_link(token: str, request: Request) -> Response:
     database: Database = request.app.state.database
     try:
         with database.unit_of_work(write=True) as db:
-            _device, device_token = service.exchange_token(db, token, request.headers.get("user-agent"),
-                                                           settings=request.app.state.settings)
+            _device, device_token = service.exchange_token(
+                db, token, request.headers.get("user-agent"), settings=request.app.state.settings
+            )
     except Unauthorized:
-        return _pair_form(request, error="This pairing link has expired or was already used. Ask for a new one.",
-                          status_code=status.HTTP_401_UNAUTHORIZED)
+        return _pair_form(
+            request,
+            error="This pairing link has expired or was already used. Ask for a new one.",
+            status_code=status.HTTP_401_UNAUTHORIZED,
+        )
     return _paired(request, device_token)
 
 
@@ -98,30 +117,49 @@ def pairing_panel(session_id: EntityId, request: Request, db: DbSession, princip
     """A new pairing offer as an HTML panel (the session runner swaps it in with htmx)."""
     pairing, token, code = service.create_pairing(db, session_id, actor=principal.actor)
     offer = pairing_offer(request, session_id, token, code, pairing.expires_at)
-    return render(request, "tablet/pairing.html", {"offer": offer, "session_id": session_id, "pairing_id": pairing.id},
-                  fragment="pairing")
+    return render(
+        request,
+        "tablet/pairing.html",
+        {"offer": offer, "session_id": session_id, "pairing_id": pairing.id},
+        fragment="pairing",
+    )
 
 
 @router.get("/sessions/{session_id}/pairing/qr.svg")
-def pairing_qr(session_id: EntityId, request: Request, db: DbSession, principal: CurrentPrincipal,
-               token: Annotated[str, Query(max_length=100)]) -> Response:
+def pairing_qr(
+    session_id: EntityId,
+    request: Request,
+    db: DbSession,
+    principal: CurrentPrincipal,
+    token: Annotated[str, Query(max_length=100)],
+) -> Response:
     """The pairing url as a QR code; only for a live pairing token of this session."""
     if not service.qr_token_is_live(db, session_id, token):
         raise NotFound("no live pairing offer for this session")
     base = str(request.base_url).rstrip("/")
     buffer = io.BytesIO()
-    segno.make(f"{base}/pair/{token}", error="m").save(buffer, kind="svg", scale=8, border=3, xmldecl=False,
-                                                         dark="#1d2733", light="#ffffff", title="Pairing QR code")
-    return Response(buffer.getvalue(), media_type="image/svg+xml",
-                    headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer"})
+    segno.make(f"{base}/pair/{token}", error="m").save(
+        buffer, kind="svg", scale=8, border=3, xmldecl=False, dark="#1d2733", light="#ffffff", title="Pairing QR code"
+    )
+    return Response(
+        buffer.getvalue(),
+        media_type="image/svg+xml",
+        headers={"Cache-Control": "no-store", "Referrer-Policy": "no-referrer"},
+    )
 
 
 @router.get("/sessions/{session_id}/pairing/{pairing_id}")
-def pairing_settled(session_id: EntityId, pairing_id: EntityId, request: Request, db: DbSession,
-                    principal: PageUser) -> Response:
+def pairing_settled(
+    session_id: EntityId, pairing_id: EntityId, request: Request, db: DbSession, principal: PageUser
+) -> Response:
     """The panel's poll: 204 while the offer is open; then "paired" or "expired" with a button for a new one."""
     settled = service.pairing_settlement(db, session_id, pairing_id)
     if settled == "open":
         return Response(status_code=status.HTTP_204_NO_CONTENT, headers={"Cache-Control": "no-store"})
-    return render(request, "tablet/pairing.html", {"settled": settled, "session_id": session_id},
-                  fragment="settled", force_fragment=True)
+    return render(
+        request,
+        "tablet/pairing.html",
+        {"settled": settled, "session_id": session_id},
+        fragment="settled",
+        force_fragment=True,
+    )

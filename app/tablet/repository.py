@@ -19,11 +19,17 @@ def touch_device(db: Session, device_id: int, now: dt.datetime) -> None:
 
 
 def active_devices(db: Session, session_id: int, now: dt.datetime) -> list[TabletDevice]:
-    return list(db.scalars(
-        select(TabletDevice).where(
-            TabletDevice.session_id == session_id, TabletDevice.revoked_at.is_(None), TabletDevice.expires_at > now,
-        ).order_by(TabletDevice.id)
-    ))
+    return list(
+        db.scalars(
+            select(TabletDevice)
+            .where(
+                TabletDevice.session_id == session_id,
+                TabletDevice.revoked_at.is_(None),
+                TabletDevice.expires_at > now,
+            )
+            .order_by(TabletDevice.id)
+        )
+    )
 
 
 def pairing_by_token_hash(db: Session, token_hash: str, *, for_update: bool = False) -> PairingToken | None:

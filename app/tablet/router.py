@@ -20,12 +20,18 @@ tablet_api = make_router(prefix="/tablet/api", tags=["tablet"])
 def pairing_offer(request: Request, session_id: int, token: str, code: str, expires_at) -> PairingCreated:
     """The offer as the experimenter gets it; the url is absolute (the host the experimenter used)."""
     base = str(request.base_url).rstrip("/")
-    return PairingCreated(code=code, url=f"{base}/pair/{token}", expires_at=expires_at,
-                          qr_svg_url=f"/sessions/{session_id}/pairing/qr.svg?token={token}")
+    return PairingCreated(
+        code=code,
+        url=f"{base}/pair/{token}",
+        expires_at=expires_at,
+        qr_svg_url=f"/sessions/{session_id}/pairing/qr.svg?token={token}",
+    )
 
 
 @router.post("/sessions/{session_id}/pairing", response_model=PairingCreated, status_code=status.HTTP_201_CREATED)
-def create_pairing(session_id: EntityId, request: Request, db: DbSession, principal: CurrentPrincipal) -> PairingCreated:
+def create_pairing(
+    session_id: EntityId, request: Request, db: DbSession, principal: CurrentPrincipal
+) -> PairingCreated:
     """A one-time pairing offer (10 minutes) for this session's subject tablet."""
     pairing, token, code = service.create_pairing(db, session_id, actor=principal.actor)
     return pairing_offer(request, session_id, token, code, pairing.expires_at)
@@ -55,14 +61,18 @@ def submit_answer(
 ) -> TabletAck:
     """One answer from the tablet; the same key again returns the first result (200)."""
     assert subject.subject_session_id is not None
-    stored = service.submit_tablet_answer(db, subject.subject_session_id, body.model_dump(exclude_none=True),
-                                          key=idempotency_key, actor=subject.actor)
+    stored = service.submit_tablet_answer(
+        db, subject.subject_session_id, body.model_dump(exclude_none=True), key=idempotency_key, actor=subject.actor
+    )
     if stored.replayed:
         response.status_code = status.HTTP_200_OK
         response.headers["Idempotent-Replayed"] = "true"
     db.flush()
-    return TabletAck(replayed=stored.replayed, retracted=stored.response.retracted_at is not None,
-                     state=service.tablet_state(db, subject.subject_session_id))
+    return TabletAck(
+        replayed=stored.replayed,
+        retracted=stored.response.retracted_at is not None,
+        state=service.tablet_state(db, subject.subject_session_id),
+    )
 
 
 @tablet_api.post("/undo", response_model=TabletAck)

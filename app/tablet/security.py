@@ -8,8 +8,16 @@ import secrets
 from app.accounts.security import csrf_token_for, new_session_token, token_digest
 
 __all__ = [
-    "CODE_ALPHABET", "CODE_LENGTH", "DEVICE_COOKIE", "DEVICE_TOUCH_INTERVAL", "PAIRING_TTL",
-    "device_csrf_token", "new_device_token", "new_pairing_code", "new_pairing_token", "normalize_code",
+    "CODE_ALPHABET",
+    "CODE_LENGTH",
+    "DEVICE_COOKIE",
+    "DEVICE_TOUCH_INTERVAL",
+    "PAIRING_TTL",
+    "device_csrf_token",
+    "new_device_token",
+    "new_pairing_code",
+    "new_pairing_token",
+    "normalize_code",
     "token_digest",
 ]
 

@@ -32,9 +32,18 @@ from app.tablet import security
 from app.tablet.models import PairingToken, TabletDevice
 
 __all__ = [
-    "ONLINE_WINDOW", "PAIRING_REJECTED", "create_pairing", "exchange_code", "exchange_token", "pairing_settlement",
+    "ONLINE_WINDOW",
+    "PAIRING_REJECTED",
+    "create_pairing",
+    "exchange_code",
+    "exchange_token",
+    "pairing_settlement",
     "prompt_plan",
-    "qr_token_is_live", "retract_tablet_answer", "submit_tablet_answer", "tablet_state", "tablet_status",
+    "qr_token_is_live",
+    "retract_tablet_answer",
+    "submit_tablet_answer",
+    "tablet_state",
+    "tablet_status",
 ]
 
 PAIRING_REJECTED = "this pairing code is unknown, expired or already used; ask for a new one"
@@ -80,13 +89,23 @@ def create_pairing(
     else:  # pragma: no cover - 32**6 codes
         raise Conflict("could not draw an unused pairing code; try again")
     pairing = PairingToken(
-        session_id=session.id, token_hash=security.token_digest(token), code_hash=security.token_digest(code),
-        created_at=now, expires_at=now + security.PAIRING_TTL, created_by=actor,
+        session_id=session.id,
+        token_hash=security.token_digest(token),
+        code_hash=security.token_digest(code),
+        created_at=now,
+        expires_at=now + security.PAIRING_TTL,
+        created_by=actor,
     )
     db.add(pairing)
     db.flush()
-    audit.record(db, actor=actor, action="pairing.create", entity="pairing_token", entity_id=pairing.id,
-                 after={"session_id": session.id, "expires_at": pairing.expires_at})
+    audit.record(
+        db,
+        actor=actor,
+        action="pairing.create",
+        entity="pairing_token",
+        entity_id=pairing.id,
+        after={"session_id": session.id, "expires_at": pairing.expires_at},
+    )
     return pairing, token, code
 
 
@@ -110,8 +129,9 @@ def pairing_settlement(db: Session, session_id: int, pairing_id: int) -> str:
     return "open" if pairing.expires_at > utcnow() else "expired"
 
 
-def _pair(db: Session, pairing: PairingToken | None, user_agent: str | None, settings: Settings,
-          now: dt.datetime) -> tuple[TabletDevice, str]:
+def _pair(
+    db: Session, pairing: PairingToken | None, user_agent: str | None, settings: Settings, now: dt.datetime
+) -> tuple[TabletDevice, str]:
     if not _live(pairing, now):
         raise Unauthorized(PAIRING_REJECTED)
     assert pairing is not None
@@ -121,32 +141,50 @@ def _pair(db: Session, pairing: PairingToken | None, user_agent: str | None, set
     pairing.used_at = now
     for old in repo.active_devices(db, session.id, now):
         old.revoked_at = now
-        audit.record(db, actor="system", action="tablet.revoke", entity="tablet_device", entity_id=old.id,
-                     before={"revoked_at": None}, after={"revoked_at": now, "reason": "a new tablet was paired"})
+        audit.record(
+            db,
+            actor="system",
+            action="tablet.revoke",
+            entity="tablet_device",
+            entity_id=old.id,
+            before={"revoked_at": None},
+            after={"revoked_at": now, "reason": "a new tablet was paired"},
+        )
     device_token = security.new_device_token()
     device = TabletDevice(
-        session_id=session.id, token_hash=security.token_digest(device_token), pairing_token_id=pairing.id,
-        created_at=now, expires_at=now + dt.timedelta(hours=settings.session_hours), last_seen_at=now,
+        session_id=session.id,
+        token_hash=security.token_digest(device_token),
+        pairing_token_id=pairing.id,
+        created_at=now,
+        expires_at=now + dt.timedelta(hours=settings.session_hours),
+        last_seen_at=now,
         user_agent=(user_agent or None) and user_agent[:USER_AGENT_MAX],
     )
     db.add(device)
     db.flush()
-    audit.record(db, actor=f"subject-session:{session.id}", action="tablet.pair", entity="tablet_device",
-                 entity_id=device.id, after={"session_id": session.id, "pairing_token_id": pairing.id,
-                                             "user_agent": device.user_agent})
+    audit.record(
+        db,
+        actor=f"subject-session:{session.id}",
+        action="tablet.pair",
+        entity="tablet_device",
+        entity_id=device.id,
+        after={"session_id": session.id, "pairing_token_id": pairing.id, "user_agent": device.user_agent},
+    )
     return device, device_token
 
 
-def exchange_token(db: Session, token: str, user_agent: str | None, *,
-                   settings: Settings | None = None) -> tuple[TabletDevice, str]:
+def exchange_token(
+    db: Session, token: str, user_agent: str | None, *, settings: Settings | None = None
+) -> tuple[TabletDevice, str]:
     """Spend a pairing url token: a new device session (and its cookie token) for its session."""
     now = utcnow()
     pairing = repo.pairing_by_token_hash(db, security.token_digest(token), for_update=True)
     return _pair(db, pairing, user_agent, settings or get_settings(), now)
 
 
-def exchange_code(db: Session, typed_code: str, user_agent: str | None, client_ip: str | None, *,
-                  settings: Settings | None = None) -> tuple[TabletDevice, str]:
+def exchange_code(
+    db: Session, typed_code: str, user_agent: str | None, client_ip: str | None, *, settings: Settings | None = None
+) -> tuple[TabletDevice, str]:
     """Spend a typed pairing code; wrong codes count against the client address like failed logins.
 
     The caller must commit even when this raises Unauthorized (the failure is the record).
@@ -158,7 +196,9 @@ def exchange_code(db: Session, typed_code: str, user_agent: str | None, client_i
     failures = accounts_repo.failure_times(db, key, now - window)
     # Twice the login limit: a child may mistype; 10 guesses in 32**6 is still nothing.
     if len(failures) >= 2 * settings.login_max_failures:
-        raise TooManyRequests("too many wrong pairing codes; wait a few minutes", retry_after=int(window.total_seconds()))
+        raise TooManyRequests(
+            "too many wrong pairing codes; wait a few minutes", retry_after=int(window.total_seconds())
+        )
     pairing = repo.pairing_by_code_hash(db, security.token_digest(security.normalize_code(typed_code)), for_update=True)
     try:
         return _pair(db, pairing, user_agent, settings, now)
@@ -230,7 +270,11 @@ def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
     session = sessions.get_session(db, session_id)
     n_slots = len(session.schedule["slots"])
     state: dict[str, Any] = {
-        "session_status": session.status, "screen": "waiting", "trial": None, "prompts": [], "undo": None,
+        "session_status": session.status,
+        "screen": "waiting",
+        "trial": None,
+        "prompts": [],
+        "undo": None,
         "poll_ms": POLL_WAITING_MS,
     }
     if session.status in ("complete", "abandoned"):
@@ -253,8 +297,10 @@ def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
     if state["prompts"]:
         state["poll_ms"] = POLL_PROMPTS_MS
     if stored:
-        state["undo"] = {"key": stored[-1].idempotency_key,
-                         "prompts": prompt_plan(protocol, answers[:-1], trial_seed=trial.trial_seed)}
+        state["undo"] = {
+            "key": stored[-1].idempotency_key,
+            "prompts": prompt_plan(protocol, answers[:-1], trial_seed=trial.trial_seed),
+        }
     return state
 
 
@@ -276,8 +322,9 @@ def _api_body(protocol: Protocol, body: dict[str, Any]) -> dict[str, Any]:
     return _answer_adapter.validate_python(raw).model_dump()
 
 
-def submit_tablet_answer(db: Session, session_id: int, body: dict[str, Any], *, key: str,
-                         actor: str) -> responses.StoredAnswer:
+def submit_tablet_answer(
+    db: Session, session_id: int, body: dict[str, Any], *, key: str, actor: str
+) -> responses.StoredAnswer:
     """Store a tablet's answer for a trial of its own session (idempotent by ``key``)."""
     trial = _own_trial(db, session_id, body["trial_id"])
     protocol = sessions.protocol_of_session(db, sessions.get_session(db, session_id))

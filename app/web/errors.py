@@ -30,8 +30,12 @@ def install_page_errors(app: FastAPI) -> None:
 
     @app.exception_handler(AppError)
     async def _app_error(request: Request, exc: AppError) -> Response:
-        if (isinstance(exc, Unauthorized) and request.method == "GET" and _browser_navigation(request)
-                and "authorization" not in request.headers):
+        if (
+            isinstance(exc, Unauthorized)
+            and request.method == "GET"
+            and _browser_navigation(request)
+            and "authorization" not in request.headers
+        ):
             # a signed-out browser opening a link to a report or the QR code: the login
             # page, then back here; scripts (no text/html in Accept) keep the JSON 401
             return await _login_required(request, LoginRequired())
@@ -39,6 +43,12 @@ def install_page_errors(app: FastAPI) -> None:
             return await json_handler(request, exc)
         context = {"message": exc.message, "status_code": exc.status_code}
         if is_htmx(request):
-            return render(request, "error.html", context, fragment="flash", status_code=exc.status_code,
-                          headers={"HX-Retarget": "#flash", "HX-Reswap": "innerHTML"})
+            return render(
+                request,
+                "error.html",
+                context,
+                fragment="flash",
+                status_code=exc.status_code,
+                headers={"HX-Retarget": "#flash", "HX-Reswap": "innerHTML"},
+            )
         return render(request, "error.html", context, status_code=exc.status_code)

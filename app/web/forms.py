@@ -10,8 +10,9 @@ from app.errors import AppError
 from app.validation import describe_errors
 
 
-def field_errors(exc: ValidationError | AppError, to_field: Callable[[str], str] = lambda f: f.split(".")[0]
-                 ) -> dict[str, list[str]]:
+def field_errors(
+    exc: ValidationError | AppError, to_field: Callable[[str], str] = lambda f: f.split(".")[0]
+) -> dict[str, list[str]]:
     """``{"name": ["name must be at least 1 characters"], ...}``; ``to_field`` maps an
     error's dotted path to the form field that shows it (default: its first part)."""
     if isinstance(exc, AppError):

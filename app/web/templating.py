@@ -67,8 +67,11 @@ def is_htmx(request: Request) -> bool:
 def base_context(request: Request) -> dict[str, Any]:
     from app.accounts.deps import csrf_token_for_request
 
-    return {"request": request, "csrf_token": csrf_token_for_request(request) or "",
-            "principal": getattr(request.state, "principal", None)}
+    return {
+        "request": request,
+        "csrf_token": csrf_token_for_request(request) or "",
+        "principal": getattr(request.state, "principal", None),
+    }
 
 
 def render_block(name: str, block: str, context: dict[str, Any]) -> str:
@@ -77,8 +80,16 @@ def render_block(name: str, block: str, context: dict[str, Any]) -> str:
     return "".join(template.blocks[block](template.new_context(context)))
 
 
-def render(request: Request, name: str, context: dict[str, Any] | None = None, *, fragment: str | None = None,
-           force_fragment: bool = False, status_code: int = 200, headers: dict[str, str] | None = None) -> HTMLResponse:
+def render(
+    request: Request,
+    name: str,
+    context: dict[str, Any] | None = None,
+    *,
+    fragment: str | None = None,
+    force_fragment: bool = False,
+    status_code: int = 200,
+    headers: dict[str, str] | None = None,
+) -> HTMLResponse:
     """The whole page ``name``; or, for an htmx request (or ``force_fragment``), its block ``fragment``.
 
     ``Vary: HX-Request`` keeps caches from serving one for the other.

@@ -19,8 +19,12 @@ PASSWORD = "correct horse battery"
 @pytest.fixture
 def settings(database_url, tmp_path) -> Settings:
     return Settings(
-        database_url=database_url, environment="test", data_dir=tmp_path, secret_key=SECRET_KEY,
-        login_max_failures=3, login_window_seconds=60,
+        database_url=database_url,
+        environment="test",
+        data_dir=tmp_path,
+        secret_key=SECRET_KEY,
+        login_max_failures=3,
+        login_window_seconds=60,
     )
 
 

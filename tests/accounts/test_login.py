@@ -37,8 +37,9 @@ def test_login_sets_httponly_lax_session_cookie_and_readable_csrf_cookie(client,
 
 def test_cookie_is_secure_behind_https_proxy(client, make_user):
     alice = make_user()
-    response = client.post(LOGIN, json={"username": "alice", "password": alice.password},
-                           headers={"X-Forwarded-Proto": "https"})
+    response = client.post(
+        LOGIN, json={"username": "alice", "password": alice.password}, headers={"X-Forwarded-Proto": "https"}
+    )
     session_cookie = next(h for h in response.headers.get_list("set-cookie") if h.startswith(security.SESSION_COOKIE))
     assert "secure" in session_cookie.lower()
 

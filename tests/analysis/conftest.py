@@ -29,8 +29,9 @@ def pg_dataset():
     return load
 
 
-def rm_data(n_subjects: int, shape: tuple[int, ...], seed: int, names=None,
-            heteroscedastic: bool = True) -> pd.DataFrame:
+def rm_data(
+    n_subjects: int, shape: tuple[int, ...], seed: int, names=None, heteroscedastic: bool = True
+) -> pd.DataFrame:
     """Long-format repeated-measures data with unequal variances (so epsilon < 1)."""
     rng = np.random.default_rng(seed)
     names = names or [f"f{i}" for i in range(len(shape))]
@@ -43,6 +44,5 @@ def rm_data(n_subjects: int, shape: tuple[int, ...], seed: int, names=None,
         for cell in cells:
             scale = 1.0 + (cell.sum() if heteroscedastic else 0)
             value = base + slope * cell[0] + 0.3 * cell.sum() + rng.normal(0, scale)
-            rows.append({"subject": f"s{s:02d}", **{n: f"{n}_{c}" for n, c in zip(names, cell)},
-                         "y": value})
+            rows.append({"subject": f"s{s:02d}", **{n: f"{n}_{c}" for n, c in zip(names, cell)}, "y": value})
     return pd.DataFrame(rows)

@@ -54,8 +54,16 @@ def test_source_names_and_pingouin_effect_sizes(pg_dataset):
     pg = pytest.importorskip("pingouin")
     df = pg_dataset("anova3_unbalanced")
     res = anova(df, dv="Cholesterol", between=["Sex", "Risk", "Drug"])
-    assert res.sources == ["Sex", "Risk", "Drug", "Sex * Risk", "Sex * Drug", "Risk * Drug",
-                           "Sex * Risk * Drug", "Residual"]
+    assert res.sources == [
+        "Sex",
+        "Risk",
+        "Drug",
+        "Sex * Risk",
+        "Sex * Drug",
+        "Risk * Drug",
+        "Sex * Risk * Drug",
+        "Residual",
+    ]
     ref = pg.anova(df, dv="Cholesterol", between=["Sex", "Risk", "Drug"], ss_type=2)
     for row, (_, r) in zip(res.rows, ref.iterrows()):
         close(row["ss"], r["SS"])
@@ -75,8 +83,7 @@ def test_sequence_of_dicts_and_mapping_inputs(pg_dataset):
     df = pg_dataset("anova2_unbalanced")
     by_frame = anova(df, "Scores", between=["Diet", "Exercise"], ss_type=3)
     by_records = anova(df.to_dict("records"), "Scores", between=["Diet", "Exercise"], ss_type=3)
-    by_columns = anova({c: df[c].tolist() for c in df}, "Scores", between=["Diet", "Exercise"],
-                       ss_type=3)
+    by_columns = anova({c: df[c].tolist() for c in df}, "Scores", between=["Diet", "Exercise"], ss_type=3)
     assert by_frame.rows == by_records.rows == by_columns.rows
 
 
@@ -85,8 +92,9 @@ def test_subject_rows_are_averaged_first(pg_dataset):
     # Two trials per subject, +1 and -1 around the original value: their mean is the value.
     up = df.assign(**{"Pain threshold": df["Pain threshold"] + 1.0})
     down = df.assign(**{"Pain threshold": df["Pain threshold"] - 1.0})
-    res = anova(up.to_dict("records") + down.to_dict("records"), "Pain threshold",
-                between="Hair color", subject="Subject")
+    res = anova(
+        up.to_dict("records") + down.to_dict("records"), "Pain threshold", between="Hair color", subject="Subject"
+    )
     ref = anova(df, "Pain threshold", between="Hair color")
     close(res.row("Hair color")["F"], ref.row("Hair color")["F"])
     assert any("Averaged" in n for n in res.notes)

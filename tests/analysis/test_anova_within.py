@@ -54,18 +54,16 @@ def test_randomized_block_matches_ols_two_way(pg_dataset):
 
 def test_one_way_rm_with_epsilon_below_one(pg_dataset):
     wide = pg_dataset("rm_anova_wide")
-    df = wide.reset_index(names="subject").melt(id_vars="subject", var_name="time",
-                                                value_name="score")
+    df = wide.reset_index(names="subject").melt(id_vars="subject", var_name="time", value_name="score")
     res = anova(df, dv="score", within="time", subject="subject")
     row = res.row("time")
-    ref = pg.rm_anova(df, dv="score", within="time", subject="subject", correction=True,
-                      detailed=True, effsize="ng2").iloc[0]
+    ref = pg.rm_anova(
+        df, dv="score", within="time", subject="subject", correction=True, detailed=True, effsize="ng2"
+    ).iloc[0]
     assert row["eps_gg"] < 1
     close(row["ss"], ref["SS"])
-    close([row["F"], row["p"], row["p_gg"], row["ges"]],
-          [ref["F"], ref["p_unc"], ref["p_GG_corr"], ref["ng2"]])
-    close([row["eps_gg"], row["mauchly_w"], row["p_mauchly"]],
-          [ref["eps"], ref["W_spher"], ref["p_spher"]])
+    close([row["F"], row["p"], row["p_gg"], row["ges"]], [ref["F"], ref["p_unc"], ref["p_GG_corr"], ref["ng2"]])
+    close([row["eps_gg"], row["mauchly_w"], row["p_mauchly"]], [ref["eps"], ref["W_spher"], ref["p_spher"]])
     hf = pg.epsilon(df, dv="score", within="time", subject="subject", correction="hf")
     close(row["eps_hf"], hf)
     close(row["p_hf"], stats.f.sf(row["F"], row["df"] * hf, row["df_error"] * hf))
@@ -75,14 +73,12 @@ def test_one_way_rm_with_epsilon_below_one(pg_dataset):
 
 def test_trials_are_averaged_and_incomplete_subjects_dropped(pg_dataset):
     wide = pg_dataset("rm_anova_wide")
-    df = wide.reset_index(names="subject").melt(id_vars="subject", var_name="time",
-                                                value_name="score")
+    df = wide.reset_index(names="subject").melt(id_vars="subject", var_name="time", value_name="score")
     reference = anova(df, dv="score", within="time", subject="subject")
     # Two trials per cell at +/- 0.5 around the value average back to it ...
     trials = pd.concat([df.assign(score=df.score + 0.5), df.assign(score=df.score - 0.5)])
     # ... and a 13th subject missing a cell is dropped, named in the notes.
-    extra = pd.DataFrame({"subject": [99, 99], "time": ["Before", "1 week"],
-                          "score": [1.0, 2.0]})
+    extra = pd.DataFrame({"subject": [99, 99], "time": ["Before", "1 week"], "score": [1.0, 2.0]})
     res = anova(pd.concat([trials, extra]), dv="score", within="time", subject="subject")
     for key in ("ss", "F", "p", "eps_gg", "eps_hf", "mauchly_w", "p_mauchly"):
         close(res.row("time")[key], reference.row("time")[key])
@@ -115,8 +111,10 @@ def test_two_way_rm_matches_pingouin(pg_dataset, case):
     for i, (row, (_, r)) in enumerate(zip(res.rows, ref.iterrows())):
         assert row["source"] == r["Source"]
         assert (row["df"], row["df_error"]) == (r["ddof1"], r["ddof2"])
-        close([row["ss"], row["ms"], row["F"], row["p"], row["p_gg"], row["ges"], row["eps_gg"]],
-              [r["SS"], r["MS"], r["F"], r["p_unc"], r["p_GG_corr"], r["ng2"], r["eps"]])
+        close(
+            [row["ss"], row["ms"], row["F"], row["p"], row["p_gg"], row["ges"], row["eps_gg"]],
+            [r["SS"], r["MS"], r["F"], r["p_unc"], r["p_GG_corr"], r["ng2"], r["eps"]],
+        )
         close(row["np2"], ref_np2["np2"].iloc[i])
         _close_or_missing(row["mauchly_w"], r["W_spher"])
         if row["mauchly_w"] is not None:
@@ -151,8 +149,7 @@ def _direct_sphericity(wide: np.ndarray, shape, effect):
     w = np.linalg.det(M) / (np.trace(M) / d) ** d
     df_res = n - 1
     rho = 1 - (2 * d**2 + d + 2) / (6 * d * df_res)
-    w2 = (d + 2) * (d - 1) * (d - 2) * (2 * d**3 + 6 * d**2 + 3 * p + 2) / (
-        288 * (df_res * d * rho) ** 2)
+    w2 = (d + 2) * (d - 1) * (d - 2) * (2 * d**3 + 6 * d**2 + 3 * p + 2) / (288 * (df_res * d * rho) ** 2)
     z = -df_res * rho * np.log(w)
     q = d * (d + 1) / 2 - 1
     p_w = stats.chi2.sf(z, q) + w2 * (stats.chi2.sf(z, q + 4) - stats.chi2.sf(z, q))
@@ -194,20 +191,22 @@ def test_mixed_matches_pingouin(pg_dataset, name):
     res = anova(df, dv="Scores", within="Time", between="Group", subject="Subject")
     assert res.design == "mixed"
     assert res.sources == ["Group", "Time", "Group * Time"]
-    ref = pg.mixed_anova(df, dv="Scores", within="Time", between="Group", subject="Subject",
-                         correction=True)
-    ref_ges = pg.mixed_anova(df, dv="Scores", within="Time", between="Group",
-                             subject="Subject", effsize="ng2")
+    ref = pg.mixed_anova(df, dv="Scores", within="Time", between="Group", subject="Subject", correction=True)
+    ref_ges = pg.mixed_anova(df, dv="Scores", within="Time", between="Group", subject="Subject", effsize="ng2")
     n, g = df.Subject.nunique(), df.Group.nunique()
     for i, (row, (_, r)) in enumerate(zip(res.rows, ref.iterrows())):
         assert (row["df"], row["df_error"]) == (r["DF1"], r["DF2"])
-        close([row["ss"], row["F"], row["p"], row["np2"], row["ges"]],
-              [r["SS"], r["F"], r["p_unc"], r["np2"], ref_ges["ng2"].iloc[i]])
+        close(
+            [row["ss"], row["F"], row["p"], row["np2"], row["ges"]],
+            [r["SS"], r["F"], r["p_unc"], r["np2"], ref_ges["ng2"].iloc[i]],
+        )
         if i == 0:
             assert row["eps_gg"] is None and row["mauchly_w"] is None
             continue
-        close([row["eps_gg"], row["p_gg"], row["mauchly_w"], row["p_mauchly"]],
-              [r["eps"], r["p_GG_corr"], r["W_spher"], r["p_spher"]])
+        close(
+            [row["eps_gg"], row["p_gg"], row["mauchly_w"], row["p_mauchly"]],
+            [r["eps"], r["p_GG_corr"], r["W_spher"], r["p_spher"]],
+        )
         # Huynh-Feldt-Lecoutre (car, afex, ez) with N subjects in g groups.
         d, gg = row["df"] // (g - 1 if i == 2 else 1), row["eps_gg"]
         hf = min(((n - g + 1) * d * gg - 2) / (d * (n - g - d * gg)), 1.0)
@@ -228,24 +227,28 @@ def test_mixed_with_two_within_factors_reduces_to_pingouin():
                 rows.append(dict(subject=s, group=group, a=f"a{a}", b=f"b{b}", y=y))
     df = pd.DataFrame(rows)
     res = anova(df, dv="y", within=["a", "b"], between="group", subject="subject")
-    assert res.sources == ["group", "a", "b", "group * a", "group * b", "a * b",
-                           "group * a * b"]
+    assert res.sources == ["group", "a", "b", "group * a", "group * b", "a * b", "group * a * b"]
     mean_b = df.groupby(["subject", "group", "a"], as_index=False).y.mean()
-    ref_a = pg.mixed_anova(mean_b, dv="y", within="a", between="group", subject="subject",
-                           correction=True)
+    ref_a = pg.mixed_anova(mean_b, dv="y", within="a", between="group", subject="subject", correction=True)
     wide = df.pivot_table(index=["subject", "group", "a"], columns="b", values="y")
     diff = (wide["b0"] - wide["b1"]).rename("y").reset_index()
-    ref_ab = pg.mixed_anova(diff, dv="y", within="a", between="group", subject="subject",
-                            correction=True)
-    pairs = [("group", ref_a, 0), ("a", ref_a, 1), ("group * a", ref_a, 2),
-             ("a * b", ref_ab, 1), ("group * a * b", ref_ab, 2)]
+    ref_ab = pg.mixed_anova(diff, dv="y", within="a", between="group", subject="subject", correction=True)
+    pairs = [
+        ("group", ref_a, 0),
+        ("a", ref_a, 1),
+        ("group * a", ref_a, 2),
+        ("a * b", ref_ab, 1),
+        ("group * a * b", ref_ab, 2),
+    ]
     for source, ref, i in pairs:
         row, r = res.row(source), ref.iloc[i]
         assert (row["df"], row["df_error"]) == (r["DF1"], r["DF2"])
         close([row["F"], row["p"], row["np2"]], [r["F"], r["p_unc"], r["np2"]])
         if i:
-            close([row["eps_gg"], row["p_gg"], row["mauchly_w"], row["p_mauchly"]],
-                  [r["eps"], r["p_GG_corr"], r["W_spher"], r["p_spher"]])
+            close(
+                [row["eps_gg"], row["p_gg"], row["mauchly_w"], row["p_mauchly"]],
+                [r["eps"], r["p_GG_corr"], r["W_spher"], r["p_spher"]],
+            )
     assert res.row("b")["eps_gg"] == 1.0 and res.row("b")["mauchly_w"] is None
 
 

@@ -7,23 +7,31 @@ import pytest
 from app.analysis import format_chi2, format_f, format_m_sd, format_p, format_t
 
 
-@pytest.mark.parametrize("p,text", [
-    (0.662, "p = .662"), (0.0004, "p < .001"), (0.001, "p = .001"), (0.04951, "p = .050"),
-    (0.99999, "p > .999"), (None, "p = n/a"), (float("nan"), "p = n/a"),
-])
+@pytest.mark.parametrize(
+    "p,text",
+    [
+        (0.662, "p = .662"),
+        (0.0004, "p < .001"),
+        (0.001, "p = .001"),
+        (0.04951, "p = .050"),
+        (0.99999, "p > .999"),
+        (None, "p = n/a"),
+        (float("nan"), "p = n/a"),
+    ],
+)
 def test_format_p(p, text):
     assert format_p(p) == text
 
 
 def test_format_f_uncorrected_when_epsilon_is_one():
-    row = dict(source="size", F=0.4213, df=2, df_error=18, p=0.6624, np2=0.0447,
-               eps_gg=1.0, p_gg=0.6624)
+    row = dict(source="size", F=0.4213, df=2, df_error=18, p=0.6624, np2=0.0447, eps_gg=1.0, p_gg=0.6624)
     assert format_f(row) == "F(2, 18) = 0.42, p = .662, η²p = .04"
 
 
 def test_format_f_shows_greenhouse_geisser_df():
-    row = dict(source="time", F=5.2, df=3, df_error=24, p=0.0066, np2=0.394,
-               eps_gg=0.61, p_gg=0.0234, eps_hf=0.72, p_hf=0.017)
+    row = dict(
+        source="time", F=5.2, df=3, df_error=24, p=0.0066, np2=0.394, eps_gg=0.61, p_gg=0.0234, eps_hf=0.72, p_hf=0.017
+    )
     assert format_f(row) == "F(1.83, 14.64) = 5.20, p = .023, η²p = .39"
     assert format_f(row, correction="hf") == "F(2.16, 17.28) = 5.20, p = .017, η²p = .39"
     assert format_f(row, correction=None) == "F(3, 24) = 5.20, p = .007, η²p = .39"
@@ -32,8 +40,7 @@ def test_format_f_shows_greenhouse_geisser_df():
 def test_format_f_from_a_real_table():
     from app.analysis import anova
 
-    data = {"subject": [1, 1, 2, 2, 3, 3], "size": ["L", "S"] * 3,
-            "score": [3.0, 2.0, 4.0, 2.5, 3.5, 3.0]}
+    data = {"subject": [1, 1, 2, 2, 3, 3], "size": ["L", "S"] * 3, "score": [3.0, 2.0, 4.0, 2.5, 3.5, 3.0]}
     text = format_f(anova(data, "score", within="size", subject="subject").row("size"))
     assert text.startswith("F(1, 2) = ")
     with pytest.raises(ValueError, match="no F test"):

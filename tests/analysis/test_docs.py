@@ -44,9 +44,10 @@ def test_no_pandas_or_web_imports_at_runtime():
     import subprocess
     import sys
 
-    code = ("import sys, app.analysis; "
-            "bad = [m for m in ('pandas', 'statsmodels', 'pingouin', 'fastapi', 'sqlalchemy') "
-            "if m in sys.modules]; print(bad)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True)
+    code = (
+        "import sys, app.analysis; "
+        "bad = [m for m in ('pandas', 'statsmodels', 'pingouin', 'fastapi', 'sqlalchemy') "
+        "if m in sys.modules]; print(bad)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"

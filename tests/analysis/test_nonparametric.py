@@ -19,8 +19,7 @@ def _ratings(n=10, k=4, seed=0):
     rng = np.random.default_rng(seed)
     shift = np.arange(k) * 0.6
     scores = np.clip(np.round(rng.normal(shift, 1.3, size=(n, k))), -3, 3)
-    rows = [dict(subject=s, condition=f"c{j}", score=scores[s, j])
-            for s in range(n) for j in range(k)]
+    rows = [dict(subject=s, condition=f"c{j}", score=scores[s, j]) for s in range(n) for j in range(k)]
     return pd.DataFrame(rows), scores
 
 
@@ -40,8 +39,7 @@ def test_friedman_on_pingouin_dataset(pg_dataset):
     df = pg_dataset("pairwise_tests")
     res = friedman(df, dv="Scores", within="Drug", subject="Subject")
     ref = pg.friedman(df, dv="Scores", within="Drug", subject="Subject")
-    close([res.chi2, res.p, res.kendall_w], [ref["Q"].iloc[0], ref["p_unc"].iloc[0],
-                                              ref["W"].iloc[0]])
+    close([res.chi2, res.p, res.kendall_w], [ref["Q"].iloc[0], ref["p_unc"].iloc[0], ref["W"].iloc[0]])
 
 
 def test_friedman_drops_incomplete_subjects_with_a_note():
@@ -57,8 +55,7 @@ def test_pairwise_wilcoxon_matches_pingouin():
     # 16 subjects with ties: the normal approximation with continuity correction.
     df, _ = _ratings(n=16, seed=4)
     res = pairwise_wilcoxon(df, dv="score", within="condition", subject="subject")
-    ref = pg.pairwise_tests(df, dv="score", within="condition", subject="subject",
-                            parametric=False, padjust="holm")
+    ref = pg.pairwise_tests(df, dv="score", within="condition", subject="subject", parametric=False, padjust="holm")
     assert len(res.rows) == len(ref) == 6
     for row, (_, r) in zip(res.rows, ref.iterrows()):
         assert (row["a"], row["b"]) == (r["A"], r["B"])
@@ -72,8 +69,7 @@ def test_pairwise_on_pingouin_dataset(pg_dataset):
     # 11 subjects with ties: scipy's (and so pingouin's) exhaustive permutation p.
     df = pg_dataset("pairwise_tests")
     res = pairwise_wilcoxon(df, dv="Scores", within="Drug", subject="Subject")
-    ref = pg.pairwise_tests(df, dv="Scores", within="Drug", subject="Subject",
-                            parametric=False, padjust="holm")
+    ref = pg.pairwise_tests(df, dv="Scores", within="Drug", subject="Subject", parametric=False, padjust="holm")
     for row, (_, r) in zip(res.rows, ref.iterrows()):
         close([row["w"], row["p"], row["p_adj"]], [r["W_val"], r["p_unc"], r["p_corr"]])
 

@@ -43,13 +43,16 @@ def test_judgements_after_the_stop_are_ignored():
     assert series_estimate(REFS, ["lighter", "same", "heavier"]).value_kg == 0.09
 
 
-@pytest.mark.parametrize("refs,judgements,match", [
-    ([0.01, 0.02], ["lighter"], "strictly descending"),
-    (REFS, ["lighter", "maybe"], "judgement 1"),
-    (REFS, ["lighter"] * 3, "ended after 3 of 10"),
-    (REFS[:2], ["lighter"] * 3, "3 judgements for 2"),
-    ([0.1, -0.1], ["same"], "positive"),
-])
+@pytest.mark.parametrize(
+    "refs,judgements,match",
+    [
+        ([0.01, 0.02], ["lighter"], "strictly descending"),
+        (REFS, ["lighter", "maybe"], "judgement 1"),
+        (REFS, ["lighter"] * 3, "ended after 3 of 10"),
+        (REFS[:2], ["lighter"] * 3, "3 judgements for 2"),
+        ([0.1, -0.1], ["same"], "positive"),
+    ],
+)
 def test_bad_series(refs, judgements, match):
     with pytest.raises(ValueError, match=match):
         series_estimate(refs, judgements)
@@ -57,13 +60,13 @@ def test_bad_series(refs, judgements, match):
 
 def test_summary_counts_censored_apart():
     obs = [
-        series_estimate(REFS, ["lighter"] * 4 + ["same"]),         # 0.06
-        series_estimate(REFS, ["lighter"] * 5 + ["heavier"]),      # 0.055
+        series_estimate(REFS, ["lighter"] * 4 + ["same"]),  # 0.06
+        series_estimate(REFS, ["lighter"] * 5 + ["heavier"]),  # 0.055
         {"value_kg": 0.05, "censored": None},
         0.07,
         {"value_kg": None, "censored": "below"},
-        series_estimate(REFS, ["heavier"]),                         # above
-        series_estimate(REFS, ["lighter"] * 10),                    # below
+        series_estimate(REFS, ["heavier"]),  # above
+        series_estimate(REFS, ["lighter"] * 10),  # below
     ]
     s = summarize_perceived_weight(obs)
     assert (s.n, s.n_below, s.n_above, s.n_total) == (4, 2, 1, 7)

@@ -27,8 +27,12 @@ def test_invariances_of_two_way_rm(seed, n, k, offset, scale):
     y = rng.normal(size=subj.size) + 0.3 * b
     base = anova({"s": subj, "a": a, "b": b, "y": y}, "y", within=["a", "b"], subject="s")
     perm = rng.permutation(subj.size)
-    relabel = {"s": [f"p{v}" for v in (n - subj)[perm]], "a": a[perm],
-               "b": [f"level {9 - v}" for v in b[perm]], "y": offset + scale * y[perm]}
+    relabel = {
+        "s": [f"p{v}" for v in (n - subj)[perm]],
+        "a": a[perm],
+        "b": [f"level {9 - v}" for v in b[perm]],
+        "y": offset + scale * y[perm],
+    }
     other = anova(relabel, "y", within=["a", "b"], subject="s")
     for r1, r2 in zip(base.rows, other.rows):
         close(r2["ss"], r1["ss"] * scale**2, rtol=1e-7)

@@ -18,13 +18,18 @@ CDF = {"logistic": special.expit, "cumnormal": special.ndtr}
 
 def _scipy_ml(model, x, k, n):
     """Direct ML fit of (pse, log scale) with Nelder-Mead, then polished with BFGS."""
+
     def nll(theta):
         pse, log_s = theta
         mu = np.clip(CDF[model]((x - pse) / np.exp(log_s)), 1e-15, 1 - 1e-15)
         return -(k * np.log(mu) + (n - k) * np.log1p(-mu)).sum()
 
-    start = optimize.minimize(nll, [x.mean(), np.log(np.ptp(x) / 4)], method="Nelder-Mead",
-                              options=dict(xatol=1e-12, fatol=1e-14, maxiter=20000))
+    start = optimize.minimize(
+        nll,
+        [x.mean(), np.log(np.ptp(x) / 4)],
+        method="Nelder-Mead",
+        options=dict(xatol=1e-12, fatol=1e-14, maxiter=20000),
+    )
     best = optimize.minimize(nll, start.x, method="BFGS", options=dict(gtol=1e-10))
     return best.x[0], np.exp(best.x[1]), best.fun
 
@@ -37,8 +42,7 @@ def test_matches_direct_scipy_ml_fit(model):
     # An optimiser stops near, not at, the flat maximum: 1e-6 on the parameters ...
     close([fit.pse, fit.jnd], [pse, q75 * scale], rtol=1e-6)
     # ... while the likelihood itself agrees far tighter.
-    binom = (special.gammaln(TOTAL + 1) - special.gammaln(HEAVIER + 1)
-             - special.gammaln(TOTAL - HEAVIER + 1)).sum()
+    binom = (special.gammaln(TOTAL + 1) - special.gammaln(HEAVIER + 1) - special.gammaln(TOTAL - HEAVIER + 1)).sum()
     close(fit.log_likelihood, binom - nll, rtol=1e-10)
     assert fit.converged and not fit.extrapolated
 
@@ -47,8 +51,7 @@ def test_matches_direct_scipy_ml_fit(model):
 def test_matches_statsmodels_glm(model, link):
     sm = pytest.importorskip("statsmodels.api")
     fam = sm.families.Binomial(link=getattr(sm.families.links, link)())
-    glm = sm.GLM(np.column_stack([HEAVIER, TOTAL - HEAVIER]), sm.add_constant(LEVELS),
-                 family=fam).fit(tol=1e-14)
+    glm = sm.GLM(np.column_stack([HEAVIER, TOTAL - HEAVIER]), sm.add_constant(LEVELS), family=fam).fit(tol=1e-14)
     fit = fit_psychometric(LEVELS, HEAVIER, TOTAL, model=model, n_boot=0)
     b0, b1 = glm.params
     close([fit.intercept, fit.coef], [b0, b1])
@@ -93,14 +96,17 @@ def test_two_levels_have_no_deviance_test():
     close(fit.predict([0.02, 0.06]), [0.2, 0.75], rtol=1e-9)
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    (dict(n_heavier=[1, 2, 30]), "0..n_total"),
-    (dict(n_heavier=[1, 2.5, 3]), "whole numbers"),
-    (dict(levels=[0.1, 0.1, 0.1]), "2 distinct"),
-    (dict(model="weibull"), "model"),
-    (dict(ci=1.5), "ci"),
-    (dict(n_total=[10, 10]), "equal length"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(n_heavier=[1, 2, 30]), "0..n_total"),
+        (dict(n_heavier=[1, 2.5, 3]), "whole numbers"),
+        (dict(levels=[0.1, 0.1, 0.1]), "2 distinct"),
+        (dict(model="weibull"), "model"),
+        (dict(ci=1.5), "ci"),
+        (dict(n_total=[10, 10]), "equal length"),
+    ],
+)
 def test_bad_input(kwargs, match):
     args = dict(levels=[0.01, 0.02, 0.03], n_heavier=[1, 2, 3], n_total=[10, 10, 10], n_boot=0)
     args.update(kwargs)

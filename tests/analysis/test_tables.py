@@ -22,18 +22,25 @@ from .conftest import close
 
 # Table 2 (medium box): (m1, m2) -> (mean, SD) as published.
 TABLE_2 = {
-    (0.5, 0.03): (2.00, 0.00), (1.0, 0.03): (2.00, 0.00), (1.5, 0.03): (1.50, 0.55),
-    (2.0, 0.03): (1.17, 0.41), (0.5, 0.06): (1.00, 0.00), (1.0, 0.06): (0.83, 0.41),
-    (1.5, 0.06): (0.67, 0.52), (2.0, 0.06): (0.33, 1.21), (0.5, 0.09): (0.17, 0.75),
-    (1.0, 0.09): (1.00, 0.63), (1.5, 0.09): (-0.17, 0.98), (2.0, 0.09): (-0.17, 0.98),
+    (0.5, 0.03): (2.00, 0.00),
+    (1.0, 0.03): (2.00, 0.00),
+    (1.5, 0.03): (1.50, 0.55),
+    (2.0, 0.03): (1.17, 0.41),
+    (0.5, 0.06): (1.00, 0.00),
+    (1.0, 0.06): (0.83, 0.41),
+    (1.5, 0.06): (0.67, 0.52),
+    (2.0, 0.06): (0.33, 1.21),
+    (0.5, 0.09): (0.17, 0.75),
+    (1.0, 0.09): (1.00, 0.63),
+    (1.5, 0.09): (-0.17, 0.98),
+    (2.0, 0.09): (-0.17, 0.98),
 }
 
 
 def _six_scores(mean, sd):
     """Six integer scores in -2..+2 whose mean and sample SD round to the published pair."""
     for combo in itertools.combinations_with_replacement(range(-2, 3), 6):
-        if (round(statistics.mean(combo), 2) == mean
-                and round(statistics.stdev(combo), 2) == sd):
+        if round(statistics.mean(combo), 2) == mean and round(statistics.stdev(combo), 2) == sd:
             return list(combo)
     raise AssertionError(f"no six scores fit {mean} ({sd})")
 
@@ -43,15 +50,15 @@ def table2_records():
     records = []
     for (m1, m2), (mean, sd) in TABLE_2.items():
         for subject, score in enumerate(_six_scores(mean, sd)):
-            records.append(dict(subject=subject, m1_kg=m1, m2_kg=m2, size="M",
-                                measure="maneuverability", value=score))
+            records.append(dict(subject=subject, m1_kg=m1, m2_kg=m2, size="M", measure="maneuverability", value=score))
     return records
 
 
 def test_maneuverability_table_reproduces_table_2(table2_records):
-    table = maneuverability_table(table2_records + [
-        dict(subject=0, m1_kg=0.5, m2_kg=0.03, size="M", measure="perceived_weight", value=9.0)
-    ], measure="maneuverability")
+    table = maneuverability_table(
+        table2_records + [dict(subject=0, m1_kg=0.5, m2_kg=0.03, size="M", measure="perceived_weight", value=9.0)],
+        measure="maneuverability",
+    )
     assert len(table.rows) == 12
     for row in table.rows:
         mean, sd = TABLE_2[(row["m1_kg"], row["m2_kg"])]
@@ -68,8 +75,12 @@ def test_maneuverability_table_reproduces_table_2(table2_records):
 
 def test_describe_hand_computed():
     records = [
-        dict(size="L", value=1.0), dict(size="L", value=2.0), dict(size="L", value=4.0),
-        dict(size="S", value=3.0), dict(size="S", value=None), dict(size=None, value=5.0),
+        dict(size="L", value=1.0),
+        dict(size="L", value=2.0),
+        dict(size="L", value=4.0),
+        dict(size="S", value=3.0),
+        dict(size="S", value=None),
+        dict(size=None, value=5.0),
     ]
     rows = describe(records, by=["size"])
     assert [r["size"] for r in rows] == ["L", "S", None]
@@ -113,8 +124,7 @@ def test_measure_table_and_compare_experiments():
     exp2 += [_plf(s, "L", 1.8, law="2.a") for s in range(5)]
     table = measure_table(exp1, "peak_load_force")
     assert [(r["m1_kg"], r["n"]) for r in table] == [(0.5, 6), (1.0, 5)]
-    rows = compare_experiments(exp1, exp2, "peak_load_force",
-                               pairs=[((0.5, 0.03), "1.a"), ((1.0, 0.03), "2.a")])
+    rows = compare_experiments(exp1, exp2, "peak_load_force", pairs=[((0.5, 0.03), "1.a"), ((1.0, 0.03), "2.a")])
     first = rows[0]
     s1 = {0: 3.0, 1: 3.0, 2: 3.1, 3: 3.2, 4: 3.3}
     s2 = {s: 1.3 + 0.05 * s * s for s in range(1, 6)}
@@ -130,13 +140,22 @@ def test_measure_table_and_compare_experiments():
 
 
 def test_criterion_scores_in_the_chapter_order():
-    records = [dict(criterion=c, mass_law=law, size="S", value=v)
-               for c in ["safety", "motion", "ease of use"] for law, v in (("1.a", 2), ("2.a", 1))]
+    records = [
+        dict(criterion=c, mass_law=law, size="S", value=v)
+        for c in ["safety", "motion", "ease of use"]
+        for law, v in (("1.a", 2), ("2.a", 1))
+    ]
     records.append(dict(criterion="motion", mass_law="1.a", size="S", value=3))
     rows = criterion_scores(records)
     assert [r["criterion"] for r in rows] == ["motion"] * 2 + ["safety"] * 2 + ["ease of use"] * 2
-    assert rows[0] == {"criterion": "motion", "mass_law": "1.a", "size": "S", "n": 2,
-                       "mean": 2.5, "sd": pytest.approx(0.5**0.5)}
+    assert rows[0] == {
+        "criterion": "motion",
+        "mass_law": "1.a",
+        "size": "S",
+        "n": 2,
+        "mean": 2.5,
+        "sd": pytest.approx(0.5**0.5),
+    }
 
 
 def test_force_excess_per_subject_and_condition():

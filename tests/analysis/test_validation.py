@@ -14,20 +14,24 @@ DATA = {
 }
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    (dict(dv="force", within="size", subject="subject"), "column 'force' not found"),
-    (dict(dv="score", within="size"), "needs subject="),
-    (dict(dv="score"), "at least one factor"),
-    (dict(dv="score", within="size", subject="subject", ss_type=4), "ss_type must be 1, 2 or 3"),
-    (dict(dv="score", within=["size", "size"], subject="subject"), "lists a column twice"),
-    (dict(dv="score", within="size", between="size", subject="subject"), "both a between"),
-    (dict(dv="score", within="size", between="group", subject="subject", ss_type=3),
-     "type 2"),
-    (dict(dv="score", within="score", subject="subject"), "also listed as a factor"),
-    (dict(dv="score", within="size", subject="size"), "also the dv or a factor"),
-    (dict(dv="score", within=["size"], between=["group", "subject"], subject="subject"),
-     "subject column 'subject' is also"),
-])
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(dv="force", within="size", subject="subject"), "column 'force' not found"),
+        (dict(dv="score", within="size"), "needs subject="),
+        (dict(dv="score"), "at least one factor"),
+        (dict(dv="score", within="size", subject="subject", ss_type=4), "ss_type must be 1, 2 or 3"),
+        (dict(dv="score", within=["size", "size"], subject="subject"), "lists a column twice"),
+        (dict(dv="score", within="size", between="size", subject="subject"), "both a between"),
+        (dict(dv="score", within="size", between="group", subject="subject", ss_type=3), "type 2"),
+        (dict(dv="score", within="score", subject="subject"), "also listed as a factor"),
+        (dict(dv="score", within="size", subject="size"), "also the dv or a factor"),
+        (
+            dict(dv="score", within=["size"], between=["group", "subject"], subject="subject"),
+            "subject column 'subject' is also",
+        ),
+    ],
+)
 def test_anova_argument_errors(kwargs, match):
     with pytest.raises(ValueError, match=match):
         anova(DATA, **kwargs)
@@ -64,8 +68,21 @@ def test_unequal_columns_and_bad_container():
 
 
 def test_missing_dv_rows_are_dropped_with_a_note():
-    data = dict(DATA, score=[3.0, None, 2.5, 4.0, 2.5, 3.0, 3.5, 3.0, 2.0, ],
-                subject=DATA["subject"])
+    data = dict(
+        DATA,
+        score=[
+            3.0,
+            None,
+            2.5,
+            4.0,
+            2.5,
+            3.0,
+            3.5,
+            3.0,
+            2.0,
+        ],
+        subject=DATA["subject"],
+    )
     res = anova(data, dv="score", within="size", subject="subject")
     assert res.n_subjects == 2
     assert any("Dropped 1 row(s) with a missing 'score'" in n for n in res.notes)
@@ -87,9 +104,11 @@ def test_infinite_dv():
 
 
 def test_mauchly_not_reported_with_fewer_subjects_than_contrasts():
-    data = {"subject": [s for s in range(3) for _ in range(4)],
-            "time": ["t1", "t2", "t3", "t4"] * 3,
-            "score": [1.0, 2.5, 2.0, 4.0, 2.0, 2.0, 3.5, 3.0, 1.5, 3.0, 2.5, 5.0]}
+    data = {
+        "subject": [s for s in range(3) for _ in range(4)],
+        "time": ["t1", "t2", "t3", "t4"] * 3,
+        "score": [1.0, 2.5, 2.0, 4.0, 2.0, 2.0, 3.5, 3.0, 1.5, 3.0, 2.5, 5.0],
+    }
     res = anova(data, dv="score", within="time", subject="subject")
     row = res.row("time")
     assert row["mauchly_w"] is None and row["eps_gg"] is not None

@@ -60,8 +60,12 @@ def csrf_cookie(context) -> str:
 
 def trial_state(page) -> dict:
     el = page.locator("#trial-state")
-    return {"id": el.get_attribute("data-trial-id"), "state": el.get_attribute("data-trial-state"),
-            "slot": el.get_attribute("data-slot"), "attempt": el.get_attribute("data-attempt")}
+    return {
+        "id": el.get_attribute("data-trial-id"),
+        "state": el.get_attribute("data-trial-state"),
+        "slot": el.get_attribute("data-slot"),
+        "attempt": el.get_attribute("data-attempt"),
+    }
 
 
 def wait_trial(page, state: str, timeout: float = 30_000):
@@ -70,9 +74,11 @@ def wait_trial(page, state: str, timeout: float = 30_000):
 
 def answer(context, trial_id: str, body: dict, key: str):
     """What the tablet sends (the tablet half has its own browser tests)."""
-    r = context.request.post(f"/api/v1/trials/{trial_id}/responses", data=json.dumps(body),
-                             headers={"content-type": "application/json", "Idempotency-Key": key,
-                                      "X-CSRF-Token": csrf_cookie(context)})
+    r = context.request.post(
+        f"/api/v1/trials/{trial_id}/responses",
+        data=json.dumps(body),
+        headers={"content-type": "application/json", "Idempotency-Key": key, "X-CSRF-Token": csrf_cookie(context)},
+    )
     assert r.status in (200, 201), r.text()
 
 
@@ -105,7 +111,6 @@ def test_session_runner_path(live_server, new_context, shot):
     page.select_option("#subject_id", label="S01")
     page.click("#start-session")
     page.wait_for_url(re.compile(r"/sessions/\d+$"))
-    session_url = page.url
     assert trial_state(page)["slot"] == "1" and trial_state(page)["state"] == "pending"
     assert page.locator("#trial-condition").inner_text().startswith("m1 = ")
     assert page.locator("#tablet-status").inner_text().strip() == "not paired"

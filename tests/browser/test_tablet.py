@@ -40,7 +40,11 @@ class Api:
         return r.json()
 
     def session(self, protocol: dict | None = None, codes=("S01",)) -> dict:
-        body = {"name": "Tablet test", "protocol": protocol} if protocol else {"name": "Exp 1", "preset": "rahman2011-exp1"}
+        body = (
+            {"name": "Tablet test", "protocol": protocol}
+            if protocol
+            else {"name": "Exp 1", "preset": "rahman2011-exp1"}
+        )
         e = self.post("/api/v1/experiments", body)
         subjects = [self.post("/api/v1/subjects", {"code": code}) for code in codes]
         return self.post(f"/api/v1/experiments/{e['id']}/sessions", {"subject_id": subjects[0]["id"]})
@@ -75,8 +79,12 @@ def login(page, server):
 def watch_errors(page) -> list[str]:
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
-    page.on("console", lambda msg: errors.append(msg.text) if (
-        "Content Security Policy" in msg.text or "Refused to" in msg.text) else None)
+    page.on(
+        "console",
+        lambda msg: (
+            errors.append(msg.text) if ("Content Security Policy" in msg.text or "Refused to" in msg.text) else None
+        ),
+    )
     return errors
 
 
@@ -112,8 +120,10 @@ def test_whole_session_on_the_tablet(live_server, new_context, shot):
     code = dashboard.locator("#pairing-code").inner_text().replace("\u00a0", "").replace(" ", "")
     url = dashboard.locator("#pairing-url").inner_text().strip()
     assert len(code) == 6 and url.startswith(live_server.url + "/pair/")
-    dashboard.wait_for_function("() => { const img = document.querySelector('#pairing-qr');"
-                                " return img && img.complete && img.naturalWidth > 0; }")
+    dashboard.wait_for_function(
+        "() => { const img = document.querySelector('#pairing-qr');"
+        " return img && img.complete && img.naturalWidth > 0; }"
+    )
     shot(dashboard, "dashboard-pairing")
 
     tablet_ctx = new_context(viewport=PORTRAIT, has_touch=True, is_mobile=True, base_url=live_server.url)
@@ -127,7 +137,9 @@ def test_whole_session_on_the_tablet(live_server, new_context, shot):
 
     for i in range(36):
         if i < 4 or i == 35:
-            dashboard.wait_for_selector(f'#trial-state[data-slot="{i + 1}"][data-trial-state="pending"]', timeout=15_000)
+            dashboard.wait_for_selector(
+                f'#trial-state[data-slot="{i + 1}"][data-trial-state="pending"]', timeout=15_000
+            )
             trial_id = int(dashboard.locator("#trial-state").get_attribute("data-trial-id"))
             dashboard.click("#run-button")
         else:
@@ -166,7 +178,6 @@ def test_whole_session_on_the_tablet(live_server, new_context, shot):
     dashboard.wait_for_selector('#session-status[data-status="complete"]', timeout=10_000)
     assert not tab_errors, tab_errors
     assert not dash_errors, dash_errors
-
 
 
 def _protocol() -> dict:
@@ -223,7 +234,10 @@ def test_offline_answers_are_kept_and_sent_once(live_server, new_context, shot):
     tablet.wait_for_function("() => document.getElementById('tablet-pending').textContent === ''", timeout=15_000)
     responses = api.get(f"/api/v1/trials/{trial['id']}")["responses"]
     assert [(r["kind"], r["criterion"], r["value"]) for r in responses] == [
-        ("maneuverability", None, 2.0), ("performance", "motion", 2.0), ("performance", "safety", 1.0)]
+        ("maneuverability", None, 2.0),
+        ("performance", "motion", 2.0),
+        ("performance", "safety", 1.0),
+    ]
     assert len({r["idempotency_key"] for r in responses}) == 3
     assert tablet.locator(".tablet-criterion").inner_text() == "STABILITY"
     shot(tablet, "landscape-performance")
@@ -250,8 +264,10 @@ def test_reload_restart_undo_and_no_way_out(live_server, new_context, shot):
     tablet.reload()
     tablet.wait_for_selector(".tablet-criterion:text-is('Safety')")
     # The whole page (HTML, CSS, scripts) stays under the 100 KB.
-    weight = tablet.evaluate("() => performance.getEntriesByType('navigation').concat("
-                             "performance.getEntriesByType('resource')).reduce((n, e) => n + e.encodedBodySize, 0)")
+    weight = tablet.evaluate(
+        "() => performance.getEntriesByType('navigation').concat("
+        "performance.getEntriesByType('resource')).reduce((n, e) => n + e.encodedBodySize, 0)"
+    )
     assert 20_000 < weight <= 100_000, weight
     loaded = tablet.evaluate("() => performance.getEntriesByType('resource').map(e => e.name)")
     assert any(n.endswith("/static/js/tablet.js") for n in loaded) and any(n.endswith("/app.css") for n in loaded)
@@ -285,8 +301,13 @@ def test_reload_restart_undo_and_no_way_out(live_server, new_context, shot):
     assert len(responses) == 4 and tablet.locator(".tablet-reference-label").inner_text() == "A"
 
     # The subject cookie opens neither the dashboard nor the API.
-    for path in ("/", f"/sessions/{s['id']}", "/api/v1/experiments", f"/api/v1/sessions/{s['id']}",
-                 f"/api/v1/trials/{trial['id']}"):
+    for path in (
+        "/",
+        f"/sessions/{s['id']}",
+        "/api/v1/experiments",
+        f"/api/v1/sessions/{s['id']}",
+        f"/api/v1/trials/{trial['id']}",
+    ):
         r = ctx.request.get(live_server.url + path, max_redirects=0)
         assert r.status == 403, (path, r.status)
     cookie = next(c for c in ctx.cookies() if c["name"] == "assistlab_tablet")

@@ -48,12 +48,26 @@ def test_create_from_protocol(api):
         ({"name": "x", "preset": "nope"}, "preset must be one of"),
         ({"name": "", "preset": "rahman2011-exp1"}, "name must be at least 1 characters"),
         ({"preset": "rahman2011-exp1"}, "name is required"),
-        ({"name": "x", "protocol": {"mass_conditions": [{"kind": "constant", "m1": 0, "m2": 0.03}],
-                                    "box_sizes": [{"name": "s", "length_cm": 1, "width_cm": 1, "height_cm": 1}]}},
-         "m1 must be > 0"),
-        ({"name": "x", "protocol": {"mass_conditions": [{"kind": "constant", "m1": 1, "m2": 0.03}],
-                                    "box_sizes": [{"name": "s", "length_cm": -1, "width_cm": 1, "height_cm": 1}]}},
-         "length_cm must be > 0"),
+        (
+            {
+                "name": "x",
+                "protocol": {
+                    "mass_conditions": [{"kind": "constant", "m1": 0, "m2": 0.03}],
+                    "box_sizes": [{"name": "s", "length_cm": 1, "width_cm": 1, "height_cm": 1}],
+                },
+            },
+            "m1 must be > 0",
+        ),
+        (
+            {
+                "name": "x",
+                "protocol": {
+                    "mass_conditions": [{"kind": "constant", "m1": 1, "m2": 0.03}],
+                    "box_sizes": [{"name": "s", "length_cm": -1, "width_cm": 1, "height_cm": 1}],
+                },
+            },
+            "length_cm must be > 0",
+        ),
         ({"name": "x", "preset": "rahman2011-exp1", "extra": 1}, "extra is not a field of this object"),
         ({"name": "x", "preset": "rahman2011-exp1", "seed": -5}, "seed must be >= 0"),
     ],
@@ -151,6 +165,8 @@ def test_the_rules_read_the_protocol_as_it_is_now_not_as_first_parsed(api, datab
         first = protocol_of(db, e["id"])
         assert protocol_of(db, e["id"]) is first  # parsed once
     assert first.repetitions != 2
-    assert api.patch(f"/api/v1/experiments/{e['id']}", json={"protocol": protocol_doc(repetitions=2)}).status_code == 200
+    assert (
+        api.patch(f"/api/v1/experiments/{e['id']}", json={"protocol": protocol_doc(repetitions=2)}).status_code == 200
+    )
     with database.unit_of_work(write=False) as db:
         assert protocol_of(db, e["id"]).repetitions == 2

@@ -65,9 +65,17 @@ def fake_signals(n: int = 501, seed: int = 0) -> tuple[bytes, str]:
     return zlib.compress(stacked.tobytes(), 1), SIGNALS_ENCODING
 
 
-def fabricate_study(database, *, name: str = "Study", protocol: dict | None = None, n_subjects: int = 3,
-                    code_prefix: str = "S", signals: bool = False, signal_samples: int = 501,
-                    metric_scale: float = 1.0) -> int:
+def fabricate_study(
+    database,
+    *,
+    name: str = "Study",
+    protocol: dict | None = None,
+    n_subjects: int = 3,
+    code_prefix: str = "S",
+    signals: bool = False,
+    signal_samples: int = 501,
+    metric_scale: float = 1.0,
+) -> int:
     """Create an experiment with ``n_subjects`` complete sessions; returns its id.
 
     Trials are filled in as a rig run would (metrics, state awaiting_responses) and
@@ -84,8 +92,9 @@ def fabricate_study(database, *, name: str = "Study", protocol: dict | None = No
 
     doc = protocol or tiny_protocol()
     with database.unit_of_work() as db:
-        exp = experiments.create_experiment(db, ExperimentCreate(name=name, protocol=Protocol.model_validate(doc)),
-                                            actor="test")
+        exp = experiments.create_experiment(
+            db, ExperimentCreate(name=name, protocol=Protocol.model_validate(doc)), actor="test"
+        )
         proto = Protocol.model_validate(exp.protocol)
         exp_id = exp.id
         for i in range(n_subjects):

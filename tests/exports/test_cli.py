@@ -33,8 +33,12 @@ def test_analyze_report_export_import(cli, study, tmp_path, capsys):
     assert cli(["export", "Study", "--format", "long", "--out", str(tmp_path / "l.csv")]) == 0
     assert "[" not in capsys.readouterr().err  # not a terminal: no progress bar
     bad = tmp_path / "bad.csv"
-    bad.write_text((tmp_path / "l.csv").read_text().replace(",peak_load_force,,3.35,", ",peak_load_force,,x,", 1)
-                   .replace("Study,", "Other,"))
+    bad.write_text(
+        (tmp_path / "l.csv")
+        .read_text()
+        .replace(",peak_load_force,,3.35,", ",peak_load_force,,x,", 1)
+        .replace("Study,", "Other,")
+    )
     assert cli(["import", "Other", str(bad), "--create"]) == 1
     err = capsys.readouterr().err
     assert "column value: must be a number" in err and "nothing was imported" in err
@@ -48,20 +52,37 @@ def test_analyze_report_export_import(cli, study, tmp_path, capsys):
 
 
 def test_the_installed_command_exports_to_stdout(database_url, study, tmp_path):
-    env = dict(os.environ, ASSISTLAB_DATABASE_URL=database_url, ASSISTLAB_DATA_DIR=str(tmp_path / "data"),
-               ASSISTLAB_ENVIRONMENT="test")
-    r = subprocess.run([sys.executable, "-m", "app.cli", "export", "Study", "--format", "long", "--out", "-"],
-                       capture_output=True, text=True, env=env, timeout=300)
+    env = dict(
+        os.environ,
+        ASSISTLAB_DATABASE_URL=database_url,
+        ASSISTLAB_DATA_DIR=str(tmp_path / "data"),
+        ASSISTLAB_ENVIRONMENT="test",
+    )
+    r = subprocess.run(
+        [sys.executable, "-m", "app.cli", "export", "Study", "--format", "long", "--out", "-"],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("experiment,subject,session,trial,attempt,") and r.stderr == ""
 
 
 def test_a_reader_that_goes_away_gets_no_traceback(database_url, study, tmp_path):
-    env = dict(os.environ, ASSISTLAB_DATABASE_URL=database_url, ASSISTLAB_DATA_DIR=str(tmp_path / "data"),
-               ASSISTLAB_ENVIRONMENT="test")
+    env = dict(
+        os.environ,
+        ASSISTLAB_DATABASE_URL=database_url,
+        ASSISTLAB_DATA_DIR=str(tmp_path / "data"),
+        ASSISTLAB_ENVIRONMENT="test",
+    )
     # `assistlab analyze Study --json | head -0`: the reader closes the pipe before any output
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "analyze", "Study", "--json"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "analyze", "Study", "--json"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+    )
     proc.stdout.close()
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=300) == 1

@@ -28,10 +28,17 @@ def test_long_columns_rows_and_values(database, study):
     for r in rows:
         per_trial.setdefault((r["subject"], r["trial"]), []).append(r)
     assert len(per_trial) == 18
-    assert {r["measure"] for r in rows} == {"maneuverability", "weight_judgement", "perceived_weight_kg",
-                                            *METRIC_COLUMNS}
-    plf = [r for r in rows if r["subject"] == "S02" and r["measure"] == "peak_load_force" and r["size"] == "large"
-           and r["m1_kg"] == "0.5"]
+    assert {r["measure"] for r in rows} == {
+        "maneuverability",
+        "weight_judgement",
+        "perceived_weight_kg",
+        *METRIC_COLUMNS,
+    }
+    plf = [
+        r
+        for r in rows
+        if r["subject"] == "S02" and r["measure"] == "peak_load_force" and r["size"] == "large" and r["m1_kg"] == "0.5"
+    ]
     assert len(plf) == 1 and float(plf[0]["value"]) == pytest.approx(3.25 + 0.1) and plf[0]["unit"] == "N"
     man = [r for r in rows if r["measure"] == "maneuverability"]
     assert {r["value"] for r in man} <= {"2", "-1", "0"} and all(r["unit"] == "score" for r in man)
@@ -121,11 +128,12 @@ def test_zip_writer_never_seeks():
 def test_signal_numbers_read_back_exactly_for_every_float32():
     rng = np.random.default_rng(5)
     bits = rng.integers(0, 2**32, size=100_000, dtype=np.uint64).astype(np.uint32).view(np.float32)
-    values = np.concatenate([bits[np.isfinite(bits)], np.array([0.0, -0.0, 1e-45, 3.4028235e38, 1.0, 0.1],
-                                                               dtype=np.float32)])
+    values = np.concatenate(
+        [bits[np.isfinite(bits)], np.array([0.0, -0.0, 1e-45, 3.4028235e38, 1.0, 0.1], dtype=np.float32)]
+    )
     cells = formats._scientific_cells(values)
     text = cells[:, :15].tobytes().decode()
-    back = np.array([float(text[i:i + 15]) for i in range(0, len(text), 15)]).astype(np.float32)
+    back = np.array([float(text[i : i + 15]) for i in range(0, len(text), 15)]).astype(np.float32)
     np.testing.assert_array_equal(back.view(np.uint32), values.view(np.uint32))
 
 

@@ -17,8 +17,10 @@ HEADER = "subject,m1_kg,m2_kg,size,measure,value\n"
 
 def counts(database):
     with database.unit_of_work(write=False) as db:
-        return tuple(db.scalar(select(func.count()).select_from(m)) for m in (Experiment, Subject, ExperimentSession,
-                                                                              Trial, Response))
+        return tuple(
+            db.scalar(select(func.count()).select_from(m))
+            for m in (Experiment, Subject, ExperimentSession, Trial, Response)
+        )
 
 
 def run_import(database, text, name="Legacy", create=True):
@@ -41,7 +43,9 @@ def test_minimal_columns_create_experiment_subjects_and_analysis(database):
     text = HEADER + "".join(
         f"P{s},0.5,0.03,{size},peak_load_force,{2 + s + k}\nP{s},0.5,0.03,{size},maneuverability,{s % 2}\n"
         f"P{s},0.5,0.03,{size},perceived_weight_kg,0.0{4 + k}\n"
-        for s in (1, 2, 3) for k, size in enumerate(("large", "small")))
+        for s in (1, 2, 3)
+        for k, size in enumerate(("large", "small"))
+    )
     result = run_import(database, text)
     assert result.subjects_created == ["P1", "P2", "P3"] and result.trials == 6
     from app.exports.records import resolve_experiment
@@ -66,14 +70,17 @@ def _responses(database):
         return list(db.scalars(select(Response)))
 
 
-@pytest.mark.parametrize("row, line, column, reason", [
-    ("S1,0.5,0.03,large,peak_load_force,abc", 3, "value", "must be a number"),
-    ("S1,0.5,0.03,large,grip,1", 3, "measure", "must be one of"),
-    ("S1,-1,0.03,large,peak_load_force,1", 3, "m1_kg", "must be a number of kg"),
-    ("S1,0.5,0.03,large,maneuverability,7", 3, "value", "must be an integer from -2 to 2"),
-    ("S 1,0.5,0.03,large,peak_load_force,1", 3, "subject", "must be a subject code"),
-    ("S1,0.5,0.03,large,peak_load_force,", 3, "value", "is required"),
-])
+@pytest.mark.parametrize(
+    "row, line, column, reason",
+    [
+        ("S1,0.5,0.03,large,peak_load_force,abc", 3, "value", "must be a number"),
+        ("S1,0.5,0.03,large,grip,1", 3, "measure", "must be one of"),
+        ("S1,-1,0.03,large,peak_load_force,1", 3, "m1_kg", "must be a number of kg"),
+        ("S1,0.5,0.03,large,maneuverability,7", 3, "value", "must be an integer from -2 to 2"),
+        ("S 1,0.5,0.03,large,peak_load_force,1", 3, "subject", "must be a subject code"),
+        ("S1,0.5,0.03,large,peak_load_force,", 3, "value", "is required"),
+    ],
+)
 def test_a_bad_row_is_named_and_nothing_is_stored(database, row, line, column, reason):
     before = counts(database)
     with pytest.raises(ImportRejected) as err:
@@ -108,9 +115,11 @@ def test_existing_experiment_without_create_needs_known_subjects(database, study
 
 
 def test_series_rules_apply_to_imported_judgements(database, study):
-    text = ("subject,m1_kg,m2_kg,size,measure,criterion,value\n"
-            "N1,0.5,0.03,large,weight_judgement,lighter,0.1\n"
-            "N1,0.5,0.03,large,weight_judgement,same,0.08\n")  # Study's series: 0.09 comes second
+    text = (
+        "subject,m1_kg,m2_kg,size,measure,criterion,value\n"
+        "N1,0.5,0.03,large,weight_judgement,lighter,0.1\n"
+        "N1,0.5,0.03,large,weight_judgement,same,0.08\n"
+    )  # Study's series: 0.09 comes second
     with pytest.raises(ImportRejected) as err:
         run_import(database, text, name="Study")
     p = err.value.problems[0]

@@ -28,8 +28,11 @@ def result(database, study):
 
 
 def _summary(result, measure, m1, size, criterion=None):
-    rows = [r for r in result["summaries"] if r["measure"] == measure and r["m1_kg"] == m1 and r["size"] == size
-            and r["criterion"] == criterion]
+    rows = [
+        r
+        for r in result["summaries"]
+        if r["measure"] == measure and r["m1_kg"] == m1 and r["size"] == size and r["criterion"] == criterion
+    ]
     assert len(rows) == 1
     return rows[0]
 
@@ -87,8 +90,18 @@ def test_randomized_block_anova_by_hand(result):
 def test_summaries_have_the_documented_keys(result):
     assert result["summaries"]
     for row in result["summaries"]:
-        assert list(row) == ["measure", "criterion", "m1_kg", "m2_kg", "mass_law", "size", "n", "mean", "sd",
-                             "n_censored"]
+        assert list(row) == [
+            "measure",
+            "criterion",
+            "m1_kg",
+            "m2_kg",
+            "mass_law",
+            "size",
+            "n",
+            "mean",
+            "sd",
+            "n_censored",
+        ]
     assert not any(r["measure"] == "weight_judgement" for r in result["summaries"])
 
 
@@ -97,12 +110,20 @@ def _fake_session(protocol_doc, answers_by_trial):
     conds = Protocol.model_validate(protocol_doc).conditions()
     for i, answers in enumerate(answers_by_trial):
         c = conds[i].to_dict()
-        t = SimpleNamespace(id=i + 1, slot=i, attempt=1, condition=c, condition_key=c["key"],
-                            **{m: None for m in rec.METRIC_COLUMNS})
+        t = SimpleNamespace(
+            id=i + 1, slot=i, attempt=1, condition=c, condition_key=c["key"], **{m: None for m in rec.METRIC_COLUMNS}
+        )
         trials.append(t)
-        responses[t.id] = [SimpleNamespace(kind=a["kind"], value=a.get("value", a.get("value_kg")),
-                                           criterion=a.get("criterion"), reference_kg=a.get("reference_kg"),
-                                           judgement=a.get("judgement")) for a in answers]
+        responses[t.id] = [
+            SimpleNamespace(
+                kind=a["kind"],
+                value=a.get("value", a.get("value_kg")),
+                criterion=a.get("criterion"),
+                reference_kg=a.get("reference_kg"),
+                judgement=a.get("judgement"),
+            )
+            for a in answers
+        ]
     return rec.SessionData(SimpleNamespace(subject_index=0), SimpleNamespace(code="S01"), trials, responses)
 
 
@@ -113,23 +134,38 @@ def _judge(marks):
 def test_censored_series_have_no_value_and_are_named():
     doc = tiny_protocol()
     data = _fake_session(doc, [_judge(["lighter"] * 10), _judge(["heavier"]), _judge(["lighter", "same"])])
-    obs = [o for o in rec.session_observations("E", Protocol.model_validate(doc), data)
-           if o["measure"] == "perceived_weight_kg"]
+    obs = [
+        o
+        for o in rec.session_observations("E", Protocol.model_validate(doc), data)
+        if o["measure"] == "perceived_weight_kg"
+    ]
     assert [(o["value"], o["criterion"], o["censored"]) for o in obs] == [
-        (None, "censored_below", "below"), (None, "censored_above", "above"), (0.09, None, None)]
+        (None, "censored_below", "below"),
+        (None, "censored_above", "above"),
+        (0.09, None, None),
+    ]
 
 
 def test_direct_estimate_wins_and_constant_stimuli_give_a_pse():
     doc = tiny_protocol()
-    doc["instruments"]["weight_estimation"] = {"method": "constant_stimuli", "references_kg": [0.02, 0.04, 0.06, 0.08],
-                                              "repeats": 4}
+    doc["instruments"]["weight_estimation"] = {
+        "method": "constant_stimuli",
+        "references_kg": [0.02, 0.04, 0.06, 0.08],
+        "repeats": 4,
+    }
     # Box heavier than 0.02 always, than 0.04 3/4, than 0.06 1/4, than 0.08 never: PSE 0.05 by symmetry.
     marks = {0.02: [1, 1, 1, 1], 0.04: [1, 1, 1, 0], 0.06: [1, 0, 0, 0], 0.08: [0, 0, 0, 0]}
-    answers = [{"kind": "weight_judgement", "reference_kg": r, "judgement": "heavier" if h else "lighter"}
-               for r, hs in marks.items() for h in hs]
+    answers = [
+        {"kind": "weight_judgement", "reference_kg": r, "judgement": "heavier" if h else "lighter"}
+        for r, hs in marks.items()
+        for h in hs
+    ]
     data = _fake_session(doc, [answers, [{"kind": "weight_estimate", "value_kg": 0.03}]])
-    obs = [o for o in rec.session_observations("E", Protocol.model_validate(doc), data)
-           if o["measure"] == "perceived_weight_kg"]
+    obs = [
+        o
+        for o in rec.session_observations("E", Protocol.model_validate(doc), data)
+        if o["measure"] == "perceived_weight_kg"
+    ]
     assert obs[0]["value"] == 0.03 and obs[0]["trial"] == 2
     assert obs[1]["trial"] is None and obs[1]["criterion"] == "pse"
     assert obs[1]["value"] == pytest.approx(0.05, abs=1e-9)
@@ -168,7 +204,13 @@ def test_novel_control_comparison_tables_6_7(database, study):
     d = -0.5 * (3.25 + 0.1 * np.arange(3))
     assert large["t"] == pytest.approx(d.mean() / (d.std(ddof=1) / np.sqrt(3)), rel=1e-9)
     scores = out["criterion_scores"]
-    assert {r["criterion"] for r in scores} == {"motion", "mobility", "stability", "safety", "naturalness",
-                                                "ease_of_use"}
+    assert {r["criterion"] for r in scores} == {
+        "motion",
+        "mobility",
+        "stability",
+        "safety",
+        "naturalness",
+        "ease_of_use",
+    }
     motion = [r for r in scores if r["criterion"] == "motion" and r["mass_law"] == "1.a" and r["size"] == "large"][0]
     assert motion["mean"] == pytest.approx(np.mean([(i + 0) % 7 - 3 for i in range(3)]), **TOL)

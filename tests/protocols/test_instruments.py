@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from app.protocols import (
-    AnswerRejected,
     CHAPTER_REFERENCES_KG,
+    AnswerRejected,
     constant_stimuli_order,
     get_preset,
     next_prompt,

@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 from scipy.stats import chisquare
 
-from app.protocols import schedule as schedule_module
 from app.protocols import (
     MAX_TRIALS,
     Protocol,
@@ -28,6 +27,7 @@ from app.protocols import (
     schedule_sha256,
     williams_square,
 )
+from app.protocols import schedule as schedule_module
 
 from .conftest import make_protocol
 

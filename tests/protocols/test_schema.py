@@ -165,9 +165,7 @@ def test_unlabelled_exponential_law_gets_a_canonical_key():
     p = Protocol.model_validate(
         with_(mass_conditions=[{"kind": "exponential", "final": 0.5, "amplitude": 6, "rate": 6}])
     )
-    assert p.conditions()[0].key == (
-        "law=exp(final=0.5,amplitude=6.0,rate=6.0,threshold=0.01)|m2=0.03|size=large"
-    )
+    assert p.conditions()[0].key == ("law=exp(final=0.5,amplitude=6.0,rate=6.0,threshold=0.01)|m2=0.03|size=large")
 
 
 def test_protocol_is_immutable_and_with_seed_validates():

@@ -48,13 +48,18 @@ DEADLINE_S = 240
 
 def _seed(database_url: str) -> tuple[str, list[int]]:
     db = Database(database_url)
-    doc = small_protocol(repetitions=2, trial_duration_s=DURATION,
-                         instruments={"maneuverability": True, "performance": {"criteria": ["motion", "safety"]}})
+    doc = small_protocol(
+        repetitions=2,
+        trial_duration_s=DURATION,
+        instruments={"maneuverability": True, "performance": {"criteria": ["motion", "safety"]}},
+    )
     session_ids = []
     with db.unit_of_work() as s:
         accounts.create_user(s, "crash", "crash-test-password", "experimenter", actor="test")
         _t, token = accounts.create_api_token(s, "crash", actor="test")
-        e = experiments.create_experiment(s, ExperimentCreate(name="crash", protocol=Protocol.model_validate(doc)), actor="test")
+        e = experiments.create_experiment(
+            s, ExperimentCreate(name="crash", protocol=Protocol.model_validate(doc)), actor="test"
+        )
         for i in range(N_CLIENTS):
             subj = subjects.create_subject(s, SubjectCreate(code=f"C{i:02d}"), actor="test")
             session_ids.append(sessions.create_session(s, e.id, SessionCreate(subject_id=subj.id), actor="test").id)
@@ -103,7 +108,9 @@ class Client(threading.Thread):
         elif state == "faulted":
             self._call("POST", f"/api/v1/trials/{tid}/rerun")
         elif state == "awaiting_responses":
-            given = {(r["kind"], r["criterion"]) for r in self._call("GET", f"/api/v1/trials/{tid}").json()["responses"]}
+            given = {
+                (r["kind"], r["criterion"]) for r in self._call("GET", f"/api/v1/trials/{tid}").json()["responses"]
+            }
             for name, body in ANSWERS:
                 key = f"s{self.session_id}-t{tid}-{name}"
                 if (body["kind"], body.get("criterion")) in given and key in self.acked:
@@ -141,7 +148,8 @@ def _check_resume_points(db: Database) -> None:
             complete = sorted(t.slot for t in live if t.state == "complete")
             assert complete == list(range(len(complete))), f"session {session.id}: complete slots {complete}"
             assert session.current_slot == len(complete), (
-                f"session {session.id} resumes at slot {session.current_slot}, {len(complete)} slots complete")
+                f"session {session.id} resumes at slot {session.current_slot}, {len(complete)} slots complete"
+            )
             by_slot = {}
             for t in live:
                 by_slot[t.slot] = by_slot.get(t.slot, 0) + 1
@@ -169,12 +177,15 @@ def test_sigkill_during_answers_loses_and_doubles_nothing(database_url, tmp_path
         t_kills = time.monotonic() - t0
         for c in clients:
             c.join(timeout=max(1.0, deadline - time.monotonic()))
-        print(f"crash test: {KILLS} kills and restarts in {t_kills:.1f} s, all sessions done "
-              f"{time.monotonic() - t0:.1f} s after the start")
+        print(
+            f"crash test: {KILLS} kills and restarts in {t_kills:.1f} s, all sessions done "
+            f"{time.monotonic() - t0:.1f} s after the start"
+        )
     finally:
         server.kill()
-    problems = [f"session {c.session_id}: {c.error} ({len(c.acked)} answers acknowledged)"
-                for c in clients if not c.done]
+    problems = [
+        f"session {c.session_id}: {c.error} ({len(c.acked)} answers acknowledged)" for c in clients if not c.done
+    ]
     if problems:
         with check_db.engine.connect() as conn:
             states = conn.exec_driver_sql("SELECT state, count(*) FROM trials GROUP BY state").all()
@@ -195,7 +206,8 @@ def test_sigkill_during_answers_loses_and_doubles_nothing(database_url, tmp_path
             # every complete trial has exactly one answer per instrument
             per_trial = s.execute(
                 select(Response.trial_id, Response.kind, Response.criterion, func.count())
-                .where(Response.retracted_at.is_(None)).group_by(Response.trial_id, Response.kind, Response.criterion)
+                .where(Response.retracted_at.is_(None))
+                .group_by(Response.trial_id, Response.kind, Response.criterion)
             ).all()
             assert all(n == 1 for *_k, n in per_trial)
             for session in s.scalars(select(ExperimentSession)):

@@ -51,6 +51,7 @@ def _assert_error(r, status: int, *needles: str) -> None:
 
 # -- oversized bodies ----------------------------------------------------------------
 
+
 def test_declared_oversized_body_is_413_and_nothing_stored(small_limit_api, database):
     before = _counts(database)
     body = json.dumps({"name": "x", "protocol": small_protocol(description="y" * 8000)})
@@ -77,23 +78,33 @@ def test_streamed_oversized_body_without_length_is_413_and_nothing_stored(small_
 def test_lying_content_length_is_refused(small_limit_api, database):
     """A body longer than its declared length must not slip past the limit."""
     before = _counts(database)
-    r = small_limit_api.post("/api/v1/subjects", content=b'{"code": "S01", "notes": "' + b"z" * 9000 + b'"}',
-                             headers={"content-type": "application/json", "content-length": "20"})
+    r = small_limit_api.post(
+        "/api/v1/subjects",
+        content=b'{"code": "S01", "notes": "' + b"z" * 9000 + b'"}',
+        headers={"content-type": "application/json", "content-length": "20"},
+    )
     assert 400 <= r.status_code < 500, r.status_code
     assert _counts(database) == before
 
 
 # -- content types ---------------------------------------------------------------------
 
-@pytest.mark.parametrize("content_type, body", [
-    ("text/plain", b'{"code": "S01"}'),
-    ("application/xml", b"<subject><code>S01</code></subject>"),
-    ("application/x-www-form-urlencoded", b"code=S01"),
-    ("multipart/form-data; boundary=xx", b"--xx\r\nContent-Disposition: form-data; name=code\r\n\r\nS01\r\n--xx--\r\n"),
-    ("application/json", b'{"code": "S01"'),  # truncated
-    ("application/json", b'["S01"]'),  # JSON, but not an object
-    ("application/json", b""),  # empty
-])
+
+@pytest.mark.parametrize(
+    "content_type, body",
+    [
+        ("text/plain", b'{"code": "S01"}'),
+        ("application/xml", b"<subject><code>S01</code></subject>"),
+        ("application/x-www-form-urlencoded", b"code=S01"),
+        (
+            "multipart/form-data; boundary=xx",
+            b"--xx\r\nContent-Disposition: form-data; name=code\r\n\r\nS01\r\n--xx--\r\n",
+        ),
+        ("application/json", b'{"code": "S01"'),  # truncated
+        ("application/json", b'["S01"]'),  # JSON, but not an object
+        ("application/json", b""),  # empty
+    ],
+)
 def test_a_body_the_api_does_not_speak_is_422_naming_the_body(api, database, content_type, body):
     before = _counts(database)
     r = api.post("/api/v1/subjects", content=body, headers={"content-type": content_type})
@@ -122,23 +133,29 @@ def test_deeply_nested_json_body_is_a_4xx(api, database):
 
 # -- protocol files --------------------------------------------------------------------
 
+
 def _validate(api, payload: bytes, filename="p.json"):
     return api.post("/api/v1/protocols/validate", files={"file": (filename, payload, "application/json")})
 
 
-@pytest.mark.parametrize("payload, needle", [
-    (b"", "file is not valid JSON"),
-    (b"\x00\x01\x02garbage", "file is not valid JSON"),
-    (b"\xff\xfe\xfd", "file is not valid JSON"),
-    (b"[1, 2, 3]", ""),
-    (b'"a string"', ""),
-    (b"null", ""),
-    (b'{"title": "x"}', ""),
-    (json.dumps({**small_protocol(), "mass_conditions": [{"kind": "constant", "m1": -1, "m2": 0.03}]}).encode(),
-     "must be > 0"),
-    (json.dumps({**small_protocol(), "repetitions": 10**12}).encode(), "repetitions"),
-    (json.dumps({**small_protocol(), "extra": {"a": [1] * 1000}}).encode(), "extra"),
-])
+@pytest.mark.parametrize(
+    "payload, needle",
+    [
+        (b"", "file is not valid JSON"),
+        (b"\x00\x01\x02garbage", "file is not valid JSON"),
+        (b"\xff\xfe\xfd", "file is not valid JSON"),
+        (b"[1, 2, 3]", ""),
+        (b'"a string"', ""),
+        (b"null", ""),
+        (b'{"title": "x"}', ""),
+        (
+            json.dumps({**small_protocol(), "mass_conditions": [{"kind": "constant", "m1": -1, "m2": 0.03}]}).encode(),
+            "must be > 0",
+        ),
+        (json.dumps({**small_protocol(), "repetitions": 10**12}).encode(), "repetitions"),
+        (json.dumps({**small_protocol(), "extra": {"a": [1] * 1000}}).encode(), "extra"),
+    ],
+)
 def test_garbage_protocol_files_are_422_with_the_reason(api, database, payload, needle):
     before = _counts(database)
     r = _validate(api, payload)
@@ -178,6 +195,7 @@ def test_deeply_nested_protocol_file_is_422(api, database, depth):
 
 # -- CSV imports (assistlab import) ---------------------------------------------------------
 
+
 @pytest.fixture
 def cli(database_url, tmp_path, monkeypatch, capsys):
     """Run `assistlab ...` in-process against this test's database; returns (exit code, stderr)."""
@@ -201,21 +219,28 @@ GOOD_HEADER = "subject,m1_kg,m2_kg,size,measure,value\n"
 GOOD_ROW = "S01,0.5,0.03,medium,peak_load_force,4.2\n"
 
 
-@pytest.mark.parametrize("name, payload, needle", [
-    ("empty", b"", "empty"),
-    ("header only", GOOD_HEADER.encode(), "no data rows"),
-    ("not CSV", b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", "not UTF-8"),
-    ("not UTF-8", (GOOD_HEADER + "S01,0.5,0.03,m\xe9dium,peak_load_force,4.2\n").encode("latin-1"), "not UTF-8"),
-    ("NUL byte", (GOOD_HEADER + "S01,0.5,0.03,medium,peak_load_force,4\x002\n").encode(), ""),
-    ("ragged row", (GOOD_HEADER + "S01,0.5\n").encode(), "cells"),
-    ("unterminated quote", (GOOD_HEADER + 'S01,0.5,0.03,"medium,peak_load_force,4.2\n').encode(), ""),
-    ("giant field", (GOOD_HEADER + "S01,0.5,0.03,medium,peak_load_force," + "9" * 200_000 + "\n").encode(), ""),
-    ("NaN value", (GOOD_HEADER + "S01,nan,0.03,medium,peak_load_force,4.2\n").encode(), "m1_kg"),
-    ("good row then a bad one", (GOOD_HEADER + GOOD_ROW + "S02,0.5,0.03,medium,peak_load_force,abc\n").encode(),
-     "line 3, column value: must be a number"),
-])
-def test_malformed_csv_import_is_refused_with_the_reason_and_stores_nothing(cli, database, tmp_path, name, payload,
-                                                                            needle):
+@pytest.mark.parametrize(
+    "name, payload, needle",
+    [
+        ("empty", b"", "empty"),
+        ("header only", GOOD_HEADER.encode(), "no data rows"),
+        ("not CSV", b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR", "not UTF-8"),
+        ("not UTF-8", (GOOD_HEADER + "S01,0.5,0.03,m\xe9dium,peak_load_force,4.2\n").encode("latin-1"), "not UTF-8"),
+        ("NUL byte", (GOOD_HEADER + "S01,0.5,0.03,medium,peak_load_force,4\x002\n").encode(), ""),
+        ("ragged row", (GOOD_HEADER + "S01,0.5\n").encode(), "cells"),
+        ("unterminated quote", (GOOD_HEADER + 'S01,0.5,0.03,"medium,peak_load_force,4.2\n').encode(), ""),
+        ("giant field", (GOOD_HEADER + "S01,0.5,0.03,medium,peak_load_force," + "9" * 200_000 + "\n").encode(), ""),
+        ("NaN value", (GOOD_HEADER + "S01,nan,0.03,medium,peak_load_force,4.2\n").encode(), "m1_kg"),
+        (
+            "good row then a bad one",
+            (GOOD_HEADER + GOOD_ROW + "S02,0.5,0.03,medium,peak_load_force,abc\n").encode(),
+            "line 3, column value: must be a number",
+        ),
+    ],
+)
+def test_malformed_csv_import_is_refused_with_the_reason_and_stores_nothing(
+    cli, database, tmp_path, name, payload, needle
+):
     path = tmp_path / "data.csv"
     path.write_bytes(payload)
     before = _counts(database)

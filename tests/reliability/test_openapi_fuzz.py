@@ -12,11 +12,11 @@ from collections import Counter
 
 import pytest
 import schemathesis
-from schemathesis import GenerationMode
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 from hypothesis.errors import Unsatisfiable
+from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import content_type_conformance, response_schema_conformance
 
@@ -70,18 +70,27 @@ def test_api_never_fails_and_matches_its_schema(fuzz_app):
         # half the cases aim at the rows that exist (random ids are nearly always 404s)
         names = {p.name for p in operation.path_parameters}
         known = {k: v for k, v in KNOWN_IDS.items() if k in names}
-        for mode, n_examples, checks in ((GenerationMode.POSITIVE, 10, CHECKS),
-                                         (GenerationMode.NEGATIVE, 5, [not_a_server_error])):
+        for mode, n_examples, checks in (
+            (GenerationMode.POSITIVE, 10, CHECKS),
+            (GenerationMode.NEGATIVE, 5, [not_a_server_error]),
+        ):
             strategy = operation.as_strategy(generation_mode=mode)
             if known:
                 strategy = st.one_of(operation.as_strategy(generation_mode=mode, path_parameters=known), strategy)
 
             @given(case=strategy)
-            @settings(max_examples=n_examples, deadline=None, derandomize=True, database=None,
-                      suppress_health_check=list(HealthCheck), phases=[Phase.explicit, Phase.generate])
+            @settings(
+                max_examples=n_examples,
+                deadline=None,
+                derandomize=True,
+                database=None,
+                suppress_health_check=list(HealthCheck),
+                phases=[Phase.explicit, Phase.generate],
+            )
             def check_operation(case):
-                response = case.call_and_validate(headers={"Authorization": f"Bearer {_fresh_token(fuzz_app)}"},
-                                                  checks=checks)
+                response = case.call_and_validate(
+                    headers={"Authorization": f"Bearer {_fresh_token(fuzz_app)}"}, checks=checks
+                )
                 if mode is GenerationMode.POSITIVE:
                     statuses.setdefault(operation.label, Counter())[response.status_code] += 1
 
@@ -89,7 +98,9 @@ def test_api_never_fails_and_matches_its_schema(fuzz_app):
                 check_operation()
             except Unsatisfiable:
                 # negative mode on an operation without parameters or body: no invalid input exists
-                assert mode is GenerationMode.NEGATIVE and not list(operation.path_parameters) and not list(operation.body)
+                assert (
+                    mode is GenerationMode.NEGATIVE and not list(operation.path_parameters) and not list(operation.body)
+                )
             except (Exception, BaseExceptionGroup) as exc:  # noqa: BLE001 - collect every failure, report them all
                 failures[f"{operation.label} ({mode.value})"] = f"{type(exc).__name__}: {str(exc)[:1500]}"
     n_operations = sum(len(ops) for ops in fuzz_app.openapi()["paths"].values())

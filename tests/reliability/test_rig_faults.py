@@ -46,13 +46,17 @@ def _free_udp_port() -> int:
 
 
 def _emulator(port: int, **faults) -> RigEmulator:
-    return RigEmulator(SimulatedRig.from_spec({"subject_seed": 3}, AssistParams()), RigProfile(),
-                       host="127.0.0.1", port=port, **faults).start()
+    return RigEmulator(
+        SimulatedRig.from_spec({"subject_seed": 3}, AssistParams()), RigProfile(), host="127.0.0.1", port=port, **faults
+    ).start()
 
 
 def _emulator_process(port: int) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-m", "sim_backend.rig_emulator", "--host", "127.0.0.1",
-                             "--port", str(port)], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_backend.rig_emulator", "--host", "127.0.0.1", "--port", str(port)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     line = proc.stdout.readline()
     assert line.startswith("listening on"), line
     return proc
@@ -74,9 +78,11 @@ def udp_server(database_url, database, tmp_path):
     with database.unit_of_work() as s:
         accounts.create_user(s, "rigtest", "rig-test-password", "experimenter", actor="test")
         _t, token = accounts.create_api_token(s, "rigtest", actor="test")
-    server = LiveServer(database_url=database_url, data_dir=tmp_path,
-                        extra_env={"ASSISTLAB_RIG": "udp", "ASSISTLAB_RIG_HOST": "127.0.0.1",
-                                   "ASSISTLAB_RIG_PORT": str(port)})
+    server = LiveServer(
+        database_url=database_url,
+        data_dir=tmp_path,
+        extra_env={"ASSISTLAB_RIG": "udp", "ASSISTLAB_RIG_HOST": "127.0.0.1", "ASSISTLAB_RIG_PORT": str(port)},
+    )
     server.start()
     try:
         with httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {token}"}, timeout=30) as http:
@@ -90,14 +96,14 @@ def test_rig_faults_fault_the_trial_keep_its_samples_and_the_server_carries_on(u
     e = http.post("/api/v1/experiments", json={"name": "udp", "protocol": small_protocol(trial_duration_s=DURATION_S)})
     assert e.status_code == 201, e.text
     subject = http.post("/api/v1/subjects", json={"code": "U01"}).json()
-    s = http.post(f"/api/v1/experiments/{e.json()['id']}/sessions",
-                  json={"subject_id": subject["id"], "operator": "person"})
+    s = http.post(
+        f"/api/v1/experiments/{e.json()['id']}/sessions", json={"subject_id": subject["id"], "operator": "person"}
+    )
     assert s.status_code == 201, s.text
     trial_id = s.json()["trials"][0]["id"]
 
     # 1. a lossy link, then a stall
-    emu = _emulator(port, drop_every=37, duplicate_every=41, delay_every=43, delay_s=0.003,
-                    stall_after_s=STALL_AFTER_S)
+    emu = _emulator(port, drop_every=37, duplicate_every=41, delay_every=43, delay_s=0.003, stall_after_s=STALL_AFTER_S)
     try:
         r = http.post(f"/api/v1/trials/{trial_id}/run")
         assert r.status_code == 202, r.text
@@ -158,7 +164,7 @@ def test_rig_faults_fault_the_trial_keep_its_samples_and_the_server_carries_on(u
     if t3["state"] == "faulted":
         assert any(w in t3["fault_reason"] for w in ("deadline misses", "rig lost")), t3["fault_reason"]
         assert t3["n_samples"] > 0
-        warnings.warn(f"the healthy-rig run faulted on timing (machine load?): {t3['fault_reason']}")
+        warnings.warn(f"the healthy-rig run faulted on timing (machine load?): {t3['fault_reason']}", stacklevel=1)
     else:
         assert t3["state"] == "awaiting_responses", t3
         assert t3["n_samples"] == int(DURATION_S * 1000) + 1

@@ -63,15 +63,19 @@ def test_tablet_answers_beside_experimenter_writes_never_stall(database, databas
             w.start()
         slow, failed = [], []
         answers = [{"kind": "maneuverability", "value": 1}] + [
-            {"kind": "performance", "criterion": c, "value": 1} for c in CRITERIA]
+            {"kind": "performance", "criterion": c, "value": 1} for c in CRITERIA
+        ]
         # 21 answers, then replays of them (the same write path): up to 300 tablet writes,
         # stopping at the first stall (a stall costs the 10 s busy timeout; 5 s flags one)
         for i in range(300):
             body = answers[i % len(answers)]
             t0 = time.perf_counter()
             try:
-                r = tablet.post("/tablet/api/answers", json=body,
-                                headers={"Idempotency-Key": f"tab-{i % len(answers)}", "X-CSRF-Token": csrf})
+                r = tablet.post(
+                    "/tablet/api/answers",
+                    json=body,
+                    headers={"Idempotency-Key": f"tab-{i % len(answers)}", "X-CSRF-Token": csrf},
+                )
             except httpx.TransportError as exc:
                 failed.append(f"{type(exc).__name__} after {time.perf_counter() - t0:.1f} s")
                 break

@@ -71,12 +71,16 @@ ACTOR = "machine"
 
 
 def _seed(db: Database) -> int:
-    doc = small_protocol(repetitions=3, trial_duration_s=0.3,
-                         instruments={"maneuverability": True, "performance": {"criteria": ["motion", "safety"]}})
+    doc = small_protocol(
+        repetitions=3,
+        trial_duration_s=0.3,
+        instruments={"maneuverability": True, "performance": {"criteria": ["motion", "safety"]}},
+    )
     with db.unit_of_work() as s:
         accounts.create_user(s, ACTOR, "machine-password-1", "experimenter", actor="test")
-        e = experiments.create_experiment(s, ExperimentCreate(name="machine", protocol=Protocol.model_validate(doc)),
-                                          actor="test")
+        e = experiments.create_experiment(
+            s, ExperimentCreate(name="machine", protocol=Protocol.model_validate(doc)), actor="test"
+        )
         subject = subjects.create_subject(s, SubjectCreate(code="M01"), actor="test")
         return sessions.create_session(s, e.id, SessionCreate(subject_id=subject.id), actor="test").id
 
@@ -135,9 +139,16 @@ class TrialLifecycle(RuleBasedStateMachine):
         with self.db.unit_of_work() as s:
             sessions.begin_run(s, trial.id, actor=ACTOR)
         with self.db.unit_of_work() as s:
-            sessions.record_run_outcome(s, trial.id, metrics=None, signals=None, signals_encoding=None,
-                                        n_samples=12, provenance={"rig_mode": "test"},
-                                        fault="injected: force sensor saturated")
+            sessions.record_run_outcome(
+                s,
+                trial.id,
+                metrics=None,
+                signals=None,
+                signals_encoding=None,
+                n_samples=12,
+                provenance={"rig_mode": "test"},
+                fault="injected: force sensor saturated",
+            )
         with self.db.unit_of_work(write=False) as s:
             t = sessions.get_trial(s, trial.id)
             assert t.state == "faulted" and t.fault_reason == "injected: force sensor saturated" and t.n_samples == 12
@@ -166,8 +177,16 @@ class TrialLifecycle(RuleBasedStateMachine):
         """The lost run's result arrives after all: it must not overwrite the fault."""
         trial_id = self.reaped[-1]
         with self.db.unit_of_work() as s:
-            stored = sessions.record_run_outcome(s, trial_id, metrics={"peak_load_force": 1.0}, signals=None,
-                                                 signals_encoding=None, n_samples=3, provenance={}, fault=None)
+            stored = sessions.record_run_outcome(
+                s,
+                trial_id,
+                metrics={"peak_load_force": 1.0},
+                signals=None,
+                signals_encoding=None,
+                n_samples=3,
+                provenance={},
+                fault=None,
+            )
         assert stored is None
 
     @precondition(lambda self: self.current_state() in ("faulted", "awaiting_responses"))
@@ -256,8 +275,11 @@ class TrialLifecycle(RuleBasedStateMachine):
             session = sessions.get_session(s, self.session_id)
             trials = s.scalars(select(Trial).where(Trial.session_id == self.session_id)).all()
             n_slots = len(session.schedule["slots"])
-            per_slot = s.execute(select(Trial.slot, func.count()).where(
-                Trial.session_id == self.session_id, Trial.superseded.is_(False)).group_by(Trial.slot)).all()
+            per_slot = s.execute(
+                select(Trial.slot, func.count())
+                .where(Trial.session_id == self.session_id, Trial.superseded.is_(False))
+                .group_by(Trial.slot)
+            ).all()
         assert sorted(per_slot) == [(slot, 1) for slot in range(n_slots)]
         complete = sorted(t.slot for t in trials if not t.superseded and t.state == "complete")
         assert complete == list(range(len(complete)))
@@ -282,6 +304,14 @@ class TrialLifecycle(RuleBasedStateMachine):
 
 def test_trial_lifecycle_state_machine(make_database_url):
     TrialLifecycle.make_database_url = staticmethod(make_database_url)
-    run_state_machine_as_test(TrialLifecycle, settings=settings(
-        max_examples=20, stateful_step_count=30, deadline=None, database=None, derandomize=True,
-        suppress_health_check=list(HealthCheck)))
+    run_state_machine_as_test(
+        TrialLifecycle,
+        settings=settings(
+            max_examples=20,
+            stateful_step_count=30,
+            deadline=None,
+            database=None,
+            derandomize=True,
+            suppress_health_check=list(HealthCheck),
+        ),
+    )

@@ -9,8 +9,9 @@ from sqlalchemy import func, select
 from app.responses.models import Response
 from tests.sessions.helpers import current, make_session, run, small_protocol
 
-RATINGS_ONLY = small_protocol(instruments={"maneuverability": True,
-                                           "performance": {"criteria": ["motion", "safety", "stability"]}})
+RATINGS_ONLY = small_protocol(
+    instruments={"maneuverability": True, "performance": {"criteria": ["motion", "safety", "stability"]}}
+)
 
 ANSWERS = [
     {"kind": "maneuverability", "value": 1},
@@ -31,8 +32,11 @@ def test_replay_same_key_same_payload(api):
     again = api.post(f"/api/v1/trials/{t['id']}/responses", json=body, headers={"Idempotency-Key": "tap-1"})
     assert first.status_code == 201 and again.status_code == 200
     assert again.headers["Idempotent-Replayed"] == "true" and again.json() == first.json()
-    other = api.post(f"/api/v1/trials/{t['id']}/responses", json={"kind": "maneuverability", "value": 1},
-                     headers={"Idempotency-Key": "tap-1"})
+    other = api.post(
+        f"/api/v1/trials/{t['id']}/responses",
+        json={"kind": "maneuverability", "value": 1},
+        headers={"Idempotency-Key": "tap-1"},
+    )
     assert other.status_code == 422 and "Idempotency-Key" in other.json()["detail"]
 
 
@@ -66,13 +70,20 @@ def test_key_and_body_validation(api):
 @given(data=st.data())
 def test_random_submits_retries_and_duplicates(api, database, data):
     """Model: a key's first submit decides; later uses replay it (same body) or are 422."""
-    n = test_random_submits_retries_and_duplicates.counter = getattr(test_random_submits_retries_and_duplicates, "counter", 0) + 1
+    n = test_random_submits_retries_and_duplicates.counter = (
+        getattr(test_random_submits_retries_and_duplicates, "counter", 0) + 1
+    )
     s = make_session(api, protocol=RATINGS_ONLY, code=f"S{n}", name=f"E{n}")
     _, t = current(api, s["id"])
     run(api, t["id"])
     url = f"/api/v1/trials/{t['id']}/responses"
-    ops = data.draw(st.lists(st.tuples(st.sampled_from(["a", "b", "c", "d", "e", "f"]), st.integers(0, len(ANSWERS) - 1)),
-                             min_size=1, max_size=25))
+    ops = data.draw(
+        st.lists(
+            st.tuples(st.sampled_from(["a", "b", "c", "d", "e", "f"]), st.integers(0, len(ANSWERS) - 1)),
+            min_size=1,
+            max_size=25,
+        )
+    )
     first: dict[str, tuple[int, dict, int | None]] = {}  # key -> (status, body, response id)
     answered: set[tuple[str, str | None]] = set()
     complete = False
@@ -103,7 +114,9 @@ def test_random_submits_retries_and_duplicates(api, database, data):
         first.setdefault(key, (r.status_code, body, None))
     with database.unit_of_work(write=False) as db:
         rows = db.execute(
-            select(Response.idempotency_key, func.count()).where(Response.trial_id == t["id"]).group_by(Response.idempotency_key)
+            select(Response.idempotency_key, func.count())
+            .where(Response.trial_id == t["id"])
+            .group_by(Response.idempotency_key)
         ).all()
     stored = {k: c for k, c in rows}
     assert all(c == 1 for c in stored.values())
@@ -128,8 +141,11 @@ def test_concurrent_duplicates_store_one(app, database):
         run(c, t["id"])
 
         def send(_):
-            return c.post(f"/api/v1/trials/{t['id']}/responses", json={"kind": "maneuverability", "value": 1},
-                          headers={"Idempotency-Key": "same"})
+            return c.post(
+                f"/api/v1/trials/{t['id']}/responses",
+                json={"kind": "maneuverability", "value": 1},
+                headers={"Idempotency-Key": "same"},
+            )
 
         with ThreadPoolExecutor(8) as pool:
             results = list(pool.map(send, range(16)))

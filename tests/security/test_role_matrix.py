@@ -130,9 +130,12 @@ MATRIX: dict[tuple[str, str], dict[str, object]] = {
 # Page routes whose error path is a 500 today (see test_a_page_error_renders_its_error_page):
 # authorisation is still checked (a 500 counts as "let in"), the 500 itself is that bug.
 KNOWN_PAGE_500 = {
-    ("POST", "/sessions/{session_id}/abandon"), ("POST", "/sessions/{session_id}/dry-run"),
-    ("GET", "/sessions/{session_id}/pairing/{pairing_id}"), ("POST", "/sessions/{session_id}/pause"),
-    ("POST", "/sessions/{session_id}/resume"), ("POST", "/sessions/{session_id}/trials/{trial_id}/rerun"),
+    ("POST", "/sessions/{session_id}/abandon"),
+    ("POST", "/sessions/{session_id}/dry-run"),
+    ("GET", "/sessions/{session_id}/pairing/{pairing_id}"),
+    ("POST", "/sessions/{session_id}/pause"),
+    ("POST", "/sessions/{session_id}/resume"),
+    ("POST", "/sessions/{session_id}/trials/{trial_id}/rerun"),
     ("POST", "/sessions/{session_id}/trials/{trial_id}/run"),
 }
 
@@ -206,15 +209,27 @@ def world(settings, database):
         clients["admin"], csrf["admin"] = _login(app, "adm", PASSWORD["adm"])
         clients["tablet_a"], csrf["tablet_a"] = _pair(app, api, a["id"])
         clients["tablet_b"], csrf["tablet_b"] = _pair(app, api, b["id"])
-        ids = {"experiment_id": a["experiment_id"], "subject_id": c_subject["id"], "session_id": c["id"],
-               "trial_id": c["trials"][0]["id"], "token_id": spare_id, "pairing_id": 1, "token": "no-such-token",
-               "a": a, "b": b, "trial_a": ta["id"], "trial_b": tb["id"], "spare_experiment": spare_experiment["id"]}
+        ids = {
+            "experiment_id": a["experiment_id"],
+            "subject_id": c_subject["id"],
+            "session_id": c["id"],
+            "trial_id": c["trials"][0]["id"],
+            "token_id": spare_id,
+            "pairing_id": 1,
+            "token": "no-such-token",
+            "a": a,
+            "b": b,
+            "trial_a": ta["id"],
+            "trial_b": tb["id"],
+            "spare_experiment": spare_experiment["id"],
+        }
         yield World(app, clients, csrf, ids, spare_id)
 
 
 def _url(path: str, ids: dict) -> str:
     def sub(m):
         return str(ids[m.group(1)])
+
     url = re.sub(r"\{(\w+)\}", sub, path)
     if path == "/static":
         url = "/static/css/app.css"
@@ -274,8 +289,10 @@ def test_role_matrix(world):
                 errors.append(f"{method} {path} as {caller}: {r.status_code}")
             got = ANY if expected[caller] == ANY and r.status_code < 500 else outcome(r)
             if got != expected[caller]:
-                wrong.append(f"{method} {path} as {caller}: expected {expected[caller]}, got {got} "
-                             f"({r.status_code} {r.text[:120]!r})")
+                wrong.append(
+                    f"{method} {path} as {caller}: expected {expected[caller]}, got {got} "
+                    f"({r.status_code} {r.text[:120]!r})"
+                )
             if (method, path) in ENDS_CREDENTIALS:
                 relogin(world, caller)
     assert not errors, "\n".join(errors)
@@ -302,13 +319,17 @@ def test_cookie_writes_without_the_csrf_token_are_refused(world):
 
 def test_a_page_error_renders_its_error_page(world):
     client = world.clients["experimenter"]
-    r = client.post(f"/sessions/{world.ids['session_id']}/pause", data={"csrf_token": world.csrf["experimenter"]},
-                    follow_redirects=False)
+    r = client.post(
+        f"/sessions/{world.ids['session_id']}/pause",
+        data={"csrf_token": world.csrf["experimenter"]},
+        follow_redirects=False,
+    )
     assert r.status_code == 409, (r.status_code, r.text[:200])
     assert "text/html" in r.headers["content-type"]
 
 
 # -- a tablet sees and answers its own session only --------------------------------------------
+
 
 def test_a_tablet_cannot_answer_or_undo_another_sessions_trial(world, database):
     from sqlalchemy import func, select
@@ -324,24 +345,35 @@ def test_a_tablet_cannot_answer_or_undo_another_sessions_trial(world, database):
     state = tablet_a.get("/tablet/api/state").json()
     assert state["trial"]["id"] == a_trial
     assert tablet_b.get("/tablet/api/state").json()["trial"]["id"] == b_trial
-    ok = tablet_a.post("/tablet/api/answers", json={"trial_id": a_trial, "kind": "maneuverability", "value": 1},
-                       headers={"Idempotency-Key": "a-1", "X-CSRF-Token": world.csrf["tablet_a"]})
+    ok = tablet_a.post(
+        "/tablet/api/answers",
+        json={"trial_id": a_trial, "kind": "maneuverability", "value": 1},
+        headers={"Idempotency-Key": "a-1", "X-CSRF-Token": world.csrf["tablet_a"]},
+    )
     assert ok.status_code == 201, ok.text
     before = n_responses()
-    r = tablet_b.post("/tablet/api/answers", json={"trial_id": a_trial, "kind": "maneuverability", "value": 2},
-                      headers={"Idempotency-Key": "b-1", "X-CSRF-Token": world.csrf["tablet_b"]})
+    r = tablet_b.post(
+        "/tablet/api/answers",
+        json={"trial_id": a_trial, "kind": "maneuverability", "value": 2},
+        headers={"Idempotency-Key": "b-1", "X-CSRF-Token": world.csrf["tablet_b"]},
+    )
     assert r.status_code in (403, 404, 409), r.text
-    r = tablet_b.post("/tablet/api/undo", json={"trial_id": a_trial, "key": "a-1"},
-                      headers={"X-CSRF-Token": world.csrf["tablet_b"]})
+    r = tablet_b.post(
+        "/tablet/api/undo", json={"trial_id": a_trial, "key": "a-1"}, headers={"X-CSRF-Token": world.csrf["tablet_b"]}
+    )
     assert r.status_code in (403, 404, 409), r.text
     # tablet B's CSRF token is not tablet A's
-    r = tablet_a.post("/tablet/api/answers", json={"trial_id": a_trial, "kind": "maneuverability", "value": 1},
-                      headers={"Idempotency-Key": "a-2", "X-CSRF-Token": world.csrf["tablet_b"]})
+    r = tablet_a.post(
+        "/tablet/api/answers",
+        json={"trial_id": a_trial, "kind": "maneuverability", "value": 1},
+        headers={"Idempotency-Key": "a-2", "X-CSRF-Token": world.csrf["tablet_b"]},
+    )
     assert r.status_code == 403
     assert n_responses() == before
 
 
 # -- cookies, CSRF, rate limit, headers, logs -----------------------------------------------------
+
 
 def _flags(set_cookie: str) -> set[str]:
     return {p.strip().lower() for p in set_cookie.split(";")[1:]}
@@ -369,8 +401,10 @@ def test_login_failures_are_rate_limited(settings, database):
     with database.unit_of_work() as s:
         accounts.create_user(s, "victim", "victim-password-1", "experimenter", actor="test")
     with TestClient(app) as c:
-        codes = [c.post("/api/v1/auth/login", json={"username": "victim", "password": "wrong-password"}).status_code
-                 for _ in range(settings.login_max_failures + 1)]
+        codes = [
+            c.post("/api/v1/auth/login", json={"username": "victim", "password": "wrong-password"}).status_code
+            for _ in range(settings.login_max_failures + 1)
+        ]
         assert codes[:-1] == [401] * settings.login_max_failures and codes[-1] == 429
         # the right password does not get through the limit either
         r = c.post("/api/v1/auth/login", json={"username": "victim", "password": "victim-password-1"})
@@ -386,16 +420,24 @@ def test_security_headers_on_every_kind_of_response(world, settings):
         world.clients["anonymous"].get("/login"),
         world.clients["tablet_a"].get("/tablet"),
         world.clients["anonymous"].get("/static/css/app.css"),
-        world.clients["api_token"].post("/api/v1/subjects", content=b"x" * (settings.max_body_bytes + 1),
-                                        headers={"content-type": "application/json"}),  # 413
+        world.clients["api_token"].post(
+            "/api/v1/subjects",
+            content=b"x" * (settings.max_body_bytes + 1),
+            headers={"content-type": "application/json"},
+        ),  # 413
     ]
     missing = []
     for r in checks:
         h = r.headers
         csp = h.get("content-security-policy", "")
         script_src = next((d for d in csp.split(";") if d.strip().startswith("script-src")), "")
-        ok = ("frame-ancestors 'none'" in csp and "'unsafe-inline'" not in script_src and script_src
-              and h.get("x-content-type-options") == "nosniff" and h.get("referrer-policy"))
+        ok = (
+            "frame-ancestors 'none'" in csp
+            and "'unsafe-inline'" not in script_src
+            and script_src
+            and h.get("x-content-type-options") == "nosniff"
+            and h.get("referrer-policy")
+        )
         if not ok:
             missing.append(f"{r.request.method} {r.request.url.path} {r.status_code}: {dict(h)}")
     assert not missing, "\n".join(missing)
@@ -408,14 +450,18 @@ def test_no_password_or_token_in_any_log_line(world, caplog):
     created = TestClient(world.app)
     created.post("/api/v1/auth/login", json={"username": "adm", "password": PASSWORD["adm"]})
     admin_csrf = created.cookies.get("assistlab_csrf")
-    r = created.post("/api/v1/users", json={"username": "newbie", "password": secret_password, "role": "experimenter"},
-                     headers={"X-CSRF-Token": admin_csrf})
+    r = created.post(
+        "/api/v1/users",
+        json={"username": "newbie", "password": secret_password, "role": "experimenter"},
+        headers={"X-CSRF-Token": admin_csrf},
+    )
     assert r.status_code == 201, r.text
     login = anonymous.post("/api/v1/auth/login", json={"username": "newbie", "password": secret_password})
     assert login.status_code == 200
     session_cookie = login.cookies.get("assistlab_session") or ""
-    token = anonymous.post("/api/v1/tokens", json={"name": "script"},
-                           headers={"X-CSRF-Token": login.json()["csrf_token"]}).json()["token"]
+    token = anonymous.post(
+        "/api/v1/tokens", json={"name": "script"}, headers={"X-CSRF-Token": login.json()["csrf_token"]}
+    ).json()["token"]
     failed = anonymous.post("/api/v1/auth/login", json={"username": "newbie", "password": secret_password + "x"})
     assert failed.status_code == 401
     unknown = anonymous.post("/api/v1/auth/login", json={"username": "nobody", "password": secret_password})

@@ -42,12 +42,17 @@ def run(api, trial_id):
 def answer_all(api, trial_id, key_prefix="k"):
     """Answer maneuverability 2, then 'lighter' down the series until it ends below the range."""
     n = 0
-    r = api.post(f"/api/v1/trials/{trial_id}/responses", json={"kind": "maneuverability", "value": 2},
-                 headers={"Idempotency-Key": f"{key_prefix}-{trial_id}-m"})
+    r = api.post(
+        f"/api/v1/trials/{trial_id}/responses",
+        json={"kind": "maneuverability", "value": 2},
+        headers={"Idempotency-Key": f"{key_prefix}-{trial_id}-m"},
+    )
     assert r.status_code == 201, r.text
     for ref in [0.1, 0.09, 0.08, 0.07, 0.06, 0.05, 0.04, 0.03, 0.02, 0.01]:
-        r = api.post(f"/api/v1/trials/{trial_id}/responses",
-                     json={"kind": "weight_judgement", "reference_kg": ref, "judgement": "lighter"},
-                     headers={"Idempotency-Key": f"{key_prefix}-{trial_id}-{n}"})
+        r = api.post(
+            f"/api/v1/trials/{trial_id}/responses",
+            json={"kind": "weight_judgement", "reference_kg": ref, "judgement": "lighter"},
+            headers={"Idempotency-Key": f"{key_prefix}-{trial_id}-{n}"},
+        )
         assert r.status_code == 201, r.text
         n += 1

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from app.protocols import build_schedule, derive_session_seed, Protocol
+from app.protocols import Protocol, build_schedule, derive_session_seed
 from tests.sessions.helpers import answer_all, current, make_session, run, small_protocol
 
 
@@ -20,7 +20,9 @@ def test_session_schedule_is_reproducible_and_hashed(api):
     seed = derive_session_seed(protocol.order.seed, "S01", 0)
     assert s["seed"] == seed
     assert [t["condition_key"] for t in s["trials"]] == build_schedule(protocol, seed, subject_index=0).condition_keys
-    import hashlib, json
+    import hashlib
+    import json
+
     canonical = json.dumps(s["schedule"], sort_keys=True, separators=(",", ":"), ensure_ascii=False)
     assert hashlib.sha256(canonical.encode()).hexdigest() == s["schedule_sha256"]
 
@@ -80,8 +82,11 @@ def test_only_the_current_pending_trial_runs(api):
 def test_response_before_run_is_409(api):
     s = make_session(api)
     _, t = current(api, s["id"])
-    r = api.post(f"/api/v1/trials/{t['id']}/responses", json={"kind": "maneuverability", "value": 1},
-                 headers={"Idempotency-Key": "a"})
+    r = api.post(
+        f"/api/v1/trials/{t['id']}/responses",
+        json={"kind": "maneuverability", "value": 1},
+        headers={"Idempotency-Key": "a"},
+    )
     assert r.status_code == 409 and "not awaiting responses" in r.json()["detail"]
 
 
@@ -91,8 +96,11 @@ def test_faulted_run_and_rerun_keeps_old_attempt(api):
     _, t = current(api, s["id"])
     done = run(api, t["id"])
     assert done["state"] == "faulted" and done["fault_reason"]
-    r = api.post(f"/api/v1/trials/{t['id']}/responses", json={"kind": "maneuverability", "value": 1},
-                 headers={"Idempotency-Key": "a"})
+    r = api.post(
+        f"/api/v1/trials/{t['id']}/responses",
+        json={"kind": "maneuverability", "value": 1},
+        headers={"Idempotency-Key": "a"},
+    )
     assert r.status_code == 409
     r = api.post(f"/api/v1/trials/{t['id']}/rerun", json={"reason": "fault"})
     assert r.status_code == 201
@@ -100,7 +108,10 @@ def test_faulted_run_and_rerun_keeps_old_attempt(api):
     assert new["attempt"] == 2 and new["slot"] == t["slot"] and new["state"] == "pending"
     s2 = api.get(f"/api/v1/sessions/{s['id']}").json()
     attempts = [x for x in s2["trials"] if x["slot"] == t["slot"]]
-    assert [(a["attempt"], a["state"], a["superseded"]) for a in attempts] == [(1, "faulted", True), (2, "pending", False)]
+    assert [(a["attempt"], a["state"], a["superseded"]) for a in attempts] == [
+        (1, "faulted", True),
+        (2, "pending", False),
+    ]
     assert api.post(f"/api/v1/trials/{t['id']}/rerun").status_code == 409  # the old attempt is no longer current
     assert api.post(f"/api/v1/trials/{t['id']}/run").status_code == 409
 
@@ -111,8 +122,11 @@ def test_rerun_spoiled_trial_and_rules(api):
     assert api.post(f"/api/v1/trials/{t['id']}/rerun").status_code == 409  # pending: nothing to re-run
     run(api, t["id"])
     new = api.post(f"/api/v1/trials/{t['id']}/rerun", json={"reason": "subject sneezed"}).json()
-    r = api.post(f"/api/v1/trials/{t['id']}/responses", json={"kind": "maneuverability", "value": 1},
-                 headers={"Idempotency-Key": "old"})
+    r = api.post(
+        f"/api/v1/trials/{t['id']}/responses",
+        json={"kind": "maneuverability", "value": 1},
+        headers={"Idempotency-Key": "old"},
+    )
     assert r.status_code == 409 and "superseded" in r.json()["detail"]
     assert run(api, new["id"])["state"] == "awaiting_responses"
 
@@ -184,25 +198,36 @@ def test_a_run_lost_while_the_server_keeps_going_is_faulted_by_the_watchdog(app,
 def test_virtual_dry_run_completes_session(api, database):
     from app.sessions.virtual import dry_run_session
 
-    s = make_session(api, protocol=small_protocol(instruments={
-        "maneuverability": True,
-        "performance": {"criteria": ["safety", "motion"]},
-        "weight_estimation": {"method": "constant_stimuli", "references_kg": [0.01, 0.03], "repeats": 2},
-    }))
+    s = make_session(
+        api,
+        protocol=small_protocol(
+            instruments={
+                "maneuverability": True,
+                "performance": {"criteria": ["safety", "motion"]},
+                "weight_estimation": {"method": "constant_stimuli", "references_kg": [0.01, 0.03], "repeats": 2},
+            }
+        ),
+    )
     dry_run_session(database, s["id"])
     done = api.get(f"/api/v1/sessions/{s['id']}").json()
     assert done["status"] == "complete"
     t = api.get(f"/api/v1/trials/{done['trials'][0]['id']}").json()
     kinds = [r["kind"] for r in t["responses"]]
-    assert kinds.count("maneuverability") == 1 and kinds.count("performance") == 2 and kinds.count("weight_judgement") == 4
+    assert (
+        kinds.count("maneuverability") == 1 and kinds.count("performance") == 2 and kinds.count("weight_judgement") == 4
+    )
     assert all(-2 <= r["value"] <= 2 for r in t["responses"] if r["kind"] == "maneuverability")
 
 
 def test_rig_profile_stored_and_recorded_in_provenance(api):
     s = make_session(api)
-    r = api.patch(f"/api/v1/experiments/{s['experiment_id']}", json={"rig_profile": {"name": "lab-1", "command_limit_v": 0}})
+    r = api.patch(
+        f"/api/v1/experiments/{s['experiment_id']}", json={"rig_profile": {"name": "lab-1", "command_limit_v": 0}}
+    )
     assert r.status_code == 422 and "rig_profile.command_limit_v must be > 0" in r.json()["detail"]
-    r = api.patch(f"/api/v1/experiments/{s['experiment_id']}", json={"rig_profile": {"name": "lab-1", "force_gain_n_per_v": 12.5}})
+    r = api.patch(
+        f"/api/v1/experiments/{s['experiment_id']}", json={"rig_profile": {"name": "lab-1", "force_gain_n_per_v": 12.5}}
+    )
     assert r.status_code == 200 and r.json()["rig_profile"]["force_gain_n_per_v"] == 12.5
     _, t = current(api, s["id"])
     done = run(api, t["id"])

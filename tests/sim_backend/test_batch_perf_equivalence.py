@@ -14,11 +14,11 @@ from sim_backend import (
     ExponentialMass,
     ForceTrace,
     VirtualSubject,
+    kernel,
     simulate,
     simulate_batch,
     trial_metrics,
 )
-from sim_backend import kernel
 
 P = AssistParams()
 
@@ -128,19 +128,21 @@ def test_kernel_tanh_is_within_3_ulp_of_numpy():
     # the libm-free tanh of the friction term (rational below 0.625, Cephes' exp above,
     # exactly +-1 from 22 on): odd, and within 3 ulp of numpy's tanh everywhere
     rng = np.random.default_rng(2)
-    z = np.concatenate([
-        np.linspace(-30.0, 30.0, 400_001),
-        10.0 ** rng.uniform(-300, 1.5, 200_000),
-        np.nextafter(np.array([0.625, 22.0, 2.0**-55]), 0.0),
-        np.array([0.625, 22.0, 2.0**-55, 1e-310, 700.0, np.inf]),
-    ])
+    z = np.concatenate(
+        [
+            np.linspace(-30.0, 30.0, 400_001),
+            10.0 ** rng.uniform(-300, 1.5, 200_000),
+            np.nextafter(np.array([0.625, 22.0, 2.0**-55]), 0.0),
+            np.array([0.625, 22.0, 2.0**-55, 1e-310, 700.0, np.inf]),
+        ]
+    )
     z = np.concatenate([z, -z])
     got = _kernel_tanh_many(z, np.empty_like(z))
     ref = np.tanh(z)
     ulps = np.abs(got - ref) / np.spacing(np.abs(ref))
     assert ulps.max() <= 3.0, (ulps.max(), z[ulps.argmax()])
     assert np.all(got[np.abs(z) >= 22.0] == np.sign(z[np.abs(z) >= 22.0]))
-    assert np.array_equal(got[: z.size // 2], -got[z.size // 2:])
+    assert np.array_equal(got[: z.size // 2], -got[z.size // 2 :])
 
 
 def test_controller_shortcut_at_zero_velocity_and_force_matches_full_step():
@@ -149,6 +151,8 @@ def test_controller_shortcut_at_zero_velocity_and_force_matches_full_step():
     for law in (ConstantMass(0.7), ExponentialMass(0.5, 6.0, 6.0)):
         lv = law.vector()
         for trig in (False, True):
-            vc, m1, xd1, vd1, tr, ton = kernel.controller_sample(P.vector(), lv, 1234, 0.0, 0.0123, 0.0, 0.0121, trig, 0.4)
+            vc, m1, xd1, vd1, tr, ton = kernel.controller_sample(
+                P.vector(), lv, 1234, 0.0, 0.0123, 0.0, 0.0121, trig, 0.4
+            )
             assert xd1 == 0.0123 and vd1 == 0.0
             assert vc == 0.0 + P.gain * (0.0123 - 0.0121)

@@ -9,8 +9,26 @@ from sim_backend.plotting import plot_trial, trial_svg
 
 def test_cli_writes_csv_and_plot(tmp_path, capsys):
     out, fig = tmp_path / "trial.csv", tmp_path / "trial.png"
-    rc = main(["--m1", "0.5", "--m2", "0.03", "--size", "medium", "--law", "novel", "--subject-seed", "3",
-               "--duration", "5", "--out", str(out), "--plot", str(fig)])
+    rc = main(
+        [
+            "--m1",
+            "0.5",
+            "--m2",
+            "0.03",
+            "--size",
+            "medium",
+            "--law",
+            "novel",
+            "--subject-seed",
+            "3",
+            "--duration",
+            "5",
+            "--out",
+            str(out),
+            "--plot",
+            str(fig),
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "peak_load_force" in text and "exponential" in text

@@ -4,7 +4,16 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from sim_backend import AssistParams, ConstantMass, Controller, ExponentialMass, ForceTrace, ServoPlant, VirtualSubject, simulate
+from sim_backend import (
+    AssistParams,
+    ConstantMass,
+    Controller,
+    ExponentialMass,
+    ForceTrace,
+    ServoPlant,
+    VirtualSubject,
+    simulate,
+)
 
 
 def step_in_python(params, law, force_at, n):

@@ -40,8 +40,15 @@ def test_trial_streams_force_position_command_and_markers():
     outlets = LslOutlets(name="AssistLabTest", source_id=sid)
     inlets = {what: _inlet(f"{sid}-{what}") for what in ("Force", "Position", "Command", "Markers")}
     try:
-        rec = run_trial({"kind": "sim", "subject_seed": 3}, PARAMS, ConstantMass(0.5), 0.5,
-                        paced=False, lsl=outlets, trial_info={"trial": 7})
+        rec = run_trial(
+            {"kind": "sim", "subject_seed": 3},
+            PARAMS,
+            ConstantMass(0.5),
+            0.5,
+            paced=False,
+            lsl=outlets,
+            trial_info={"trial": 7},
+        )
         n = len(rec.result)
         for what, signal in (("Force", "force"), ("Position", "x"), ("Command", "vc")):
             values, stamps = _pull(inlets[what], n)

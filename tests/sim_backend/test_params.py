@@ -8,7 +8,16 @@ from sim_backend.params import loop_spectral_radius
 
 def test_defaults_follow_domain():
     p = AssistParams()
-    assert (p.m2, p.gain, p.servo_tau, p.mu, p.v_eps, p.g, p.dt, p.stroke) == (0.03, 50.0, 0.01, 1.0, 1e-3, 9.81, 1e-3, 0.3)
+    assert (p.m2, p.gain, p.servo_tau, p.mu, p.v_eps, p.g, p.dt, p.stroke) == (
+        0.03,
+        50.0,
+        0.01,
+        1.0,
+        1e-3,
+        9.81,
+        1e-3,
+        0.3,
+    )
     assert p.resistance == pytest.approx(0.2943)
     assert AssistParams.from_dict(p.to_dict()) == p
 

@@ -46,8 +46,7 @@ def test_abort_faults_the_trial_and_stops_the_rig():
         if chunk.start >= 100:
             stop.set()
 
-    rec = run_trial(rig, PARAMS, LAW, 5.0, paced=True, on_samples=on_samples, chunk_size=50,
-                    stop_event=stop, **LENIENT)
+    rec = run_trial(rig, PARAMS, LAW, 5.0, paced=True, on_samples=on_samples, chunk_size=50, stop_event=stop, **LENIENT)
     assert rec.fault.reason == "aborted" and rec.fault.step == 150
     assert len(rec.result) == 150 and not rig.running
 
@@ -103,8 +102,17 @@ def test_unstable_parameters_are_never_driven():
 
 def test_trial_in_its_own_process_streams_chunks_back():
     chunks = []
-    rec = run_trial(SIM, PARAMS, LAW, 0.5, paced=True, in_process=False, on_samples=chunks.append,
-                    trial_info={"trial": 1}, **LENIENT)
+    rec = run_trial(
+        SIM,
+        PARAMS,
+        LAW,
+        0.5,
+        paced=True,
+        in_process=False,
+        on_samples=chunks.append,
+        trial_info={"trial": 1},
+        **LENIENT,
+    )
     assert rec.fault is None and len(rec.result) == 501
     assert sum(len(c) for c in chunks) == 501
     np.testing.assert_array_equal(_concat(chunks)["force"], rec.result.force)

@@ -49,8 +49,7 @@ def test_unpaced_simulated_rig_gives_the_samples_of_simulate(law, source):
     assert rec.fault is None and ref.fault is None
     assert len(rec.result) == len(ref) == 2001
     for name in SIGNALS:
-        np.testing.assert_allclose(getattr(rec.result, name), getattr(ref, name), rtol=0, atol=1e-12,
-                                   err_msg=name)
+        np.testing.assert_allclose(getattr(rec.result, name), getattr(ref, name), rtol=0, atol=1e-12, err_msg=name)
     assert rec.result.t_on == ref.t_on
 
 

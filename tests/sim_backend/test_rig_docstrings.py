@@ -7,8 +7,9 @@ import pytest
 from sim_backend import calibration, lsl, realtime, rig, rig_emulator, simulated_rig, udp
 
 MODULES = (rig, realtime, simulated_rig, udp, rig_emulator, lsl, calibration)
-NAMES = [(m, n) for m in MODULES for n in m.__all__
-         if inspect.isclass(getattr(m, n)) or inspect.isfunction(getattr(m, n))]
+NAMES = [
+    (m, n) for m in MODULES for n in m.__all__ if inspect.isclass(getattr(m, n)) or inspect.isfunction(getattr(m, n))
+]
 
 
 def _needs_parameters(obj) -> bool:

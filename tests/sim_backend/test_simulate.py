@@ -11,11 +11,11 @@ from sim_backend import (
     ForceTrace,
     SimResult,
     VirtualSubject,
+    kernel,
     simulate,
     simulate_batch,
     trial_metrics,
 )
-from sim_backend import kernel
 from sim_backend.params import loop_spectral_radius
 
 P = AssistParams()

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 
 from sim_backend import (
+    PERFORMANCE_CRITERIA,
     AssistParams,
     Box,
     ConstantMass,
     ExponentialMass,
-    PERFORMANCE_CRITERIA,
     VirtualSubject,
     simulate,
     simulate_batch,
@@ -40,7 +40,9 @@ def cohort_metrics():
     out = {}
     for j, key in enumerate(keys):
         rows = b.metrics[j * N_SUBJECTS : (j + 1) * N_SUBJECTS]
-        out[key] = {name: float(rows[name].mean()) for name in ("peak_velocity", "peak_load_force", "peak_acceleration")}
+        out[key] = {
+            name: float(rows[name].mean()) for name in ("peak_velocity", "peak_load_force", "peak_acceleration")
+        }
     return out
 
 
@@ -110,7 +112,12 @@ def test_maneuverability_falls_with_m2_and_m1_like_table2():
         b = simulate_batch(p, law, subjects, 5.0, return_signals=True)
         return np.mean([vs.rate_maneuverability(r, p, law, rng=vs.seed) for vs, r in zip(subjects, b.signals)])
 
-    best, heavy_m1, heavy_m2, worst = mean_score(0.5, 0.03), mean_score(2.0, 0.03), mean_score(0.5, 0.09), mean_score(2.0, 0.09)
+    best, heavy_m1, heavy_m2, worst = (
+        mean_score(0.5, 0.03),
+        mean_score(2.0, 0.03),
+        mean_score(0.5, 0.09),
+        mean_score(2.0, 0.09),
+    )
     assert best >= 1.8  # Table 2: +2.00
     assert best > heavy_m1 > worst and best > heavy_m2 > worst
     assert worst < 0  # Table 2: (2.0, 0.09) scores negative

@@ -15,8 +15,17 @@ from sim_backend.realtime import run_trial
 from sim_backend.rig_emulator import RigEmulator
 from sim_backend.simulated_rig import SimulatedRig
 from sim_backend.udp import (
-    CMD_STOP, COMMAND_STRUCT, SAMPLE_STRUCT, Command, LinkCounters, Sample, pack_command,
-    pack_sample, seq_diff, unpack_command, unpack_sample,
+    CMD_STOP,
+    COMMAND_STRUCT,
+    SAMPLE_STRUCT,
+    Command,
+    LinkCounters,
+    Sample,
+    pack_command,
+    pack_sample,
+    seq_diff,
+    unpack_command,
+    unpack_sample,
 )
 
 PARAMS = AssistParams()
@@ -27,16 +36,14 @@ PROFILE = RigProfile(tare_samples=100)
 def test_sample_layout_is_fixed_little_endian():
     raw = pack_sample(Sample(seq=1, t_ns=2, force_volts=1.0, encoder_counts=-3, ack_seq=4, status=5))
     assert len(raw) == SAMPLE_STRUCT.size == 36
-    assert raw.hex() == (
-        "414c" "01" "01" "01000000" "0200000000000000" "000000000000f03f" "fdffffff" "04000000" "0500" "0000"
-    )
+    assert raw.hex() == ("414c0101010000000200000000000000000000000000f03ffdffffff0400000005000000")
     assert unpack_sample(raw) == Sample(1, 2, 1.0, -3, 4, 5)
 
 
 def test_command_layout_is_fixed_little_endian():
     raw = pack_command(Command(seq=7, t_ns=8, command_volts=-2.0, flags=CMD_STOP))
     assert len(raw) == COMMAND_STRUCT.size == 28
-    assert raw.hex() == "414c" "01" "02" "07000000" "0800000000000000" "00000000000000c0" "0400" "0000"
+    assert raw.hex() == "414c010207000000080000000000000000000000000000c004000000"
     assert unpack_command(raw) == Command(7, 8, -2.0, CMD_STOP)
 
 
@@ -77,8 +84,14 @@ def emulator():
 
 def _udp_spec(emu, **kw):
     host, port = emu.address
-    spec = {"kind": "udp", "host": host, "port": port, "profile": PROFILE.to_dict(),
-            "read_timeout_s": 0.02, "lost_after_s": 0.5}
+    spec = {
+        "kind": "udp",
+        "host": host,
+        "port": port,
+        "profile": PROFILE.to_dict(),
+        "read_timeout_s": 0.02,
+        "lost_after_s": 0.5,
+    }
     spec.update(kw)
     return spec
 
@@ -120,8 +133,7 @@ def _unread(emu, rec):
 
 def test_late_samples_are_counted_and_not_used(emulator):
     emu = emulator(delay_every=100, delay_s=0.01)
-    rec = run_trial(_udp_spec(emu, read_timeout_s=0.002), PARAMS, LAW, 1.0, paced=False,
-                    max_consecutive_misses=50)
+    rec = run_trial(_udp_spec(emu, read_timeout_s=0.002), PARAMS, LAW, 1.0, paced=False, max_consecutive_misses=50)
     assert rec.fault is None
     delayed = emu.counts["delayed"]
     assert delayed >= 10
@@ -137,8 +149,14 @@ def test_late_samples_are_counted_and_not_used(emulator):
 
 def test_stalled_rig_faults_the_trial_and_commands_zero(emulator):
     emu = emulator(stall_after_s=0.3)
-    rec = run_trial(_udp_spec(emu, read_timeout_s=0.002, lost_after_s=0.05), PARAMS, LAW, 2.0,
-                    paced=False, max_consecutive_misses=1000)
+    rec = run_trial(
+        _udp_spec(emu, read_timeout_s=0.002, lost_after_s=0.05),
+        PARAMS,
+        LAW,
+        2.0,
+        paced=False,
+        max_consecutive_misses=1000,
+    )
     assert rec.fault is not None and rec.fault.reason.startswith("rig lost: no datagram for")
     assert 0.3 <= rec.fault.time <= 0.4
     deadline = time.monotonic() + 2.0  # the emulator's thread may not have read it yet
@@ -172,9 +190,24 @@ def _emulator_process(*args):
     `_emulator_process.counters`.
     """
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_backend.rig_emulator", "--port", "0", "--subject-seed", "3",
-         "--profile", json.dumps(PROFILE.to_dict()), "--exit-after", "60", *args],
-        stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        [
+            sys.executable,
+            "-m",
+            "sim_backend.rig_emulator",
+            "--port",
+            "0",
+            "--subject-seed",
+            "3",
+            "--profile",
+            json.dumps(PROFILE.to_dict()),
+            "--exit-after",
+            "60",
+            *args,
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         line = proc.stdout.readline()
         assert line.startswith("listening on 127.0.0.1:")
@@ -188,8 +221,14 @@ def _emulator_process(*args):
 def test_whole_loop_paced_over_udp_loses_no_sequence_numbers():
     """2 s paced against the emulator in its own process, on loopback."""
     with _emulator_process() as port:
-        spec = {"kind": "udp", "host": "127.0.0.1", "port": port, "profile": PROFILE.to_dict(),
-                "read_timeout_s": 0.0008, "lost_after_s": 1.0}
+        spec = {
+            "kind": "udp",
+            "host": "127.0.0.1",
+            "port": port,
+            "profile": PROFILE.to_dict(),
+            "read_timeout_s": 0.0008,
+            "lost_after_s": 1.0,
+        }
         # other jobs share the 2 cores: misses are reported, not asserted zero
         rec = run_trial(spec, PARAMS, LAW, 2.0, paced=True, max_consecutive_misses=10_000)
     emu = _emulator_process.counters

@@ -37,8 +37,12 @@ class LiveServer:
 
     def env(self) -> dict[str, str]:
         env = dict(os.environ)
-        env.update(ASSISTLAB_DATABASE_URL=self.database_url, ASSISTLAB_DATA_DIR=str(self.data_dir),
-                   ASSISTLAB_ENVIRONMENT="test", ASSISTLAB_SECRET_KEY="browser-test-secret-" + "k" * 40)
+        env.update(
+            ASSISTLAB_DATABASE_URL=self.database_url,
+            ASSISTLAB_DATA_DIR=str(self.data_dir),
+            ASSISTLAB_ENVIRONMENT="test",
+            ASSISTLAB_SECRET_KEY="browser-test-secret-" + "k" * 40,
+        )
         env.update(self.extra_env)
         return env
 
@@ -46,9 +50,24 @@ class LiveServer:
         self.log_path = self.data_dir / f"server-{self.port}.log"
         log = open(self.log_path, "ab")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "app.cli", "serve", "--host", "127.0.0.1", "--port", str(self.port),
-             "--workers", str(self.workers), "--log-level", "warning"],
-            env=self.env(), stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+            [
+                sys.executable,
+                "-m",
+                "app.cli",
+                "serve",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--workers",
+                str(self.workers),
+                "--log-level",
+                "warning",
+            ],
+            env=self.env(),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
         )
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:

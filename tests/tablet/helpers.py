@@ -40,12 +40,16 @@ class Tablet:
         return r.json()
 
     def answer(self, body: dict, key: str | None = None):
-        return self.client.post("/tablet/api/answers", json=body,
-                                headers={"Idempotency-Key": key or str(uuid.uuid4()), "X-CSRF-Token": self.csrf})
+        return self.client.post(
+            "/tablet/api/answers",
+            json=body,
+            headers={"Idempotency-Key": key or str(uuid.uuid4()), "X-CSRF-Token": self.csrf},
+        )
 
     def undo(self, trial_id: int, key: str):
-        return self.client.post("/tablet/api/undo", json={"trial_id": trial_id, "key": key},
-                                headers={"X-CSRF-Token": self.csrf})
+        return self.client.post(
+            "/tablet/api/undo", json={"trial_id": trial_id, "key": key}, headers={"X-CSRF-Token": self.csrf}
+        )
 
 
 def offer(api, session_id: int) -> dict:

@@ -26,8 +26,12 @@ def _routes(routes, prefix=""):
 def test_subject_cookie_is_refused_by_every_experimenter_route(app, api):
     s, t = started_session(api)
     tablet = paired_tablet(app, api, s["id"])
-    ids = {"session_id": s["id"], "trial_id": t["id"], "experiment_id": s["experiment_id"],
-           "subject_id": s["subject_id"]}
+    ids = {
+        "session_id": s["id"],
+        "trial_id": t["id"],
+        "experiment_id": s["experiment_id"],
+        "subject_id": s["subject_id"],
+    }
     checked = 0
     for full_path, route in _routes(app.routes):
         if full_path == "/" or full_path.startswith(OPEN_PREFIXES):
@@ -44,8 +48,11 @@ def test_subject_cookie_is_refused_by_every_experimenter_route(app, api):
     # The JSON API names the rule.
     r = tablet.client.get("/api/v1/experiments")
     assert r.status_code == 403 and "experimenter or admin" in r.json()["detail"]
-    r = tablet.client.post(f"/api/v1/trials/{t['id']}/responses", json={"kind": "maneuverability", "value": 2},
-                           headers={"Idempotency-Key": "x", "X-CSRF-Token": tablet.csrf})
+    r = tablet.client.post(
+        f"/api/v1/trials/{t['id']}/responses",
+        json={"kind": "maneuverability", "value": 2},
+        headers={"Idempotency-Key": "x", "X-CSRF-Token": tablet.csrf},
+    )
     assert r.status_code == 403
 
 
@@ -60,20 +67,28 @@ def test_state_never_carries_the_condition_or_a_reference_mass(app, api):
     s, t = started_session(api)
     tablet = paired_tablet(app, api, s["id"])
     state = tablet.state()
-    assert state["screen"] == "prompts" and state["trial"] == {"id": t["id"], "number": 1, "of": 2,
-                                                                "state": "awaiting_responses"}
+    assert state["screen"] == "prompts" and state["trial"] == {
+        "id": t["id"],
+        "number": 1,
+        "of": 2,
+        "state": "awaiting_responses",
+    }
     kinds = [p["kind"] for p in state["prompts"]]
     assert kinds == ["maneuverability"] + ["weight_judgement"] * 10
     assert [p["reference_label"] for p in state["prompts"][1:]] == list("ABCDEFGHIJ")
     assert all(p["continue_on"] == ["lighter"] for p in state["prompts"][1:])
     assert state["prompts"][1]["question"] == "Is the box heavier than, the same as, or lighter than this reference?"
     assert [c["label"] for c in state["prompts"][0]["choices"]] == [
-        "+2 very easy & comfortable", "+1 easy & comfortable", "0 borderline", "-1 uneasy & uncomfortable",
-        "-2 very uneasy & uncomfortable"]
+        "+2 very easy & comfortable",
+        "+1 easy & comfortable",
+        "0 borderline",
+        "-1 uneasy & uncomfortable",
+        "-2 very uneasy & uncomfortable",
+    ]
     page = tablet.client.get("/tablet").text
-    assert "htmx" not in page[:page.index("<body")]  # the tablet runs on tablet.js alone
+    assert "htmx" not in page[: page.index("<body")]  # the tablet runs on tablet.js alone
     assert "/static/js/tablet.js" in page
-    page = page[page.index('<div id="tablet"'):]  # the head names vendored files
+    page = page[page.index('<div id="tablet"') :]  # the head names vendored files
     for text in (json.dumps(state), page):
         assert "reference_kg" not in text and "condition" not in text and "m1" not in text
         assert t["condition_key"] not in text
@@ -100,8 +115,11 @@ def test_a_tablet_cannot_see_or_answer_another_session(app, api):
 def test_tablet_writes_need_the_tablet_csrf_token(app, api):
     s, t = started_session(api)
     tablet = paired_tablet(app, api, s["id"])
-    r = tablet.client.post("/tablet/api/answers", json={"trial_id": t["id"], "kind": "maneuverability", "value": 2},
-                           headers={"Idempotency-Key": "k1"})
+    r = tablet.client.post(
+        "/tablet/api/answers",
+        json={"trial_id": t["id"], "kind": "maneuverability", "value": 2},
+        headers={"Idempotency-Key": "k1"},
+    )
     assert r.status_code == 403
     tablet.csrf = "0" * 64
     assert tablet.answer({"trial_id": t["id"], "kind": "maneuverability", "value": 2}).status_code == 403

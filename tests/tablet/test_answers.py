@@ -40,12 +40,20 @@ def test_label_becomes_the_reference_mass_and_the_series_stops(app, api, databas
     tablet = paired_tablet(app, api, s["id"])
     tid = t["id"]
     assert tablet.answer({"trial_id": tid, "kind": "maneuverability", "value": -1}).status_code == 201
-    assert tablet.answer({"trial_id": tid, "kind": "weight_judgement", "reference_label": "A",
-                          "judgement": "lighter"}).status_code == 201
+    assert (
+        tablet.answer(
+            {"trial_id": tid, "kind": "weight_judgement", "reference_label": "A", "judgement": "lighter"}
+        ).status_code
+        == 201
+    )
     wrong = tablet.answer({"trial_id": tid, "kind": "weight_judgement", "reference_label": "D", "judgement": "same"})
     assert wrong.status_code == 422 and "label B" in wrong.json()["detail"] and "0.0" not in wrong.json()["detail"]
-    assert tablet.answer({"trial_id": tid, "kind": "weight_judgement", "reference_label": "Z",
-                          "judgement": "same"}).status_code == 422
+    assert (
+        tablet.answer(
+            {"trial_id": tid, "kind": "weight_judgement", "reference_label": "Z", "judgement": "same"}
+        ).status_code
+        == 422
+    )
     last = tablet.answer({"trial_id": tid, "kind": "weight_judgement", "reference_label": "B", "judgement": "heavier"})
     assert last.status_code == 201
     stored = api.get(f"/api/v1/trials/{tid}").json()
@@ -62,14 +70,23 @@ def test_label_becomes_the_reference_mass_and_the_series_stops(app, api, databas
 def test_answer_values_are_checked_like_the_api(app, api):
     s, t = started_session(api)
     tablet = paired_tablet(app, api, s["id"])
-    for body in ({"kind": "maneuverability", "value": 3}, {"kind": "maneuverability"},
-                 {"kind": "performance", "criterion": "safety", "value": 1},
-                 {"kind": "weight_judgement", "reference_label": "A"},
-                 {"kind": "maneuverability", "value": 1, "condition": "x"}):
+    for body in (
+        {"kind": "maneuverability", "value": 3},
+        {"kind": "maneuverability"},
+        {"kind": "performance", "criterion": "safety", "value": 1},
+        {"kind": "weight_judgement", "reference_label": "A"},
+        {"kind": "maneuverability", "value": 1, "condition": "x"},
+    ):
         r = tablet.answer({"trial_id": t["id"], **body})
         assert r.status_code == 422, (body, r.text)
-    assert tablet.client.post("/tablet/api/answers", json={"trial_id": t["id"], "kind": "maneuverability", "value": 1},
-                              headers={"X-CSRF-Token": tablet.csrf}).status_code == 422  # no Idempotency-Key
+    assert (
+        tablet.client.post(
+            "/tablet/api/answers",
+            json={"trial_id": t["id"], "kind": "maneuverability", "value": 1},
+            headers={"X-CSRF-Token": tablet.csrf},
+        ).status_code
+        == 422
+    )  # no Idempotency-Key
 
 
 def test_answer_while_no_trial_is_open_is_a_conflict(app, api):
@@ -82,8 +99,12 @@ def test_answer_while_no_trial_is_open_is_a_conflict(app, api):
 
 
 def test_undo_retracts_the_last_answer_and_is_safe_to_retry(app, api, database):
-    s, t = started_session(api, protocol=small_protocol(
-        instruments={"maneuverability": True, "performance": {"criteria": ["motion", "safety"]}}))
+    s, t = started_session(
+        api,
+        protocol=small_protocol(
+            instruments={"maneuverability": True, "performance": {"criteria": ["motion", "safety"]}}
+        ),
+    )
     tablet = paired_tablet(app, api, s["id"])
     tid = t["id"]
     assert tablet.undo(tid, "nothing-yet").status_code == 404
@@ -106,8 +127,12 @@ def test_undo_retracts_the_last_answer_and_is_safe_to_retry(app, api, database):
     assert replay.status_code == 200 and replay.json() == {**replay.json(), "replayed": True, "retracted": True}
     assert tablet.state()["prompts"][0]["criterion"] == "motion"
     # ...a new tap has a new key.
-    assert tablet.answer({"trial_id": tid, "kind": "performance", "criterion": "motion", "value": -1},
-                         key="k-motion-2").status_code == 201
+    assert (
+        tablet.answer(
+            {"trial_id": tid, "kind": "performance", "criterion": "motion", "value": -1}, key="k-motion-2"
+        ).status_code
+        == 201
+    )
     assert _count(database, trial_id=tid) == 3 and _count(database, idempotency_key="k-motion") == 1
     live = api.get(f"/api/v1/trials/{tid}").json()["responses"]
     assert [(r["criterion"], r["value"]) for r in live] == [(None, 2.0), ("motion", -1.0)]
@@ -121,8 +146,11 @@ def test_retract_last_answer_without_a_key(api, database):
     from app.responses.service import retract_last_answer
 
     s, t = started_session(api)
-    api.post(f"/api/v1/trials/{t['id']}/responses", json={"kind": "maneuverability", "value": 1},
-             headers={"Idempotency-Key": "e-1"})
+    api.post(
+        f"/api/v1/trials/{t['id']}/responses",
+        json={"kind": "maneuverability", "value": 1},
+        headers={"Idempotency-Key": "e-1"},
+    )
     with database.unit_of_work() as db:
         assert retract_last_answer(db, t["id"], "alice").idempotency_key == "e-1"
     with database.unit_of_work() as db:

@@ -44,7 +44,8 @@ def test_rig_setting_chooses_the_spec(settings):
     assert RigConfig.from_settings(settings).mode == "sim"
     condition = {"box": {"name": "large", "length_cm": 16, "width_cm": 6, "height_cm": 5}}
     assert rig_spec(1, condition)["kind"] == "sim"
-    udp = rig_spec(1, condition, config=RigConfig(mode="udp", host="10.0.0.2", port=6000),
-                   rig_profile={"force_gain": 1.0})
+    udp = rig_spec(
+        1, condition, config=RigConfig(mode="udp", host="10.0.0.2", port=6000), rig_profile={"force_gain": 1.0}
+    )
     assert udp == {"kind": "udp", "host": "10.0.0.2", "port": 6000, "profile": {"force_gain": 1.0}}
     assert RigConfig(mode="sim-paced").paced and not RigConfig().paced

@@ -22,8 +22,11 @@ def _subject(client, code="S01") -> int:
 
 
 def _session(client, experiment_id, subject_id, operator="person") -> int:
-    return created_id(form_post(client, f"/experiments/{experiment_id}/sessions",
-                                {"subject_id": str(subject_id), "operator": operator}))
+    return created_id(
+        form_post(
+            client, f"/experiments/{experiment_id}/sessions", {"subject_id": str(subject_id), "operator": operator}
+        )
+    )
 
 
 def test_pages_redirect_to_login_and_login_sets_the_api_cookies(client, database):
@@ -34,8 +37,11 @@ def test_pages_redirect_to_login_and_login_sets_the_api_cookies(client, database
     make_user(database)
     bad = client.post("/login", data={"username": "alice", "password": "wrong password"})
     assert bad.status_code == 401 and "invalid username or password" in bad.text.lower()
-    ok = client.post("/login", data={"username": "alice", "password": "correct horse battery", "next": "//evil.example"},
-                     follow_redirects=False)
+    ok = client.post(
+        "/login",
+        data={"username": "alice", "password": "correct horse battery", "next": "//evil.example"},
+        follow_redirects=False,
+    )
     assert ok.status_code == 303 and ok.headers["location"] == "/"
     assert client.cookies.get("assistlab_session") and client.cookies.get("assistlab_csrf")
     assert client.get("/api/v1/auth/me").json()["user"]["username"] == "alice"
@@ -58,14 +64,22 @@ def test_new_experiment_shows_the_api_messages_beside_the_field(browser_client):
     assert r.status_code == 422
     assert 'id="error-name"' in r.text
     assert "protocol.mass_conditions[0].m1 must be &gt; 0" in r.text
-    r = form_post(browser_client, "/experiments/new", {"name": "X", "source": "file"},
-                  files={"protocol_file": ("p.json", b"{not json", "application/json")})
+    r = form_post(
+        browser_client,
+        "/experiments/new",
+        {"name": "X", "source": "file"},
+        files={"protocol_file": ("p.json", b"{not json", "application/json")},
+    )
     assert r.status_code == 422 and "protocol is not valid JSON" in r.text
     r = form_post(browser_client, "/experiments/new", {"name": "X", "source": "json", "protocol_json": "[" * 100_000})
     assert r.status_code == 422 and "protocol is nested too deeply" in r.text
     good = json.dumps(get_preset("rahman2011-exp2").model_dump(mode="json")).encode()
-    r = form_post(browser_client, "/experiments/new", {"name": "Imported", "source": "file"},
-                  files={"protocol_file": ("p.json", good, "application/json")})
+    r = form_post(
+        browser_client,
+        "/experiments/new",
+        {"name": "Imported", "source": "file"},
+        files={"protocol_file": ("p.json", good, "application/json")},
+    )
     experiment_id = created_id(r)
     page = browser_client.get(f"/experiments/{experiment_id}").text
     assert "Imported" in page and f"/api/v1/experiments/{experiment_id}/protocol" in page
@@ -77,8 +91,11 @@ def test_subject_register_edit_and_consent(browser_client):
     subject_id = _subject(browser_client, "S07")
     r = form_post(browser_client, f"/subjects/{subject_id}", {"code": "S07", "age": "200"})
     assert r.status_code == 422 and "age must be &lt;= 120" in r.text
-    r = form_post(browser_client, f"/subjects/{subject_id}", {"code": "S07", "age": "31", "handedness": "left",
-                                                              "consent": "1", "consent_by": "Dr. R"})
+    r = form_post(
+        browser_client,
+        f"/subjects/{subject_id}",
+        {"code": "S07", "age": "31", "handedness": "left", "consent": "1", "consent_by": "Dr. R"},
+    )
     assert r.status_code == 303
     page = browser_client.get(f"/subjects/{subject_id}").text
     assert "taken by Dr. R" in page and 'value="31"' in page
@@ -122,8 +139,12 @@ def test_session_runner_run_pause_resume_rerun_and_abandon(browser_client):
     refused = htmx(browser_client, "POST", f"/sessions/{session_id}/trials/{new_trial}/run")
     assert refused.status_code == 409 and "paused" in refused.text
     assert refused.headers["hx-retarget"] == "#flash"
-    assert browser_client.post(f"/api/v1/trials/{new_trial}/run",
-                               headers={"X-CSRF-Token": browser_client.cookies.get("assistlab_csrf")}).status_code == 409
+    assert (
+        browser_client.post(
+            f"/api/v1/trials/{new_trial}/run", headers={"X-CSRF-Token": browser_client.cookies.get("assistlab_csrf")}
+        ).status_code
+        == 409
+    )
     r = htmx(browser_client, "POST", f"/sessions/{session_id}/resume")
     assert 'data-status="running"' in r.text
 
@@ -148,8 +169,13 @@ def test_trace_stream_ends_with_the_stored_signal(browser_client):
 
 
 def test_dry_run_from_the_experiment_page_completes_the_session(browser_client):
-    experiment_id = created_id(form_post(browser_client, "/experiments/new", {
-        "name": "Small", "source": "json", "protocol_json": json.dumps(_small())}))
+    experiment_id = created_id(
+        form_post(
+            browser_client,
+            "/experiments/new",
+            {"name": "Small", "source": "json", "protocol_json": json.dumps(_small())},
+        )
+    )
     r = form_post(browser_client, f"/experiments/{experiment_id}/dry-run", {})
     session_id = created_id(r)
     deadline = time.monotonic() + 60
