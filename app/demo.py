@@ -4,8 +4,17 @@ from __future__ import annotations
 
 from typing import TextIO
 
+from app.accounts import service as accounts
 from app.config import Settings
 from app.db import Database
+from app.dryruns.service import dry_run_session
+from app.experiments import service as experiments
+from app.experiments.schemas import ExperimentCreate
+from app.sessions import repository as session_repo
+from app.sessions import service as sessions
+from app.sessions.schemas import SessionCreate
+from app.subjects import service as subject_service
+from app.subjects.schemas import Consent, SubjectCreate
 
 DEMO_EXP1 = "Rahman & Ikeura 2011 — Experiment 1 (dry run)"
 DEMO_EXP2 = "Rahman & Ikeura 2011 — Experiment 2"
@@ -13,15 +22,6 @@ DEMO_EXP2 = "Rahman & Ikeura 2011 — Experiment 2"
 
 def seed_demo(database: Database, settings: Settings, *, subjects: int = 6, out: TextIO) -> None:
     """Create what is missing; never touches what exists. Prints the experimenter login."""
-    from app.accounts import service as accounts
-    from app.experiments import service as experiments
-    from app.experiments.schemas import ExperimentCreate
-    from app.sessions import repository as session_repo
-    from app.sessions import service as sessions
-    from app.sessions.schemas import SessionCreate
-    from app.sessions.virtual import dry_run_session
-    from app.subjects import service as subject_service
-    from app.subjects.schemas import Consent, SubjectCreate
 
     login_file = settings.data_dir / "demo-login.txt"
     with database.unit_of_work() as db:

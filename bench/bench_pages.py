@@ -27,12 +27,12 @@ PASSWORD = "bench-password-123"
 def _study(database, n_subjects: int) -> tuple[int, list[int], int, int]:
     """A complete dry-run study of ``n_subjects`` and one open session awaiting its answers."""
     from app.accounts import service as accounts
+    from app.dryruns.service import create_dry_run_session, dry_run_session
     from app.experiments import service as experiments
     from app.experiments.schemas import ExperimentCreate
     from app.sessions import service as sessions
     from app.sessions.runner import run_trial_now
     from app.sessions.schemas import SessionCreate
-    from app.sessions.virtual import create_dry_run_session, dry_run_session
     from app.subjects import service as subjects
     from app.subjects.schemas import SubjectCreate
 

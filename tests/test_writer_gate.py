@@ -148,7 +148,7 @@ WORKER = """
 import gc
 from numba.core.registry import CPUDispatcher
 import sim_backend.kernel as k
-from app.main import _prepare_worker
+from app.lifespan import prepare_worker as _prepare_worker
 _prepare_worker()
 print(gc.get_freeze_count(), sorted(n for n, f in vars(k).items() if isinstance(f, CPUDispatcher) and f.signatures))
 """

@@ -51,3 +51,11 @@ def sign_out(db: Session, request: Request, response: Response) -> None:
     secure = cookie_secure(request)
     for name, httponly in ((security.SESSION_COOKIE, True), (security.CSRF_COOKIE, False)):
         response.delete_cookie(name, path="/", samesite="lax", secure=secure, httponly=httponly)
+
+
+def csrf_token_for_request(request: Request) -> str | None:
+    """The CSRF token of the request's session cookie, for hidden fields in HTML forms."""
+    session_token = request.cookies.get(security.SESSION_COOKIE)
+    if not session_token:
+        return None
+    return security.csrf_token_for(request.app.state.secret_key, session_token)

@@ -8,10 +8,9 @@ from fastapi import Form, Request
 from fastapi.responses import RedirectResponse, Response
 
 from app.accounts import cookies
-from app.accounts.deps import LoginDbSession, OptionalPrincipal
+from app.auth.deps import LoginDbSession, OptionalPrincipal, PageUser
 from app.deps import DbSession, make_router
 from app.errors import TooManyRequests, Unauthorized
-from app.web.deps import PageUser
 from app.web.templating import render
 
 router = make_router(include_in_schema=False)

@@ -7,7 +7,6 @@ from typing import Annotated
 from fastapi import Path, Request, Response, status
 
 from app.accounts import cookies, service
-from app.accounts.deps import AdminPrincipal, AnyPrincipal, CurrentPrincipal, LoginDbSession
 from app.accounts.principal import Principal
 from app.accounts.schemas import (
     LoginRequest,
@@ -19,6 +18,7 @@ from app.accounts.schemas import (
     UserCreate,
     UserPublic,
 )
+from app.auth.deps import AdminPrincipal, AnyPrincipal, CurrentPrincipal, LoginDbSession
 from app.deps import DbSession, make_router
 
 router = make_router(prefix="/api/v1/auth", tags=["auth"])
@@ -105,9 +105,3 @@ def create_user(body: UserCreate, db: DbSession, principal: AdminPrincipal) -> U
     """Create an account (admin only)."""
     user = service.create_user(db, body.username, body.password, body.role, actor=principal.actor)
     return UserPublic.model_validate(user)
-
-
-api_router = make_router()
-"""Everything above, for ``app.include_router(api_router)``."""
-for _router in (router, tokens_router, users_router):
-    api_router.include_router(_router)

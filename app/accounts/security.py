@@ -10,7 +10,7 @@ import secrets
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
 
-from app.config import Settings
+from app.config import Settings, get_settings
 
 SESSION_COOKIE = "assistlab_session"
 CSRF_COOKIE = "assistlab_csrf"
@@ -48,8 +48,6 @@ def configure_password_hashing(settings: Settings) -> None:
 def password_hasher() -> PasswordHasher:
     """The process's hasher (configured at start-up, else chosen from ``get_settings()``)."""
     if _hasher is None:
-        from app.config import get_settings
-
         configure_password_hashing(get_settings())
     assert _hasher is not None
     return _hasher

@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from app.protocols.instruments import series_outcome
+
 __all__ = [
     "SeriesEstimate",
     "PerceivedWeightSummary",
@@ -100,7 +102,6 @@ def series_estimate(references_desc: Sequence[float], judgements: Sequence[str])
         raise ValueError(f"{len(marks)} judgements for {refs.size} references; one judgement per reference")
     # The stopping rule has one implementation, the protocol's (it drives the tablet's
     # prompts); this function adds the analysis' input checks and its result type.
-    from app.protocols.instruments import series_outcome
 
     outcome = series_outcome(refs.tolist(), marks)
     if not outcome.done:

@@ -9,14 +9,19 @@ from fastapi import File, Form, Request, UploadFile
 from fastapi.responses import RedirectResponse, Response
 from pydantic import ValidationError
 
+from app.auth.deps import PageUser
+from app.dashboard import views as dashboard
+from app.db import after_commit
 from app.deps import DbSession, EntityId, make_router
+from app.dryruns.service import create_dry_run_session, dry_run_session
 from app.errors import AppError, Invalid
 from app.experiments import service
 from app.experiments.schemas import ExperimentCreate
 from app.protocols import Protocol
-from app.sessions import dashboard
+from app.sessions import service as sessions
+from app.sessions.runner import runner_of
+from app.sessions.schemas import SessionCreate
 from app.subjects import service as subjects
-from app.web.deps import PageUser
 from app.web.forms import blank_to_none, field_errors
 from app.web.templating import render
 
@@ -138,8 +143,6 @@ def start_session(
     subject_id: Annotated[str, Form()] = "",
     operator: Annotated[str, Form()] = "person",
 ) -> Response:
-    from app.sessions import service as sessions
-    from app.sessions.schemas import SessionCreate
 
     try:
         data = SessionCreate.model_validate({"subject_id": blank_to_none(subject_id), "operator": operator})
@@ -155,12 +158,9 @@ def start_session(
 @router.post("/experiments/{experiment_id}/dry-run")
 def start_dry_run(request: Request, experiment_id: EntityId, db: DbSession, principal: PageUser) -> Response:
     """A new virtual subject, its session, and the dry run started once that has committed."""
-    from app.db import after_commit
-    from app.sessions.runner import runner_of
-    from app.sessions.virtual import create_dry_run_session
 
     runner = runner_of(request.app)
     session = create_dry_run_session(db, experiment_id, actor=principal.actor)
     session_id = session.id
-    after_commit(db, lambda: runner.start_dry_run(session_id))
+    after_commit(db, lambda: runner.start_dry_run(session_id, dry_run_session))
     return RedirectResponse(f"/sessions/{session.id}", status_code=303)

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from sqlalchemy import bindparam, func, select
+from sqlalchemy import bindparam, column, func, select, table
 from sqlalchemy.orm import Session
 
 from app.experiments.models import Experiment
-from app.sessions.models import ExperimentSession
+
+# The sessions table by name, for counting: the sessions package sits above this one (a
+# session belongs to an experiment), so its model is not imported here.
+_sessions = table("sessions", column("experiment_id"), column("status"))
 
 
 def get(db: Session, experiment_id: int, *, for_update: bool = False) -> Experiment | None:
@@ -37,11 +40,11 @@ def session_counts(db: Session, experiment_ids: list[int]) -> dict[int, tuple[in
         return {}
     rows = db.execute(
         select(
-            ExperimentSession.experiment_id,
+            _sessions.c.experiment_id,
             func.count(),
-            func.count().filter(ExperimentSession.status == "complete"),
+            func.count().filter(_sessions.c.status == "complete"),
         )
-        .where(ExperimentSession.experiment_id.in_(experiment_ids))
-        .group_by(ExperimentSession.experiment_id)
+        .where(_sessions.c.experiment_id.in_(experiment_ids))
+        .group_by(_sessions.c.experiment_id)
     ).all()
     return {row[0]: (row[1], row[2]) for row in rows}

@@ -6,7 +6,7 @@ import json
 
 from fastapi import Response, UploadFile, status
 
-from app.accounts.deps import CurrentPrincipal
+from app.auth.deps import CurrentPrincipal
 from app.deps import DbSession, EntityId, make_router
 from app.errors import Invalid
 from app.experiments import service

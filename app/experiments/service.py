@@ -13,6 +13,7 @@ from app.experiments import repository as repo
 from app.experiments.models import Experiment
 from app.experiments.schemas import ExperimentCreate, ExperimentPublic, ExperimentUpdate, PresetPublic
 from app.protocols import PRESETS, Protocol, UnknownPreset, get_preset
+from sim_backend.calibration import RigProfile
 
 # Allowed status moves; a session's creation moves draft → active by itself.
 _TRANSITIONS = {("draft", "active"), ("active", "closed"), ("draft", "closed")}
@@ -119,7 +120,6 @@ def _check_name_free(db: Session, name: str, *, except_id: int | None = None) ->
 def _validate_rig_profile(profile: dict[str, Any] | None) -> dict[str, Any] | None:
     if profile is None:
         return None
-    from sim_backend.calibration import RigProfile
 
     try:
         return RigProfile.from_dict(profile).to_dict()

@@ -26,6 +26,7 @@ from app.exports import records as rec
 from app.exports import repository as repo
 from app.protocols import CRITERION_LABELS, Protocol
 from app.sessions.models import METRIC_COLUMNS
+from app.sessions.rig import SIGNAL_NAMES, decode_signals
 
 ExportFormat = Literal["long", "wide", "json", "signals", "bids"]
 FORMATS: tuple[str, ...] = ("long", "wide", "json", "signals", "bids")
@@ -349,7 +350,6 @@ def signals_csv(signals: dict[str, np.ndarray]) -> bytes:
     :func:`_scientific_cells` at some 100 MB/s; a trial with NaN or infinities falls back
     to ``%.9g`` text, also exact.
     """
-    from app.sessions.rig import SIGNAL_NAMES
 
     table = np.column_stack([np.asarray(signals[name], dtype=np.float64) for name in SIGNAL_NAMES])
     header = (",".join(SIGNAL_NAMES) + "\n").encode("ascii")
@@ -367,7 +367,6 @@ def _label(text: str) -> str:
 
 def write_signals(db: Session, experiment: Experiment, *, progress=None, **_: Any) -> Iterator[bytes]:
     """`signals`: a zip of one CSV per stored trial attempt, plus ``index.csv``."""
-    from app.sessions.rig import decode_signals  # imports sim_backend: only for this format
 
     sink = _Sink()
     index = _CsvChunks()

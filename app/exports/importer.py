@@ -29,6 +29,7 @@ from app.audit import service as audit
 from app.db import utcnow
 from app.errors import Conflict, Invalid
 from app.experiments import service as experiments
+from app.experiments.repository import get
 from app.experiments.schemas import ExperimentCreate
 from app.exports import records as rec
 from app.exports import repository as repo
@@ -399,8 +400,6 @@ def import_long(
 
     experiment = repo.get_by_name(db, experiment_ref)
     if experiment is None and experiment_ref.isdigit():
-        from app.experiments.repository import get
-
         experiment = get(db, int(experiment_ref))
     created = False
     if experiment is None:

@@ -18,6 +18,7 @@ from sqlalchemy.orm import Session
 
 from app.analysis import fit_psychometric, series_estimate
 from app.errors import NotFound
+from app.experiments import service as experiments
 from app.experiments.models import Experiment
 from app.exports import repository as repo
 from app.protocols import Protocol
@@ -76,7 +77,6 @@ def mass_law_name(condition: dict[str, Any]) -> str:
 
 def resolve_experiment(db: Session, ref: str | int) -> Experiment:
     """An experiment by id or by name (a number is tried as an id first)."""
-    from app.experiments import service as experiments
 
     text = str(ref)
     if text.isdigit():

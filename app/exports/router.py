@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import Query, Request
 from fastapi.responses import StreamingResponse
 
-from app.accounts.deps import CurrentPrincipal
+from app.auth.deps import CurrentPrincipal
 from app.deps import DbSession, EntityId, get_database, make_router
 from app.experiments import service as experiments
 from app.exports import formats

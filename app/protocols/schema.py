@@ -25,6 +25,7 @@ from app.protocols.designs import (
     williams_rows,
     williams_square_row,
 )
+from app.validation import describe_errors
 
 __all__ = [
     "NAME_PATTERN",
@@ -113,7 +114,6 @@ def validation_problems(error: ValidationError) -> list[FieldProblem]:
         left out (``mass_conditions[0].m1``); ``rule`` says what is required. The
         wording is :func:`app.validation.describe_errors`', shared with the API.
     """
-    from app.validation import describe_errors
 
     out = []
     for item in describe_errors(list(error.errors(include_url=False))):

@@ -15,8 +15,12 @@ import re
 from pathlib import Path
 from typing import Any
 
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
+import scipy
 from jinja2 import Environment, FileSystemLoader, StrictUndefined, select_autoescape
+from matplotlib.figure import Figure
 from sqlalchemy.orm import Session
 
 import app as _app_package
@@ -28,6 +32,8 @@ from app.exports import repository as repo
 from app.protocols import CRITERION_LABELS, Protocol
 from app.reports.service import MEASURE_TITLES, MOTION_MEASURES, Analysis, analyze
 from app.sessions.rig import SIGNAL_NAMES, decode_signals
+from sim_backend import SimResult
+from sim_backend.plotting import trial_svg
 
 REPORT_CSP = (
     "default-src 'none'; style-src 'unsafe-inline'; img-src data:; base-uri 'none'; "
@@ -52,7 +58,6 @@ _env = Environment(
 
 def _svg(fig) -> str:
     """A matplotlib figure as an inline <svg> element (no XML prolog, no DOCTYPE)."""
-    import matplotlib.pyplot as plt
 
     buf = io.StringIO()
     fig.savefig(buf, format="svg", metadata={"Date": None})
@@ -121,7 +126,6 @@ def _fig_perceived(perceived: list[dict[str, Any]], sizes: list[str]) -> str | N
     rows = [r for r in perceived if r["mean_kg"] is not None]
     if not rows:
         return None
-    from matplotlib.figure import Figure
 
     masses = list(dict.fromkeys(_mass_text(r) for r in rows))
     fig = Figure(figsize=(7.0, 3.2), constrained_layout=True)
@@ -147,7 +151,6 @@ def _fig_perceived(perceived: list[dict[str, Any]], sizes: list[str]) -> str | N
 def _fig_criteria(scores: list[dict[str, Any]]) -> str | None:
     if not scores:
         return None
-    from matplotlib.figure import Figure
 
     criteria = list(dict.fromkeys(r["criterion"] for r in scores))
     conds = list(dict.fromkeys(f"{_mass_text(r)} {r.get('size') or ''}".strip() for r in scores))
@@ -174,8 +177,6 @@ def _fig_criteria(scores: list[dict[str, Any]]) -> str | None:
 
 
 def _trajectories(db: Session, experiment: Experiment, trial_ids: list[int] | None) -> list[dict[str, Any]]:
-    from sim_backend import SimResult
-    from sim_backend.plotting import trial_svg
 
     pairs = repo.sessions_with_subjects(db, experiment.id)
     code_of = {s.id: (subj.code, s.subject_index + 1) for s, subj in pairs}
@@ -210,8 +211,6 @@ def _trajectories(db: Session, experiment: Experiment, trial_ids: list[int] | No
 
 
 def _methods(experiment: Experiment, protocol: Protocol, db: Session, analysis: Analysis) -> dict[str, Any]:
-    import matplotlib
-    import scipy
 
     pairs = repo.sessions_with_subjects(db, experiment.id)
     ins = protocol.instruments

@@ -1,38 +1,20 @@
-"""The report page (``GET /experiments/{id}/report``) and the analysis as JSON."""
+"""JSON API of the analysis: ``GET /api/v1/experiments/{id}/analysis``."""
 
 from __future__ import annotations
 
 from typing import Any
 
 from fastapi import Query
-from fastapi.responses import HTMLResponse
 
-from app.accounts.deps import CurrentPrincipal
+from app.auth.deps import CurrentPrincipal
 from app.deps import DbSession, EntityId, make_router
 from app.experiments import service as experiments
-from app.reports import render, service
+from app.reports import service
 
-router = make_router(tags=["reports"])
-
-
-@router.get("/experiments/{experiment_id}/report", response_class=HTMLResponse)
-def report_page(
-    experiment_id: EntityId,
-    db: DbSession,
-    principal: CurrentPrincipal,
-    trials: str | None = Query(
-        None, description="trial ids for the trajectories, e.g. 1,2 (default: the first trial of each box size)"
-    ),
-    compare: int | None = Query(None, ge=1, le=2**31 - 1, description="another experiment's id (Tables 6-7)"),
-) -> HTMLResponse:
-    """The self-contained HTML report, with a CSP of its own (see ``render.REPORT_CSP``)."""
-    experiment = experiments.get_experiment(db, experiment_id)
-    other = experiments.get_experiment(db, compare) if compare is not None else None
-    html = render.render_report(db, experiment, trial_ids=render.parse_trial_ids(trials), compare_with=other)
-    return HTMLResponse(html, headers={"Content-Security-Policy": render.REPORT_CSP})
+router = make_router(prefix="/api/v1", tags=["reports"])
 
 
-@router.get("/api/v1/experiments/{experiment_id}/analysis", tags=["reports"])
+@router.get("/experiments/{experiment_id}/analysis")
 def analysis_json(
     experiment_id: EntityId,
     db: DbSession,

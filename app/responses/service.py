@@ -22,8 +22,8 @@ from app.audit import service as audit
 from app.db import utcnow
 from app.errors import Conflict, Invalid, NotFound
 from app.protocols import AnswerRejected, Protocol, trial_complete, validate_answer
+from app.responses import repository as repo
 from app.responses.models import Response
-from app.sessions import repository as session_repo
 from app.sessions import service as sessions
 from app.sessions.models import Trial
 
@@ -47,6 +47,11 @@ def answer_dict(r: Response) -> dict[str, Any]:
     if r.kind == "weight_judgement":
         return {"kind": r.kind, "reference_kg": r.reference_kg, "judgement": r.judgement}
     return {"kind": r.kind, "value_kg": r.value}
+
+
+def open_responses(db: Session, trial_id: int) -> list[Response]:
+    """The trial's answers that stand (not retracted), in the order given."""
+    return repo.responses_of_trial(db, trial_id)
 
 
 def instruments_done(protocol: Protocol, trial: Trial, responses: list[Response]) -> bool:
@@ -80,7 +85,7 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
         raise Conflict(f"trial {trial.id} is not awaiting responses (it is {state})")
     session = sessions.get_session(db, trial.session_id, for_update=True)
     protocol = sessions.protocol_of_session(db, session)
-    previous = session_repo.responses_of_trial(db, trial.id)
+    previous = repo.responses_of_trial(db, trial.id)
     try:
         validate_answer(protocol, [answer_dict(r) for r in previous], answer, trial_seed=trial.trial_seed)
     except AnswerRejected as exc:
@@ -148,7 +153,7 @@ def retract_last_answer(db: Session, trial_id: int, actor: str, *, key: str | No
     if trial.state != "awaiting_responses" or trial.superseded:
         state = "superseded" if trial.superseded else trial.state
         raise Conflict(f"trial {trial.id} is not awaiting responses (it is {state}); its answers are final")
-    previous = session_repo.responses_of_trial(db, trial.id)
+    previous = repo.responses_of_trial(db, trial.id)
     if not previous:
         raise Conflict(f"trial {trial.id} has no answer to undo")
     last = previous[-1]

@@ -11,14 +11,15 @@ from fastapi import Form, Request
 from fastapi.responses import Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
+from app.auth.deps import PageUser
+from app.dashboard import views as dashboard
 from app.db import Database, after_commit
 from app.deps import DbSession, EntityId, make_router
-from app.errors import NotFound
-from app.sessions import dashboard, live, rig, service
-from app.sessions import repository as repo
+from app.dryruns.service import check_dry_runnable, dry_run_session
+from app.errors import Invalid, NotFound
+from app.sessions import live, rig, service
 from app.sessions.runner import runner_of
 from app.sessions.schemas import SessionAbandon, TrialRerun
-from app.web.deps import PageUser
 from app.web.templating import base_context, render, render_block
 
 router = make_router(include_in_schema=False)
@@ -113,7 +114,6 @@ def resume(request: Request, session_id: EntityId, db: DbSession, principal: Pag
 def abandon(
     request: Request, session_id: EntityId, db: DbSession, principal: PageUser, reason: Annotated[str, Form()] = ""
 ) -> Response:
-    from app.errors import Invalid
 
     if not reason.strip():
         raise Invalid("reason", "is required: say why the session is abandoned")
@@ -125,11 +125,10 @@ def abandon(
 @router.post("/sessions/{session_id}/dry-run")
 def dry_run(request: Request, session_id: EntityId, db: DbSession, principal: PageUser) -> Response:
     """Run this virtual session to its end in the background; progress shows in the poll."""
-    from app.sessions.virtual import check_dry_runnable
 
     check_dry_runnable(db, session_id)
     runner = runner_of(request.app)
-    after_commit(db, lambda: runner.start_dry_run(session_id))
+    after_commit(db, lambda: runner.start_dry_run(session_id, dry_run_session))
     return _live(request, db, session_id)
 
 
@@ -140,7 +139,7 @@ def _trial_state(database: Database, trial_id: int) -> str:
 
 def _stored(database: Database, trial_id: int) -> dict:
     with database.unit_of_work(write=False) as db:
-        blob, encoding = repo.trial_signals(db, trial_id)
+        blob, encoding = service.trial_signals(db, trial_id)
     if blob is None or encoding is None:
         return {name: [] for name in live.TRACE_SIGNALS}
     return live.stored_trace(rig.decode_signals(blob, encoding))

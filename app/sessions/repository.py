@@ -7,7 +7,6 @@ from typing import Any
 from sqlalchemy import Text, bindparam, cast, func, select
 from sqlalchemy.orm import Session, defer
 
-from app.responses.models import Response
 from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 
 # The statements of every answer, built once: constructing a select() costs more than
@@ -16,11 +15,6 @@ _SESSION_BY_ID = select(ExperimentSession).where(ExperimentSession.id == bindpar
 _SESSION_BY_ID_FOR_UPDATE = _SESSION_BY_ID.with_for_update()
 _TRIAL_BY_ID = select(Trial).where(Trial.id == bindparam("id"))
 _TRIAL_BY_ID_FOR_UPDATE = _TRIAL_BY_ID.with_for_update()
-_OPEN_RESPONSES_OF_TRIAL = (
-    select(Response)
-    .where(Response.trial_id == bindparam("trial_id"), Response.retracted_at.is_(None))
-    .order_by(Response.id)
-)
 
 
 def get_session(db: Session, session_id: int, *, for_update: bool = False) -> ExperimentSession | None:
@@ -80,14 +74,6 @@ def latest_attempt(db: Session, session_id: int, slot: int) -> Trial | None:
 
 def running_trials(db: Session) -> list[Trial]:
     return list(db.scalars(select(Trial).where(Trial.state == "running")))
-
-
-def responses_of_trial(db: Session, trial_id: int) -> list[Response]:
-    return list(db.scalars(_OPEN_RESPONSES_OF_TRIAL, {"trial_id": trial_id}))
-
-
-def responses_of_session(db: Session, session_id: int) -> list[Response]:
-    return list(db.scalars(select(Response).where(Response.session_id == session_id).order_by(Response.id)))
 
 
 def complete_counts(db: Session, session_ids: list[int]) -> dict[int, int]:

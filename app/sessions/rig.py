@@ -7,6 +7,7 @@ Every run — the instant simulation or a real rig — goes through sim_backend'
 from __future__ import annotations
 
 import platform
+import time
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -16,8 +17,9 @@ import numpy as np
 
 import sim_backend
 from app import __version__
-from app.protocols import Protocol, derive_trial_seed
+from app.protocols import Protocol, derive_trial_seed, get_preset
 from sim_backend import AssistParams, Box, ConstantMass, ExponentialMass, trial_metrics
+from sim_backend.realtime import run_trial
 
 SIGNAL_NAMES = ("t", "force", "xd", "vd", "x", "v", "vc", "m1", "a")
 # zlib over the float32 samples, signal-major: 9 rows of n values in SIGNAL_NAMES order.
@@ -138,7 +140,6 @@ def execute(
     A paced run (``sim-paced``, ``udp``) runs in a process of its own, so web traffic in
     this one cannot delay a step; ``on_samples`` then receives its `SampleChunk` s here.
     """
-    from sim_backend.realtime import run_trial
 
     config = config or RigConfig()
     params = assist_params(protocol, condition)
@@ -199,9 +200,6 @@ def warm_up() -> float:
     including a write holding the SQLite lock that the other workers then queue on. The
     server calls this once per worker before it accepts requests.
     """
-    import time
-
-    from app.protocols import get_preset
 
     t0 = time.perf_counter()
     for preset in ("rahman2011-exp1", "rahman2011-exp2"):  # constant and exponential mass laws

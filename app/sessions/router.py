@@ -1,30 +1,24 @@
-"""JSON API of sessions, trials and their responses."""
+"""JSON API of sessions and their trials."""
 
 from __future__ import annotations
 
-from typing import Annotated
+from fastapi import Request, status
 
-from fastapi import Header, Request, Response, status
-
-from app.accounts.deps import CurrentPrincipal
+from app.auth.deps import CurrentPrincipal
 from app.db import after_commit
 from app.deps import DbSession, EntityId, make_router
 from app.responses import service as responses
-from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN, Answer
-from app.sessions import repository as repo
 from app.sessions import service
 from app.sessions.runner import runner_of
-from app.sessions.schemas import ResponsePublic, SessionAbandon, SessionCreate, SessionPublic, TrialPublic, TrialRerun
+from app.sessions.schemas import SessionAbandon, SessionCreate, SessionPublic, TrialPublic, TrialRerun
 
 router = make_router(prefix="/api/v1", tags=["sessions"])
 
 
 @router.get("/experiments/{experiment_id}/sessions", response_model=list[SessionPublic])
 def list_sessions(experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> list[SessionPublic]:
-    from app.experiments.service import get_experiment
 
-    get_experiment(db, experiment_id)
-    return [service.session_public(db, s) for s in repo.list_sessions(db, experiment_id)]
+    return [service.session_public(db, s) for s in service.list_sessions(db, experiment_id)]
 
 
 @router.post("/experiments/{experiment_id}/sessions", response_model=SessionPublic, status_code=status.HTTP_201_CREATED)
@@ -63,7 +57,7 @@ def resume_session(session_id: EntityId, db: DbSession, principal: CurrentPrinci
 @router.get("/trials/{trial_id}", response_model=TrialPublic)
 def get_trial(trial_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> TrialPublic:
     trial = service.get_trial(db, trial_id)
-    return service.trial_public(trial, responses=repo.responses_of_trial(db, trial.id), provenance=True)
+    return service.trial_public(trial, responses=responses.open_responses(db, trial.id), provenance=True)
 
 
 @router.post("/trials/{trial_id}/run", response_model=TrialPublic, status_code=status.HTTP_202_ACCEPTED)
@@ -83,26 +77,3 @@ def rerun_trial(
     """A new attempt of a faulted or spoiled trial; the old attempt is kept (superseded)."""
     new = service.rerun_trial(db, trial_id, actor=principal.actor, reason=data.reason if data else "")
     return service.trial_public(new)
-
-
-@router.post(
-    "/trials/{trial_id}/responses",
-    response_model=ResponsePublic,
-    status_code=status.HTTP_201_CREATED,
-    responses={
-        200: {"model": ResponsePublic, "description": "replay of an earlier request with the same Idempotency-Key"}
-    },
-)
-def submit_response(
-    trial_id: EntityId,
-    answer: Answer,
-    db: DbSession,
-    principal: CurrentPrincipal,
-    response: Response,
-    idempotency_key: Annotated[str, Header(alias="Idempotency-Key", pattern=IDEMPOTENCY_KEY_PATTERN)],
-) -> ResponsePublic:
-    stored = responses.submit_answer(db, trial_id, answer.model_dump(), key=idempotency_key, actor=principal.actor)
-    if stored.replayed:
-        response.status_code = status.HTTP_200_OK
-        response.headers["Idempotent-Replayed"] = "true"
-    return ResponsePublic.model_validate(stored.response)

@@ -9,13 +9,17 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 from app.db import Database
 from app.errors import Unavailable
-from app.sessions import live
+from app.experiments.service import get_experiment, parsed_protocol
+from app.sessions import live, rig
+from app.sessions import service as sessions
 from app.sessions.rig import RigConfig
+from app.sessions.service import has_stale_runs, reap_stale_runs
 
 log = logging.getLogger("assistlab.runner")
 
@@ -29,9 +33,6 @@ def run_trial_now(
     should take seconds). On a paced rig, with ``data_dir``, the decimated samples go to
     the trial's live-trace file while it runs (see `app.sessions.live`).
     """
-    from app.experiments.service import get_experiment, parsed_protocol
-    from app.sessions import rig
-    from app.sessions import service as sessions
 
     with database.unit_of_work(write=False) as db:
         trial = sessions.get_trial(db, trial_id)
@@ -100,13 +101,13 @@ class TrialRunner:
         future.add_done_callback(lambda f: self._futures.pop(trial_id, None))
         return future
 
-    def start_dry_run(self, session_id: int) -> bool:
-        """Run a virtual session to its end in a background thread; False if one already runs here."""
-        from app.sessions.virtual import dry_run_session
+    def start_dry_run(self, session_id: int, job: Callable[[Database, int], None]) -> bool:
+        """Run a virtual session to its end in a background thread, ``job(database, session_id)``
+        (`app.dryruns.service.dry_run_session`); False if one already runs here."""
 
         def body() -> None:
             try:
-                dry_run_session(self.database, session_id)
+                job(self.database, session_id)
             except Exception:
                 log.exception("session %s: the dry run stopped", session_id)
             finally:
@@ -138,7 +139,6 @@ class TrialRunner:
 
         A read first, so the usual answer (nothing is lost) takes no write turn.
         """
-        from app.sessions.service import has_stale_runs, reap_stale_runs
 
         with self.database.unit_of_work(write=False) as db:
             if not has_stale_runs(db):

@@ -15,10 +15,18 @@ from typing import Any
 from sqlalchemy.orm import Session
 
 from app.audit import service as audit
+from app.config import get_settings
 from app.db import utcnow
 from app.errors import Conflict, NotFound
 from app.experiments import service as experiments
-from app.protocols import Protocol, build_schedule, derive_session_seed, derive_trial_seed, schedule_sha256
+from app.protocols import (
+    Protocol,
+    build_schedule,
+    derive_session_seed,
+    derive_trial_seed,
+    schedule_sha256,
+    trial_complete,
+)
 from app.sessions import repository as repo
 from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 from app.sessions.schemas import Metrics, ResponsePublic, SessionCreate, SessionPublic, TrialPublic
@@ -29,7 +37,6 @@ from app.subjects import service as subjects
 # rig process killed) and faulted, so the trial can be re-run. Settings:
 # ASSISTLAB_STALE_RUN_GRACE_S.
 def _stale_run_grace_s() -> float:
-    from app.config import get_settings
 
     return get_settings().stale_run_grace_s
 
@@ -251,10 +258,8 @@ def record_run_outcome(
         trial.fault_reason = fault
     else:
         protocol = protocol_of_session(db, session)
-        from app.responses.service import instruments_done
-
         trial.state = "awaiting_responses"
-        if instruments_done(protocol, trial, []):
+        if trial_complete(protocol, [], trial_seed=trial.trial_seed):  # a protocol that asks nothing
             complete_trial(db, session, trial)
     db.flush()
     audit.record(
@@ -416,3 +421,14 @@ def reap_stale_runs(db: Session, *, session_id: int | None = None, now: dt.datet
     if reaped:
         db.flush()
     return reaped
+
+
+def list_sessions(db: Session, experiment_id: int) -> list[ExperimentSession]:
+    """The experiment's sessions in enrolment order (404 for an unknown experiment)."""
+    experiments.get_experiment(db, experiment_id)
+    return repo.list_sessions(db, experiment_id)
+
+
+def trial_signals(db: Session, trial_id: int) -> tuple[bytes | None, str | None]:
+    """The trial's stored signal blob and its encoding, without loading the trial row."""
+    return repo.trial_signals(db, trial_id)

@@ -8,11 +8,11 @@ from fastapi import Form, Request
 from fastapi.responses import RedirectResponse, Response
 from pydantic import ValidationError
 
+from app.auth.deps import PageUser
 from app.deps import DbSession, EntityId, make_router
 from app.errors import AppError
 from app.subjects import service
 from app.subjects.schemas import SubjectCreate, SubjectUpdate
-from app.web.deps import PageUser
 from app.web.forms import blank_to_none, field_errors
 from app.web.templating import render
 

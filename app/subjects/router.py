@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import status
 
-from app.accounts.deps import CurrentPrincipal
+from app.auth.deps import CurrentPrincipal
 from app.deps import DbSession, EntityId, make_router
 from app.subjects import service
 from app.subjects.schemas import SubjectCreate, SubjectPublic, SubjectUpdate

@@ -10,14 +10,13 @@ from fastapi import Form, Query, Request, Response, status
 from fastapi.responses import RedirectResponse
 
 from app.accounts.cookies import client_ip, cookie_secure
-from app.accounts.deps import CurrentPrincipal
-from app.accounts.service import resolve_subject_principal
+from app.auth.deps import CurrentPrincipal, PageUser
+from app.auth.service import resolve_subject_principal
 from app.db import Database
 from app.deps import DbSession, EntityId, make_router
 from app.errors import NotFound, TooManyRequests, Unauthorized
 from app.tablet import security, service
 from app.tablet.router import pairing_offer
-from app.web.deps import PageUser
 from app.web.templating import render
 
 router = make_router(include_in_schema=False)

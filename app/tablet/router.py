@@ -6,7 +6,7 @@ from typing import Annotated
 
 from fastapi import Header, Request, Response, status
 
-from app.accounts.deps import CurrentPrincipal, SubjectPrincipal
+from app.auth.deps import CurrentPrincipal, SubjectPrincipal
 from app.deps import DbSession, EntityId, make_router
 from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN
 from app.sessions import service as sessions

@@ -22,6 +22,7 @@ from app.config import Settings, get_settings
 from app.db import utcnow
 from app.errors import Conflict, Invalid, NotFound, TooManyRequests, Unauthorized
 from app.protocols import Prompt, Protocol, next_prompt
+from app.responses import repository as responses_repo
 from app.responses import service as responses
 from app.responses.schemas import Answer
 from app.sessions import repository as session_repo
@@ -290,7 +291,7 @@ def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
     if trial.state != "awaiting_responses" or trial.superseded:
         return state
     protocol = sessions.protocol_of_session(db, session)
-    stored = session_repo.responses_of_trial(db, trial.id)
+    stored = responses_repo.responses_of_trial(db, trial.id)
     answers = [responses.answer_dict(r) for r in stored]
     state["prompts"] = prompt_plan(protocol, answers, trial_seed=trial.trial_seed)
     state["screen"] = "prompts" if state["prompts"] else "waiting"

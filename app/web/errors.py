@@ -9,8 +9,11 @@ from fastapi import FastAPI, Request
 from fastapi.responses import RedirectResponse, Response
 
 from app.errors import AppError, Unauthorized
-from app.web.deps import LoginRequired
 from app.web.templating import is_htmx, render
+
+
+class LoginRequired(Exception):
+    """No valid session cookie on a page request: the browser goes to the login page."""
 
 
 def _browser_navigation(request: Request) -> bool:

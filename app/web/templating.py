@@ -12,6 +12,7 @@ from fastapi.responses import HTMLResponse
 from jinja2 import Environment, FileSystemLoader, StrictUndefined, select_autoescape
 
 import app as _app_package
+from app.accounts.cookies import csrf_token_for_request
 
 
 def _project_dir(name: str) -> Path:
@@ -65,7 +66,6 @@ def is_htmx(request: Request) -> bool:
 
 
 def base_context(request: Request) -> dict[str, Any]:
-    from app.accounts.deps import csrf_token_for_request
 
     return {
         "request": request,

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from app.accounts.deps import require_admin, require_user
 from app.accounts.principal import Principal
+from app.auth.deps import require_admin, require_user
 from app.errors import Forbidden
 
 

@@ -1,6 +1,6 @@
 """A tablet answering while the experimenter writes: no stall, no 500 (the real server, 1 worker).
 
-`app.accounts.deps.require_subject` is an ``async def`` that queries the database: on a
+`app.auth.deps.require_subject` is an ``async def`` that queries the database: on a
 write request its first query is SQLite's ``BEGIN IMMEDIATE``, run on the event loop. If
 another request holds the write lock at that moment, the loop blocks in SQLite's busy
 wait; the holder's commit (the request session's teardown, scheduled by that same loop)

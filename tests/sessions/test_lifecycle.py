@@ -196,7 +196,7 @@ def test_a_run_lost_while_the_server_keeps_going_is_faulted_by_the_watchdog(app,
 
 
 def test_virtual_dry_run_completes_session(api, database):
-    from app.sessions.virtual import dry_run_session
+    from app.dryruns.service import dry_run_session
 
     s = make_session(
         api,

@@ -16,10 +16,13 @@ from sqlalchemy.orm import Session
 from app.db import utcnow
 from app.experiments import service as experiments
 from app.protocols import MANEUVERABILITY_SCALE, PERFORMANCE_SCALE, Prompt, Protocol, next_prompt
+from app.responses import service as answers
 from app.responses.service import answer_dict
 from app.sessions import repository as repo
+from app.sessions import service as sessions
 from app.sessions.models import ExperimentSession, Trial
 from app.subjects import service as subjects
+from app.tablet import service as tablet_service
 
 OPEN_STATUSES = ("scheduled", "running", "paused")
 # A virtual session with no trial started or completed for this long is not being dry-run.
@@ -72,22 +75,9 @@ class TabletStatus:
 
 
 def tablet_status(db: Session, session_id: int) -> TabletStatus:
-    """The paired tablet's status, from ``app.tablet.service.tablet_status(db, session_id)`` once
-    the tablet package provides it (a dict or an object with ``paired``, ``online``,
-    ``last_seen_at``); "not paired" while it does not."""
-    try:
-        from app.tablet.service import tablet_status as provided
-    except ImportError:
-        return TabletStatus()
-    status = provided(db, session_id)
-    if status is None:
-        return TabletStatus()
-    get = status.get if isinstance(status, dict) else (lambda name, default=None: getattr(status, name, default))
-    return TabletStatus(
-        paired=bool(get("paired", False)),
-        online=bool(get("online", False)),
-        last_seen=get("last_seen_at", None) or get("last_seen", None),
-    )
+    """The paired tablet's status (`app.tablet.service.tablet_status`)."""
+    status = tablet_service.tablet_status(db, session_id)
+    return TabletStatus(paired=status["paired"], online=status["online"], last_seen=status["last_seen_at"])
 
 
 _RATING_WORDS = {**{v: w for v, w in MANEUVERABILITY_SCALE}}
@@ -199,7 +189,6 @@ def _eta(db: Session, session: ExperimentSession, remaining: int, duration_s: fl
 
 
 def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -> RunnerView:
-    from app.sessions import service as sessions
 
     session = sessions.get_session(db, session_id)
     experiment = experiments.get_experiment(db, session.experiment_id)
@@ -214,7 +203,7 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
         dry_run_active = bool(stamps) and (utcnow() - max(stamps)).total_seconds() < DRY_RUN_IDLE_S
     responses, prompt = [], None
     if trial is not None:
-        stored = repo.responses_of_trial(db, trial.id)
+        stored = answers.open_responses(db, trial.id)
         responses = _response_lines(protocol, stored)
         if trial.state == "awaiting_responses":
             prompt = next_prompt(protocol, [answer_dict(r) for r in stored], trial_seed=trial.trial_seed)

@@ -12,12 +12,17 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from app.db import Database
+from app.errors import Conflict
+from app.experiments.service import get_experiment
 from app.protocols import Protocol, next_prompt
 from app.responses import service as responses
 from app.sessions import repository as repo
 from app.sessions import rig
 from app.sessions import service as sessions
 from app.sessions.runner import run_trial_now
+from app.sessions.schemas import SessionCreate
+from app.subjects import service as subjects
+from app.subjects.schemas import SubjectCreate
 from sim_backend import SimResult, VirtualSubject
 
 ACTOR = "virtual-subject"
@@ -78,7 +83,7 @@ def dry_run_session(database: Database, session_id: int, *, max_reruns: int = 3)
                 continue
             session = sessions.get_session(db, trial.session_id)
             protocol = sessions.protocol_of_session(db, session)
-            already = len(repo.responses_of_trial(db, trial.id))
+            already = len(responses.open_responses(db, trial.id))
             for n, answer in enumerate(virtual_answers(db, protocol, session, trial)):
                 if n < already:
                     continue
@@ -90,10 +95,6 @@ def create_dry_run_session(db: Session, experiment_id: int, *, actor: str):
 
     The caller starts the dry run (`dry_run_session`) once this has committed.
     """
-    from app.experiments.service import get_experiment
-    from app.sessions.schemas import SessionCreate
-    from app.subjects import service as subjects
-    from app.subjects.schemas import SubjectCreate
 
     experiment = get_experiment(db, experiment_id)
     n = repo.count_sessions(db, experiment.id) + 1
@@ -107,7 +108,6 @@ def create_dry_run_session(db: Session, experiment_id: int, *, actor: str):
 
 def check_dry_runnable(db: Session, session_id: int):
     """Only an open session with a virtual operator is dry-run (409 otherwise)."""
-    from app.errors import Conflict
 
     session = sessions.get_session(db, session_id)
     if session.operator != "virtual":

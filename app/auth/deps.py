@@ -9,11 +9,15 @@ from typing import Annotated
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
-from app.accounts import security, service
+from app.accounts import security
+from app.accounts.cookies import csrf_token_for_request
 from app.accounts.principal import Principal
+from app.auth import service
 from app.db import Database
 from app.deps import SAFE_METHODS, DbSession
 from app.errors import Forbidden, Unauthorized
+from app.tablet.security import DEVICE_COOKIE, device_csrf_token
+from app.web.errors import LoginRequired
 
 __all__ = [
     "AdminPrincipal",
@@ -21,6 +25,7 @@ __all__ = [
     "CurrentPrincipal",
     "LoginDbSession",
     "OptionalPrincipal",
+    "PageUser",
     "Principal",
     "SubjectPrincipal",
     "csrf_token_for_request",
@@ -52,7 +57,6 @@ def get_principal(request: Request, db: DbSession) -> Principal | None:
 
     An invalid bearer token is a 401; an unknown or expired cookie is anonymous.
     """
-    from app.tablet.security import DEVICE_COOKIE
 
     writing = request.method not in SAFE_METHODS
     cookie, bearer, device = (
@@ -147,7 +151,6 @@ def require_subject(
     to anything but a device cookie, and the experimenter routes 403 to a device cookie.
     A plain ``def``: FastAPI runs it in the thread pool, off the event loop.
     """
-    from app.tablet.security import DEVICE_COOKIE, device_csrf_token
 
     writing = request.method not in SAFE_METHODS
     device_token = request.cookies.get(DEVICE_COOKIE)
@@ -167,14 +170,6 @@ def require_subject(
     else:
         _touch_after_read(request, principal, writing)
     return principal
-
-
-def csrf_token_for_request(request: Request) -> str | None:
-    """The CSRF token of the request's session cookie, for hidden fields in HTML forms."""
-    session_token = request.cookies.get(security.SESSION_COOKIE)
-    if not session_token:
-        return None
-    return security.csrf_token_for(request.app.state.secret_key, session_token)
 
 
 def get_login_db(request: Request) -> Iterator[Session]:
@@ -204,3 +199,21 @@ CurrentPrincipal = Annotated[Principal, Depends(require_user)]
 AdminPrincipal = Annotated[Principal, Depends(require_admin)]
 SubjectPrincipal = Annotated[Principal, Depends(require_subject)]
 LoginDbSession = Annotated[Session, Depends(get_login_db, scope="function")]
+
+
+async def require_page_user(request: Request, principal: OptionalPrincipal) -> Principal:
+    """An experimenter or admin by cookie; CSRF checked on writes as for the JSON API.
+
+    Marks the request as a page request, so errors come back as HTML (`app.web.errors`).
+    """
+    request.state.page = True
+    if principal is None:
+        raise LoginRequired()
+    await require_principal(request, principal)
+    if not principal.is_user:
+        raise Forbidden("an experimenter or admin account is required")
+    request.state.principal = principal
+    return principal
+
+
+PageUser = Annotated[Principal, Depends(require_page_user)]

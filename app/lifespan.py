@@ -1,0 +1,74 @@
+"""What each server process starts and stops around its requests: the trial runner and
+its lost-run watchdog, and (when serving) the worker's warm-up."""
+
+from __future__ import annotations
+
+import gc
+import logging
+from collections.abc import AsyncIterator, Callable
+from contextlib import AbstractAsyncContextManager, asynccontextmanager
+
+from fastapi import FastAPI
+
+from app.config import Settings
+from app.db import Database
+from app.sessions.rig import RigConfig, warm_up
+from app.sessions.runner import TrialRunner
+from app.web.templating import environment
+
+log = logging.getLogger("assistlab")
+
+
+def prepare_worker() -> None:
+    """Warm this worker up before its first request.
+
+    A worker's first trial loads the compiled kernels (about 0.8 s holding the GIL), its
+    first page compiles the templates (up to 0.4 s), and a full garbage collection walks
+    every object of the imported libraries (50–150 ms); each would stall all of the
+    worker's requests, and a write among them would hold the SQLite lock meanwhile.
+    ``gc.freeze`` moves what exists after start-up into the permanent generation, so a
+    full collection walks only what requests create.
+    """
+    seconds = warm_up()
+    for name in environment.list_templates(extensions=("html",)):
+        environment.get_template(name)
+    gc.collect()
+    gc.freeze()
+    log.info("worker ready: kernels loaded in %.2f s, %d start-up objects frozen", seconds, gc.get_freeze_count())
+
+
+def lost_run_check_interval_s(settings: Settings) -> float:
+    """How often each worker looks for lost trial runs: a third of the grace period
+    (ASSISTLAB_STALE_RUN_GRACE_S), between 0.1 and 10 s."""
+    return min(10.0, max(0.1, settings.stale_run_grace_s / 3))
+
+
+def make_lifespan(
+    settings: Settings, database: Database, *, serving: bool
+) -> Callable[[FastAPI], AbstractAsyncContextManager[None]]:
+    """The app's lifespan: start this process's trial runner, stop it at the end.
+
+    ``serving`` (each worker of ``assistlab serve``): warm the worker up first.
+    """
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # this lifespan's own runner: a second lifespan of the same app (tests) must not
+        # leave the first runner's threads running when it ends
+        runner = TrialRunner(database, config=RigConfig.from_settings(settings), data_dir=settings.data_dir)
+        outer = getattr(app.state, "runner", None)
+        app.state.runner = runner
+        runner.recover()
+        runner.start_watchdog(lost_run_check_interval_s(settings))
+        if serving:
+            prepare_worker()
+        try:
+            yield
+        finally:
+            runner.shutdown()
+            if getattr(app.state, "runner", None) is runner:
+                # no trial is handed to a runner that has stopped: the app gets back the
+                # runner of an outer lifespan, if one is still running, or none (503)
+                app.state.runner = outer
+
+    return lifespan

@@ -1,0 +1,30 @@
+"""The report page: ``GET /experiments/{id}/report``, one self-contained HTML file."""
+
+from __future__ import annotations
+
+from fastapi import Query
+from fastapi.responses import HTMLResponse
+
+from app.auth.deps import CurrentPrincipal
+from app.deps import DbSession, EntityId, make_router
+from app.experiments import service as experiments
+from app.reports import render
+
+router = make_router(tags=["reports"])
+
+
+@router.get("/experiments/{experiment_id}/report", response_class=HTMLResponse)
+def report_page(
+    experiment_id: EntityId,
+    db: DbSession,
+    principal: CurrentPrincipal,
+    trials: str | None = Query(
+        None, description="trial ids for the trajectories, e.g. 1,2 (default: the first trial of each box size)"
+    ),
+    compare: int | None = Query(None, ge=1, le=2**31 - 1, description="another experiment's id (Tables 6-7)"),
+) -> HTMLResponse:
+    """The self-contained HTML report, with a CSP of its own (see ``render.REPORT_CSP``)."""
+    experiment = experiments.get_experiment(db, experiment_id)
+    other = experiments.get_experiment(db, compare) if compare is not None else None
+    html = render.render_report(db, experiment, trial_ids=render.parse_trial_ids(trials), compare_with=other)
+    return HTMLResponse(html, headers={"Content-Security-Policy": render.REPORT_CSP})

@@ -1,0 +1,23 @@
+"""Queries of responses."""
+
+from __future__ import annotations
+
+from sqlalchemy import bindparam, select
+from sqlalchemy.orm import Session
+
+from app.responses.models import Response
+
+# Built once: the answer path runs it on every answer.
+_OPEN_RESPONSES_OF_TRIAL = (
+    select(Response)
+    .where(Response.trial_id == bindparam("trial_id"), Response.retracted_at.is_(None))
+    .order_by(Response.id)
+)
+
+
+def responses_of_trial(db: Session, trial_id: int) -> list[Response]:
+    return list(db.scalars(_OPEN_RESPONSES_OF_TRIAL, {"trial_id": trial_id}))
+
+
+def responses_of_session(db: Session, session_id: int) -> list[Response]:
+    return list(db.scalars(select(Response).where(Response.session_id == session_id).order_by(Response.id)))
