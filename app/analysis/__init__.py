@@ -35,7 +35,7 @@ from .perceived_weight import (
     series_estimate,
     summarize_perceived_weight,
 )
-from .psychometric import PsychometricFit, fit_psychometric
+from .psychometric import PsychometricFit, fit_psychometric, pool_trials
 from .tables import (
     CONDITION_KEYS,
     CRITERIA,
@@ -62,6 +62,7 @@ __all__ = [
     "signed_rank_test",
     "PsychometricFit",
     "fit_psychometric",
+    "pool_trials",
     "CENSORED",
     "JUDGEMENTS",
     "PerceivedWeightSummary",

@@ -9,7 +9,6 @@ responses, are left out (the `json` export keeps them all, with their state).
 from __future__ import annotations
 
 import functools
-import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -254,7 +253,7 @@ def _pse_item(per_ref: dict[float, list[int]]) -> Item:
         fit = fit_psychometric(levels, n_ref_heavier, n_total, n_boot=0)
     except ValueError:
         return ("perceived_weight_kg", "pse_not_converged", None, None)
-    if not fit.converged or not math.isfinite(fit.pse):
+    if fit.pse is None or fit.status in ("not_converged", "flat"):
         return ("perceived_weight_kg", "pse_not_converged", None, None)
     return ("perceived_weight_kg", "pse_extrapolated" if fit.extrapolated else "pse", float(fit.pse), None)
 
