@@ -17,7 +17,7 @@ apa
     APA-style text for the report.
 """
 
-from .anova import ROW_KEYS, AnovaResult, anova
+from .anova import ERROR_VARIANCE_RTOL, ROW_KEYS, AnovaResult, anova
 from .apa import format_chi2, format_f, format_m_sd, format_p, format_t, no_leading_zero
 from .nonparametric import (
     FriedmanResult,
@@ -45,6 +45,7 @@ from .tables import (
     criterion_scores,
     describe,
     force_excess,
+    force_excess_summary,
     maneuverability_table,
     measure_table,
     perceived_weight_table,
@@ -52,6 +53,7 @@ from .tables import (
 
 __all__ = [
     "ROW_KEYS",
+    "ERROR_VARIANCE_RTOL",
     "AnovaResult",
     "anova",
     "FriedmanResult",
@@ -77,6 +79,7 @@ __all__ = [
     "criterion_scores",
     "describe",
     "force_excess",
+    "force_excess_summary",
     "maneuverability_table",
     "measure_table",
     "perceived_weight_table",

@@ -21,7 +21,15 @@ from scipy import special
 
 from ._data import as_columns, as_name_list, cell_means, factorize, numeric_column
 
-__all__ = ["AnovaResult", "anova", "ROW_KEYS"]
+__all__ = ["AnovaResult", "anova", "ROW_KEYS", "ERROR_VARIANCE_RTOL"]
+
+#: Error sums of squares at or below this fraction of the total sum of squares count as
+#: "no error variance": F, p and the effect sizes are then None (never inf or 1e32).
+ERROR_VARIANCE_RTOL = 1e-10
+NO_ERROR_VARIANCE = (
+    "no error variance: the error sum of squares is at most 1e-10 of the total, so F, p and the "
+    "effect sizes are not defined"
+)
 
 #: Keys of every row of :attr:`AnovaResult.rows`, in display order.
 ROW_KEYS = (
@@ -152,7 +160,12 @@ def anova(
     effect's orthonormal contrasts (pooled within groups in mixed designs).
     Huynh-Feldt: the Huynh-Feldt-Lecoutre form of R ``car``/``afex``/``ez``,
     ``((N - g + 1) d GG - 2) / (d (N - g - d GG))`` capped at 1, which for ``g = 1``
-    is the original Huynh-Feldt formula (``pingouin.epsilon(correction="hf")``).
+    is the original Huynh-Feldt formula (``pingouin.epsilon(correction="hf")``); when
+    its denominator is not positive (N - g <= d GG, e.g. 2 subjects) it is undefined
+    and epsilon HF is epsilon GG. Error sums of squares at most
+    :data:`ERROR_VARIANCE_RTOL` times the total sum of squares mean no error
+    variance: F, p and the effect sizes of the rows tested against that error are
+    None and ``notes`` says "no error variance".
     Mauchly's p uses R's second-order chi-square approximation. A 1-df effect has
     epsilon 1 and no Mauchly test. Generalized eta squared treats every factor as
     manipulated (Olejnik & Algina 2003; ``ez``/``afex`` default).
@@ -208,12 +221,12 @@ def _row(source: str, ss: float, df: int, **values: Any) -> dict[str, Any]:
     return row
 
 
-def _f_test(ss: float, df: int, ss_err: float, df_err: int) -> tuple[float, float]:
-    ms_err = ss_err / df_err
-    if ms_err > 0:
-        F = (ss / df) / ms_err
+def _f_test(ss: float, df: int, ss_err: float, df_err: int, floor: float = 0.0) -> tuple[float | None, float | None]:
+    """F and p, or (None, None) when the error SS is at most ``floor`` (no error variance)."""
+    if ss_err > floor and ss_err > 0:
+        F = (ss / df) / (ss_err / df_err)
         return F, float(special.fdtrc(df, df_err, F))
-    return (np.inf, 0.0) if ss > 0 else (np.nan, np.nan)
+    return None, None
 
 
 def _ratio(num: float, den: float) -> float | None:
@@ -334,6 +347,9 @@ def _between_anova(data: Any, dv: str, between: list[str], subject: str | None, 
 
     full = frozenset(terms)
     rss_full = rss(full)
+    floor = ERROR_VARIANCE_RTOL * float(yc @ yc)
+    if rss_full <= floor:
+        notes.append(NO_ERROR_VARIANCE)
     rows = []
     for i, term in enumerate(terms):
         if ss_type == 1:
@@ -346,8 +362,8 @@ def _between_anova(data: Any, dv: str, between: list[str], subject: str | None, 
             ss = rss(full - {term}) - rss_full
         ss = max(ss, 0.0)
         df = prod(shape[j] - 1 for j in term)
-        F, p = _f_test(ss, df, rss_full, df_resid)
-        np2 = _ratio(ss, ss + rss_full)
+        F, p = _f_test(ss, df, rss_full, df_resid, floor)
+        np2 = _ratio(ss, ss + rss_full) if F is not None else None
         rows.append(
             _row(
                 " * ".join(between[j] for j in term),
@@ -475,26 +491,29 @@ def _within_anova(data: Any, dv: str, within: list[str], between: str | None, su
         effects.append((term, d, ss, ss_inter, ss_err, sph))
 
     ss_error_total = ss_subj_err + sum(e[4] for e in effects)
+    centred = Y - Y.mean()
+    floor = ERROR_VARIANCE_RTOL * float((centred * centred).sum())
+    null_rows: list[str] = []
 
     def within_row(source, ss, df, ss_err, df_err, sph):
-        F, p = _f_test(ss, df, ss_err, df_err)
+        F, p = _f_test(ss, df, ss_err, df_err, floor)
         gg, hf, w, p_w = sph
-        p_gg = float(special.fdtrc(df * gg, df_err * gg, F)) if np.isfinite(F) else p
-        p_hf = (
-            float(special.fdtrc(df * hf, df_err * hf, F))
-            if hf is not None and np.isfinite(F)
-            else (p if hf is not None else None)
-        )
+        if F is None:
+            null_rows.append(source)
+            p_gg = p_hf = None
+        else:
+            p_gg = float(special.fdtrc(df * gg, df_err * gg, F))
+            p_hf = float(special.fdtrc(df * hf, df_err * hf, F)) if hf is not None else None
         return _row(
             source,
             ss,
             df,
             F=F,
             p=p,
-            np2=_ratio(ss, ss + ss_err),
+            np2=_ratio(ss, ss + ss_err) if F is not None else None,
             df_error=df_err,
             ss_error=ss_err,
-            ges=_ratio(ss, ss + ss_error_total),
+            ges=_ratio(ss, ss + ss_error_total) if F is not None else None,
             eps_gg=gg,
             p_gg=p_gg,
             eps_hf=hf,
@@ -511,7 +530,9 @@ def _within_anova(data: Any, dv: str, within: list[str], between: str | None, su
         if len(within) == 1:
             # Randomized block: subjects tested against the same residual as the treatment.
             _, d, _, _, ss_err, _ = effects[0]
-            F, p = _f_test(ss_subjects, N - 1, ss_err, d * df_s)
+            F, p = _f_test(ss_subjects, N - 1, ss_err, d * df_s, floor)
+            if F is None:
+                null_rows.append(subject)
             rows.append(
                 _row(
                     subject,
@@ -519,7 +540,7 @@ def _within_anova(data: Any, dv: str, within: list[str], between: str | None, su
                     N - 1,
                     F=F,
                     p=p,
-                    np2=_ratio(ss_subjects, ss_subjects + ss_err),
+                    np2=_ratio(ss_subjects, ss_subjects + ss_err) if F is not None else None,
                     df_error=d * df_s,
                     ss_error=ss_err,
                 )
@@ -532,7 +553,9 @@ def _within_anova(data: Any, dv: str, within: list[str], between: str | None, su
         for full_term in _terms(len(names_all)):
             source = " * ".join(names_all[j] for j in full_term)
             if full_term == (0,):
-                F, p = _f_test(ss_between, G - 1, ss_subj_err, df_s)
+                F, p = _f_test(ss_between, G - 1, ss_subj_err, df_s, floor)
+                if F is None:
+                    null_rows.append(source)
                 rows.append(
                     _row(
                         source,
@@ -540,10 +563,10 @@ def _within_anova(data: Any, dv: str, within: list[str], between: str | None, su
                         G - 1,
                         F=F,
                         p=p,
-                        np2=_ratio(ss_between, ss_between + ss_subj_err),
+                        np2=_ratio(ss_between, ss_between + ss_subj_err) if F is not None else None,
                         df_error=df_s,
                         ss_error=ss_subj_err,
-                        ges=_ratio(ss_between, ss_between + ss_error_total),
+                        ges=_ratio(ss_between, ss_between + ss_error_total) if F is not None else None,
                     )
                 )
                 continue
@@ -553,6 +576,8 @@ def _within_anova(data: Any, dv: str, within: list[str], between: str | None, su
                 rows.append(within_row(source, ss_inter, (G - 1) * d, ss_err, d * df_s, sph))
             else:
                 rows.append(within_row(source, ss, d, ss_err, d * df_s, sph))
+    if null_rows:
+        notes.append(f"{NO_ERROR_VARIANCE} ({', '.join(null_rows)}).")
     if any(d > df_s for _, d, *_ in effects):
         notes.append(
             f"Mauchly's test needs at least as many error degrees of freedom ({df_s}) as "
@@ -590,7 +615,11 @@ def _sphericity(R: np.ndarray, df_resid: int, n_cells: int):
     tr2 = float((M * M).sum())
     gg = min(tr * tr / (d * tr2), 1.0) if tr2 > 0 else 1.0
     den = d * (df_resid - d * gg)
-    hf = min(((df_resid + 1) * d * gg - 2) / den, 1.0) if den > 0 else 1.0
+    # With too few subjects (N - g <= d GG) the Huynh-Feldt estimator's denominator is
+    # not positive and the estimator undefined: fall back to GG, the conservative
+    # estimate, rather than to 1 (no correction).
+    raw = ((df_resid + 1) * d * gg - 2) / den if den > 1e-9 * d else None
+    hf = min(raw, 1.0) if raw is not None and raw >= 1.0 / d else gg
     if df_resid < d:
         return gg, hf, None, None
     sign, logdet = np.linalg.slogdet(M)

@@ -148,31 +148,50 @@ def friedman(data: Any, dv: str, within: str | Sequence[str], subject: str) -> F
 
 
 def adjust_pvalues(p: Sequence[float], method: str | None = "holm") -> list[float]:
-    """Adjust p values for multiple comparisons.
+    """Adjust p values for multiple comparisons, as R ``p.adjust``.
 
     Parameters
     ----------
     p : sequence of float
-    method : {"holm", "bonferroni", "none", None}
-        Holm's step-down method (as R ``p.adjust``), Bonferroni, or no adjustment.
+        NaN (or None) marks a test that could not be run: it stays NaN and, as in R,
+        does not count as a test.
+    method : {"holm", "bh", "bonferroni", "none", None}
+        Holm's step-down method, Benjamini-Hochberg's false discovery rate
+        (``"BH"`` in R), Bonferroni, or no adjustment.
 
     Returns
     -------
     list of float
+
+    Examples
+    --------
+    >>> adjust_pvalues([0.01, float("nan"), 0.04])
+    [0.02, nan, 0.04]
     """
-    p = np.asarray(p, dtype=float)
-    m = p.size
+    p = np.array([np.nan if v is None else v for v in p], dtype=float)
+    out = np.full(p.size, np.nan)
+    ok = np.flatnonzero(~np.isnan(p))
+    q = p[ok]
+    m = q.size
     if method in (None, "none"):
         return p.tolist()
     if method == "bonferroni":
-        return np.minimum(p * m, 1.0).tolist()
-    if method == "holm":
-        order = np.argsort(p, kind="stable")
-        stepped = np.maximum.accumulate(p[order] * (m - np.arange(m)))
-        out = np.empty(m)
-        out[order] = np.minimum(stepped, 1.0)
-        return out.tolist()
-    raise ValueError(f"p_adjust must be 'holm', 'bonferroni' or 'none'; got {method!r}")
+        out[ok] = np.minimum(q * m, 1.0)
+    elif method == "holm":
+        order = np.argsort(q, kind="stable")
+        stepped = np.maximum.accumulate(q[order] * (m - np.arange(m)))
+        adj = np.empty(m)
+        adj[order] = np.minimum(stepped, 1.0)
+        out[ok] = adj
+    elif method == "bh":
+        order = np.argsort(q, kind="stable")[::-1]
+        stepped = np.minimum.accumulate(q[order] * m / (m - np.arange(m)))
+        adj = np.empty(m)
+        adj[order] = np.minimum(stepped, 1.0)
+        out[ok] = adj
+    else:
+        raise ValueError(f"p_adjust must be 'holm', 'bh', 'bonferroni' or 'none'; got {method!r}")
+    return out.tolist()
 
 
 def signed_rank_test(d: Sequence[float]) -> tuple[float, float]:
@@ -250,8 +269,8 @@ def pairwise_wilcoxon(
     """
     name = _one_within(within, "pairwise_wilcoxon")
     method = "none" if p_adjust is None else p_adjust
-    if method not in ("holm", "bonferroni", "none"):
-        raise ValueError(f"p_adjust must be 'holm', 'bonferroni' or 'none'; got {p_adjust!r}")
+    if method not in ("holm", "bh", "bonferroni", "none"):
+        raise ValueError(f"p_adjust must be 'holm', 'bh', 'bonferroni' or 'none'; got {p_adjust!r}")
     notes: list[str] = []
     cols = as_columns(data, [dv, subject, name])
     cm = cell_means(cols, dv, subject, [name], notes)

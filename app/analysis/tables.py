@@ -31,6 +31,7 @@ __all__ = [
     "compare_experiments",
     "criterion_scores",
     "force_excess",
+    "force_excess_summary",
 ]
 
 #: Keys that identify a condition: mass law or mass set, and box size.
@@ -456,3 +457,46 @@ def force_excess(
             }
         )
     return rows
+
+
+def force_excess_summary(rows: Iterable[Mapping[str, Any]], by: Sequence[str] = CONDITION_KEYS) -> list[dict[str, Any]]:
+    """Cohort means of :func:`force_excess` rows per condition, both sides over the same subjects.
+
+    PLF, perceived weight and their difference are averaged over the subjects whose
+    perceived weight is uncensored, so ``excess_N`` is exactly ``plf_N - perceived_N``;
+    censored subjects are counted, never mixed into one side only.
+
+    Parameters
+    ----------
+    rows : iterable of mapping
+        Rows of :func:`force_excess`.
+    by : sequence of str, default CONDITION_KEYS
+        Condition keys to group by (those absent from every row are dropped).
+
+    Returns
+    -------
+    list of dict
+        The ``by`` keys, ``n`` (subjects averaged), ``mean``/``sd`` of ``excess_N``,
+        ``plf_N``, ``perceived_N``, ``excess_N`` (means) and ``n_censored``.
+    """
+    rows = _records(rows, "rows")
+    keys = _present_keys(rows, list(by))
+    out = []
+    for key, group in _groups(rows, keys):
+        paired = [r for r in group if r.get("excess_N") is not None]
+        n, mean, sd = _mean_sd([float(r["excess_N"]) for r in paired])
+        plf = _mean_sd([float(r["plf_N"]) for r in paired])[1]
+        perceived = _mean_sd([float(r["perceived_N"]) for r in paired])[1]
+        out.append(
+            {
+                **dict(zip(keys, key)),
+                "n": n,
+                "mean": mean,
+                "sd": sd,
+                "plf_N": plf,
+                "perceived_N": perceived,
+                "excess_N": mean,
+                "n_censored": sum(1 for r in group if r.get("censored")),
+            }
+        )
+    return out

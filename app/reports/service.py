@@ -20,6 +20,7 @@ from app.analysis import (
     criterion_scores,
     describe,
     force_excess,
+    force_excess_summary,
     format_f,
     maneuverability_table,
     measure_table,
@@ -210,15 +211,8 @@ def analyze_records(
         else []
     )
     cond_keys = [k for k in FACTORS if any(r.get(k) is not None for r in excess_rows)]
-    excess = describe(excess_rows, by=cond_keys, value="excess_N") if excess_rows else []
-    groups: dict[tuple, list[dict[str, Any]]] = {}
-    for r in excess_rows:
-        groups.setdefault(tuple(r.get(k) for k in cond_keys), []).append(r)
-    for row in excess:
-        group = groups.get(tuple(row[k] for k in cond_keys), [])
-        row["plf_N"] = _mean([r["plf_N"] for r in group])
-        row["perceived_N"] = _mean([r["perceived_N"] for r in group if r["perceived_N"] is not None])
-        row["n_censored"] = sum(1 for r in group if r["censored"])
+    # Both sides over the same (uncensored) subjects.
+    excess = force_excess_summary(excess_rows, by=cond_keys) if excess_rows else []
 
     anovas = []
     uncensored = [o for o in weights if o["value"] is not None]
