@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from app.analysis import anova
+from app.analysis import anova, fit_psychometric
 
 N_SUBJECTS = 280
 TARGET_SPEEDUP = 5.0
@@ -77,6 +77,20 @@ def main() -> None:
     print(
         f"| max relative difference (SS, F, p, ges, ε_GG, p_GG) | {rel:.1e} | 0 | ≤ 1e-8 "
         f"({'met' if rel <= 1e-8 else 'NOT met'}) |"
+    )
+    _bench_psychometric()
+
+
+def _bench_psychometric() -> None:
+    """One default psychometric fit (lapse, profile intervals, 200-sample deviance test)
+    beside the GLM without lapse or intervals, measured in the same run."""
+    levels = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07]
+    heavier, total = [1, 3, 6, 11, 15, 18, 19], [20] * 7
+    fit_t, _ = _best_of(lambda: fit_psychometric(levels, heavier, total), 10)
+    glm_t, _ = _best_of(lambda: fit_psychometric(levels, heavier, total, n_boot=0, lapse=0.0), 10)
+    print(
+        f"| `fit_psychometric` default call (7 levels) | {fit_t * 1e3:.1f} ms "
+        f"| GLM, no lapse, intervals only {glm_t * 1e3:.1f} ms | ≤ 50 ms ({'met' if fit_t <= 0.05 else 'NOT met'}) |"
     )
 
 
