@@ -6,7 +6,7 @@ UV     := $(VENV)/bin/uv
 HOST   ?= 127.0.0.1
 PORT   ?= 8000
 
-.PHONY: run test test-pg bench bench-load lock clean
+.PHONY: run test test-fast check chromium bench bench-load lock clean
 
 $(VENV)/bin/uv:
 	$(PYTHON) -m venv $(VENV)
@@ -26,8 +26,33 @@ run: $(VENV)/.run-installed
 	$(VENV)/bin/assistlab demo
 	ASSISTLAB_RIG=$${ASSISTLAB_RIG:-sim-paced} $(VENV)/bin/assistlab serve --host $(HOST) --port $(PORT)
 
-test: $(VENV)/.test-installed
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+# The whole suite: two workers (pytest-xdist), then the real-time tests alone. The browser
+# tests need Debian's Chromium: installed here when we may (root with apt-get), else make
+# says how and stops.
+test: $(VENV)/.test-installed chromium
+	$(PY) -m pytest -q -n 2 -m "not serial $(and $(MARKS),and ($(MARKS)))" $(PYTEST_ARGS)
+	$(PY) -m pytest -q -m "serial $(and $(MARKS),and ($(MARKS)))" $(PYTEST_ARGS) || [ $$? = 5 ]  # 5: none selected
+
+# The quick loop: pure packages and unit tests, no browser, crash, fuzz, load or slow tests.
+test-fast: $(VENV)/.test-installed
+	$(PY) -m pytest -q -n auto -m "not (browser or crash or fuzz or load or slow)" $(PYTEST_ARGS)
+
+# Lint, format and the import-layer contracts of pyproject.toml.
+check: $(VENV)/.test-installed
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/lint-imports
+
+chromium:
+	@test -x /usr/bin/chromium || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium || \
+	    { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; }; \
+	  else \
+	    echo "make test: the browser tests need Debian's chromium at /usr/bin/chromium:"; \
+	    echo "  sudo apt-get install chromium   (or run make test-fast, which has no browser tests)"; \
+	    exit 1; \
+	  fi; }
 
 bench: $(VENV)/.test-installed
 	$(PY) -m bench

@@ -148,13 +148,51 @@ def repo_root() -> Path:
     return Path(__file__).resolve().parent.parent
 
 
-_PURE = ("sim_backend", "analysis", "protocols")
+_PURE = ("sim_backend", "analysis", "protocols", "procedures")
+# The slow groups (pyproject.toml's markers), by file: `make test-fast` leaves them out.
+_GROUPS = {
+    "browser": ("tests/browser/",),
+    "crash": ("tests/reliability/test_crash_consistency.py",),
+    "fuzz": ("tests/reliability/test_openapi_fuzz.py", "tests/reliability/test_trial_lifecycle_machine.py"),
+    "load": ("tests/reliability/test_tablet_concurrency.py",),
+    # Each of these takes several seconds alone: whole-program subprocesses, long
+    # simulations, simulated cohorts of studies.
+    "slow": (
+        "tests/test_cli.py",
+        "tests/exports/test_cli.py",
+        "tests/test_writer_gate.py::test_a_served_worker",
+        "tests/test_writer_gate.py::test_another_process",
+        "tests/security/test_role_matrix.py::test_role_matrix",
+        "tests/sim_backend/test_simulate.py::test_batch_metrics_equal_single_runs",
+        "tests/sim_backend/test_batch_perf_equivalence.py",
+        "tests/sim_backend/test_controller.py::test_python_stepping_reproduces_simulate",
+        "tests/sim_backend/test_realtime.py",
+        "tests/sim_backend/test_udp.py",
+        "tests/reliability/test_rig_faults.py",
+        "tests/procedures/test_convergence.py",
+    ),
+    # Real-time loops that must keep 1 ms deadlines: `make test` runs them after the
+    # parallel part, alone, so that another test cannot take their core.
+    "serial": (
+        "tests/sim_backend/test_realtime.py",
+        "tests/sim_backend/test_udp.py",
+        "tests/reliability/test_rig_faults.py",
+        "tests/browser/test_dashboard.py::test_live_trace",
+    ),
+}
 
 
 def pytest_collection_modifyitems(config, items):
     """Tests of the pure packages never touch a database: mark them so the PostgreSQL
-    pass of CI (``-m 'not nodb'``) skips running them twice."""
+    pass of CI (``-m 'not nodb'``) skips running them twice. Mark the slow groups."""
+    root = Path(__file__).resolve().parent.parent
     for item in items:
-        parts = Path(str(item.fspath)).parts
+        path = Path(str(item.fspath))
+        parts = path.parts
         if "tests" in parts and parts[parts.index("tests") + 1] in _PURE:
             item.add_marker(pytest.mark.nodb)
+        relative = path.relative_to(root).as_posix() if path.is_relative_to(root) else ""
+        nodeid = relative + item.nodeid[item.nodeid.index("::") :] if "::" in item.nodeid else relative
+        for marker, prefixes in _GROUPS.items():
+            if nodeid.startswith(prefixes):
+                item.add_marker(getattr(pytest.mark, marker))

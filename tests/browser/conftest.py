@@ -3,7 +3,6 @@ database) and Debian's Chromium driven by Playwright. Screenshots go to test-art
 
 from __future__ import annotations
 
-import os
 import shutil
 from pathlib import Path
 
@@ -48,9 +47,11 @@ def live_server(database_url, tmp_path):
 @pytest.fixture(scope="session")
 def browser():
     if not Path(CHROMIUM).exists():
-        if os.environ.get("CI"):
-            pytest.fail(f"{CHROMIUM} is missing: .ci/run must install Debian's chromium")
-        pytest.skip("Debian's chromium is not installed here (apt-get install chromium); CI installs it")
+        # Never a silent skip: a run that cannot drive the browser says so and fails.
+        pytest.fail(
+            f"{CHROMIUM} is missing: install Debian's chromium (`make test` does when it runs as root; "
+            "`apt-get install chromium`), or leave the browser tests out with `-m 'not browser'`"
+        )
     from playwright.sync_api import sync_playwright
 
     pw = sync_playwright().start()
