@@ -10,7 +10,8 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, computed_field
 
-from app.protocols.errors import AnswerRejected
+from app.protocols.adaptive import AdaptiveStimulus
+from app.protocols.errors import AnswerRejected, ProtocolError
 from app.protocols.schema import Protocol, WeightEstimationInstrument
 
 __all__ = [
@@ -18,6 +19,7 @@ __all__ = [
     "PERFORMANCE_SCALE",
     "CRITERION_LABELS",
     "JUDGEMENT_LABELS",
+    "INTERVAL_LABELS",
     "Choice",
     "Prompt",
     "SeriesOutcome",
@@ -58,10 +60,13 @@ CRITERION_LABELS: dict[str, str] = {
     "ease_of_use": "Ease of use",
 }
 JUDGEMENT_LABELS: dict[str, str] = {"heavier": "heavier", "same": "the same", "lighter": "lighter"}
+INTERVAL_LABELS: dict[str, str] = {"first": "the first", "second": "the second"}
 
 _SERIES_JUDGEMENTS = ("heavier", "same", "lighter")
 _FORCED_JUDGEMENTS = ("heavier", "lighter")
-_ANSWER_KINDS = ("maneuverability", "performance", "weight_judgement", "weight_estimate")
+_INTERVALS = ("first", "second")
+_ANSWER_KINDS = ("maneuverability", "performance", "weight_judgement", "weight_estimate", "interval_judgement")
+Method = Literal["descending_series", "constant_stimuli", "staircase", "quest", "method_of_limits"]
 _MODEL = ConfigDict(extra="forbid", frozen=True)
 
 
@@ -78,21 +83,24 @@ class Prompt(BaseModel):
     """The next question of a trial.
 
     ``reference_kg`` is for the service; the subject sees only ``reference_label``
-    (use :meth:`for_subject`).
+    (use :meth:`for_subject`). An adaptive trial asks one comparison:
+    ``weight_judgement`` against a reference weight, or ``interval_judgement``
+    ("first" or "second") after two rendered lifts; ``method`` names the adaptive
+    instrument. Which lift rendered the comparison is never in a prompt.
     """
 
     model_config = _MODEL
 
-    kind: Literal["maneuverability", "performance", "weight_judgement"]
+    kind: Literal["maneuverability", "performance", "weight_judgement", "interval_judgement"]
     question: str
     choices: tuple[Choice, ...]
     criterion: str | None = None
     criterion_label: str | None = None
     reference_kg: float | None = None
     reference_label: str | None = None
-    method: Literal["descending_series", "constant_stimuli"] | None = None
+    method: Method | None = None
     presentation: int | None = None  # 0-based step of the weight instrument
-    presentations: int | None = None  # steps at most (series) or exactly (constant stimuli)
+    presentations: int | None = None  # steps at most (series) or exactly (constant stimuli); 1 when adaptive
 
     @computed_field  # type: ignore[prop-decorator]
     @property
@@ -226,7 +234,8 @@ def required_instruments(protocol: Protocol) -> tuple[str, ...]:
     Returns
     -------
     tuple of str
-        A subsequence of ``("maneuverability", "performance", "weight_estimation")``.
+        A subsequence of ``("maneuverability", "performance", "weight_estimation")``,
+        or of ``("maneuverability", "performance", <the adaptive instrument>)``.
     """
     ins = protocol.instruments
     out = []
@@ -236,6 +245,8 @@ def required_instruments(protocol: Protocol) -> tuple[str, ...]:
         out.append("performance")
     if ins.weight_estimation is not None:
         out.append("weight_estimation")
+    if ins.adaptive_method is not None:
+        out.append(ins.adaptive_method)
     return tuple(out)
 
 
@@ -246,6 +257,7 @@ def required_instruments(protocol: Protocol) -> tuple[str, ...]:
 class _TrialState:
     protocol: Protocol
     trial_seed: int
+    stimulus: AdaptiveStimulus | None = None
     maneuverability: int | None = None
     performance: dict[str, int] = field(default_factory=dict)
     judgements: list[str] = field(default_factory=list)
@@ -268,6 +280,8 @@ class _TrialState:
         return self._steps
 
     def weight_done(self) -> bool:
+        if self.stimulus is not None:
+            return bool(self.judgements)
         w = self.weight
         if w is None or self.estimate_kg is not None:
             return True
@@ -322,6 +336,11 @@ def _apply(state: _TrialState, answer: Any) -> None:
         state.performance[criterion] = _integer(_get(answer, "value"), "value", -3, 3)
         return
 
+    if state.stimulus is not None:
+        _apply_adaptive(state, kind, answer)
+        return
+    if kind == "interval_judgement":
+        raise AnswerRejected("kind", "interval_judgement needs an adaptive instrument with a rendered comparison")
     w = ins.weight_estimation
     if w is None:
         raise AnswerRejected("kind", "weight estimation is not enabled in this protocol")
@@ -368,8 +387,73 @@ def _apply(state: _TrialState, answer: Any) -> None:
     state.judgements.append(judgement)
 
 
-def _replay(protocol: Protocol, answers: Sequence[Any], trial_seed: int) -> _TrialState:
-    state = _TrialState(protocol, trial_seed)
+def _adaptive_choices(protocol: Protocol) -> tuple[str, ...]:
+    limits = protocol.instruments.method_of_limits
+    return _SERIES_JUDGEMENTS if limits is not None and limits.allow_same else _FORCED_JUDGEMENTS
+
+
+def _apply_adaptive(state: _TrialState, kind: str, answer: Any) -> None:
+    """The one comparison of an adaptive trial (raises AnswerRejected)."""
+    stimulus = state.stimulus
+    assert stimulus is not None
+    method = state.protocol.instruments.adaptive_method
+    if kind == "weight_estimate":
+        raise AnswerRejected("kind", f"weight_estimate does not fit {method} (one comparison per trial)")
+    wanted = "interval_judgement" if stimulus.comparison == "rendered" else "weight_judgement"
+    if kind != wanted:
+        raise AnswerRejected(
+            "kind", f"must be {wanted!r}: this {method} trial compares with a {stimulus.comparison} weight"
+        )
+    if state.judgements:
+        raise AnswerRejected("kind", "the comparison is already judged for this trial")
+    if kind == "interval_judgement":
+        heavier = _get(answer, "heavier")
+        if heavier not in _INTERVALS:
+            raise AnswerRejected("heavier", "must be 'first' or 'second' (the lift that felt heavier)")
+        state.judgements.append(heavier)
+        return
+    label = stimulus.reference_label
+    ref_kg = _get(answer, "reference_kg")
+    ref_label = _get(answer, "reference_label")
+    if ref_kg is None and ref_label is None:
+        raise AnswerRejected("reference_kg", "reference_kg or reference_label is required")
+    if ref_kg is not None and (
+        isinstance(ref_kg, bool)
+        or not isinstance(ref_kg, (int, float, np.integer, np.floating))
+        or not math.isclose(float(ref_kg), stimulus.level_kg, rel_tol=1e-9, abs_tol=1e-12)
+    ):
+        raise AnswerRejected("reference_kg", f"must be the current reference (label {label})")
+    if ref_label is not None and ref_label != label:
+        raise AnswerRejected("reference_label", f"must be the current reference's label {label}")
+    judgement = _get(answer, "judgement")
+    allowed = _adaptive_choices(state.protocol)
+    if judgement not in allowed:
+        raise AnswerRejected(
+            "judgement", "must be " + ", ".join(repr(v) for v in allowed[:-1]) + f" or {allowed[-1]!r}"
+        )
+    state.judgements.append(judgement)
+
+
+def _stimulus_of(protocol: Protocol, stimulus: Any) -> AdaptiveStimulus | None:
+    method = protocol.instruments.adaptive_method
+    if method is None:
+        if stimulus is not None:
+            raise ProtocolError("an adaptive stimulus was given, but this protocol has no adaptive instrument")
+        return None
+    if stimulus is None:
+        raise ProtocolError(f"a {method} trial needs its adaptive stimulus (stimulus=; see app.protocols.adaptive_run)")
+    out = AdaptiveStimulus.from_dict(stimulus)
+    comparison = protocol.instruments.adaptive.comparison.kind  # type: ignore[union-attr]
+    if out.method != method or out.comparison != comparison:
+        raise ProtocolError(
+            f"the stimulus is for a {out.method} trial with a {out.comparison} comparison; "
+            f"this protocol runs {method} with a {comparison} comparison"
+        )
+    return out
+
+
+def _replay(protocol: Protocol, answers: Sequence[Any], trial_seed: int, stimulus: Any = None) -> _TrialState:
+    state = _TrialState(protocol, trial_seed, _stimulus_of(protocol, stimulus))
     for i, answer in enumerate(answers):
         try:
             _apply(state, answer)
@@ -401,6 +485,8 @@ def _prompt(state: _TrialState) -> Prompt | None:
                     criterion=criterion,
                     criterion_label=label,
                 )
+    if state.stimulus is not None:
+        return None if state.judgements else _adaptive_prompt(state)
     w = ins.weight_estimation
     if w is not None and not state.weight_done():
         step = len(state.judgements)
@@ -424,7 +510,37 @@ def _prompt(state: _TrialState) -> Prompt | None:
     return None
 
 
-def next_prompt(protocol: Protocol, answers: Sequence[Any], *, trial_seed: int) -> Prompt | None:
+def _adaptive_prompt(state: _TrialState) -> Prompt:
+    stimulus = state.stimulus
+    assert stimulus is not None
+    method = state.protocol.instruments.adaptive_method
+    if stimulus.comparison == "rendered":
+        return Prompt(
+            kind="interval_judgement",
+            question="Which lift felt heavier, the first or the second?",
+            choices=tuple(Choice(value=v, label=INTERVAL_LABELS[v]) for v in _INTERVALS),
+            method=method,
+            presentation=0,
+            presentations=1,
+        )
+    values = _adaptive_choices(state.protocol)
+    if "same" in values:
+        question = "Is the box heavier than, the same as, or lighter than this reference?"
+    else:
+        question = "Is the box heavier or lighter than this reference?"
+    return Prompt(
+        kind="weight_judgement",
+        question=question,
+        choices=tuple(Choice(value=v, label=JUDGEMENT_LABELS[v]) for v in values),
+        reference_kg=stimulus.level_kg,
+        reference_label=stimulus.reference_label,
+        method=method,
+        presentation=0,
+        presentations=1,
+    )
+
+
+def next_prompt(protocol: Protocol, answers: Sequence[Any], *, trial_seed: int, stimulus: Any = None) -> Prompt | None:
     """The next question of a trial, or ``None`` when the trial is complete.
 
     Order: maneuverability (if enabled), the performance criteria in protocol order,
@@ -442,6 +558,14 @@ def next_prompt(protocol: Protocol, answers: Sequence[Any], *, trial_seed: int) 
         ``{"kind": "weight_estimate", "value_kg": 0.03}``.
     trial_seed : int
         The trial's seed (:attr:`ScheduleSlot.trial_seed`); orders constant stimuli.
+    stimulus : AdaptiveStimulus or dict, optional
+        Required with an adaptive instrument (refused without one): what the trial
+        presents, as :func:`app.protocols.adaptive_run` gave it and the server stored
+        it. The trial then asks its ratings, then one comparison:
+        ``{"kind": "weight_judgement", "reference_kg": <level>, "judgement":
+        "heavier" | "lighter"}`` (``"same"`` too with ``allow_same``) for reference
+        weights, ``{"kind": "interval_judgement", "heavier": "first" | "second"}`` for
+        a rendered comparison.
 
     Returns
     -------
@@ -451,11 +575,15 @@ def next_prompt(protocol: Protocol, answers: Sequence[Any], *, trial_seed: int) 
     ------
     AnswerRejected
         The answers so far break the rules (see :func:`validate_answer`).
+    ProtocolError
+        An adaptive protocol without ``stimulus``, or a stimulus that does not fit.
     """
-    return _prompt(_replay(protocol, answers, trial_seed))
+    return _prompt(_replay(protocol, answers, trial_seed, stimulus))
 
 
-def validate_answer(protocol: Protocol, answers_so_far: Sequence[Any], answer: Any, *, trial_seed: int) -> None:
+def validate_answer(
+    protocol: Protocol, answers_so_far: Sequence[Any], answer: Any, *, trial_seed: int, stimulus: Any = None
+) -> None:
     """Check that ``answer`` may follow ``answers_so_far``.
 
     Ratings (maneuverability, each performance criterion) are accepted in any order,
@@ -463,7 +591,9 @@ def validate_answer(protocol: Protocol, answers_so_far: Sequence[Any], answer: A
     name the current reference (``reference_kg`` or ``reference_label``) and a
     judgement the method allows (no ``"same"`` in constant stimuli). A
     ``weight_estimate`` (a direct estimate, kg > 0) is accepted while the weight
-    instrument is enabled and not complete, and completes it.
+    instrument is enabled and not complete, and completes it. An adaptive trial
+    takes exactly one comparison judgement, for its stimulus: a ``weight_judgement``
+    naming the stimulus's reference, or an ``interval_judgement``.
 
     Parameters
     ----------
@@ -471,17 +601,19 @@ def validate_answer(protocol: Protocol, answers_so_far: Sequence[Any], answer: A
     answers_so_far : sequence of dict or object
     answer : dict or object
     trial_seed : int
+    stimulus : AdaptiveStimulus or dict, optional
+        The trial's adaptive stimulus (see :func:`next_prompt`).
 
     Raises
     ------
     AnswerRejected
         With the field at fault and the rule broken.
     """
-    state = _replay(protocol, answers_so_far, trial_seed)
+    state = _replay(protocol, answers_so_far, trial_seed, stimulus)
     _apply(state, answer)
 
 
-def trial_complete(protocol: Protocol, answers: Sequence[Any], *, trial_seed: int) -> bool:
+def trial_complete(protocol: Protocol, answers: Sequence[Any], *, trial_seed: int, stimulus: Any = None) -> bool:
     """Whether every enabled instrument is answered.
 
     Parameters
@@ -489,12 +621,14 @@ def trial_complete(protocol: Protocol, answers: Sequence[Any], *, trial_seed: in
     protocol : Protocol
     answers : sequence of dict or object
     trial_seed : int
+    stimulus : AdaptiveStimulus or dict, optional
+        The trial's adaptive stimulus (see :func:`next_prompt`).
 
     Returns
     -------
     bool
     """
-    return next_prompt(protocol, answers, trial_seed=trial_seed) is None
+    return next_prompt(protocol, answers, trial_seed=trial_seed, stimulus=stimulus) is None
 
 
 def weight_result(protocol: Protocol, answers: Sequence[Any], *, trial_seed: int) -> WeightResult | None:

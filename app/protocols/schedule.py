@@ -195,6 +195,10 @@ def build_schedule(protocol: Protocol, seed: int, *, subject_index: int | None =
       is ``None``; the row is repeated ``repetitions`` times.
     - ``fixed``: the protocol's condition order, repeated ``repetitions`` times.
 
+    With an adaptive instrument each condition gets as many slots as its run can take
+    at most (:attr:`Protocol.slots_per_condition`) in place of ``repetitions``; slot
+    ``repetition`` k is the condition's k-th adaptive trial.
+
     Parameters
     ----------
     protocol : Protocol
@@ -221,7 +225,7 @@ def build_schedule(protocol: Protocol, seed: int, *, subject_index: int | None =
     rng = np.random.Generator(np.random.PCG64(seed))
     conditions = protocol.conditions()
     n = len(conditions)
-    reps = protocol.repetitions
+    reps = protocol.slots_per_condition  # repetitions, or an adaptive run's most trials
     order = protocol.order
     limit = order.max_run_same_size
     blocks: list[int] | None = None

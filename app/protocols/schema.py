@@ -7,17 +7,23 @@ import json
 import math
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import (
     BaseModel,
     ConfigDict,
     Discriminator,
     Field,
+    SerializerFunctionWrapHandler,
     Tag,
     ValidationError,
     ValidationInfo,
     field_validator,
+    model_serializer,
+    model_validator,
 )
+from pydantic_core import InitErrorDetails, PydanticCustomError
 
+from app.procedures import InterleavedParams, LimitsParams, QuestParams, StaircaseParams, target_probability
 from app.protocols.designs import (
     latin_square_row,
     longest_run,
@@ -39,6 +45,15 @@ __all__ = [
     "RigParameters",
     "PerformanceInstrument",
     "WeightEstimationInstrument",
+    "Comparison",
+    "StepChange",
+    "StaircaseTrack",
+    "StaircaseInstrument",
+    "QuestGrid",
+    "QuestInstrument",
+    "LimitsInstrument",
+    "AdaptiveInstrument",
+    "ADAPTIVE_METHODS",
     "Instruments",
     "Order",
     "Condition",
@@ -126,6 +141,11 @@ def validation_problems(error: ValidationError) -> list[FieldProblem]:
 def _num(x: float) -> str:
     # repr is the shortest round-tripping form, identical on every platform.
     return repr(float(x))
+
+
+def _plain_num(x: float) -> str:
+    # "2", not "2.0", in a rule's text
+    return str(int(x)) if float(x).is_integer() else repr(float(x))
 
 
 class ConstantMass(BaseModel):
@@ -299,14 +319,609 @@ class WeightEstimationInstrument(BaseModel):
         return {ref: chr(ord("A") + i) for i, ref in enumerate(self.references_kg)}
 
 
-class Instruments(BaseModel):
-    """What the subject answers after each trial; an instrument left out is not used."""
+# --- adaptive instruments ------------------------------------------------------------
+
+#: Track names appear in exports and reports next to the condition key.
+TRACK_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_-]{0,19}$"
+#: Largest step of a log-scale staircase, in natural-log units (a factor of e**2, about 7.4).
+MAX_LOG_STEP = 2.0
+#: Largest QUEST+ likelihood table (stimuli × PSE × JND × lapse values): a replay of a
+#: condition's run then takes milliseconds and a few MB.
+MAX_QUEST_CELLS = 500_000
+#: The adaptive instruments, by their field name in ``instruments``.
+ADAPTIVE_METHODS = ("staircase", "quest", "method_of_limits")
+
+
+def _rule_errors(problems: list[tuple[tuple[str | int, ...], str, Any]]) -> ValidationError:
+    """A ValidationError whose items sit at ``loc`` (relative to the field being validated).
+
+    Raised inside a validator, pydantic prefixes each ``loc`` with the field's own path,
+    so a rule that needs several fields still names the one at fault
+    (``instruments.staircase.tracks[1].step_up must be ...``).
+    """
+    return ValidationError.from_exception_data(
+        "Protocol",
+        [
+            InitErrorDetails(type=PydanticCustomError("protocol_rule", rule), loc=loc, input=value)
+            for loc, rule, value in problems
+        ],
+    )
+
+
+def _rounded(values: Any) -> tuple[float, ...]:
+    # 12 significant digits: the same grid on every platform, whatever libm's last ulp.
+    return tuple(float(f"{float(v):.12g}") for v in values)
+
+
+def _distinct(name: str, value: tuple[float, ...] | None) -> tuple[float, ...] | None:
+    if value is None:
+        return value
+    for i, a in enumerate(value):
+        for b in value[:i]:
+            if math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12):
+                raise ValueError(f"{name} must be distinct ({_num(a)} kg is repeated)")
+    return value
+
+
+class Comparison(BaseModel):
+    """What the box (the standard) is compared with in an adaptive trial.
+
+    ``kind="reference"``: physical reference weights (``references_kg``, labelled A, B, …
+    in the order listed); after the box the runner hands over the one the procedure
+    chose and the subject says whether the box felt heavier or lighter.
+    ``kind="rendered"``: two lifts in one trial, the standard (the condition's masses)
+    and the comparison (m2 = the level; m1 the standard's mass law, or a constant
+    ``m1`` in kg) rendered by the rig in an order drawn from the seed; the subject says
+    which lift felt heavier. Its levels are a range (``min_kg``, ``max_kg``) or a list
+    (``levels_kg``). The rig must render every comparison: the sampled resistance is
+    stable only while ``dt · mu · m2 · g / (m1 · v_eps) < 2.785`` (docs/sim_backend.md),
+    so m1 must stay well above the heaviest level (at the defaults, m1 > 3.5 · m2);
+    a passive weight of a few grams (m1 = m2) cannot be rendered.
+    """
 
     model_config = _MODEL
 
-    maneuverability: bool = Field(default=False, description="5-point scale, −2 … +2")
-    performance: PerformanceInstrument | None = None
-    weight_estimation: WeightEstimationInstrument | None = None
+    kind: Literal["reference", "rendered"]
+    references_kg: tuple[Kg, ...] | None = Field(default=None, min_length=2, max_length=26, validate_default=True)
+    levels_kg: tuple[Kg, ...] | None = Field(default=None, min_length=2, max_length=200, validate_default=True)
+    min_kg: Kg | None = Field(default=None, validate_default=True, description="lightest comparison m2, kg")
+    max_kg: Kg | None = Field(default=None, validate_default=True, description="heaviest comparison m2, kg")
+    m1: Literal["standard"] | float | None = Field(
+        default=None,
+        validate_default=True,
+        description="the comparison lift's m1: 'standard' (the condition's mass law) or a constant m1 in kg",
+    )
+
+    @field_validator("references_kg")
+    @classmethod
+    def _references_for_reference(cls, value: tuple[float, ...] | None, info: ValidationInfo) -> Any:
+        kind = info.data.get("kind")
+        if kind == "reference" and value is None:
+            raise ValueError("references_kg is required with kind 'reference' (the physical weights, kg)")
+        if kind == "rendered" and value is not None:
+            raise ValueError(
+                "references_kg applies to kind 'reference'; a rendered comparison takes levels_kg or min_kg and max_kg"
+            )
+        return _distinct("references_kg", value)
+
+    @field_validator("levels_kg")
+    @classmethod
+    def _levels_for_rendered(cls, value: tuple[float, ...] | None, info: ValidationInfo) -> Any:
+        if info.data.get("kind") == "reference" and value is not None:
+            raise ValueError("levels_kg applies to kind 'rendered'; reference weights are listed in references_kg")
+        return _distinct("levels_kg", value)
+
+    @field_validator("min_kg", "max_kg")
+    @classmethod
+    def _range_for_rendered(cls, value: float | None, info: ValidationInfo) -> float | None:
+        name = info.field_name
+        kind = info.data.get("kind")
+        if kind == "reference" and value is not None:
+            raise ValueError(f"{name} applies to kind 'rendered'; reference weights are listed in references_kg")
+        if kind == "rendered" and "levels_kg" in info.data:
+            listed = info.data["levels_kg"] is not None
+            if listed and value is not None:
+                raise ValueError(f"{name} must be null when levels_kg is given (a list or a range, not both)")
+            if not listed and value is None:
+                raise ValueError(f"{name} is required with kind 'rendered' unless levels_kg lists the levels")
+        if name == "max_kg" and value is not None and info.data.get("min_kg") is not None:
+            if value <= info.data["min_kg"]:
+                raise ValueError(f"max_kg must be > min_kg ({_num(info.data['min_kg'])} kg)")
+        return value
+
+    @field_validator("m1", mode="before")
+    @classmethod
+    def _m1_for_rendered(cls, value: Any, info: ValidationInfo) -> Any:
+        kind = info.data.get("kind")
+        if kind == "reference":
+            if value is not None:
+                raise ValueError("m1 applies to kind 'rendered' (a reference weight is a physical object)")
+            return None
+        if value is None:
+            return "standard" if kind == "rendered" else None
+        if value == "standard":
+            return value
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+            or not 0 < value <= 100
+        ):
+            raise ValueError("m1 must be 'standard' or a mass in kg (> 0 and <= 100)")
+        return float(value)
+
+    @property
+    def presentation(self) -> Literal["yes_no", "two_interval"]:
+        """How :mod:`app.procedures` presents it: one reference after the box, or two lifts."""
+        return "yes_no" if self.kind == "reference" else "two_interval"
+
+    def levels(self) -> tuple[float, ...] | None:
+        """The listed levels ascending (kg), or ``None`` for a continuous range.
+
+        Returns
+        -------
+        tuple of float or None
+        """
+        listed = self.references_kg if self.kind == "reference" else self.levels_kg
+        return tuple(sorted(listed)) if listed is not None else None
+
+    def bounds(self) -> tuple[float, float]:
+        """The lightest and heaviest level (kg).
+
+        Returns
+        -------
+        tuple of float
+        """
+        listed = self.levels()
+        if listed is not None:
+            return listed[0], listed[-1]
+        assert self.min_kg is not None and self.max_kg is not None
+        return self.min_kg, self.max_kg
+
+    def labels(self) -> dict[float, str]:
+        """Reference mass → the label the subject sees (A, B, … in the order listed); empty if rendered.
+
+        Returns
+        -------
+        dict of float to str
+        """
+        if self.references_kg is None:
+            return {}
+        return {ref: chr(ord("A") + i) for i, ref in enumerate(self.references_kg)}
+
+
+class StepChange(BaseModel):
+    """From ``reversals`` reversals on, a track's steps are its base steps × ``factor``."""
+
+    model_config = _MODEL
+
+    reversals: int = Field(ge=1, le=200)
+    factor: float = Field(gt=0, le=1, allow_inf_nan=False)
+
+
+class StaircaseTrack(BaseModel):
+    """One up-down track of a staircase instrument (see :class:`app.procedures.StaircaseParams`)."""
+
+    model_config = _MODEL
+
+    name: str = Field(pattern=TRACK_PATTERN)
+    start_kg: Kg = Field(description="first comparison level, kg (on a list: the nearest listed level)")
+    step_up: float = Field(gt=0, le=100, allow_inf_nan=False)
+    step_down: float = Field(gt=0, le=100, allow_inf_nan=False)
+    n_up: int = Field(default=1, ge=1, le=5)
+    n_down: int = Field(default=1, ge=1, le=5)
+    step_changes: tuple[StepChange, ...] = Field(default=(), max_length=10)
+    max_trials: int = Field(default=50, ge=2, le=500)
+    max_reversals: int | None = Field(default=None, ge=1, le=200)
+    threshold_reversals: int = Field(default=6, ge=1, le=200, validate_default=True)
+
+    @field_validator("step_changes")
+    @classmethod
+    def _increasing_changes(cls, value: tuple[StepChange, ...]) -> tuple[StepChange, ...]:
+        counts = [c.reversals for c in value]
+        if counts != sorted(set(counts)):
+            raise ValueError("step_changes must be in strictly increasing order of reversals")
+        return value
+
+    @field_validator("threshold_reversals")
+    @classmethod
+    def _threshold_reachable(cls, value: int, info: ValidationInfo) -> int:
+        most = info.data.get("max_reversals")
+        if most is not None and value > most:
+            raise ValueError(f"threshold_reversals must be <= max_reversals ({most}): it averages the last reversals")
+        trials = info.data.get("max_trials")
+        if trials is not None and value >= trials:
+            raise ValueError(
+                f"threshold_reversals must be < max_trials ({trials}): a track reverses at most once a trial"
+            )
+        return value
+
+    @property
+    def target(self) -> float:
+        """P("comparison heavier") the track converges to (:func:`app.procedures.target_probability`)."""
+        return target_probability(self.n_up, self.n_down, self.step_up, self.step_down)
+
+
+class StaircaseInstrument(BaseModel):
+    """Up-down staircases: one track, or several randomly interleaved (e.g. 25 % and 75 %).
+
+    Steps are in kg on the linear scale, in natural-log units on the log scale (0.1 is
+    about 10 %), and in list positions (whole numbers) when the comparison lists its
+    levels (reference weights, or ``levels_kg``).
+    """
+
+    model_config = _MODEL
+
+    comparison: Comparison
+    scale: Literal["linear", "log"] = Field(default="linear", validate_default=True)
+    tracks: tuple[StaircaseTrack, ...] = Field(min_length=1, max_length=8)
+
+    @field_validator("scale")
+    @classmethod
+    def _linear_on_a_list(cls, value: str, info: ValidationInfo) -> str:
+        comparison = info.data.get("comparison")
+        if comparison is not None and comparison.levels() is not None and value != "linear":
+            raise ValueError("scale must be 'linear' when the comparison lists its levels (steps count list positions)")
+        return value
+
+    @field_validator("tracks")
+    @classmethod
+    def _tracks_fit_the_comparison(cls, value: tuple[StaircaseTrack, ...], info: ValidationInfo) -> Any:
+        names = [t.name for t in value]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise ValueError(f"tracks must have unique names (repeated: {', '.join(dupes)})")
+        comparison, scale = info.data.get("comparison"), info.data.get("scale")
+        if comparison is None or scale is None:
+            return value
+        listed = comparison.levels()
+        lo, hi = comparison.bounds()
+        problems: list[tuple[tuple[str | int, ...], str, Any]] = []
+        for i, track in enumerate(value):
+            if not lo <= track.start_kg <= hi:
+                problems.append(
+                    (
+                        (i, "start_kg"),
+                        f"must lie within the comparison's levels ({_num(lo)} to {_num(hi)} kg)",
+                        track.start_kg,
+                    )
+                )
+            for name in ("step_up", "step_down"):
+                step = getattr(track, name)
+                if listed is not None:
+                    if not float(step).is_integer():
+                        problems.append(
+                            (
+                                (i, name),
+                                "must be a whole number of list positions (the comparison lists its levels)",
+                                step,
+                            )
+                        )
+                    elif step > len(listed) - 1:
+                        problems.append(
+                            (
+                                (i, name),
+                                f"must be <= {len(listed) - 1} (list positions; the list has {len(listed)} levels)",
+                                step,
+                            )
+                        )
+                elif scale == "log":
+                    if step > MAX_LOG_STEP:
+                        problems.append(
+                            (
+                                (i, name),
+                                f"must be <= {_plain_num(MAX_LOG_STEP)} (natural-log units on the log scale)",
+                                step,
+                            )
+                        )
+                elif step > hi - lo:
+                    problems.append(((i, name), f"must be <= {_num(hi - lo)} kg (max_kg - min_kg)", step))
+        if problems:
+            raise _rule_errors(problems)
+        return value
+
+    @property
+    def max_trials(self) -> int:
+        """Most trials of one condition's run: the tracks' ``max_trials`` summed."""
+        return sum(t.max_trials for t in self.tracks)
+
+    def procedure_params(self) -> InterleavedParams:
+        """The :mod:`app.procedures` parameters of one condition's run.
+
+        Returns
+        -------
+        InterleavedParams
+            One track per protocol track, same names; ``presentation`` from the comparison.
+        """
+        listed = self.comparison.levels()
+        lo, hi = self.comparison.bounds()
+        tracks = tuple(
+            (
+                t.name,
+                StaircaseParams(
+                    start=t.start_kg,
+                    step_up=t.step_up,
+                    step_down=t.step_down,
+                    n_up=t.n_up,
+                    n_down=t.n_down,
+                    step_changes=tuple((c.reversals, c.factor) for c in t.step_changes),
+                    scale=self.scale,
+                    min_level=None if listed is not None else lo,
+                    max_level=None if listed is not None else hi,
+                    levels=listed,
+                    max_trials=t.max_trials,
+                    max_reversals=t.max_reversals,
+                    threshold_reversals=t.threshold_reversals,
+                ),
+            )
+            for t in self.tracks
+        )
+        return InterleavedParams(tracks=tracks, presentation=self.comparison.presentation)
+
+
+class QuestGrid(BaseModel):
+    """Grid values of one QUEST+ parameter: ``points`` values from ``min_kg`` to ``max_kg``."""
+
+    model_config = _MODEL
+
+    min_kg: Kg
+    max_kg: Kg
+    points: int = Field(ge=2, le=200)
+    spacing: Literal["linear", "log"] = "log"
+
+    @field_validator("max_kg")
+    @classmethod
+    def _above_min(cls, value: float, info: ValidationInfo) -> float:
+        low = info.data.get("min_kg")
+        if low is not None and value <= low:
+            raise ValueError(f"max_kg must be > min_kg ({_num(low)} kg)")
+        return value
+
+    def values(self) -> tuple[float, ...]:
+        """The grid, ascending (kg; 12 significant digits).
+
+        Returns
+        -------
+        tuple of float
+        """
+        space = np.geomspace if self.spacing == "log" else np.linspace
+        return _rounded(space(self.min_kg, self.max_kg, self.points))
+
+
+class QuestInstrument(BaseModel):
+    """QUEST+ over a (PSE, JND, lapse) grid (see :class:`app.procedures.QuestParams`).
+
+    The stimuli are the comparison's listed levels, or ``stimulus_points`` levels over
+    its range (``stimulus_spacing``, default log).
+    """
+
+    model_config = _MODEL
+
+    comparison: Comparison
+    pse: QuestGrid
+    jnd: QuestGrid
+    lapse: tuple[Annotated[float, Field(ge=0, le=0.2, allow_inf_nan=False)], ...] = Field(
+        default=(0.0, 0.02, 0.05), min_length=1, max_length=10
+    )
+    stimulus_points: int | None = Field(default=None, ge=2, le=200, validate_default=True)
+    stimulus_spacing: Literal["linear", "log"] | None = Field(default=None, validate_default=True)
+    max_trials: int = Field(default=40, ge=1, le=500)
+    min_trials: int = Field(default=10, ge=0, le=500, validate_default=True)
+    target_sd_kg: Kg | None = None
+    entropy_of: Literal["pse", "all"] = "pse"
+
+    @field_validator("lapse")
+    @classmethod
+    def _distinct_lapses(cls, value: tuple[float, ...]) -> tuple[float, ...]:
+        if len(set(value)) != len(value):
+            raise ValueError("lapse values must be distinct")
+        return value
+
+    @field_validator("stimulus_points", "stimulus_spacing")
+    @classmethod
+    def _stimuli_over_a_range(cls, value: Any, info: ValidationInfo) -> Any:
+        comparison = info.data.get("comparison")
+        if comparison is None:
+            return value
+        if comparison.levels() is not None:
+            if value is not None:
+                raise ValueError(
+                    f"{info.field_name} must be null when the comparison lists its levels (they are the stimuli)"
+                )
+            return None
+        if value is None:
+            return 41 if info.field_name == "stimulus_points" else "log"
+        return value
+
+    @field_validator("min_trials")
+    @classmethod
+    def _min_below_max(cls, value: int, info: ValidationInfo) -> int:
+        most = info.data.get("max_trials")
+        if most is not None and value > most:
+            raise ValueError(f"min_trials must be <= max_trials ({most})")
+        return value
+
+    @model_validator(mode="after")
+    def _table_size(self) -> QuestInstrument:
+        cells = len(self.stimuli()) * self.pse.points * self.jnd.points * len(self.lapse)
+        if cells > MAX_QUEST_CELLS:
+            raise _rule_errors(
+                [
+                    (
+                        (),
+                        f"must have at most {MAX_QUEST_CELLS} cells in its table (stimuli × pse.points × jnd.points × lapse values; got {cells})",
+                        cells,
+                    )
+                ]
+            )
+        return self
+
+    def stimuli(self) -> tuple[float, ...]:
+        """The levels it may present, ascending (kg).
+
+        Returns
+        -------
+        tuple of float
+        """
+        listed = self.comparison.levels()
+        if listed is not None:
+            return listed
+        assert self.stimulus_points is not None
+        space = np.geomspace if self.stimulus_spacing == "log" else np.linspace
+        lo, hi = self.comparison.bounds()
+        return _rounded(space(lo, hi, self.stimulus_points))
+
+    def procedure_params(self) -> QuestParams:
+        """The :mod:`app.procedures` parameters of one condition's run.
+
+        Returns
+        -------
+        QuestParams
+        """
+        return QuestParams(
+            stimuli=self.stimuli(),
+            pse=self.pse.values(),
+            jnd=self.jnd.values(),
+            lapse=tuple(self.lapse),
+            max_trials=self.max_trials,
+            min_trials=self.min_trials,
+            target_sd=self.target_sd_kg,
+            presentation=self.comparison.presentation,
+            entropy_of=self.entropy_of,
+        )
+
+
+class LimitsInstrument(BaseModel):
+    """The method of limits: ascending and descending series over the comparison's listed levels."""
+
+    model_config = _MODEL
+
+    comparison: Comparison
+    series: int = Field(default=4, ge=1, le=50)
+    first: Literal["descending", "ascending"] = "descending"
+    alternate: bool = True
+    allow_same: bool = Field(default=False, validate_default=True)
+
+    @field_validator("comparison")
+    @classmethod
+    def _listed_levels(cls, value: Comparison) -> Comparison:
+        if value.levels() is None:
+            raise ValueError(
+                "comparison must list its levels for the method of limits (levels_kg, not min_kg and max_kg)"
+            )
+        return value
+
+    @field_validator("allow_same")
+    @classmethod
+    def _same_for_reference(cls, value: bool, info: ValidationInfo) -> bool:
+        comparison = info.data.get("comparison")
+        if value and comparison is not None and comparison.kind == "rendered":
+            raise ValueError("allow_same must be false with a rendered comparison (the answer is 'first' or 'second')")
+        return value
+
+    @property
+    def max_trials(self) -> int:
+        """Most trials of one condition's run: every series through every level."""
+        levels = self.comparison.levels()
+        assert levels is not None
+        return self.series * len(levels)
+
+    def procedure_params(self) -> LimitsParams:
+        """The :mod:`app.procedures` parameters of one condition's run.
+
+        Returns
+        -------
+        LimitsParams
+        """
+        levels = self.comparison.levels()
+        assert levels is not None
+        return LimitsParams(
+            levels=levels,
+            series=self.series,
+            first=self.first,
+            alternate=self.alternate,
+            allow_same=self.allow_same,
+            presentation=self.comparison.presentation,
+        )
+
+
+AdaptiveInstrument = StaircaseInstrument | QuestInstrument | LimitsInstrument
+
+
+class Instruments(BaseModel):
+    """What the subject answers after each trial; an instrument left out is not used.
+
+    At most one weight instrument: ``weight_estimation`` (the chapter's series or
+    constant stimuli within a trial) or one adaptive instrument (``staircase``,
+    ``quest``, ``method_of_limits``: one comparison per trial, its level chosen from the
+    condition's earlier trials). The adaptive fields are left out of the JSON while
+    unset, so a protocol without them keeps its canonical text and hash.
+    """
+
+    model_config = _MODEL
+
+    staircase: StaircaseInstrument | None = None
+    quest: QuestInstrument | None = Field(default=None, validate_default=True)
+    method_of_limits: LimitsInstrument | None = Field(default=None, validate_default=True)
+    maneuverability: bool = Field(default=False, validate_default=True, description="5-point scale, −2 … +2")
+    performance: PerformanceInstrument | None = Field(default=None, validate_default=True)
+    weight_estimation: WeightEstimationInstrument | None = Field(default=None, validate_default=True)
+
+    @field_validator("quest", "method_of_limits")
+    @classmethod
+    def _one_adaptive(cls, value: Any, info: ValidationInfo) -> Any:
+        if value is None:
+            return value
+        earlier = [m for m in ADAPTIVE_METHODS if m != info.field_name and info.data.get(m) is not None]
+        if earlier:
+            raise ValueError(
+                f"{info.field_name} must be null when {earlier[0]} is set (one adaptive instrument per protocol)"
+            )
+        return value
+
+    @field_validator("maneuverability", "performance")
+    @classmethod
+    def _no_rating_of_two_lifts(cls, value: Any, info: ValidationInfo) -> Any:
+        adaptive = next((info.data[m] for m in ADAPTIVE_METHODS if info.data.get(m) is not None), None)
+        if value and adaptive is not None and adaptive.comparison.kind == "rendered":
+            none = "false" if info.field_name == "maneuverability" else "null"
+            raise ValueError(
+                f"{info.field_name} must be {none} with a rendered comparison (a trial has two lifts; "
+                "the rating would not say which)"
+            )
+        return value
+
+    @field_validator("weight_estimation")
+    @classmethod
+    def _one_weight_instrument(cls, value: Any, info: ValidationInfo) -> Any:
+        adaptive = next((m for m in ADAPTIVE_METHODS if info.data.get(m) is not None), None)
+        if value is not None and adaptive is not None:
+            raise ValueError(f"weight_estimation must be null with {adaptive} (one weight instrument per trial)")
+        return value
+
+    @model_serializer(mode="wrap")
+    def _leave_out_unset_adaptive(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        data = handler(self)
+        for name in ADAPTIVE_METHODS:
+            if data.get(name) is None:
+                data.pop(name, None)
+        return data
+
+    @property
+    def adaptive(self) -> AdaptiveInstrument | None:
+        """The adaptive instrument, or ``None``."""
+        return next((getattr(self, m) for m in ADAPTIVE_METHODS if getattr(self, m) is not None), None)
+
+    @property
+    def adaptive_method(self) -> Literal["staircase", "quest", "method_of_limits"] | None:
+        """The adaptive instrument's field name, or ``None``."""
+        return next((m for m in ADAPTIVE_METHODS if getattr(self, m) is not None), None)  # type: ignore[return-value]
+
+    @property
+    def slots_per_condition(self) -> int:
+        """Schedule slots each condition needs per repetition: 1, or the adaptive run's most trials."""
+        adaptive = self.adaptive
+        return 1 if adaptive is None else adaptive.max_trials
 
 
 OrderMethod = Literal["random", "blocked", "latin_square", "balanced_latin_square", "fixed"]
@@ -399,10 +1014,13 @@ class Protocol(BaseModel):
     description: str = Field(default="", max_length=5000)
     mass_conditions: tuple[MassCondition, ...] = Field(min_length=1, max_length=200)
     box_sizes: tuple[BoxSize, ...] = Field(min_length=1, max_length=50)
-    repetitions: int = Field(default=1, ge=1, le=50, validate_default=True)
-    trial_duration_s: float = Field(default=5.0, gt=0, le=120, allow_inf_nan=False)
-    rig: RigParameters = RigParameters()
+    # Before repetitions and order: their rules depend on the adaptive instrument.
     instruments: Instruments = Instruments()
+    repetitions: int = Field(default=1, ge=1, le=50, validate_default=True)
+    trial_duration_s: float = Field(
+        default=5.0, gt=0, le=120, allow_inf_nan=False, description="one run, s (each lift of a rendered comparison)"
+    )
+    rig: RigParameters = RigParameters()
     order: Order = Order()
 
     @field_validator("mass_conditions")
@@ -431,11 +1049,22 @@ class Protocol(BaseModel):
     def _session_size(cls, value: int, info: ValidationInfo) -> int:
         masses = info.data.get("mass_conditions")
         sizes = info.data.get("box_sizes")
+        instruments = info.data.get("instruments")
+        method = instruments.adaptive_method if instruments is not None else None
+        if method is not None and value != 1:
+            raise ValueError(f"repetitions must be 1 with {method} (its procedure sets the trials of each condition)")
         if masses is not None and sizes is not None:
             n = len(masses) * len(sizes)
             if n > MAX_CONDITIONS:
                 raise ValueError(f"mass conditions × box sizes must be <= {MAX_CONDITIONS} (got {n})")
-            if n * value > MAX_TRIALS:
+            if method is not None:
+                per = instruments.slots_per_condition
+                if n * per > MAX_TRIALS:
+                    raise ValueError(
+                        f"mass conditions × box sizes × the most trials of a {method} run ({per}) must be "
+                        f"<= {MAX_TRIALS} trials (got {n * per})"
+                    )
+            elif n * value > MAX_TRIALS:
                 raise ValueError(
                     f"mass conditions × box sizes × repetitions must be <= {MAX_TRIALS} trials (got {n * value})"
                 )
@@ -447,8 +1076,10 @@ class Protocol(BaseModel):
         masses = info.data.get("mass_conditions")
         sizes = info.data.get("box_sizes")
         reps = info.data.get("repetitions")
-        if value.max_run_same_size is None or masses is None or sizes is None or reps is None:
+        instruments = info.data.get("instruments")
+        if value.max_run_same_size is None or masses is None or sizes is None or reps is None or instruments is None:
             return value
+        reps *= instruments.slots_per_condition
         problem = _run_limit_problem(value, len(masses), [b.name for b in sizes], reps)
         if problem:
             raise ValueError(f"max_run_same_size={value.max_run_same_size} cannot be met: {problem}")
@@ -494,9 +1125,19 @@ class Protocol(BaseModel):
         raise KeyError(key)
 
     @property
+    def slots_per_condition(self) -> int:
+        """Schedule slots of each condition: ``repetitions``, or the adaptive run's most trials.
+
+        An adaptive run may finish before its last slot (a stop on reversals or on the
+        posterior SD, a method-of-limits series that stops early); its remaining slots
+        are then not run.
+        """
+        return self.repetitions * self.instruments.slots_per_condition
+
+    @property
     def n_trials(self) -> int:
-        """Trials in a session: conditions × repetitions."""
-        return len(self.mass_conditions) * len(self.box_sizes) * self.repetitions
+        """Slots in a session: conditions × :attr:`slots_per_condition` (for an adaptive protocol, the most trials)."""
+        return len(self.mass_conditions) * len(self.box_sizes) * self.slots_per_condition
 
     def with_seed(self, seed: int) -> Protocol:
         """A validated copy with another experiment seed.

@@ -37,8 +37,14 @@ class WeightEstimateAnswer(BaseModel):
     value_kg: float = Field(gt=0, le=100, allow_inf_nan=False)
 
 
+class IntervalJudgementAnswer(BaseModel):
+    model_config = _STRICT
+    kind: Literal["interval_judgement"]
+    heavier: Literal["first", "second"] = Field(description="the lift that felt heavier (rendered comparisons)")
+
+
 Answer = Annotated[
-    ManeuverabilityAnswer | PerformanceAnswer | WeightJudgementAnswer | WeightEstimateAnswer,
+    ManeuverabilityAnswer | PerformanceAnswer | WeightJudgementAnswer | WeightEstimateAnswer | IntervalJudgementAnswer,
     Field(discriminator="kind"),
 ]
 
