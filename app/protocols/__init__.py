@@ -1,4 +1,30 @@
-"""Experiment protocols: schema, presets, conditions, counterbalanced schedules (pure)."""
+"""Experiment protocols: schema, presets, conditions, counterbalanced schedules (pure).
+
+Adaptive trials
+---------------
+A protocol with an adaptive instrument (``instruments.staircase``, ``.quest`` or
+``.method_of_limits``) runs one :mod:`app.procedures` procedure per condition; the
+schedule gives each condition ``protocol.slots_per_condition`` slots (the run's most
+trials). What a server stores and calls:
+
+- per trial, its **stimulus**: before the trial runs, ``adaptive_run(protocol,
+  condition_key, session_seed=session.seed, trials=[answers of each earlier completed
+  trial of that condition, in slot order])``; ``run.next.to_dict()`` (condition_key,
+  method, comparison, index, track, level_kg, interval, reference_label, series) is
+  stored and kept; ``run.next is None`` means the condition's run is over and the slot
+  is not run;
+- the rig renders ``rendered_lifts(protocol, stimulus)`` (two lifts) for a rendered
+  comparison; for reference weights the runner hands over ``reference_label``;
+- ``next_prompt``, ``validate_answer`` and ``trial_complete`` take ``stimulus=``; the
+  trial's one judgement is ``weight_judgement`` (reference) or ``interval_judgement``
+  (``"heavier": "first" | "second"``);
+- ``run.records`` gives each answered trial's level, track, interval and whether the
+  comparison was judged heavier, for the analysis and the exports.
+
+Nothing else is adaptive state: the seed is :func:`derive_adaptive_seed` of the session
+seed and the condition key, and a replay of the same answers gives the same stimuli.
+docs/protocols.md has the details.
+"""
 
 from app.protocols.adaptive import (
     AdaptiveRun,

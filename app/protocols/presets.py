@@ -1,4 +1,4 @@
-"""The chapter's two experiments (Rahman & Ikeura 2011) as ready-made protocols."""
+"""Ready-made protocols: the chapter's two experiments (Rahman & Ikeura 2011) and an adaptive follow-up."""
 
 from __future__ import annotations
 
@@ -117,9 +117,78 @@ def rahman2011_exp2(seed: int = 0) -> Protocol:
     )
 
 
+_JND_TITLE = "Perceived weight of the power-assisted box: interleaved 25 % / 75 % staircases"
+_JND_DESCRIPTION = (
+    "The chapter's best mass sets (m1, m2) = (0.5, 0.03) and (1.0, 0.03) kg × 3 boxes = 6 conditions. "
+    "Each trial renders two lifts of the same box in an order drawn from the seed: the standard (the "
+    "condition's masses) and a comparison with m1 = 0.5 kg and m2 = the level (0.001-0.1 kg); the subject "
+    "says which lift felt heavier. Per condition two weighted up-down staircases on a log scale, "
+    "randomly interleaved: p25 (step up 0.1, step down 0.3, starting at 0.045 kg) converges where the "
+    "comparison feels heavier 25 % of the time, p75 (step up 0.3, step down 0.1, starting at 0.02 kg) "
+    "at 75 %; steps halve after 4 reversals; each track stops after 12 reversals (or 50 trials) and "
+    "its threshold is the geometric mean of its last 8 reversals. PSE = the mean of the two "
+    "thresholds, JND = half their distance. Conditions are interleaved at random."
+)
+
+#: Both tracks of the preset share these steps (natural-log units): the large step is in
+#: the direction that leaves the target, so 3:1 and 1:3 give 75 % and 25 % (Kaernbach 1991).
+_JND_BIG, _JND_SMALL = 0.3, 0.1
+
+
+def weight_jnd_staircase(seed: int = 0) -> Protocol:
+    """The perceived weight of the chapter's best mass sets with interleaved 25/75 % staircases.
+
+    Parameters
+    ----------
+    seed : int
+        The experiment seed (``order.seed``).
+
+    Returns
+    -------
+    Protocol
+        6 conditions × (2 tracks × 50 trials) = 600 slots; a run stops after 12
+        reversals of each track, about 54 trials per condition (see docs/protocols.md).
+    """
+
+    def track(name: str, start: float, up: float, down: float) -> dict[str, object]:
+        return {
+            "name": name,
+            "start_kg": start,
+            "step_up": up,
+            "step_down": down,
+            "step_changes": [{"reversals": 4, "factor": 0.5}],
+            "max_trials": 50,
+            "max_reversals": 12,
+            "threshold_reversals": 8,
+        }
+
+    return Protocol.model_validate(
+        {
+            "title": _JND_TITLE,
+            "description": _JND_DESCRIPTION,
+            "mass_conditions": [{"kind": "constant", "m1": m1, "m2": 0.03} for m1 in (0.5, 1.0)],
+            "box_sizes": list(CHAPTER_BOXES),
+            "repetitions": 1,
+            "trial_duration_s": 5.0,
+            "instruments": {
+                "staircase": {
+                    "comparison": {"kind": "rendered", "min_kg": 0.001, "max_kg": 0.1, "m1": 0.5},
+                    "scale": "log",
+                    "tracks": [
+                        track("p25", 0.045, _JND_SMALL, _JND_BIG),
+                        track("p75", 0.02, _JND_BIG, _JND_SMALL),
+                    ],
+                }
+            },
+            "order": {"method": "random", "seed": seed},
+        }
+    )
+
+
 PRESETS: dict[str, Preset] = {
     "rahman2011-exp1": Preset(_EXP1_TITLE, _EXP1_DESCRIPTION, rahman2011_exp1),
     "rahman2011-exp2": Preset(_EXP2_TITLE, _EXP2_DESCRIPTION, rahman2011_exp2),
+    "weight-jnd-staircase": Preset(_JND_TITLE, _JND_DESCRIPTION, weight_jnd_staircase),
 }
 
 

@@ -500,3 +500,18 @@ def test_api_accepts_the_interval_judgement_body():
     }
     with pytest.raises(ValidationError):
         adapter.validate_python({"kind": "interval_judgement", "heavier": "both"})
+
+
+def test_preset_length_is_the_documented_one():
+    # docs/protocols.md: 54 trials per condition on average (200 virtual subjects); here
+    # 30 of them, so the mean may stray by about 1.5 trials (SD ~5.5 / sqrt(30) ≈ 1).
+    params = PRESET.instruments.staircase.procedure_params()
+    counts = []
+    for seed in range(30):
+        observer = PsychometricObserver(pse=0.03, weber=0.1, lapse=0.02, seed=seed)
+        state = replay(params, seed, [])
+        while not state.finished:
+            state = state.answer(observer.answer(state.next_trial()))
+        counts.append(state.n_trials)
+    assert 51 <= sum(counts) / len(counts) <= 57
+    assert max(counts) <= PRESET.slots_per_condition
