@@ -7,6 +7,9 @@ anova
     factors, the randomized block included) and mixed ANOVA with sphericity.
 nonparametric
     Friedman with Kendall's W, pairwise Wilcoxon signed-rank tests, Holm.
+posthoc
+    Pairwise paired t tests (Holm, Benjamini-Hochberg), Cohen's d_z and partial eta
+    squared with noncentral-t and noncentral-F intervals.
 psychometric
     Binomial maximum-likelihood psychometric functions with a parametric bootstrap.
 perceived_weight
@@ -35,6 +38,7 @@ from .perceived_weight import (
     series_estimate,
     summarize_perceived_weight,
 )
+from .posthoc import NP2_CI_LEVEL, PairwiseTTestResult, dz_confint, pairwise_ttests, partial_eta_squared_ci
 from .psychometric import PsychometricFit, fit_psychometric, pool_trials
 from .tables import (
     CONDITION_KEYS,
@@ -62,6 +66,11 @@ __all__ = [
     "friedman",
     "pairwise_wilcoxon",
     "signed_rank_test",
+    "NP2_CI_LEVEL",
+    "PairwiseTTestResult",
+    "pairwise_ttests",
+    "dz_confint",
+    "partial_eta_squared_ci",
     "PsychometricFit",
     "fit_psychometric",
     "pool_trials",

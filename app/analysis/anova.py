@@ -20,6 +20,7 @@ import numpy as np
 from scipy import special
 
 from ._data import as_columns, as_name_list, cell_means, factorize, numeric_column
+from .posthoc import NP2_CI_LEVEL, partial_eta_squared_ci
 
 __all__ = ["AnovaResult", "anova", "ROW_KEYS", "ERROR_VARIANCE_RTOL"]
 
@@ -49,6 +50,8 @@ ROW_KEYS = (
     "p_hf",
     "mauchly_w",
     "p_mauchly",
+    "np2_ci_low",
+    "np2_ci_high",
 )
 
 
@@ -61,6 +64,9 @@ class AnovaResult:
     rows : list of dict
         One dict per source with the keys of :data:`ROW_KEYS`; a key that does not
         apply to a row (e.g. ``eps_gg`` of a between-subjects effect) holds ``None``.
+        ``np2_ci_low`` and ``np2_ci_high`` bound ``np2`` at
+        :data:`app.analysis.posthoc.NP2_CI_LEVEL` (90 %), from the uncorrected F and
+        df (:func:`app.analysis.partial_eta_squared_ci`).
     notes : list of str
         What was done to the data on the way (trials averaged, subjects dropped, ...).
     design : {"between", "within", "mixed"}
@@ -218,6 +224,10 @@ def _row(source: str, ss: float, df: int, **values: Any) -> dict[str, Any]:
         row[key] = None if value is None else float(value)
     if row["df_error"] is not None:
         row["df_error"] = int(row["df_error"])
+    if row["F"] is not None and row["np2"] is not None and row["df_error"]:
+        interval = partial_eta_squared_ci(row["F"], row["df"], row["df_error"], NP2_CI_LEVEL)
+        if interval is not None:
+            row["np2_ci_low"], row["np2_ci_high"] = interval
     return row
 
 
