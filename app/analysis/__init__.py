@@ -7,6 +7,8 @@ anova
     factors, the randomized block included) and mixed ANOVA with sphericity.
 nonparametric
     Friedman with Kendall's W, pairwise Wilcoxon signed-rank tests, Holm.
+interval_bias
+    The order (interval) bias of two-interval comparisons.
 posthoc
     Pairwise paired t tests (Holm, Benjamini-Hochberg), Cohen's d_z and partial eta
     squared with noncentral-t and noncentral-F intervals.
@@ -22,6 +24,7 @@ apa
 
 from .anova import ERROR_VARIANCE_RTOL, ROW_KEYS, AnovaResult, anova
 from .apa import format_chi2, format_f, format_m_sd, format_p, format_t, no_leading_zero
+from .interval_bias import OrderBias, comparison_heavier, order_bias
 from .nonparametric import (
     FriedmanResult,
     PairwiseResult,
@@ -66,6 +69,9 @@ __all__ = [
     "friedman",
     "pairwise_wilcoxon",
     "signed_rank_test",
+    "OrderBias",
+    "order_bias",
+    "comparison_heavier",
     "NP2_CI_LEVEL",
     "PairwiseTTestResult",
     "pairwise_ttests",
