@@ -18,6 +18,8 @@ perceived_weight
     The descending reference series and censored summaries.
 tables
     The chapter's summary tables over plain records.
+tracks
+    Adaptive tracks of a subject × condition as the report's psychometric row.
 apa
     APA-style text for the report.
 """
@@ -57,6 +59,7 @@ from .tables import (
     measure_table,
     perceived_weight_table,
 )
+from .tracks import PSYCHOMETRIC_ROW_KEYS, psychometric_row, track_reversals
 
 __all__ = [
     "ROW_KEYS",
@@ -80,6 +83,9 @@ __all__ = [
     "PsychometricFit",
     "fit_psychometric",
     "pool_trials",
+    "PSYCHOMETRIC_ROW_KEYS",
+    "psychometric_row",
+    "track_reversals",
     "CENSORED",
     "JUDGEMENTS",
     "PerceivedWeightSummary",
