@@ -358,8 +358,9 @@ class PsychometricFit:
         ``"ok"``: PSE inside the tested levels. ``"extrapolated"``: the PSE lies outside
         them (``pse`` None when not even its side of the range is located, e.g. every
         answer "lighter"). ``"separated"``: the answers jump from all "lighter" to all
-        "heavier" between two levels; the PSE is the midpoint of that gap, the JND is
-        not estimable (``jnd`` None; ``jnd_ci`` gives the upper limit only).
+        "heavier" between two levels; the PSE is the midpoint of that gap (or the one
+        level between them whose answers are mixed), the JND is not estimable (``jnd``
+        None; ``jnd_ci`` gives the upper limit only).
         ``"flat"``: the answers do not depend on the level; no PSE or JND.
         ``"not_converged"``: the optimiser did not settle; no estimates.
     pse : float or None
@@ -623,10 +624,21 @@ def _fit_many(spec: _Spec, k: np.ndarray, ci: float = 0.95, intervals: bool = Tr
     nan = np.full(B, np.nan)
     out.update(pse_lo=nan.copy(), pse_hi=nan.copy(), jnd_lo=nan.copy(), jnd_hi=nan.copy())
     sep = status == 2
-    if sep.any():  # the PSE is the midpoint of the gap the fitted step falls in
-        idx = np.clip(np.searchsorted(ux, theta[sep, 0]), 1, ux.size - 1)
+    if sep.any():
+        # The PSE is the midpoint of the gap the fitted step falls in; a step fitted at a
+        # level whose answers are mixed (all one way below it, all the other above) sits
+        # on that level, where P = 1/2.
+        mu0 = theta[sep, 0]
+        idx = np.clip(np.searchsorted(ux, mu0), 1, ux.size - 1)
         gap_mid = 0.5 * (ux[idx - 1] + ux[idx])
-        out["pse"][sep] = np.exp(gap_mid) if spec.model == "weibull" else gap_mid
+        onehot = (spec.u[:, None] == ux[None, :]).astype(float)
+        k_level, n_level = k[sep] @ onehot, spec.n @ onehot
+        near = np.argmin(np.abs(mu0[:, None] - ux[None, :]), axis=1)
+        rows = np.arange(near.size)
+        on_level = np.abs(mu0 - ux[near]) < 0.25 * np.diff(ux).min()
+        mixed = (k_level[rows, near] > 0) & (k_level[rows, near] < n_level[near])
+        step = np.where(on_level & mixed, ux[near], gap_mid)
+        out["pse"][sep] = np.exp(step) if spec.model == "weibull" else step
     no_pse = (status >= 3) | ((status == 1) & lost)
     out["pse"][no_pse] = np.nan
     out["jnd"][(status >= 2) | lost | near_hi[:, 1]] = np.nan

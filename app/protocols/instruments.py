@@ -399,11 +399,12 @@ def _apply_adaptive(state: _TrialState, kind: str, answer: Any) -> None:
     method = state.protocol.instruments.adaptive_method
     if kind == "weight_estimate":
         raise AnswerRejected("kind", f"weight_estimate does not fit {method} (one comparison per trial)")
-    wanted = "interval_judgement" if stimulus.comparison == "rendered" else "weight_judgement"
+    if stimulus.comparison == "rendered":
+        wanted, what = "interval_judgement", "two rendered lifts"
+    else:
+        wanted, what = "weight_judgement", "the box with a reference weight"
     if kind != wanted:
-        raise AnswerRejected(
-            "kind", f"must be {wanted!r}: this {method} trial compares with a {stimulus.comparison} weight"
-        )
+        raise AnswerRejected("kind", f"must be {wanted!r}: this {method} trial compares {what}")
     if state.judgements:
         raise AnswerRejected("kind", "the comparison is already judged for this trial")
     if kind == "interval_judgement":

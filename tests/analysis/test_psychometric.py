@@ -296,3 +296,13 @@ def test_bad_input(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         fit_psychometric(**args)
+
+
+def test_a_step_on_a_level_with_mixed_answers_puts_the_pse_on_that_level():
+    # All "lighter" below 3, all "heavier" above, half and half at 3: the fitted step sits
+    # on 3 (P = 1/2 there), not in the middle of a gap; its interval holds it.
+    fit = fit_psychometric([1, 2, 3, 4, 5], [0, 0, 2, 5, 5], [5, 5, 4, 5, 5], n_boot=0)
+    assert fit.status == "separated" and fit.pse == 3.0
+    assert fit.pse_ci[0] < fit.pse < fit.pse_ci[1]
+    gap = fit_psychometric([1, 2, 3, 4], [0, 0, 5, 5], [5, 5, 5, 5], n_boot=0)
+    assert gap.status == "separated" and gap.pse == 2.5
