@@ -10,7 +10,17 @@ import pytest
 
 import app.analysis as analysis
 
-MODULES = ["anova", "apa", "interval_bias", "nonparametric", "perceived_weight", "posthoc", "psychometric", "tables", "tracks"]
+MODULES = [
+    "anova",
+    "apa",
+    "interval_bias",
+    "nonparametric",
+    "perceived_weight",
+    "posthoc",
+    "psychometric",
+    "tables",
+    "tracks",
+]
 
 
 @pytest.mark.parametrize("name", analysis.__all__)
