@@ -1,5 +1,40 @@
-"""Experiment protocols: schema, presets, conditions, counterbalanced schedules (pure)."""
+"""Experiment protocols: schema, presets, conditions, counterbalanced schedules (pure).
 
+Adaptive trials
+---------------
+A protocol with an adaptive instrument (``instruments.staircase``, ``.quest`` or
+``.method_of_limits``) runs one :mod:`app.procedures` procedure per condition; the
+schedule gives each condition ``protocol.slots_per_condition`` slots (the run's most
+trials). What a server stores and calls:
+
+- per trial, its **stimulus**: before the trial runs, ``adaptive_run(protocol,
+  condition_key, session_seed=session.seed, trials=[answers of each earlier completed
+  trial of that condition, in slot order])``; ``run.next.to_dict()`` (condition_key,
+  method, comparison, index, track, level_kg, interval, reference_label, series) is
+  stored and kept; ``run.next is None`` means the condition's run is over and the slot
+  is not run;
+- the rig renders ``rendered_lifts(protocol, stimulus)`` (two lifts) for a rendered
+  comparison; for reference weights the runner hands over ``reference_label``;
+- ``next_prompt``, ``validate_answer`` and ``trial_complete`` take ``stimulus=``; the
+  trial's one judgement is ``weight_judgement`` (reference) or ``interval_judgement``
+  (``"heavier": "first" | "second"``);
+- ``run.records`` gives each answered trial's level, track, interval and whether the
+  comparison was judged heavier, for the analysis and the exports.
+
+Nothing else is adaptive state: the seed is :func:`derive_adaptive_seed` of the session
+seed and the condition key, and a replay of the same answers gives the same stimuli.
+docs/protocols.md has the details.
+"""
+
+from app.protocols.adaptive import (
+    AdaptiveRun,
+    AdaptiveStimulus,
+    adaptive_run,
+    comparison_mass,
+    derive_adaptive_seed,
+    procedure_answer,
+    rendered_lifts,
+)
 from app.protocols.designs import (
     latin_square,
     latin_square_row,
@@ -12,6 +47,8 @@ from app.protocols.designs import (
 from app.protocols.errors import AnswerRejected, ProtocolError, ScheduleError, UnknownPreset
 from app.protocols.instruments import (
     CRITERION_LABELS,
+    INTERVAL_LABELS,
+    JUDGEMENT_LABELS,
     MANEUVERABILITY_SCALE,
     PERFORMANCE_SCALE,
     Choice,
@@ -39,20 +76,29 @@ from app.protocols.schedule import (
     schedule_sha256,
 )
 from app.protocols.schema import (
+    ADAPTIVE_METHODS,
     DEFAULT_CRITERIA,
     MAX_CONDITIONS,
     MAX_TRIALS,
+    AdaptiveInstrument,
     BoxSize,
+    Comparison,
     Condition,
     ConstantMass,
     ExponentialMass,
     FieldProblem,
     Instruments,
+    LimitsInstrument,
     MassCondition,
     Order,
     PerformanceInstrument,
     Protocol,
+    QuestGrid,
+    QuestInstrument,
     RigParameters,
+    StaircaseInstrument,
+    StaircaseTrack,
+    StepChange,
     WeightEstimationInstrument,
     canonical_json,
     validation_problems,
@@ -69,6 +115,15 @@ __all__ = [
     "Instruments",
     "PerformanceInstrument",
     "WeightEstimationInstrument",
+    "Comparison",
+    "StaircaseInstrument",
+    "StaircaseTrack",
+    "StepChange",
+    "QuestInstrument",
+    "QuestGrid",
+    "LimitsInstrument",
+    "AdaptiveInstrument",
+    "ADAPTIVE_METHODS",
     "Order",
     "Condition",
     "DEFAULT_CRITERIA",
@@ -104,6 +159,8 @@ __all__ = [
     "MANEUVERABILITY_SCALE",
     "PERFORMANCE_SCALE",
     "CRITERION_LABELS",
+    "JUDGEMENT_LABELS",
+    "INTERVAL_LABELS",
     "Choice",
     "Prompt",
     "SeriesOutcome",
@@ -115,6 +172,14 @@ __all__ = [
     "validate_answer",
     "trial_complete",
     "weight_result",
+    # adaptive trials
+    "AdaptiveStimulus",
+    "AdaptiveRun",
+    "adaptive_run",
+    "derive_adaptive_seed",
+    "procedure_answer",
+    "comparison_mass",
+    "rendered_lifts",
     # errors
     "ProtocolError",
     "UnknownPreset",
