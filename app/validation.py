@@ -9,7 +9,17 @@ from __future__ import annotations
 from typing import Any
 
 _REQUEST_PARTS = ("body", "query", "path", "header", "cookie")
-_UNION_TAGS = ("constant", "exponential", "maneuverability", "performance", "weight_judgement", "weight_estimate")
+# The tags of discriminated unions (mass laws, answer bodies): pydantic puts the tag into
+# the error's location, where it is no field of the document.
+_UNION_TAGS = (
+    "constant",
+    "exponential",
+    "maneuverability",
+    "performance",
+    "weight_judgement",
+    "weight_estimate",
+    "interval_judgement",
+)
 
 
 def _plain(value: Any) -> Any:
@@ -65,8 +75,8 @@ def field_path(loc: tuple[Any, ...] | list[Any]) -> str:
     for item in items:
         if isinstance(item, int):
             parts.append(f"[{item}]")
-        elif item in _UNION_TAGS and (not parts or parts[-1].endswith("]") or len(items) > 1):
-            continue  # the discriminated union's tag is not a field
+        elif item in _UNION_TAGS and (not parts or parts[-1].endswith("]")):
+            continue  # a union's tag right after a list position or at the top: not a field
         else:
             parts.append(("." if parts else "") + str(item))
     return "".join(parts) or "body"
