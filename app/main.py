@@ -12,7 +12,7 @@ from app.db import Database
 from app.deps import UnitOfWorkRoute
 from app.error_handlers import install_error_handlers
 from app.lifespan import make_lifespan
-from app.middleware import BodySizeLimit, SecurityHeaders
+from app.middleware import BodySizeLimit, RefuseNul, SecurityHeaders
 from app.routes import router
 from app.web.errors import install_page_errors
 from app.web.templating import STATIC_DIR
@@ -52,6 +52,7 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
     app.state.secret_key = secret_key
     install_error_handlers(app)
     install_page_errors(app)
+    app.add_middleware(RefuseNul)  # inside the body limit (it reads whole bodies), under the headers
     app.add_middleware(SecurityHeaders)
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_body_bytes)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")

@@ -6,7 +6,10 @@ the one wording used by the API's 422 bodies, the forms and the CLI.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import AfterValidator
+from pydantic_core import PydanticCustomError
 
 _REQUEST_PARTS = ("body", "query", "path", "header", "cookie")
 _UNION_TAGS = ("constant", "exponential", "maneuverability", "performance", "weight_judgement", "weight_estimate")
@@ -106,3 +109,83 @@ def describe_errors(errors: list[dict[str, Any]]) -> list[dict[str, Any]]:
             msg = f"{parent}.{rule}" if parent else rule
         described.append({"loc": list(loc), "field": field, "msg": msg, "type": error.get("type", "")})
     return described
+
+
+# --- text that may be stored --------------------------------------------------------------
+# PostgreSQL refuses a NUL in a text or JSONB value (psycopg raises, the request was a 500);
+# SQLite stores it and every reader downstream (CSV, a spreadsheet, a terminal) trips over
+# it. Names (of experiments, tokens, rigs, who took consent) are shown on one line in
+# lists, exports and the audit log: no control character at all, nor the invisible
+# bidirectional overrides that make a name display as something else. Free text (a
+# description, notes, a reason) may hold tabs and line breaks, nothing else below U+0020.
+NUL_RULE = "must not contain a NUL character"
+NAME_RULE = "must not contain control characters (line breaks, tabs, NUL, bidirectional overrides)"
+TEXT_RULE = "must not contain control characters other than tab and line breaks"
+_BIDI_CONTROLS = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069\u2028\u2029")
+_TEXT_ALLOWED = frozenset("\t\n\r")
+
+
+def _is_control(ch: str) -> bool:
+    code = ord(ch)
+    return code < 0x20 or 0x7F <= code < 0xA0
+
+
+def name_problem(value: str) -> str | None:
+    """The rule ``value`` breaks as a name (one line, printable), or None."""
+    if any(_is_control(ch) or ch in _BIDI_CONTROLS for ch in value):
+        return NAME_RULE
+    return None
+
+
+def text_problem(value: str) -> str | None:
+    """The rule ``value`` breaks as free text (tabs and line breaks allowed), or None."""
+    if any(_is_control(ch) and ch not in _TEXT_ALLOWED for ch in value):
+        return NUL_RULE if "\x00" in value else TEXT_RULE
+    return None
+
+
+def _name(value: str) -> str:
+    rule = name_problem(value)
+    if rule is not None:
+        raise PydanticCustomError("control_character", rule)
+    return value
+
+
+def _text(value: str) -> str:
+    rule = text_problem(value)
+    if rule is not None:
+        raise PydanticCustomError("control_character", rule)
+    return value
+
+
+#: A name shown on one line: no control characters (see `name_problem`).
+Name = Annotated[str, AfterValidator(_name)]
+#: Free text: tabs and line breaks, no other control character (see `text_problem`).
+Text = Annotated[str, AfterValidator(_text)]
+
+
+def find_nul(value: Any, loc: tuple[Any, ...] = ()) -> tuple[Any, ...] | None:
+    """The location of the first string (or object key) in decoded JSON holding a NUL, or None."""
+    if isinstance(value, str):
+        return loc if "\x00" in value else None
+    if isinstance(value, dict):
+        for key, item in value.items():
+            if isinstance(key, str) and "\x00" in key:
+                return (*loc, key)
+            found = find_nul(item, (*loc, key))
+            if found is not None:
+                return found
+    elif isinstance(value, list | tuple):
+        for index, item in enumerate(value):
+            found = find_nul(item, (*loc, index))
+            if found is not None:
+                return found
+    return None
+
+
+def printable(value: str | None, limit: int) -> str | None:
+    """A client-supplied header (a User-Agent) fit to store: control characters dropped, cut to ``limit``."""
+    if not value:
+        return None
+    kept = "".join(ch for ch in value if not _is_control(ch))[:limit]
+    return kept or None

@@ -20,13 +20,42 @@ __all__ = ["RigProfile", "Calibration"]
 
 
 def _finite(name: str, value: float) -> float:
+    # A number as JSON gives it: a boolean is not one, nor is a string that looks like one.
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name}: must be a number, got {_shown(value)}") from None
     try:
         value = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name}: must be a number, got {value!r}") from None
+    except OverflowError:  # an integer of hundreds of digits
+        raise ValueError(f"{name}: must be a finite number within its physical range") from None
     if not math.isfinite(value):
         raise ValueError(f"{name}: must be finite, got {value!r}")
     return value
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+#: Physical ranges of the profile's numbers, as (smallest, largest) magnitude; a value
+#: outside is a typing error, not a rig (a D/A limit of 1e308 V clamps nothing, a gain of
+#: 1e-300 N/V turns any reading into zero). Zero stays allowed only where it means
+#: something (an offset). Units as in the field names.
+RANGES: dict[str, tuple[float, float]] = {
+    "force_gain_n_per_v": (1e-3, 1e6),
+    "force_offset_v": (0.0, 100.0),
+    "metres_per_count": (1e-10, 1e-2),
+    "velocity_v_per_mps": (1e-3, 1e4),
+    "command_limit_v": (1e-3, 100.0),
+}
+NAME_MAX_CHARS = 100
+
+
+def _in_range(name: str, value: float) -> None:
+    low, high = RANGES[name]
+    magnitude = abs(value)
+    if magnitude > high or (magnitude < low and not (low == 0.0 and magnitude == 0.0)):
+        raise ValueError(f"{name}: must be between {low:g} and {high:g} in magnitude, got {value:g}")
 
 
 @dataclass(frozen=True)
@@ -36,19 +65,23 @@ class RigProfile:
     Parameters
     ----------
     name : str
-        Label of the rig (shown in the provenance), non-empty.
+        Label of the rig (shown in the provenance), non-empty, at most 100 characters,
+        no control characters.
     force_gain_n_per_v : float
-        Force sensor sensitivity, newtons per volt; non-zero (its sign fixes the
-        direction of a push).
+        Force sensor sensitivity, newtons per volt; magnitude 1e-3..1e6 (its sign fixes
+        the direction of a push).
     force_offset_v : float
         Nominal sensor output at zero force, volts. Used only when a trial is not
-        tared (``tare_samples == 0``); a tare replaces it.
+        tared (``tare_samples == 0``); a tare replaces it. Within ±100.
     metres_per_count : float
-        Encoder resolution, metres per count; non-zero (the sign fixes the direction).
+        Encoder resolution, metres per count; magnitude 1e-10..1e-2 (the sign fixes
+        the direction).
     velocity_v_per_mps : float
-        Servo amplifier's velocity-command scale, volts per metre per second; non-zero.
+        Servo amplifier's velocity-command scale, volts per metre per second;
+        magnitude 1e-3..1e4.
     command_limit_v : float
-        The D/A's range, ±volts; a command beyond it is clamped (and counted). > 0.
+        The D/A's range, ±volts; a command beyond it is clamped (and counted).
+        1e-3..100.
     tare_samples : int
         Samples averaged at rest before each trial to find the force offset; 0 skips the
         tare. 0..100000.
@@ -69,6 +102,10 @@ class RigProfile:
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
             raise ValueError("name: must be a non-empty string")
+        if len(self.name) > NAME_MAX_CHARS:
+            raise ValueError(f"name: must be at most {NAME_MAX_CHARS} characters")
+        if any(ord(ch) < 0x20 or 0x7F <= ord(ch) < 0xA0 for ch in self.name):
+            raise ValueError("name: must not contain control characters")
         for f in ("force_gain_n_per_v", "force_offset_v", "metres_per_count", "velocity_v_per_mps", "command_limit_v"):
             object.__setattr__(self, f, _finite(f, getattr(self, f)))
         for f in ("force_gain_n_per_v", "metres_per_count", "velocity_v_per_mps"):
@@ -76,6 +113,8 @@ class RigProfile:
                 raise ValueError(f"{f}: must be non-zero")
         if self.command_limit_v <= 0.0:
             raise ValueError("command_limit_v: must be > 0")
+        for f in RANGES:
+            _in_range(f, getattr(self, f))
         if isinstance(self.tare_samples, bool) or not isinstance(self.tare_samples, (int, np.integer)):
             raise ValueError(f"tare_samples: must be an integer, got {self.tare_samples!r}")
         if not 0 <= int(self.tare_samples) <= 100_000:

@@ -12,12 +12,15 @@ so web traffic cannot delay a step) streaming `SampleChunk`s back over a queue.
 
 from __future__ import annotations
 
+import ctypes
 import gc
 import math
 import multiprocessing as mp
 import os
 import queue as queue_mod
+import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator, Mapping
@@ -579,6 +582,62 @@ def _run_here(
     return rec
 
 
+class _OrphanStop:
+    """The trial process's stop: the server's abort, or the server itself gone.
+
+    Once the parent is gone the shared event is never touched again (its lock may have
+    died with the parent).
+    """
+
+    def __init__(self, stop_event: Any):
+        self.stop_event = stop_event
+        self.orphaned = False
+
+    def is_set(self) -> bool:
+        return self.orphaned or self.stop_event.is_set()
+
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _arm_parent_watchdog(stop_event: Any, parent_pid: int | None) -> _OrphanStop:
+    """At the trial process's start: stop the trial (command zero) the moment its parent dies.
+
+    A server killed with SIGKILL runs no clean-up, and a daemon child is then adopted by
+    init and would go on commanding the rig until the trial's end. On Linux the kernel
+    sends the child SIGUSR1 when the parent dies (``prctl(PR_SET_PDEATHSIG)``; strictly,
+    when the thread that started it ends, and the server's thread waits for the trial);
+    elsewhere a thread watches the parent's pid. Either marks the stop set, which the loop
+    checks every step, so it faults "aborted" and commands zero. A parent already gone by
+    the time this runs is caught by comparing the parent pid.
+    """
+    guard = _OrphanStop(stop_event)
+
+    def orphaned(*_: Any) -> None:
+        guard.orphaned = True
+
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            signal.signal(signal.SIGUSR1, orphaned)
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGUSR1), 0, 0, 0) == 0
+        except (OSError, AttributeError, ValueError):
+            armed = False
+    if not armed:
+
+        def watch() -> None:
+            while not guard.orphaned:
+                if parent_pid is not None and os.getppid() != parent_pid:
+                    orphaned()
+                time.sleep(0.05)
+
+        threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+    if parent_pid is not None and os.getppid() != parent_pid:
+        orphaned()
+    return guard
+
+
 def _child_main(
     q: Any,
     stop_event: Any,
@@ -593,6 +652,8 @@ def _child_main(
 ) -> None:
     # The step must not wait for the GIL behind the queue's feeder thread for long.
     sys.setswitchinterval(0.0002)
+    parent = mp.parent_process()
+    stop_event = _arm_parent_watchdog(stop_event, parent.pid if parent is not None else None)
     try:
         rec = _run_here(
             rig,
@@ -606,8 +667,15 @@ def _child_main(
             trial_info=trial_info,
             **loop_options,
         )
+        if stop_event.orphaned:
+            # Nobody reads the queue any more: exit without waiting for its feeder thread.
+            q.cancel_join_thread()
+            return
         q.put(("done", rec))
     except BaseException as exc:  # report everything; the parent raises it
+        if stop_event.orphaned:
+            q.cancel_join_thread()
+            return
         q.put(("error", f"{type(exc).__name__}: {exc}", traceback.format_exc()))
 
 

@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from pydantic_core import PydanticCustomError
 
 from app.accounts import security
+from app.validation import Name
 
 Role = Literal["admin", "experimenter"]
 
@@ -71,7 +72,7 @@ class PrincipalPublic(BaseModel):
 
 
 class TokenCreate(BaseModel):
-    name: str = Field(default="api", min_length=1, max_length=100)
+    name: Name = Field(default="api", min_length=1, max_length=100)
 
 
 class TokenPublic(BaseModel):

@@ -21,6 +21,7 @@ from app.audit.service import record
 from app.config import Settings, get_settings
 from app.db import utcnow
 from app.errors import Conflict, Invalid, NotFound, TooManyRequests, Unauthorized
+from app.validation import printable
 
 __all__ = [
     "Principal",
@@ -194,7 +195,7 @@ def start_login_session(
         created_at=now,
         expires_at=now + dt.timedelta(hours=settings.session_hours),
         last_seen_at=now,
-        user_agent=(user_agent or None) and user_agent[:USER_AGENT_MAX],
+        user_agent=printable(user_agent, USER_AGENT_MAX),
     )
     db.add(login_session)
     db.flush()

@@ -8,6 +8,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from app.protocols import Protocol
+from app.validation import Name, Text
 
 ExperimentStatus = Literal["draft", "active", "closed"]
 
@@ -17,8 +18,8 @@ class ExperimentCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(min_length=1, max_length=200, pattern=r"^\S(.*\S)?$")
-    description: str = Field(default="", max_length=5000)
+    name: Name = Field(min_length=1, max_length=200, pattern=r"^\S(.*\S)?$")
+    description: Text = Field(default="", max_length=5000)
     preset: str | None = Field(default=None, max_length=60)
     protocol: Protocol | None = None
     seed: int | None = Field(default=None, ge=0, lt=2**63, description="overrides the protocol's order seed")
@@ -35,8 +36,8 @@ class ExperimentUpdate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    name: str | None = Field(default=None, min_length=1, max_length=200, pattern=r"^\S(.*\S)?$")
-    description: str | None = Field(default=None, max_length=5000)
+    name: Name | None = Field(default=None, min_length=1, max_length=200, pattern=r"^\S(.*\S)?$")
+    description: Text | None = Field(default=None, max_length=5000)
     status: ExperimentStatus | None = None
     protocol: Protocol | None = None
     rig_profile: dict[str, Any] | None = None

@@ -80,10 +80,47 @@ def stream(
 # --- long -------------------------------------------------------------------------------
 
 
+# A spreadsheet runs a cell that starts with one of these as a formula (OWASP's CSV
+# injection rule): an experiment named '=HYPERLINK(...)' would be a link in every row.
+_FORMULA_START = frozenset("=+-@\t\r")
+# Numbers as the exports write them (format_number: ints, repr of floats): a negative
+# value is a number, not a formula, and must stay one for R, pandas and the spreadsheet.
+_NUMBER = re.compile(r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?|[+-]?inf|nan")
+
+
+def spreadsheet_safe(cell: Any) -> Any:
+    """A CSV/TSV cell that no spreadsheet runs as a formula.
+
+    A text cell that begins with ``=``, ``+``, ``-``, ``@``, a tab or a carriage return
+    gets a leading apostrophe (``'=HYPERLINK(...)``), which spreadsheets show and do not
+    evaluate. A cell that is a number (``-0.5``, ``-2``, ``1e-05``) is left alone, and so
+    is every cell that is not text.
+    """
+    if isinstance(cell, str) and cell and cell[0] in _FORMULA_START and _NUMBER.fullmatch(cell) is None:
+        return "'" + cell
+    return cell
+
+
+class _SafeWriter:
+    """``csv.writer`` with every cell passed through `spreadsheet_safe`."""
+
+    def __init__(self, buf: io.StringIO, delimiter: str):
+        self._writer = csv.writer(buf, delimiter=delimiter, lineterminator="\n")
+
+    def writerow(self, row) -> None:
+        self._writer.writerow([spreadsheet_safe(cell) for cell in row])
+
+    def writerows(self, rows) -> None:
+        for row in rows:
+            self.writerow(row)
+
+
 class _CsvChunks:
+    """CSV (or TSV) text collected and taken as bytes; every export's CSV goes through here."""
+
     def __init__(self, delimiter: str = ","):
         self.buf = io.StringIO()
-        self.writer = csv.writer(self.buf, delimiter=delimiter, lineterminator="\n")
+        self.writer = _SafeWriter(self.buf, delimiter)
 
     def take(self) -> bytes:
         data = self.buf.getvalue().encode("utf-8")

@@ -8,6 +8,7 @@ import math
 from typing import Annotated, Any, Literal
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Discriminator,
@@ -17,6 +18,7 @@ from pydantic import (
     ValidationInfo,
     field_validator,
 )
+from pydantic_core import PydanticCustomError
 
 from app.protocols.designs import (
     latin_square_row,
@@ -25,7 +27,7 @@ from app.protocols.designs import (
     williams_rows,
     williams_square_row,
 )
-from app.validation import describe_errors
+from app.validation import Name, Text, describe_errors
 
 __all__ = [
     "NAME_PATTERN",
@@ -69,7 +71,21 @@ _MODEL = ConfigDict(extra="forbid", frozen=True)
 MAX_CONDITIONS = 500
 MAX_TRIALS = 2000
 
-Kg = Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)]
+
+def _at_least(minimum: float) -> AfterValidator:
+    """The smallest value that is still physical (``gt=0`` lets 1e-320 through, a denormal
+    that the simulation divides by); the ``>= minimum`` rule, worded as pydantic's."""
+
+    def check(value: float | None) -> float | None:
+        if value is not None and value < minimum:
+            raise PydanticCustomError("greater_than_equal", "Input should be >= {ge}", {"ge": minimum})
+        return value
+
+    return AfterValidator(check)
+
+
+#: A mass: 1 g to 100 kg.
+Kg = Annotated[float, Field(gt=0, le=100, allow_inf_nan=False), _at_least(0.001)]
 
 
 def canonical_json(data: Any) -> str:
@@ -163,8 +179,8 @@ class ExponentialMass(BaseModel):
     label: str | None = Field(default=None, pattern=NAME_PATTERN)
     final: Kg = Field(description="m1 after the decay, kg")
     amplitude: Kg = Field(description="extra m1 at the start, kg")
-    rate: float = Field(gt=0, le=1000, allow_inf_nan=False, description="decay rate, 1/s")
-    threshold: float = Field(
+    rate: Annotated[float, _at_least(0.001)] = Field(gt=0, le=1000, allow_inf_nan=False, description="decay rate, 1/s")
+    threshold: Annotated[float, _at_least(1e-4)] = Field(
         default=0.01, gt=0, le=10, allow_inf_nan=False, description="|vc| that starts the decay, m/s"
     )
     m2: Kg = Field(default=0.03, description="mass of the resistive term, kg")
@@ -213,9 +229,9 @@ class BoxSize(BaseModel):
     model_config = _MODEL
 
     name: str = Field(pattern=NAME_PATTERN)
-    length_cm: float = Field(gt=0, le=200, allow_inf_nan=False)
-    width_cm: float = Field(gt=0, le=200, allow_inf_nan=False)
-    height_cm: float = Field(gt=0, le=200, allow_inf_nan=False)
+    length_cm: Annotated[float, _at_least(0.1)] = Field(gt=0, le=200, allow_inf_nan=False)
+    width_cm: Annotated[float, _at_least(0.1)] = Field(gt=0, le=200, allow_inf_nan=False)
+    height_cm: Annotated[float, _at_least(0.1)] = Field(gt=0, le=200, allow_inf_nan=False)
 
     @property
     def volume_cm3(self) -> float:
@@ -228,13 +244,26 @@ class RigParameters(BaseModel):
 
     model_config = _MODEL
 
-    gain: float | None = Field(default=None, gt=0, le=10_000, allow_inf_nan=False, description="G, 1/s")
-    servo_tau: float | None = Field(default=None, gt=0, le=10, allow_inf_nan=False, description="s")
+    # Each from its smallest physical value (a 10 µs step is a 100 kHz loop) to its largest.
+    gain: Annotated[float | None, _at_least(1e-3)] = Field(
+        default=None, gt=0, le=10_000, allow_inf_nan=False, description="G, 1/s"
+    )
+    servo_tau: Annotated[float | None, _at_least(1e-4)] = Field(
+        default=None, gt=0, le=10, allow_inf_nan=False, description="s"
+    )
     mu: float | None = Field(default=None, ge=0, le=10, allow_inf_nan=False, description="friction scale, 1")
-    v_eps: float | None = Field(default=None, gt=0, le=1, allow_inf_nan=False, description="m/s")
-    g: float | None = Field(default=None, gt=0, le=100, allow_inf_nan=False, description="m/s²")
-    dt: float | None = Field(default=None, gt=0, le=0.01, allow_inf_nan=False, description="step, s")
-    stroke: float | None = Field(default=None, gt=0, le=5, allow_inf_nan=False, description="slider travel, m")
+    v_eps: Annotated[float | None, _at_least(1e-6)] = Field(
+        default=None, gt=0, le=1, allow_inf_nan=False, description="m/s"
+    )
+    g: Annotated[float | None, _at_least(0.1)] = Field(
+        default=None, gt=0, le=100, allow_inf_nan=False, description="m/s²"
+    )
+    dt: Annotated[float | None, _at_least(1e-5)] = Field(
+        default=None, gt=0, le=0.01, allow_inf_nan=False, description="step, s"
+    )
+    stroke: Annotated[float | None, _at_least(1e-3)] = Field(
+        default=None, gt=0, le=5, allow_inf_nan=False, description="slider travel, m"
+    )
 
     def overrides(self) -> dict[str, float]:
         """The parameters that are set, as ``{name: value}``.
@@ -320,7 +349,7 @@ class Order(BaseModel):
     method: OrderMethod = "random"
     block_by: Literal["size", "mass"] | None = Field(default=None, validate_default=True)
     seed: int = Field(default=0, ge=0, lt=2**63, description="the experiment's seed")
-    max_run_same_size: int | None = Field(default=None, ge=1)
+    max_run_same_size: int | None = Field(default=None, ge=1, le=MAX_TRIALS)
 
     @field_validator("block_by")
     @classmethod
@@ -395,12 +424,12 @@ class Protocol(BaseModel):
     model_config = _MODEL
 
     schema_version: Literal[1] = 1
-    title: str = Field(default="", max_length=200)
-    description: str = Field(default="", max_length=5000)
+    title: Name = Field(default="", max_length=200)
+    description: Text = Field(default="", max_length=5000)
     mass_conditions: tuple[MassCondition, ...] = Field(min_length=1, max_length=200)
     box_sizes: tuple[BoxSize, ...] = Field(min_length=1, max_length=50)
     repetitions: int = Field(default=1, ge=1, le=50, validate_default=True)
-    trial_duration_s: float = Field(default=5.0, gt=0, le=120, allow_inf_nan=False)
+    trial_duration_s: Annotated[float, _at_least(0.1)] = Field(default=5.0, gt=0, le=120, allow_inf_nan=False)
     rig: RigParameters = RigParameters()
     instruments: Instruments = Instruments()
     order: Order = Order()

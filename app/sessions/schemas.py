@@ -7,6 +7,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.validation import Text
+
 SessionStatus = Literal["scheduled", "running", "paused", "complete", "abandoned"]
 TrialState = Literal["pending", "running", "awaiting_responses", "complete", "faulted"]
 
@@ -23,13 +25,13 @@ class SessionCreate(BaseModel):
 class SessionAbandon(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    reason: str = Field(min_length=1, max_length=2000)
+    reason: Text = Field(min_length=1, max_length=2000)
 
 
 class TrialRerun(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    reason: str = Field(default="", max_length=2000)
+    reason: Text = Field(default="", max_length=2000)
 
 
 class Metrics(BaseModel):

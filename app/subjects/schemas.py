@@ -7,6 +7,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.validation import Name, Text
+
 SUBJECT_CODE_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,39}$"
 Sex = Literal["female", "male", "other", "undisclosed"]
 Handedness = Literal["right", "left", "ambidextrous"]
@@ -16,7 +18,7 @@ class Consent(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     given_at: dt.datetime | None = Field(default=None, description="when consent was given (default: now)")
-    by: str = Field(min_length=1, max_length=120, description="who took the consent")
+    by: Name = Field(min_length=1, max_length=120, description="who took the consent")
 
 
 class SubjectCreate(BaseModel):
@@ -26,7 +28,7 @@ class SubjectCreate(BaseModel):
     age: int | None = Field(default=None, ge=0, le=120)
     sex: Sex | None = None
     handedness: Handedness | None = None
-    notes: str = Field(default="", max_length=2000)
+    notes: Text = Field(default="", max_length=2000)
     consent: Consent | None = None
 
 
@@ -37,7 +39,7 @@ class SubjectUpdate(BaseModel):
     age: int | None = Field(default=None, ge=0, le=120)
     sex: Sex | None = None
     handedness: Handedness | None = None
-    notes: str | None = Field(default=None, max_length=2000)
+    notes: Text | None = Field(default=None, max_length=2000)
     consent: Consent | None = None
 
 

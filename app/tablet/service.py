@@ -31,6 +31,7 @@ from app.sessions.models import ExperimentSession, Trial
 from app.tablet import repository as repo
 from app.tablet import security
 from app.tablet.models import PairingToken, TabletDevice
+from app.validation import printable
 
 __all__ = [
     "ONLINE_WINDOW",
@@ -159,7 +160,7 @@ def _pair(
         created_at=now,
         expires_at=now + dt.timedelta(hours=settings.session_hours),
         last_seen_at=now,
-        user_agent=(user_agent or None) and user_agent[:USER_AGENT_MAX],
+        user_agent=printable(user_agent, USER_AGENT_MAX),
     )
     db.add(device)
     db.flush()
