@@ -12,7 +12,9 @@ from app.config import InsecureSettings, get_settings
 
 def _database():
     from app.db import Database
+    from app.storage import ensure_private_database
 
+    ensure_private_database(get_settings().database_url)  # a new SQLite file is created 0600
     return Database(get_settings().database_url)
 
 
@@ -103,8 +105,10 @@ def cmd_backup(args: argparse.Namespace) -> int:
 def cmd_restore(args: argparse.Namespace) -> int:
     from app.backup import restore
 
-    restore(get_settings().database_url, args.path)
-    print(f"database restored from {args.path}; run `assistlab audit verify` to check it")
+    safety = restore(get_settings().database_url, args.path)
+    if safety is not None:
+        print(f"the database as it was is kept in {safety}")
+    print(f"database restored from {args.path} (integrity, schema revision and audit chain checked first)")
     return 0
 
 
@@ -259,7 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("path", type=Path)
     p.set_defaults(func=cmd_backup)
 
-    p = sub.add_parser("restore", help="replace the database with a backup (stop the server first)")
+    p = sub.add_parser(
+        "restore", help="replace the database with a checked backup, keeping a safety copy (stop the server first)"
+    )
     p.add_argument("path", type=Path)
     p.set_defaults(func=cmd_restore)
 

@@ -10,6 +10,7 @@ from contextlib import AbstractAsyncContextManager, asynccontextmanager
 
 from fastapi import FastAPI
 
+from app import storage
 from app.config import Settings
 from app.db import Database
 from app.sessions.rig import RigConfig, warm_up
@@ -55,20 +56,22 @@ def make_lifespan(
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         # this lifespan's own runner: a second lifespan of the same app (tests) must not
         # leave the first runner's threads running when it ends
-        runner = TrialRunner(database, config=RigConfig.from_settings(settings), data_dir=settings.data_dir)
-        outer = getattr(app.state, "runner", None)
-        app.state.runner = runner
-        runner.recover()
-        runner.start_watchdog(lost_run_check_interval_s(settings))
-        if serving:
-            prepare_worker()
-        try:
-            yield
-        finally:
-            runner.shutdown()
-            if getattr(app.state, "runner", None) is runner:
-                # no trial is handed to a runner that has stopped: the app gets back the
-                # runner of an outer lifespan, if one is still running, or none (503)
-                app.state.runner = outer
+        # `assistlab restore` refuses while a server holds this (and no server starts mid-restore)
+        with storage.serving(database.url):
+            runner = TrialRunner(database, config=RigConfig.from_settings(settings), data_dir=settings.data_dir)
+            outer = getattr(app.state, "runner", None)
+            app.state.runner = runner
+            runner.recover()
+            runner.start_watchdog(lost_run_check_interval_s(settings))
+            if serving:
+                prepare_worker()
+            try:
+                yield
+            finally:
+                runner.shutdown()
+                if getattr(app.state, "runner", None) is runner:
+                    # no trial is handed to a runner that has stopped: the app gets back the
+                    # runner of an outer lifespan, if one is still running, or none (503)
+                    app.state.runner = outer
 
     return lifespan

@@ -14,6 +14,7 @@ from app.error_handlers import install_error_handlers
 from app.lifespan import make_lifespan
 from app.middleware import BodySizeLimit, RefuseNul, SecurityHeaders
 from app.routes import router
+from app.storage import ensure_private_database
 from app.web.errors import install_page_errors
 from app.web.templating import STATIC_DIR
 
@@ -33,6 +34,7 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
     settings = settings or get_settings()
     secret_key = settings.resolved_secret_key()
     configure_password_hashing(settings)
+    ensure_private_database(settings.database_url)  # a new SQLite file is created 0600
     database = database or Database(settings.database_url)
 
     app = FastAPI(
