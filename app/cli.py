@@ -1,4 +1,4 @@
-"""The `assistlab` command: serve, migrate, demo, accounts, audit, simulate, analyze, report, export, import."""
+"""The `assistlab` command: serve, migrate, demo, accounts, members, audit, backup, simulate, analyze, report, export, import."""
 
 from __future__ import annotations
 
@@ -23,13 +23,18 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     settings = get_settings()
     settings.resolved_secret_key()  # refuse a bad key here, before workers start
+    trusted = ",".join(p.strip() for p in settings.trusted_proxies.split(",") if p.strip())
     uvicorn.run(
         "app.main:create_served_app",
         factory=True,
         host=args.host,
         port=args.port,
         workers=args.workers,
-        proxy_headers=True,
+        # X-Forwarded-For/-Proto are believed from ASSISTLAB_TRUSTED_PROXIES only (uvicorn's
+        # own default trusts 127.0.0.1, so any local client could pick its address and so
+        # slip past the per-address login and pairing limits).
+        proxy_headers=bool(trusted),
+        forwarded_allow_ips=trusted or None,
         log_level=args.log_level,
     )
     return 0
@@ -70,11 +75,50 @@ def cmd_create_user(args: argparse.Namespace) -> int:
 
 
 def cmd_create_token(args: argparse.Namespace) -> int:
+    import datetime as dt
+
+    from app.accounts import service
+
+    expires_at = None
+    if args.expires_days is not None:
+        expires_at = dt.datetime.now(dt.UTC) + dt.timedelta(days=args.expires_days)
+    with _database().unit_of_work() as db:
+        _token, plaintext = service.create_api_token(
+            db, args.name, name=args.label, actor="cli", scope=args.scope, expires_at=expires_at
+        )
+    print(plaintext)
+    return 0
+
+
+def cmd_reset_password(args: argparse.Namespace) -> int:
+    from app.accounts import service
+
+    if not args.password_stdin:
+        print("error: --password-stdin is required (the password is read from standard input)", file=sys.stderr)
+        return 2
+    password = sys.stdin.readline().rstrip("\r\n")
+    with _database().unit_of_work() as db:
+        user = service.reset_password_by_name(db, args.name, password, actor="cli")
+        print(f"password of {user.username} reset; its login sessions ended")
+    return 0
+
+
+def cmd_deactivate_user(args: argparse.Namespace) -> int:
     from app.accounts import service
 
     with _database().unit_of_work() as db:
-        _token, plaintext = service.create_api_token(db, args.name, name=args.label, actor="cli")
-    print(plaintext)
+        user = service.deactivate_by_name(db, args.name, actor="cli")
+        print(f"{user.username} deactivated; its login sessions ended and its tokens revoked")
+    return 0
+
+
+def cmd_member(args: argparse.Namespace) -> int:
+    from app.experiments import members
+
+    with _database().unit_of_work() as db:
+        experiment = _experiment(db, args.experiment)
+        member = members.add_by_username(db, experiment.id, args.user, args.role, actor="cli")
+        print(f"{member.username} is {member.role} of {experiment.name!r}")
     return 0
 
 
@@ -252,7 +296,24 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("create-token", help="create a personal API token for a user (printed once)")
     p.add_argument("name", help="the user's name")
     p.add_argument("--label", default="cli", help="what the token is for")
+    p.add_argument("--scope", choices=("write", "read"), default="write", help="read: GET and HEAD only")
+    p.add_argument("--expires-days", type=int, help="the token ends by itself after this many days")
     p.set_defaults(func=cmd_create_token)
+
+    p = sub.add_parser("reset-password", help="set a user's password (read from standard input); ends their sessions")
+    p.add_argument("name")
+    p.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
+    p.set_defaults(func=cmd_reset_password)
+
+    p = sub.add_parser("deactivate-user", help="deactivate an account: its sessions end, its tokens are revoked")
+    p.add_argument("name")
+    p.set_defaults(func=cmd_deactivate_user)
+
+    p = sub.add_parser("member", help="give a user a role on an experiment (e.g. an owner for an imported one)")
+    p.add_argument("experiment", help="id or name")
+    p.add_argument("user")
+    p.add_argument("--role", choices=("viewer", "experimenter", "owner"), default="owner")
+    p.set_defaults(func=cmd_member)
 
     p = sub.add_parser("audit", help="audit log tools")
     audit_sub = p.add_subparsers(dest="audit_command", required=True)

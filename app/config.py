@@ -44,8 +44,25 @@ class Settings(BaseSettings):
     # proxy that sets X-Forwarded-Proto); force it on with ASSISTLAB_SECURE_COOKIES=true.
     secure_cookies: bool = False
     session_hours: float = Field(default=12.0, gt=0)
-    login_max_failures: int = Field(default=5, ge=1)
+    # A login session unused this long ends (beside the absolute session_hours).
+    session_idle_minutes: float = Field(default=60.0, gt=0)
+    # Wrong passwords for one username from one address before each further attempt from
+    # there waits: 1 s, then 2, 4, ... up to login_max_delay_seconds (never a lockout: the
+    # right password from another address still works). Counted over login_window_seconds.
+    login_max_failures: int = Field(default=3, ge=1)
+    login_max_delay_seconds: int = Field(default=900, ge=1)
     login_window_seconds: int = Field(default=900, ge=1)
+    # Wrong passwords from one address, any usernames, before its attempts wait likewise.
+    login_address_max_failures: int = Field(default=50, ge=1)
+    # Successful sign-ins a minute per username and per address (each costs an argon2 hash).
+    login_max_successes_per_minute: int = Field(default=20, ge=1)
+    # Wrong pairing codes per address, and from all addresses together, per login window.
+    pairing_max_failures: int = Field(default=10, ge=1)
+    pairing_max_failures_global: int = Field(default=100, ge=1)
+    # Proxies whose X-Forwarded-For / X-Forwarded-Proto are believed: a comma-separated list
+    # of addresses or networks (e.g. "127.0.0.1" for a reverse proxy on this host). Empty:
+    # none, the connection's own address counts.
+    trusted_proxies: str = ""
     max_body_bytes: int = Field(default=5 * 1024 * 1024, ge=1024)
     # A trial still "running" this long after its planned end was lost (server restart,
     # rig process killed): it is faulted so it can be re-run.

@@ -8,6 +8,7 @@ from app.accounts import service as accounts
 from app.config import Settings
 from app.db import Database
 from app.dryruns.service import dry_run_session
+from app.experiments import members
 from app.experiments import service as experiments
 from app.experiments.schemas import ExperimentCreate
 from app.sessions import repository as session_repo
@@ -26,7 +27,7 @@ def seed_demo(database: Database, settings: Settings, *, subjects: int = 6, out:
     login_file = settings.data_dir / "demo-login.txt"
     with database.unit_of_work() as db:
         user, password = accounts.ensure_demo_user(db)
-        username = user.username
+        username, user_id = user.username, user.id
     if password is not None:
         settings.data_dir.mkdir(parents=True, exist_ok=True)
         login_file.write_text(f"{username}\n{password}\n")
@@ -48,10 +49,14 @@ def seed_demo(database: Database, settings: Settings, *, subjects: int = 6, out:
                 ),
                 actor="demo",
             )
-        if experiments.repo.get_by_name(db, DEMO_EXP2) is None:
-            experiments.create_experiment(
+        exp2 = experiments.repo.get_by_name(db, DEMO_EXP2)
+        if exp2 is None:
+            exp2 = experiments.create_experiment(
                 db, ExperimentCreate(name=DEMO_EXP2, preset="rahman2011-exp2", seed=2012), actor="demo"
             )
+        for experiment in (exp1, exp2):  # the demo login owns the demo experiments (docs/access.md)
+            if members.role_of(db, experiment.id, user_id) is None:
+                members.add(db, experiment.id, user_id, "owner", actor="demo")
         for i in range(1, subjects + 1):
             code = f"V{i:02d}"
             subject = subject_service.get_by_code(db, code)

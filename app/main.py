@@ -6,7 +6,9 @@ from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
 from app import __version__
+from app.access_log import install_access_log_filter
 from app.accounts.security import configure_password_hashing
+from app.auth.service import configure_session_limits
 from app.config import Settings, get_settings
 from app.db import Database
 from app.deps import UnitOfWorkRoute
@@ -20,7 +22,12 @@ from app.web.templating import STATIC_DIR
 
 
 def create_served_app() -> FastAPI:
-    """The factory ``assistlab serve`` gives uvicorn: `create_app` with ``serving=True``."""
+    """The factory ``assistlab serve`` gives uvicorn: `create_app` with ``serving=True``.
+
+    Each worker runs it after uvicorn has set up its logging: the access log's filter
+    (no secrets in request lines) goes on here.
+    """
+    install_access_log_filter()
     return create_app(serving=True)
 
 
@@ -34,6 +41,7 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
     settings = settings or get_settings()
     secret_key = settings.resolved_secret_key()
     configure_password_hashing(settings)
+    configure_session_limits(settings)
     ensure_private_database(settings.database_url)  # a new SQLite file is created 0600
     database = database or Database(settings.database_url)
 

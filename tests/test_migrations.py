@@ -74,3 +74,52 @@ def test_writers_take_the_lock_at_begin(database):
         raw.close()
         first.rollback()
         first.close()
+
+
+def test_existing_data_migrates_to_members_and_registrars(tmp_path):
+    """0003_sec: an experiment's creator (by username) becomes its owner; a subject's registrar
+    comes from the audit log; experiments made by the CLI or the demo get no owner."""
+    from sqlalchemy import text
+
+    from app.migrate import upgrade
+
+    url = f"sqlite:///{tmp_path / 'old.db'}"
+    upgrade(url, "0002")
+    engine = create_engine(url)
+    now = "2026-01-01 00:00:00.000000"
+    protocol = '{"schema_version": 1}'
+    with engine.begin() as conn:
+        conn.execute(
+            text(
+                "INSERT INTO users (id, username, password_hash, role, active, created_at) VALUES "
+                "(1, 'alice', 'x', 'experimenter', 1, :now), (2, 'bob', 'x', 'experimenter', 1, :now)"
+            ),
+            {"now": now},
+        )
+        for eid, name, by in ((1, "A", "alice"), (2, "B", "bob"), (3, "C", "cli")):
+            conn.execute(
+                text(
+                    "INSERT INTO experiments (id, name, description, protocol, protocol_sha256, status, created_by,"
+                    " created_at, updated_at) VALUES (:id, :name, '', :p, 'h', 'draft', :by, :now, :now)"
+                ),
+                {"id": eid, "name": name, "p": protocol, "by": by, "now": now},
+            )
+        conn.execute(
+            text("INSERT INTO subjects (id, code, notes, created_at, updated_at) VALUES (7, 'S07', '', :now, :now)"),
+            {"now": now},
+        )
+        conn.execute(
+            text(
+                "INSERT INTO audit_events (seq, at, actor, action, entity, entity_id, prev_hash, hash) VALUES "
+                "(1, :now, 'bob', 'subject.create', 'subject', '7', 'p', 'h1')"
+            ),
+            {"now": now},
+        )
+    upgrade(url)
+    with engine.connect() as conn:
+        members = conn.execute(text("SELECT experiment_id, user_id, role FROM experiment_members ORDER BY 1")).all()
+        registered_by = conn.execute(text("SELECT registered_by FROM subjects WHERE id = 7")).scalar()
+        scope = conn.execute(text("SELECT count(*) FROM api_tokens WHERE scope <> 'write'")).scalar()
+    engine.dispose()
+    assert [tuple(m) for m in members] == [(1, 1, "owner"), (2, 2, "owner")]
+    assert registered_by == 2 and scope == 0

@@ -10,13 +10,14 @@ from app.accounts.models import LoginSession, User
 
 
 def cookie_secure(request: Request) -> bool:
-    """Secure flag: forced by settings, or the request came over https (directly or via a proxy)."""
-    forwarded = request.headers.get("x-forwarded-proto", "").split(",")[0].strip().lower()
-    return request.app.state.settings.secure_cookies or request.url.scheme == "https" or forwarded == "https"
+    """Secure flag: forced by settings, or the request came over https (directly, or via a
+    trusted proxy's X-Forwarded-Proto, which uvicorn applies to the scheme)."""
+    return request.app.state.settings.secure_cookies or request.url.scheme == "https"
 
 
 def client_ip(request: Request) -> str | None:
-    # With uvicorn --proxy-headers this is the forwarded client address.
+    # The connection's address, or the X-Forwarded-For of a proxy in ASSISTLAB_TRUSTED_PROXIES
+    # (uvicorn applies it, `assistlab serve`); never a header any client may set.
     return request.client.host if request.client else None
 
 

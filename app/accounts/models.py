@@ -46,6 +46,7 @@ class ApiToken(Base):
     """A personal token for scripts (``Authorization: Bearer``); stored as its SHA-256."""
 
     __tablename__ = "api_tokens"
+    __table_args__ = (CheckConstraint("scope IN ('read', 'write')", name="scope"),)
 
     id: Mapped[int] = mapped_column(primary_key=True)
     user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
@@ -56,15 +57,21 @@ class ApiToken(Base):
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow)
     last_used_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
     revoked_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+    # Optional end of validity; none: until revoked.
+    expires_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+    # "write" (everything its user may do) or "read" (GET and HEAD only).
+    scope: Mapped[str] = mapped_column(String(10), default="write", server_default="write")
 
     user: Mapped[User] = relationship(lazy="raise")
 
 
 class LoginFailure(Base):
-    """One failed login, keyed ``user:<name>`` and again ``ip:<addr>``.
+    """One counted sign-in event: a failed login (keyed ``user-ip:<name>|<addr>`` and
+    ``ip:<addr>``), a successful one (``ok-user:<name>``, ``ok-ip:<addr>``) or a wrong
+    pairing code (``pair-ip:<addr>``, ``pair-all``).
 
     Kept in the database rather than in memory so that every uvicorn worker counts the
-    same failures; rows older than the window are pruned as new ones arrive.
+    same events; rows older than the window are pruned as new ones arrive.
     """
 
     __tablename__ = "login_failures"

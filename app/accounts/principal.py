@@ -36,6 +36,8 @@ class Principal:
     username: str | None = None
     # The paired tablet behind a ``subject`` principal (app.tablet.models.TabletDevice).
     tablet_device_id: int | None = None
+    # A read-only API token: GET and HEAD only (app.auth.deps.require_scoped_user).
+    read_only: bool = False
     # Set when last_seen_at/last_used_at is stale enough to be worth a write.
     touch_due: bool = field(default=False, compare=False, repr=False)
 

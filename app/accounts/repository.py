@@ -90,3 +90,34 @@ def delete_failures_before(db: Session, before: dt.datetime) -> None:
 
 def delete_failures_for(db: Session, key: str) -> None:
     db.execute(delete(LoginFailure).where(LoginFailure.key == key))
+
+
+def list_login_sessions(db: Session, user_id: int, now: dt.datetime) -> Sequence[LoginSession]:
+    """The user's unexpired login sessions, newest first."""
+    return db.scalars(
+        select(LoginSession)
+        .where(LoginSession.user_id == user_id, LoginSession.expires_at > now)
+        .order_by(LoginSession.created_at.desc(), LoginSession.id.desc())
+    ).all()
+
+
+def get_login_session_of_user(db: Session, user_id: int, login_session_id: int) -> LoginSession | None:
+    return db.scalar(select(LoginSession).where(LoginSession.id == login_session_id, LoginSession.user_id == user_id))
+
+
+def delete_login_sessions_of(db: Session, user_id: int, *, keep_id: int | None = None) -> int:
+    """End every login session of the user (but ``keep_id``); returns how many ended."""
+    stmt = delete(LoginSession).where(LoginSession.user_id == user_id)
+    if keep_id is not None:
+        stmt = stmt.where(LoginSession.id != keep_id)
+    return db.execute(stmt).rowcount or 0
+
+
+def revoke_tokens_of(db: Session, user_id: int, now: dt.datetime) -> int:
+    """Revoke every live API token of the user; returns how many."""
+    return (
+        db.execute(
+            update(ApiToken).where(ApiToken.user_id == user_id, ApiToken.revoked_at.is_(None)).values(revoked_at=now)
+        ).rowcount
+        or 0
+    )

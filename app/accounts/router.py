@@ -11,15 +11,26 @@ from app.accounts.principal import Principal
 from app.accounts.schemas import (
     LoginRequest,
     LoginResult,
+    LoginSessionPublic,
+    PasswordChange,
+    PasswordReset,
     PrincipalPublic,
     TokenCreate,
     TokenCreated,
     TokenPublic,
     UserCreate,
     UserPublic,
+    UserUpdate,
 )
-from app.auth.deps import AdminPrincipal, AnyPrincipal, CurrentPrincipal, LoginDbSession
-from app.deps import DbSession, make_router
+from app.auth.deps import (
+    AdminPrincipal,
+    AnyPrincipal,
+    CurrentPrincipal,
+    LoginDbSession,
+    SignedInAdmin,
+    SignedInPrincipal,
+)
+from app.deps import DbSession, EntityId, make_router
 
 router = make_router(prefix="/api/v1/auth", tags=["auth"])
 tokens_router = make_router(prefix="/api/v1/tokens", tags=["auth"])
@@ -71,10 +82,12 @@ def list_tokens(db: DbSession, principal: CurrentPrincipal) -> list[TokenPublic]
 
 
 @tokens_router.post("", response_model=TokenCreated, status_code=status.HTTP_201_CREATED, responses={**_401, **_403})
-def create_token(body: TokenCreate, db: DbSession, principal: CurrentPrincipal) -> TokenCreated:
-    """Create an API token; the plaintext is in this response only."""
+def create_token(body: TokenCreate, db: DbSession, principal: SignedInPrincipal) -> TokenCreated:
+    """Create an API token (signed in with a password: a token cannot mint tokens); the plaintext is in this response only."""
     assert principal.user is not None
-    token, plaintext = service.issue_api_token(db, principal.user, body.name, actor=principal.actor)
+    token, plaintext = service.issue_api_token(
+        db, principal.user, body.name, actor=principal.actor, scope=body.scope, expires_at=body.expires_at
+    )
     return TokenCreated.model_validate({**TokenPublic.model_validate(token).model_dump(), "token": plaintext})
 
 
@@ -101,7 +114,50 @@ def list_users(db: DbSession, principal: AdminPrincipal) -> list[UserPublic]:
     status_code=status.HTTP_201_CREATED,
     responses={**_401, **_403, 409: {"description": "Username already exists"}},
 )
-def create_user(body: UserCreate, db: DbSession, principal: AdminPrincipal) -> UserPublic:
-    """Create an account (admin only)."""
+def create_user(body: UserCreate, db: DbSession, principal: SignedInAdmin) -> UserPublic:
+    """Create an account (an admin signed in with a password)."""
     user = service.create_user(db, body.username, body.password, body.role, actor=principal.actor)
     return UserPublic.model_validate(user)
+
+
+@users_router.patch("/{user_id}", response_model=UserPublic, responses={**_401, **_403})
+def update_user(user_id: EntityId, body: UserUpdate, db: DbSession, principal: SignedInAdmin) -> UserPublic:
+    """Deactivate (its login sessions end and its tokens are revoked at once), reactivate, or change the role."""
+    assert principal.user is not None
+    user = service.update_user(
+        db, user_id, active=body.active, role=body.role, actor=principal.actor, acting_user_id=principal.user.id
+    )
+    return UserPublic.model_validate(user)
+
+
+@users_router.post("/{user_id}/password", status_code=status.HTTP_204_NO_CONTENT, responses={**_401, **_403})
+def reset_password(user_id: EntityId, body: PasswordReset, db: DbSession, principal: SignedInAdmin) -> None:
+    """Set a new password for an account; every one of its login sessions ends."""
+    service.reset_password(db, user_id, body.password, actor=principal.actor)
+
+
+@router.post("/password", status_code=status.HTTP_204_NO_CONTENT, responses={**_401, **_403})
+def change_password(body: PasswordChange, db: DbSession, principal: SignedInPrincipal) -> None:
+    """Change your own password (the current one first); your other login sessions end."""
+    assert principal.user is not None
+    user = service.get_user(db, principal.user.id)
+    service.change_password(
+        db, user, body.current_password, body.new_password, keep_login_session_id=principal.login_session_id
+    )
+
+
+@router.get("/sessions", response_model=list[LoginSessionPublic], responses=_401)
+def list_login_sessions(db: DbSession, principal: CurrentPrincipal) -> list[LoginSessionPublic]:
+    """Your signed-in browsers (unexpired login sessions), newest first."""
+    assert principal.user is not None
+    return [
+        LoginSessionPublic.model_validate(s).model_copy(update={"current": s.id == principal.login_session_id})
+        for s in service.list_login_sessions(db, principal.user)
+    ]
+
+
+@router.delete("/sessions/{login_session_id}", status_code=status.HTTP_204_NO_CONTENT, responses={**_401, **_403})
+def end_login_session(login_session_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> None:
+    """Sign one of your browsers out."""
+    assert principal.user is not None
+    service.end_own_login_session(db, principal.user, login_session_id)

@@ -73,6 +73,10 @@ class PrincipalPublic(BaseModel):
 
 class TokenCreate(BaseModel):
     name: Name = Field(default="api", min_length=1, max_length=100)
+    scope: Literal["read", "write"] = Field(
+        default="write", description="read: GET and HEAD only; write: whatever your account may do"
+    )
+    expires_at: dt.datetime | None = Field(default=None, description="optional end of validity (at most ten years)")
 
 
 class TokenPublic(BaseModel):
@@ -84,7 +88,63 @@ class TokenPublic(BaseModel):
     created_at: dt.datetime
     last_used_at: dt.datetime | None
     revoked_at: dt.datetime | None
+    expires_at: dt.datetime | None = None
+    scope: Literal["read", "write"] = "write"
 
 
 class TokenCreated(TokenPublic):
     token: str = Field(description="The secret; shown only in this response. Send as `Authorization: Bearer <token>`.")
+
+
+class UserUpdate(BaseModel):
+    """An admin's change of an account: ``active: false`` ends its sessions and tokens at once."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    active: bool | None = None
+    role: Role | None = None
+
+
+def _policy(value: str) -> str:
+    rule = security.password_policy_violation(value)
+    if rule is not None:
+        raise PydanticCustomError("password_policy", rule)
+    return value
+
+
+class PasswordChange(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    current_password: str = Field(min_length=1, max_length=1024)
+    new_password: str = Field(
+        json_schema_extra={"minLength": security.PASSWORD_MIN_LENGTH, "maxLength": security.PASSWORD_MAX_LENGTH}
+    )
+
+    @field_validator("new_password")
+    @classmethod
+    def _new_password_policy(cls, value: str) -> str:
+        return _policy(value)
+
+
+class PasswordReset(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    password: str = Field(
+        json_schema_extra={"minLength": security.PASSWORD_MIN_LENGTH, "maxLength": security.PASSWORD_MAX_LENGTH}
+    )
+
+    @field_validator("password")
+    @classmethod
+    def _password_policy(cls, value: str) -> str:
+        return _policy(value)
+
+
+class LoginSessionPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    created_at: dt.datetime
+    last_seen_at: dt.datetime
+    expires_at: dt.datetime
+    user_agent: str | None
+    current: bool = Field(default=False, description="the session of this request")

@@ -21,7 +21,7 @@ from app.audit.service import record
 from app.config import Settings, get_settings
 from app.db import utcnow
 from app.errors import Conflict, Invalid, NotFound, TooManyRequests, Unauthorized
-from app.validation import printable
+from app.validation import NAME_RULE, name_problem, printable
 
 __all__ = [
     "Principal",
@@ -103,23 +103,46 @@ def ensure_demo_user(db: Session, username: str = "experimenter") -> tuple[User,
 # --- login -------------------------------------------------------------------------
 
 
-def _failure_keys(username: str, client_ip: str | None) -> list[str]:
-    keys = [f"user:{username}"]
-    if client_ip:
-        keys.append(f"ip:{client_ip}")
-    return keys
+def _keys(username: str, client_ip: str | None) -> dict[str, str]:
+    address = client_ip or "unknown"
+    return {
+        "pair": f"user-ip:{username}|{address}",
+        "address": f"ip:{address}",
+        "ok_user": f"ok-user:{username}",
+        "ok_address": f"ok-ip:{address}",
+    }
 
 
-def _retry_after(db: Session, keys: Sequence[str], settings: Settings, now: dt.datetime) -> int | None:
-    """Seconds until an attempt is allowed again, or None if none of ``keys`` is over the limit."""
+def _delay_s(failures: int, free: int, settings: Settings) -> float:
+    """How long after the last failure the next attempt may come: 0, then 1 s, 2 s, 4 s, ..."""
+    if failures < free:
+        return 0.0
+    return float(min(2 ** min(failures - free, 30), settings.login_max_delay_seconds))
+
+
+def _retry_after(db: Session, keys: dict[str, str], settings: Settings, now: dt.datetime) -> int | None:
+    """Seconds until this (username, address) may try again, or None if it may now.
+
+    A growing delay, never a lockout: each key's failures in the window set how long
+    after its last failure the next attempt must wait. Successful sign-ins are counted
+    too (a minute's worth per username and per address).
+    """
     window = dt.timedelta(seconds=settings.login_window_seconds)
     waits: list[float] = []
-    for key in keys:
+    for key, free in (
+        (keys["pair"], settings.login_max_failures),
+        (keys["address"], settings.login_address_max_failures),
+    ):
         times = repository.failure_times(db, key, now - window)
-        if len(times) >= settings.login_max_failures:
-            # Allowed again once enough of the oldest failures have left the window.
-            freed_at = times[len(times) - settings.login_max_failures] + window
-            waits.append((freed_at - now).total_seconds())
+        delay = _delay_s(len(times), free, settings)
+        if delay:
+            waits.append((times[-1] + dt.timedelta(seconds=delay) - now).total_seconds())
+    minute = dt.timedelta(seconds=60)
+    for key in (keys["ok_user"], keys["ok_address"]):
+        times = repository.failure_times(db, key, now - minute)
+        if len(times) >= settings.login_max_successes_per_minute:
+            waits.append((times[len(times) - settings.login_max_successes_per_minute] + minute - now).total_seconds())
+    waits = [w for w in waits if w > 0]
     if not waits:
         return None
     return max(1, math.ceil(max(waits)))
@@ -130,18 +153,20 @@ def authenticate(
 ) -> User:
     """Check a username and password.
 
-    Raises TooManyRequests when the username or the client IP already has
-    ``login_max_failures`` failures in the window (without checking the password), and
-    Unauthorized for any mismatch. Failures are written to ``login_failures``; the
-    caller must commit them even though it answers 401 (see ``deps.get_login_db``).
+    Raises TooManyRequests, without checking the password, while this (username,
+    address) or this address must still wait after its failures (a delay that doubles
+    with each failure, `_retry_after`), or after a minute's worth of successful sign-ins;
+    Unauthorized for any mismatch. Failures and successes are written to
+    ``login_failures``; the caller must commit them even though it answers 401 (see
+    ``deps.get_login_db``).
     """
     settings = settings or get_settings()
     now = utcnow()
     name = security.normalize_username(username.strip())
-    keys = _failure_keys(name, client_ip)
+    keys = _keys(name, client_ip)
     retry_after = _retry_after(db, keys, settings, now)
     if retry_after is not None:
-        raise TooManyRequests("too many failed logins; try again later", retry_after=retry_after)
+        raise TooManyRequests("too many sign-in attempts; try again later", retry_after=retry_after)
 
     user = repository.get_user_by_username(db, name)
     if user is None:
@@ -151,9 +176,9 @@ def authenticate(
     else:
         ok = security.verify_password(user.password_hash, password) and user.active
 
+    repository.delete_failures_before(db, now - dt.timedelta(seconds=max(settings.login_window_seconds, 60)))
     if not ok:
-        repository.delete_failures_before(db, now - dt.timedelta(seconds=settings.login_window_seconds))
-        repository.add_failures(db, keys, now)
+        repository.add_failures(db, [keys["pair"], keys["address"]], now)
         db.flush()
         if user is not None:
             record(
@@ -177,7 +202,8 @@ def authenticate(
             entity_id=user.id,
             note="argon2 parameters changed",
         )
-    repository.delete_failures_for(db, keys[0])
+    repository.delete_failures_for(db, keys["pair"])
+    repository.add_failures(db, [keys["ok_user"], keys["ok_address"]], now)
     return user
 
 
@@ -234,17 +260,47 @@ def end_login_session(db: Session, token: str | None) -> bool:
 # --- API tokens --------------------------------------------------------------------
 
 
-def issue_api_token(db: Session, user: User, name: str = "cli", actor: str | None = None) -> tuple[ApiToken, str]:
-    """Create a personal API token for ``user``; the plaintext is returned once, never stored."""
+TOKEN_SCOPES = ("read", "write")
+TOKEN_MAX_LIFETIME = dt.timedelta(days=3660)
+
+
+def issue_api_token(
+    db: Session,
+    user: User,
+    name: str = "cli",
+    actor: str | None = None,
+    *,
+    scope: str = "write",
+    expires_at: dt.datetime | None = None,
+) -> tuple[ApiToken, str]:
+    """Create a personal API token for ``user``; the plaintext is returned once, never stored.
+
+    ``scope`` ``read`` allows GET and HEAD only; ``expires_at`` (optional, in the future,
+    at most ten years on) ends it by itself.
+    """
     if not 1 <= len(name) <= 100:
         raise Invalid("name", "must be 1 to 100 characters")
+    if name_problem(name) is not None:
+        raise Invalid("name", NAME_RULE)
+    if scope not in TOKEN_SCOPES:
+        raise Invalid("scope", "must be one of read, write")
+    now = utcnow()
+    if expires_at is not None:
+        if expires_at.tzinfo is None:
+            expires_at = expires_at.replace(tzinfo=dt.UTC)
+        if expires_at <= now:
+            raise Invalid("expires_at", "must be in the future")
+        if expires_at > now + TOKEN_MAX_LIFETIME:
+            raise Invalid("expires_at", "must be at most ten years away")
     plaintext = security.new_api_token()
     token = ApiToken(
         user_id=user.id,
         name=name,
         token_hash=security.token_digest(plaintext),
         prefix=plaintext[: security.TOKEN_DISPLAY_CHARS],
-        created_at=utcnow(),
+        created_at=now,
+        scope=scope,
+        expires_at=expires_at,
     )
     db.add(token)
     db.flush()
@@ -254,19 +310,38 @@ def issue_api_token(db: Session, user: User, name: str = "cli", actor: str | Non
         action="api_token.create",
         entity="api_token",
         entity_id=token.id,
-        after={"user_id": user.id, "name": token.name, "prefix": token.prefix},
+        after={
+            "user_id": user.id,
+            "name": token.name,
+            "prefix": token.prefix,
+            "scope": scope,
+            "expires_at": expires_at,
+        },
     )
     return token, plaintext
 
 
-def create_api_token(db: Session, username: str, name: str = "cli", actor: str = "cli") -> tuple[ApiToken, str]:
+def create_api_token(
+    db: Session,
+    username: str,
+    name: str = "cli",
+    actor: str = "cli",
+    *,
+    scope: str = "write",
+    expires_at: dt.datetime | None = None,
+) -> tuple[ApiToken, str]:
     """CLI form of ``issue_api_token``: by username; NotFound if there is no such user."""
+    user = _user_by_name(db, username)
+    if not user.active:
+        raise Conflict("user is inactive", field="username")
+    return issue_api_token(db, user, name, actor=actor, scope=scope, expires_at=expires_at)
+
+
+def _user_by_name(db: Session, username: str) -> User:
     user = repository.get_user_by_username(db, security.normalize_username(username.strip()))
     if user is None:
         raise NotFound(f"user {username!r} not found", field="username")
-    if not user.active:
-        raise Conflict("user is inactive", field="username")
-    return issue_api_token(db, user, name, actor=actor)
+    return user
 
 
 def list_api_tokens(db: Session, user: User) -> Sequence[ApiToken]:
@@ -291,3 +366,107 @@ def revoke_api_token(db: Session, user: User, token_id: int, actor: str | None =
             after={"revoked_at": token.revoked_at},
         )
     return token
+
+
+# --- accounts: deactivation, passwords, login sessions ---------------------------------
+
+
+def get_user(db: Session, user_id: int) -> User:
+    user = repository.get_user(db, user_id)
+    if user is None:
+        raise NotFound(f"user {user_id} not found")
+    return user
+
+
+def _end_credentials(db: Session, user: User, *, keep_login_session_id: int | None = None, tokens: bool) -> dict:
+    now = utcnow()
+    ended = repository.delete_login_sessions_of(db, user.id, keep_id=keep_login_session_id)
+    revoked = repository.revoke_tokens_of(db, user.id, now) if tokens else 0
+    return {"login_sessions_ended": ended, "tokens_revoked": revoked}
+
+
+def update_user(
+    db: Session, user_id: int, *, active: bool | None, role: str | None, actor: str, acting_user_id: int | None
+) -> User:
+    """An admin's change of an account: deactivate (its login sessions end and its tokens
+    are revoked at once) or reactivate it, change its role. Not one's own account."""
+    user = get_user(db, user_id)
+    if acting_user_id == user.id and (active is False or (role is not None and role != user.role)):
+        raise Conflict("you cannot deactivate your own account or change your own role")
+    if role is not None and role not in ROLES:
+        raise Invalid("role", f"must be one of {', '.join(ROLES)}")
+    before = _user_snapshot(user)
+    ended: dict = {}
+    if active is not None and active != user.active:
+        user.active = active
+        if not active:
+            ended = _end_credentials(db, user, tokens=True)
+    if role is not None:
+        user.role = role
+    after = _user_snapshot(user)
+    if after != before:
+        db.flush()
+        record(
+            db,
+            actor=actor,
+            action="user.update",
+            entity="user",
+            entity_id=user.id,
+            before=before,
+            after={**after, **ended},
+        )
+    return user
+
+
+def change_password(
+    db: Session, user: User, current_password: str, new_password: str, *, keep_login_session_id: int | None
+) -> None:
+    """The user's own change: the current password first; their other login sessions end."""
+    if not security.verify_password(user.password_hash, current_password):
+        raise Invalid("current_password", "is not your current password")
+    validate_password(new_password)
+    user.password_hash = security.hash_password(new_password)
+    ended = _end_credentials(db, user, keep_login_session_id=keep_login_session_id, tokens=False)
+    db.flush()
+    record(db, actor=user.username, action="user.password_change", entity="user", entity_id=user.id, after=ended)
+
+
+def reset_password(db: Session, user_id: int, new_password: str, *, actor: str) -> User:
+    """An admin (or the CLI) sets a new password: every login session of the user ends."""
+    user = get_user(db, user_id)
+    validate_password(new_password)
+    user.password_hash = security.hash_password(new_password)
+    ended = _end_credentials(db, user, tokens=False)
+    db.flush()
+    record(db, actor=actor, action="user.password_reset", entity="user", entity_id=user.id, after=ended)
+    return user
+
+
+def reset_password_by_name(db: Session, username: str, new_password: str, *, actor: str) -> User:
+    return reset_password(db, _user_by_name(db, username).id, new_password, actor=actor)
+
+
+def deactivate_by_name(db: Session, username: str, *, actor: str) -> User:
+    return update_user(db, _user_by_name(db, username).id, active=False, role=None, actor=actor, acting_user_id=None)
+
+
+def list_login_sessions(db: Session, user: User) -> Sequence[LoginSession]:
+    return repository.list_login_sessions(db, user.id, utcnow())
+
+
+def end_own_login_session(db: Session, user: User, login_session_id: int) -> None:
+    """End one of the user's login sessions (another browser, say); NotFound for someone else's."""
+    login_session = repository.get_login_session_of_user(db, user.id, login_session_id)
+    if login_session is None:
+        raise NotFound("login session not found")
+    record(
+        db,
+        actor=user.username,
+        action="logout",
+        entity="login_session",
+        entity_id=login_session.id,
+        before={"user_id": user.id},
+        note="ended from the session list",
+    )
+    db.delete(login_session)
+    db.flush()

@@ -27,6 +27,8 @@ __all__ = [
     "OptionalPrincipal",
     "PageUser",
     "Principal",
+    "SignedInAdmin",
+    "SignedInPrincipal",
     "SubjectPrincipal",
     "csrf_token_for_request",
     "get_login_db",
@@ -193,10 +195,46 @@ def get_login_db(request: Request) -> Iterator[Session]:
         session.close()
 
 
+def require_scoped_user(request: Request, principal: Annotated[Principal, Depends(require_user)]) -> Principal:
+    """`require_user`; and a read-only API token may only read (403 on any other method)."""
+    if principal.read_only and request.method not in SAFE_METHODS:
+        raise Forbidden("this API token is read-only")
+    return principal
+
+
+def require_scoped_admin(principal: Annotated[Principal, Depends(require_scoped_user)]) -> Principal:
+    """`require_admin`, with the read-only scope of `require_scoped_user`."""
+    if principal.role != "admin":
+        raise Forbidden("admin role required")
+    return principal
+
+
+def require_signed_in(principal: Annotated[Principal, Depends(require_scoped_user)]) -> Principal:
+    """A person signed in with a password (a login cookie), not an API token.
+
+    For what makes or changes credentials (tokens, accounts, passwords): a stolen token
+    cannot mint tokens that outlive it, nor accounts.
+    """
+    if principal.via != "cookie":
+        raise Forbidden("sign in with your password to do this: an API token cannot")
+    return principal
+
+
 OptionalPrincipal = Annotated[Principal | None, Depends(get_principal)]
 AnyPrincipal = Annotated[Principal, Depends(require_principal)]
-CurrentPrincipal = Annotated[Principal, Depends(require_user)]
-AdminPrincipal = Annotated[Principal, Depends(require_admin)]
+CurrentPrincipal = Annotated[Principal, Depends(require_scoped_user)]
+AdminPrincipal = Annotated[Principal, Depends(require_scoped_admin)]
+SignedInPrincipal = Annotated[Principal, Depends(require_signed_in)]
+
+
+def require_signed_in_admin(principal: SignedInPrincipal) -> Principal:
+    """An admin signed in with a password (account changes are not for tokens)."""
+    if principal.role != "admin":
+        raise Forbidden("admin role required")
+    return principal
+
+
+SignedInAdmin = Annotated[Principal, Depends(require_signed_in_admin)]
 SubjectPrincipal = Annotated[Principal, Depends(require_subject)]
 LoginDbSession = Annotated[Session, Depends(get_login_db, scope="function")]
 
@@ -216,4 +254,13 @@ async def require_page_user(request: Request, principal: OptionalPrincipal) -> P
     return principal
 
 
-PageUser = Annotated[Principal, Depends(require_page_user)]
+def require_scoped_page_user(
+    request: Request, principal: Annotated[Principal, Depends(require_page_user)]
+) -> Principal:
+    """`require_page_user`; a read-only API token only reads pages."""
+    if principal.read_only and request.method not in SAFE_METHODS:
+        raise Forbidden("this API token is read-only")
+    return principal
+
+
+PageUser = Annotated[Principal, Depends(require_scoped_page_user)]

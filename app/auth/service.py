@@ -9,12 +9,27 @@ from sqlalchemy.orm import Session
 from app.accounts import repository, security
 from app.accounts.principal import Principal
 from app.accounts.service import INVALID_TOKEN, TOUCH_INTERVAL
+from app.config import Settings
 from app.db import utcnow
 from app.errors import Unauthorized
 from app.tablet import repository as tablet_repo
 from app.tablet.security import DEVICE_TOUCH_INTERVAL
 
-__all__ = ["INVALID_TOKEN", "resolve_principal", "resolve_subject_principal", "touch_principal"]
+__all__ = [
+    "INVALID_TOKEN",
+    "configure_session_limits",
+    "resolve_principal",
+    "resolve_subject_principal",
+    "touch_principal",
+]
+
+_idle_timeout = dt.timedelta(minutes=Settings.model_fields["session_idle_minutes"].default)
+
+
+def configure_session_limits(settings: Settings) -> None:
+    """This process's idle timeout of login sessions (ASSISTLAB_SESSION_IDLE_MINUTES), set at start-up."""
+    global _idle_timeout
+    _idle_timeout = dt.timedelta(minutes=settings.session_idle_minutes)
 
 
 def resolve_principal(
@@ -42,6 +57,8 @@ def resolve_principal(
         if found is None or found[0].revoked_at is not None or not found[1].active:
             raise Unauthorized(INVALID_TOKEN)
         token, user = found
+        if token.expires_at is not None and token.expires_at <= now:
+            raise Unauthorized(INVALID_TOKEN)
         principal = Principal(
             kind="token",
             role=user.role,
@@ -49,6 +66,7 @@ def resolve_principal(
             user=user,
             username=user.username,
             api_token_id=token.id,  # type: ignore[arg-type]
+            read_only=token.scope == "read",
             touch_due=token.last_used_at is None or now - token.last_used_at >= TOUCH_INTERVAL,
         )
     elif cookie_token and (user_principal := _login_session_principal(db, cookie_token, now)) is not None:
@@ -71,6 +89,10 @@ def _login_session_principal(db: Session, cookie_token: str, now: dt.datetime) -
         return None
     login_session, user = found_session
     if login_session.expires_at <= now or not user.active:
+        return None
+    # Idle: unused for longer than the idle timeout (last_seen_at is stamped at most every
+    # TOUCH_INTERVAL, so a session ends within a minute of its idle limit).
+    if now - login_session.last_seen_at > _idle_timeout:
         return None
     return Principal(
         kind="user",

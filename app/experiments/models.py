@@ -1,16 +1,18 @@
-"""The experiments table."""
+"""The experiments table and its members (who may see and run each experiment)."""
 
 from __future__ import annotations
 
 import datetime as dt
 from typing import Any
 
-from sqlalchemy import String, Text
+from sqlalchemy import CheckConstraint, ForeignKey, String, Text
 from sqlalchemy.orm import Mapped, mapped_column
 
 from app.db import Base, JSONType, UTCDateTime, utcnow
 
 EXPERIMENT_STATUSES = ("draft", "active", "closed")
+#: A member's role on an experiment, weakest first (docs/access.md).
+MEMBER_ROLES = ("viewer", "experimenter", "owner")
 
 
 class Experiment(Base):
@@ -27,3 +29,17 @@ class Experiment(Base):
     created_by: Mapped[str] = mapped_column(String(120))
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)
+
+
+class ExperimentMember(Base):
+    """A user's role on one experiment: ``viewer`` reads, ``experimenter`` also runs sessions,
+    ``owner`` also changes the experiment and its members. Admins need no membership."""
+
+    __tablename__ = "experiment_members"
+    __table_args__ = (CheckConstraint("role IN ('viewer', 'experimenter', 'owner')", name="role"),)
+
+    experiment_id: Mapped[int] = mapped_column(ForeignKey("experiments.id", ondelete="CASCADE"), primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), primary_key=True, index=True)
+    role: Mapped[str] = mapped_column(String(20))
+    added_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    added_by: Mapped[str] = mapped_column(String(120))

@@ -9,13 +9,14 @@ from fastapi import File, Form, Request, UploadFile
 from fastapi.responses import RedirectResponse, Response
 from pydantic import ValidationError
 
+from app.auth.access import Grant, PageExperimentExperimenter, PageExperimentOwner, PageExperimentViewer
 from app.auth.deps import PageUser
 from app.dashboard import views as dashboard
 from app.db import after_commit
 from app.deps import DbSession, EntityId, make_router
 from app.dryruns.service import create_dry_run_session, dry_run_session
 from app.errors import AppError, Invalid
-from app.experiments import service
+from app.experiments import members, service
 from app.experiments.schemas import ExperimentCreate
 from app.protocols import Protocol
 from app.sessions import service as sessions
@@ -32,7 +33,10 @@ MAX_PROTOCOL_BYTES = 1_000_000
 
 @router.get("/")
 def experiments_page(request: Request, db: DbSession, principal: PageUser) -> Response:
-    return render(request, "experiments/list.html", {"experiments": service.list_experiments(db)})
+    """The experiments the caller is a member of (an admin: all)."""
+    assert principal.user is not None
+    visible = service.list_experiments(db, user_id=principal.user.id, admin=principal.is_admin)
+    return render(request, "experiments/list.html", {"experiments": visible})
 
 
 def _new_form(request: Request, *, values: dict, errors: dict, status_code: int = 200) -> Response:
@@ -107,14 +111,18 @@ def create_experiment(
             body["preset"] = preset
         else:
             body["protocol"] = _read_protocol(source, protocol_file, protocol_json)
-        experiment = service.create_experiment(db, ExperimentCreate.model_validate(body), actor=principal.actor)
+        assert principal.user is not None
+        experiment = service.create_experiment(
+            db, ExperimentCreate.model_validate(body), actor=principal.actor, owner_id=principal.user.id
+        )
     except (ValidationError, AppError) as exc:
         return _new_form(request, values=values, errors=field_errors(exc, _protocol_field), status_code=422)
     return RedirectResponse(f"/experiments/{experiment.id}", status_code=303)
 
 
-def _experiment_context(db: DbSession, experiment_id: int) -> dict:
-    experiment = service.public(db, service.get_experiment(db, experiment_id))
+def _experiment_context(db: DbSession, grant: Grant) -> dict:
+    experiment_id = grant.experiment_id
+    experiment = service.public(db, service.get_experiment(db, experiment_id), grant.role)
     protocol = Protocol.model_validate(experiment.protocol)
     sessions = dashboard.session_rows(db, experiment_id)
     taken = {s.subject_id for s in sessions}
@@ -124,20 +132,24 @@ def _experiment_context(db: DbSession, experiment_id: int) -> dict:
         "sessions": sessions,
         "free_subjects": [s for s in subjects.list_subjects(db) if s.id not in taken],
         "polling": any(s.status == "running" for s in sessions),
+        "members": members.list_members(db, experiment_id),
+        "can_run": grant.can_run,
+        "is_owner": grant.is_owner,
+        "member_errors": {},
     }
 
 
 @router.get("/experiments/{experiment_id}")
-def experiment_page(request: Request, experiment_id: EntityId, db: DbSession, principal: PageUser) -> Response:
-    """The protocol, the sessions with their progress (the ``sessions`` block polls while one runs)."""
-    context = _experiment_context(db, experiment_id)
+def experiment_page(request: Request, grant: PageExperimentViewer, db: DbSession) -> Response:
+    """The protocol, the sessions with their progress (the ``sessions`` block polls while one runs), the members."""
+    context = _experiment_context(db, grant)
     return render(request, "experiments/detail.html", {**context, "errors": {}}, fragment="sessions")
 
 
 @router.post("/experiments/{experiment_id}/sessions")
 def start_session(
     request: Request,
-    experiment_id: EntityId,
+    grant: PageExperimentExperimenter,
     db: DbSession,
     principal: PageUser,
     subject_id: Annotated[str, Form()] = "",
@@ -146,21 +158,48 @@ def start_session(
 
     try:
         data = SessionCreate.model_validate({"subject_id": blank_to_none(subject_id), "operator": operator})
-        session = sessions.create_session(db, experiment_id, data, actor=principal.actor)
+        session = sessions.create_session(db, grant.experiment_id, data, actor=principal.actor)
     except (ValidationError, AppError) as exc:
         if isinstance(exc, AppError) and exc.status_code not in (409, 422):
             raise
-        context = _experiment_context(db, experiment_id)
+        context = _experiment_context(db, grant)
         return render(request, "experiments/detail.html", {**context, "errors": field_errors(exc)}, status_code=422)
     return RedirectResponse(f"/sessions/{session.id}", status_code=303)
 
 
 @router.post("/experiments/{experiment_id}/dry-run")
-def start_dry_run(request: Request, experiment_id: EntityId, db: DbSession, principal: PageUser) -> Response:
+def start_dry_run(request: Request, grant: PageExperimentExperimenter, db: DbSession, principal: PageUser) -> Response:
     """A new virtual subject, its session, and the dry run started once that has committed."""
 
     runner = runner_of(request.app)
-    session = create_dry_run_session(db, experiment_id, actor=principal.actor)
+    session = create_dry_run_session(db, grant.experiment_id, actor=principal.actor)
     session_id = session.id
     after_commit(db, lambda: runner.start_dry_run(session_id, dry_run_session))
     return RedirectResponse(f"/sessions/{session.id}", status_code=303)
+
+
+@router.post("/experiments/{experiment_id}/members")
+def add_member(
+    request: Request,
+    grant: PageExperimentOwner,
+    db: DbSession,
+    principal: PageUser,
+    username: Annotated[str, Form(max_length=64)] = "",
+    role: Annotated[str, Form(max_length=20)] = "viewer",
+) -> Response:
+    """Add a user (by username) or change a member's role; errors beside the form."""
+    try:
+        members.add_by_username(db, grant.experiment_id, username, role, actor=principal.actor)
+    except AppError as exc:
+        if exc.status_code not in (404, 409, 422):
+            raise
+        context = _experiment_context(db, grant)
+        context["member_errors"] = {"username": [exc.message]}
+        return render(request, "experiments/detail.html", {**context, "errors": {}}, status_code=exc.status_code)
+    return RedirectResponse(f"/experiments/{grant.experiment_id}#members", status_code=303)
+
+
+@router.post("/experiments/{experiment_id}/members/{user_id}/remove")
+def remove_member(grant: PageExperimentOwner, user_id: EntityId, db: DbSession, principal: PageUser) -> Response:
+    members.remove(db, grant.experiment_id, user_id, actor=principal.actor)
+    return RedirectResponse(f"/experiments/{grant.experiment_id}#members", status_code=303)

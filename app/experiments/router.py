@@ -6,11 +6,20 @@ import json
 
 from fastapi import Response, UploadFile, status
 
+from app.auth.access import ExperimentOwner, ExperimentViewer
 from app.auth.deps import CurrentPrincipal
 from app.deps import DbSession, EntityId, make_router
 from app.errors import Invalid
-from app.experiments import service
-from app.experiments.schemas import ExperimentCreate, ExperimentPublic, ExperimentUpdate, PresetPublic
+from app.experiments import members, service
+from app.experiments.schemas import (
+    ExperimentCreate,
+    ExperimentPublic,
+    ExperimentUpdate,
+    MemberCreate,
+    MemberPublic,
+    MemberUpdate,
+    PresetPublic,
+)
 
 router = make_router(prefix="/api/v1", tags=["experiments"])
 
@@ -22,31 +31,66 @@ def list_presets(principal: CurrentPrincipal) -> list[PresetPublic]:
 
 @router.get("/experiments", response_model=list[ExperimentPublic])
 def list_experiments(db: DbSession, principal: CurrentPrincipal) -> list[ExperimentPublic]:
-    return service.list_experiments(db)
+    """The experiments the caller is a member of (an admin: all)."""
+    assert principal.user is not None
+    return service.list_experiments(db, user_id=principal.user.id, admin=principal.is_admin)
 
 
 @router.post("/experiments", response_model=ExperimentPublic, status_code=status.HTTP_201_CREATED)
 def create_experiment(data: ExperimentCreate, db: DbSession, principal: CurrentPrincipal) -> ExperimentPublic:
-    experiment = service.create_experiment(db, data, actor=principal.actor)
-    return service.public(db, experiment)
+    """Create an experiment; the caller becomes its owner."""
+    assert principal.user is not None
+    experiment = service.create_experiment(db, data, actor=principal.actor, owner_id=principal.user.id)
+    return service.public(db, experiment, "admin" if principal.is_admin else "owner")
 
 
 @router.get("/experiments/{experiment_id}", response_model=ExperimentPublic)
-def get_experiment(experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> ExperimentPublic:
-    return service.public(db, service.get_experiment(db, experiment_id))
+def get_experiment(experiment: ExperimentViewer, db: DbSession) -> ExperimentPublic:
+    return service.public(db, service.get_experiment(db, experiment.experiment_id), experiment.role)
 
 
 @router.patch("/experiments/{experiment_id}", response_model=ExperimentPublic)
 def update_experiment(
-    experiment_id: EntityId, data: ExperimentUpdate, db: DbSession, principal: CurrentPrincipal
+    experiment: ExperimentOwner, data: ExperimentUpdate, db: DbSession, principal: CurrentPrincipal
 ) -> ExperimentPublic:
-    experiment = service.update_experiment(db, experiment_id, data, actor=principal.actor)
-    return service.public(db, experiment)
+    updated = service.update_experiment(db, experiment.experiment_id, data, actor=principal.actor)
+    return service.public(db, updated, experiment.role)
 
 
 @router.delete("/experiments/{experiment_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_experiment(experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> Response:
-    service.delete_experiment(db, experiment_id, actor=principal.actor)
+def delete_experiment(experiment: ExperimentOwner, db: DbSession, principal: CurrentPrincipal) -> Response:
+    service.delete_experiment(db, experiment.experiment_id, actor=principal.actor)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.get("/experiments/{experiment_id}/members", response_model=list[MemberPublic])
+def list_members(experiment: ExperimentViewer, db: DbSession) -> list[MemberPublic]:
+    """Who may see the experiment (viewer), run its sessions (experimenter), change it (owner)."""
+    return members.list_members(db, experiment.experiment_id)
+
+
+@router.post("/experiments/{experiment_id}/members", response_model=MemberPublic, status_code=status.HTTP_201_CREATED)
+def add_member(
+    experiment: ExperimentOwner, data: MemberCreate, db: DbSession, principal: CurrentPrincipal
+) -> MemberPublic:
+    """Add a user by username with a role (or change the role of a member)."""
+    return members.add_by_username(db, experiment.experiment_id, data.username, data.role, actor=principal.actor)
+
+
+@router.patch("/experiments/{experiment_id}/members/{user_id}", response_model=MemberPublic)
+def change_member(
+    experiment: ExperimentOwner, user_id: EntityId, data: MemberUpdate, db: DbSession, principal: CurrentPrincipal
+) -> MemberPublic:
+    """Change a member's role; the last owner cannot step down (409)."""
+    return members.change_role(db, experiment.experiment_id, user_id, data.role, actor=principal.actor)
+
+
+@router.delete("/experiments/{experiment_id}/members/{user_id}", status_code=status.HTTP_204_NO_CONTENT)
+def remove_member(
+    experiment: ExperimentOwner, user_id: EntityId, db: DbSession, principal: CurrentPrincipal
+) -> Response:
+    """Remove a member (at once: their next request is refused); the last owner cannot be removed (409)."""
+    members.remove(db, experiment.experiment_id, user_id, actor=principal.actor)
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
@@ -55,8 +99,8 @@ def delete_experiment(experiment_id: EntityId, db: DbSession, principal: Current
     response_class=Response,
     responses={200: {"content": {"application/json": {}}, "description": "the protocol as a JSON file"}},
 )
-def export_protocol(experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> Response:
-    experiment = service.get_experiment(db, experiment_id)
+def export_protocol(grant: ExperimentViewer, db: DbSession) -> Response:
+    experiment = service.get_experiment(db, grant.experiment_id)
     protocol = service.Protocol.model_validate(experiment.protocol)
     filename = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in experiment.name) + ".protocol.json"
     return Response(

@@ -59,6 +59,33 @@ class ExperimentPublic(BaseModel):
     created_by: str
     created_at: dt.datetime
     updated_at: dt.datetime
+    role: Literal["admin", "owner", "experimenter", "viewer"] | None = Field(
+        default=None, description="the caller's role on this experiment (an admin's: admin)"
+    )
+
+
+MemberRole = Literal["viewer", "experimenter", "owner"]
+
+
+class MemberCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    username: str = Field(min_length=1, max_length=64)
+    role: MemberRole = "viewer"
+
+
+class MemberUpdate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    role: MemberRole
+
+
+class MemberPublic(BaseModel):
+    user_id: int
+    username: str
+    role: MemberRole
+    added_at: dt.datetime
+    added_by: str
 
 
 class PresetPublic(BaseModel):

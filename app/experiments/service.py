@@ -9,6 +9,7 @@ from sqlalchemy.orm import Session
 
 from app.audit import service as audit
 from app.errors import Conflict, Invalid, NotFound
+from app.experiments import members
 from app.experiments import repository as repo
 from app.experiments.models import Experiment
 from app.experiments.schemas import ExperimentCreate, ExperimentPublic, ExperimentUpdate, PresetPublic
@@ -30,7 +31,7 @@ def _snapshot(e: Experiment) -> dict[str, Any]:
     }
 
 
-def to_public(e: Experiment, counts: tuple[int, int] = (0, 0)) -> ExperimentPublic:
+def to_public(e: Experiment, counts: tuple[int, int] = (0, 0), role: str | None = None) -> ExperimentPublic:
     protocol = Protocol.model_validate(e.protocol)
     return ExperimentPublic(
         id=e.id,
@@ -48,6 +49,7 @@ def to_public(e: Experiment, counts: tuple[int, int] = (0, 0)) -> ExperimentPubl
         created_by=e.created_by,
         created_at=e.created_at,
         updated_at=e.updated_at,
+        role=role,
     )
 
 
@@ -101,14 +103,21 @@ def protocol_of(db: Session, experiment_id: int) -> Protocol:
     return cached if cached is not None else parsed_protocol(get_experiment(db, experiment_id))
 
 
-def public(db: Session, experiment: Experiment) -> ExperimentPublic:
-    return to_public(experiment, repo.session_counts(db, [experiment.id]).get(experiment.id, (0, 0)))
+def public(db: Session, experiment: Experiment, role: str | None = None) -> ExperimentPublic:
+    """The experiment's JSON; ``role`` is the caller's (an admin's is ``admin``)."""
+    return to_public(experiment, repo.session_counts(db, [experiment.id]).get(experiment.id, (0, 0)), role)
 
 
-def list_experiments(db: Session) -> list[ExperimentPublic]:
-    experiments = repo.list_all(db)
-    counts = repo.session_counts(db, [e.id for e in experiments])
-    return [to_public(e, counts.get(e.id, (0, 0))) for e in experiments]
+def list_experiments(db: Session, *, user_id: int | None, admin: bool) -> list[ExperimentPublic]:
+    """The experiments the caller may see: an admin every one, anyone else those they are a member of."""
+    if admin:
+        rows = [(e, "admin") for e in repo.list_all(db)]
+    elif user_id is None:
+        rows = []
+    else:
+        rows = repo.list_for_user(db, user_id)
+    counts = repo.session_counts(db, [e.id for e, _ in rows])
+    return [to_public(e, counts.get(e.id, (0, 0)), role) for e, role in rows]
 
 
 def _check_name_free(db: Session, name: str, *, except_id: int | None = None) -> None:
@@ -130,8 +139,8 @@ def _validate_rig_profile(profile: dict[str, Any] | None) -> dict[str, Any] | No
         raise Invalid("rig_profile", str(exc)) from exc
 
 
-def create_experiment(db: Session, data: ExperimentCreate, *, actor: str) -> Experiment:
-    """Create a draft experiment from a preset or a protocol."""
+def create_experiment(db: Session, data: ExperimentCreate, *, actor: str, owner_id: int | None = None) -> Experiment:
+    """Create a draft experiment from a preset or a protocol; ``owner_id`` (the creating user) becomes its owner."""
     _check_name_free(db, data.name)
     if data.preset is not None:
         try:
@@ -166,6 +175,8 @@ def create_experiment(db: Session, data: ExperimentCreate, *, actor: str) -> Exp
         entity_id=experiment.id,
         after=_snapshot(experiment),
     )
+    if owner_id is not None:
+        members.add(db, experiment.id, owner_id, "owner", actor=actor)
     return experiment
 
 

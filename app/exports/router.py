@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import Query, Request
 from fastapi.responses import StreamingResponse
 
-from app.auth.deps import CurrentPrincipal
-from app.deps import DbSession, EntityId, get_database, make_router
+from app.auth.access import ExperimentViewer
+from app.deps import DbSession, get_database, make_router
 from app.experiments import service as experiments
 from app.exports import formats
 
@@ -21,15 +21,14 @@ router = make_router(prefix="/api/v1", tags=["exports"])
     },
 )
 def export_experiment(
-    experiment_id: EntityId,
+    grant: ExperimentViewer,
     request: Request,
     db: DbSession,
-    principal: CurrentPrincipal,
     format: formats.ExportFormat = Query(description="long, wide, json, signals or bids"),
     include_notes: bool = Query(False, description="json only: include the subjects' notes"),
 ) -> StreamingResponse:
     """Stream one export format of an experiment (see the README for the columns)."""
-    experiment = experiments.get_experiment(db, experiment_id)
+    experiment = experiments.get_experiment(db, grant.experiment_id)
     name = formats.filename(experiment, format)
     body = formats.stream(get_database(request), experiment.id, format, include_notes=include_notes)
     return StreamingResponse(

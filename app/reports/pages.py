@@ -5,8 +5,9 @@ from __future__ import annotations
 from fastapi import Query
 from fastapi.responses import HTMLResponse
 
+from app.auth.access import ExperimentViewer, experiment_grant
 from app.auth.deps import CurrentPrincipal
-from app.deps import DbSession, EntityId, make_router
+from app.deps import DbSession, make_router
 from app.experiments import service as experiments
 from app.reports import render
 
@@ -15,7 +16,7 @@ router = make_router(tags=["reports"])
 
 @router.get("/experiments/{experiment_id}/report", response_class=HTMLResponse)
 def report_page(
-    experiment_id: EntityId,
+    grant: ExperimentViewer,
     db: DbSession,
     principal: CurrentPrincipal,
     trials: str | None = Query(
@@ -24,7 +25,9 @@ def report_page(
     compare: int | None = Query(None, ge=1, le=2**31 - 1, description="another experiment's id (Tables 6-7)"),
 ) -> HTMLResponse:
     """The self-contained HTML report, with a CSP of its own (see ``render.REPORT_CSP``)."""
-    experiment = experiments.get_experiment(db, experiment_id)
-    other = experiments.get_experiment(db, compare) if compare is not None else None
+    experiment = experiments.get_experiment(db, grant.experiment_id)
+    other = None
+    if compare is not None:  # the other experiment must be one the caller may see as well
+        other = experiments.get_experiment(db, experiment_grant(db, principal, compare, "viewer").experiment_id)
     html = render.render_report(db, experiment, trial_ids=render.parse_trial_ids(trials), compare_with=other)
     return HTMLResponse(html, headers={"Content-Security-Policy": render.REPORT_CSP})

@@ -6,8 +6,9 @@ from typing import Any
 
 from fastapi import Query
 
+from app.auth.access import ExperimentViewer, experiment_grant
 from app.auth.deps import CurrentPrincipal
-from app.deps import DbSession, EntityId, make_router
+from app.deps import DbSession, make_router
 from app.experiments import service as experiments
 from app.reports import service
 
@@ -16,12 +17,14 @@ router = make_router(prefix="/api/v1", tags=["reports"])
 
 @router.get("/experiments/{experiment_id}/analysis")
 def analysis_json(
-    experiment_id: EntityId,
+    grant: ExperimentViewer,
     db: DbSession,
     principal: CurrentPrincipal,
     compare: int | None = Query(None, ge=1, le=2**31 - 1),
 ) -> dict[str, Any]:
     """Every summary and ANOVA of the report, as ``assistlab analyze --json`` prints them."""
-    experiment = experiments.get_experiment(db, experiment_id)
-    other = experiments.get_experiment(db, compare) if compare is not None else None
+    experiment = experiments.get_experiment(db, grant.experiment_id)
+    other = None
+    if compare is not None:  # the other experiment must be one the caller may see as well
+        other = experiments.get_experiment(db, experiment_grant(db, principal, compare, "viewer").experiment_id)
     return service.analyze(db, experiment, compare_with=other).as_json()

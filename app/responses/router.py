@@ -6,8 +6,9 @@ from typing import Annotated
 
 from fastapi import Header, Response, status
 
+from app.auth.access import TrialExperimenter
 from app.auth.deps import CurrentPrincipal
-from app.deps import DbSession, EntityId, make_router
+from app.deps import DbSession, make_router
 from app.responses import service as responses
 from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN, Answer
 from app.sessions.schemas import ResponsePublic
@@ -24,14 +25,17 @@ router = make_router(prefix="/api/v1", tags=["responses"])
     },
 )
 def submit_response(
-    trial_id: EntityId,
+    trial: TrialExperimenter,
     answer: Answer,
     db: DbSession,
     principal: CurrentPrincipal,
     response: Response,
     idempotency_key: Annotated[str, Header(alias="Idempotency-Key", pattern=IDEMPOTENCY_KEY_PATTERN)],
 ) -> ResponsePublic:
-    stored = responses.submit_answer(db, trial_id, answer.model_dump(), key=idempotency_key, actor=principal.actor)
+    assert trial.trial_id is not None
+    stored = responses.submit_answer(
+        db, trial.trial_id, answer.model_dump(), key=idempotency_key, actor=principal.actor
+    )
     if stored.replayed:
         response.status_code = status.HTTP_200_OK
         response.headers["Idempotent-Replayed"] = "true"

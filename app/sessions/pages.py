@@ -11,6 +11,7 @@ from fastapi import Form, Request
 from fastapi.responses import Response, StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
+from app.auth.access import PageSessionExperimenter, PageSessionViewer
 from app.auth.deps import PageUser
 from app.dashboard import views as dashboard
 from app.db import Database, after_commit
@@ -47,7 +48,9 @@ def _live(request: Request, db: DbSession, session_id: int, *, status_code: int 
 
 
 @router.get("/sessions/{session_id}")
-def runner_page(request: Request, session_id: EntityId, db: DbSession, principal: PageUser, v: str = "") -> Response:
+def runner_page(
+    request: Request, session_id: EntityId, grant: PageSessionViewer, db: DbSession, v: str = ""
+) -> Response:
     """The session runner; for htmx (the 1 s poll) its ``live`` block, or 204 if unchanged.
 
     The block carries a digest of itself; a poll that sends the same digest gets 204
@@ -74,7 +77,12 @@ def _trial_of(db: DbSession, session_id: int, trial_id: int):
 
 @router.post("/sessions/{session_id}/trials/{trial_id}/run")
 def run_trial(
-    request: Request, session_id: EntityId, trial_id: EntityId, db: DbSession, principal: PageUser
+    request: Request,
+    session_id: EntityId,
+    trial_id: EntityId,
+    grant: PageSessionExperimenter,
+    db: DbSession,
+    principal: PageUser,
 ) -> Response:
     runner = runner_of(request.app)
     _trial_of(db, session_id, trial_id)
@@ -88,6 +96,7 @@ def rerun_trial(
     request: Request,
     session_id: EntityId,
     trial_id: EntityId,
+    grant: PageSessionExperimenter,
     db: DbSession,
     principal: PageUser,
     reason: Annotated[str, Form()] = "",
@@ -99,20 +108,29 @@ def rerun_trial(
 
 
 @router.post("/sessions/{session_id}/pause")
-def pause(request: Request, session_id: EntityId, db: DbSession, principal: PageUser) -> Response:
+def pause(
+    request: Request, session_id: EntityId, grant: PageSessionExperimenter, db: DbSession, principal: PageUser
+) -> Response:
     service.pause_session(db, session_id, actor=principal.actor)
     return _live(request, db, session_id)
 
 
 @router.post("/sessions/{session_id}/resume")
-def resume(request: Request, session_id: EntityId, db: DbSession, principal: PageUser) -> Response:
+def resume(
+    request: Request, session_id: EntityId, grant: PageSessionExperimenter, db: DbSession, principal: PageUser
+) -> Response:
     service.resume_session(db, session_id, actor=principal.actor)
     return _live(request, db, session_id)
 
 
 @router.post("/sessions/{session_id}/abandon")
 def abandon(
-    request: Request, session_id: EntityId, db: DbSession, principal: PageUser, reason: Annotated[str, Form()] = ""
+    request: Request,
+    session_id: EntityId,
+    grant: PageSessionExperimenter,
+    db: DbSession,
+    principal: PageUser,
+    reason: Annotated[str, Form()] = "",
 ) -> Response:
 
     if not reason.strip():
@@ -123,7 +141,7 @@ def abandon(
 
 
 @router.post("/sessions/{session_id}/dry-run")
-def dry_run(request: Request, session_id: EntityId, db: DbSession, principal: PageUser) -> Response:
+def dry_run(request: Request, session_id: EntityId, grant: PageSessionExperimenter, db: DbSession) -> Response:
     """Run this virtual session to its end in the background; progress shows in the poll."""
 
     check_dry_runnable(db, session_id)
@@ -147,7 +165,7 @@ def _stored(database: Database, trial_id: int) -> dict:
 
 @router.get("/sessions/{session_id}/trials/{trial_id}/trace")
 def trace_stream(
-    request: Request, session_id: EntityId, trial_id: EntityId, db: DbSession, principal: PageUser
+    request: Request, session_id: EntityId, trial_id: EntityId, grant: PageSessionViewer, db: DbSession
 ) -> StreamingResponse:
     """Server-sent events: ``chunk`` (decimated samples while the trial runs, from the live-trace
     file any worker writes), then ``final`` (the stored signal, decimated) and ``end``."""

@@ -4,9 +4,17 @@ from __future__ import annotations
 
 from fastapi import Request, status
 
+from app.auth.access import (
+    ExperimentExperimenter,
+    ExperimentViewer,
+    SessionExperimenter,
+    SessionViewer,
+    TrialExperimenter,
+    TrialViewer,
+)
 from app.auth.deps import CurrentPrincipal
 from app.db import after_commit
-from app.deps import DbSession, EntityId, make_router
+from app.deps import DbSession, make_router
 from app.responses import service as responses
 from app.sessions import service
 from app.sessions.runner import runner_of
@@ -16,54 +24,55 @@ router = make_router(prefix="/api/v1", tags=["sessions"])
 
 
 @router.get("/experiments/{experiment_id}/sessions", response_model=list[SessionPublic])
-def list_sessions(experiment_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> list[SessionPublic]:
-
-    return [service.session_public(db, s) for s in service.list_sessions(db, experiment_id)]
+def list_sessions(experiment: ExperimentViewer, db: DbSession) -> list[SessionPublic]:
+    return [service.session_public(db, s) for s in service.list_sessions(db, experiment.experiment_id)]
 
 
 @router.post("/experiments/{experiment_id}/sessions", response_model=SessionPublic, status_code=status.HTTP_201_CREATED)
 def create_session(
-    experiment_id: EntityId, data: SessionCreate, db: DbSession, principal: CurrentPrincipal
+    experiment: ExperimentExperimenter, data: SessionCreate, db: DbSession, principal: CurrentPrincipal
 ) -> SessionPublic:
-    session = service.create_session(db, experiment_id, data, actor=principal.actor)
+    session = service.create_session(db, experiment.experiment_id, data, actor=principal.actor)
     return service.session_public(db, session)
 
 
 @router.get("/sessions/{session_id}", response_model=SessionPublic)
-def get_session(session_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
-    return service.session_public(db, service.get_session(db, session_id))
+def get_session(session: SessionViewer, db: DbSession) -> SessionPublic:
+    return service.session_public(db, service.get_session(db, session.session_id))
 
 
 @router.post("/sessions/{session_id}/abandon", response_model=SessionPublic)
 def abandon_session(
-    session_id: EntityId, data: SessionAbandon, db: DbSession, principal: CurrentPrincipal
+    session: SessionExperimenter, data: SessionAbandon, db: DbSession, principal: CurrentPrincipal
 ) -> SessionPublic:
-    session = service.abandon_session(db, session_id, actor=principal.actor, reason=data.reason)
-    return service.session_public(db, session)
+    abandoned = service.abandon_session(db, session.session_id, actor=principal.actor, reason=data.reason)
+    return service.session_public(db, abandoned)
 
 
 @router.post("/sessions/{session_id}/pause", response_model=SessionPublic)
-def pause_session(session_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
+def pause_session(session: SessionExperimenter, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
     """running → paused: runs are refused (409) until the session is resumed."""
-    return service.session_public(db, service.pause_session(db, session_id, actor=principal.actor))
+    return service.session_public(db, service.pause_session(db, session.session_id, actor=principal.actor))
 
 
 @router.post("/sessions/{session_id}/resume", response_model=SessionPublic)
-def resume_session(session_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
+def resume_session(session: SessionExperimenter, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
     """paused → running."""
-    return service.session_public(db, service.resume_session(db, session_id, actor=principal.actor))
+    return service.session_public(db, service.resume_session(db, session.session_id, actor=principal.actor))
 
 
 @router.get("/trials/{trial_id}", response_model=TrialPublic)
-def get_trial(trial_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> TrialPublic:
-    trial = service.get_trial(db, trial_id)
+def get_trial(grant: TrialViewer, db: DbSession) -> TrialPublic:
+    trial = service.get_trial(db, grant.trial_id)
     return service.trial_public(trial, responses=responses.open_responses(db, trial.id), provenance=True)
 
 
 @router.post("/trials/{trial_id}/run", response_model=TrialPublic, status_code=status.HTTP_202_ACCEPTED)
-def run_trial(trial_id: EntityId, request: Request, db: DbSession, principal: CurrentPrincipal) -> TrialPublic:
+def run_trial(grant: TrialExperimenter, request: Request, db: DbSession, principal: CurrentPrincipal) -> TrialPublic:
     """Start the trial on the rig; 202 with state ``running``. Poll the trial (or the
     session) until it is ``awaiting_responses`` or ``faulted``."""
+    trial_id = grant.trial_id
+    assert trial_id is not None
     runner = runner_of(request.app)
     trial = service.begin_run(db, trial_id, actor=principal.actor)
     after_commit(db, lambda: runner.submit(trial_id))
@@ -72,8 +81,9 @@ def run_trial(trial_id: EntityId, request: Request, db: DbSession, principal: Cu
 
 @router.post("/trials/{trial_id}/rerun", response_model=TrialPublic, status_code=status.HTTP_201_CREATED)
 def rerun_trial(
-    trial_id: EntityId, db: DbSession, principal: CurrentPrincipal, data: TrialRerun | None = None
+    grant: TrialExperimenter, db: DbSession, principal: CurrentPrincipal, data: TrialRerun | None = None
 ) -> TrialPublic:
     """A new attempt of a faulted or spoiled trial; the old attempt is kept (superseded)."""
-    new = service.rerun_trial(db, trial_id, actor=principal.actor, reason=data.reason if data else "")
+    assert grant.trial_id is not None
+    new = service.rerun_trial(db, grant.trial_id, actor=principal.actor, reason=data.reason if data else "")
     return service.trial_public(new)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 
-from sqlalchemy import String, Text
+from sqlalchemy import ForeignKey, String, Text
 from sqlalchemy.orm import Mapped, mapped_column
 
 from app.db import Base, UTCDateTime, utcnow
@@ -21,5 +21,8 @@ class Subject(Base):
     notes: Mapped[str] = mapped_column(Text, default="")
     consent_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
     consent_by: Mapped[str | None] = mapped_column(String(120))
+    # Who registered the subject: with the members of the subject's experiments, the one
+    # who may read its notes and change it (docs/access.md).
+    registered_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow, onupdate=utcnow)

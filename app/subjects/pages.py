@@ -8,9 +8,10 @@ from fastapi import Form, Request
 from fastapi.responses import RedirectResponse, Response
 from pydantic import ValidationError
 
+from app.auth.access import can_read_subject_notes, can_write_subject
 from app.auth.deps import PageUser
 from app.deps import DbSession, EntityId, make_router
-from app.errors import AppError
+from app.errors import AppError, Forbidden
 from app.subjects import service
 from app.subjects.schemas import SubjectCreate, SubjectUpdate
 from app.web.forms import blank_to_none, field_errors
@@ -65,7 +66,8 @@ def register_subject(
         data = SubjectCreate.model_validate(
             _body(code, age, sex, handedness, notes, consent, consent_by, principal.actor)
         )
-        service.create_subject(db, data, actor=principal.actor)
+        assert principal.user is not None
+        service.create_subject(db, data, actor=principal.actor, registered_by=principal.user.id)
     except (ValidationError, AppError) as exc:
         if isinstance(exc, AppError) and exc.status_code not in (409, 422):
             raise
@@ -80,17 +82,23 @@ def register_subject(
 
 @router.get("/subjects/{subject_id}")
 def subject_page(request: Request, subject_id: EntityId, db: DbSession, principal: PageUser) -> Response:
+    """The subject's record; its notes and the form only for whom docs/access.md allows."""
     subject = service.get_subject(db, subject_id)
+    access = {
+        "can_read_notes": can_read_subject_notes(db, principal, subject_id),
+        "can_edit": can_write_subject(db, principal, subject_id),
+    }
     values = {
         "code": subject.code,
         "age": "" if subject.age is None else str(subject.age),
         "sex": subject.sex or "",
         "handedness": subject.handedness or "",
-        "notes": subject.notes,
+        "notes": subject.notes if access["can_read_notes"] else "",
         "consent": False,
         "consent_by": "",
     }
-    return render(request, "subjects/edit.html", {"subject": subject, "values": values, "errors": {}, "saved": False})
+    context = {"subject": subject, "values": values, "errors": {}, "saved": False, **access}
+    return render(request, "subjects/edit.html", context)
 
 
 @router.post("/subjects/{subject_id}")
@@ -108,6 +116,10 @@ def update_subject(
     consent_by: Annotated[str, Form()] = "",
 ) -> Response:
     subject = service.get_subject(db, subject_id)
+    if not can_write_subject(db, principal, subject_id):
+        raise Forbidden(
+            "only who registered this subject, the experimenters of its experiments or an admin may change it"
+        )
     values = {
         "code": code,
         "age": age,
@@ -128,7 +140,14 @@ def update_subject(
         return render(
             request,
             "subjects/edit.html",
-            {"subject": subject, "values": values, "errors": field_errors(exc), "saved": False},
+            {
+                "subject": subject,
+                "values": values,
+                "errors": field_errors(exc),
+                "saved": False,
+                "can_read_notes": True,
+                "can_edit": True,
+            },
             status_code=422,
         )
     return RedirectResponse(f"/subjects/{subject_id}?saved=1", status_code=303)

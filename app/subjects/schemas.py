@@ -51,7 +51,7 @@ class SubjectPublic(BaseModel):
     age: int | None
     sex: str | None
     handedness: str | None
-    notes: str
+    notes: str | None = Field(description="null where the caller may not read this subject's notes (docs/access.md)")
     consent_at: dt.datetime | None
     consent_by: str | None
     created_at: dt.datetime

@@ -48,9 +48,17 @@ def _apply_consent(subject: Subject, consent: Consent) -> None:
     subject.consent_by = consent.by
 
 
-def create_subject(db: Session, data: SubjectCreate, *, actor: str) -> Subject:
+def create_subject(db: Session, data: SubjectCreate, *, actor: str, registered_by: int | None = None) -> Subject:
+    """Register a subject; ``registered_by`` (the user) may read its notes and change it."""
     _check_code_free(db, data.code)
-    subject = Subject(code=data.code, age=data.age, sex=data.sex, handedness=data.handedness, notes=data.notes)
+    subject = Subject(
+        code=data.code,
+        age=data.age,
+        sex=data.sex,
+        handedness=data.handedness,
+        notes=data.notes,
+        registered_by=registered_by,
+    )
     if data.consent is not None:
         _apply_consent(subject, data.consent)
     db.add(subject)

@@ -6,11 +6,13 @@ from typing import Annotated
 
 from fastapi import Header, Request, Response, status
 
+from app.auth.access import SessionExperimenter, SessionViewer
 from app.auth.deps import CurrentPrincipal, SubjectPrincipal
-from app.deps import DbSession, EntityId, make_router
+from app.deps import DbSession, make_router
 from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN
 from app.sessions import service as sessions
 from app.tablet import service
+from app.tablet.qr import qr_data_url
 from app.tablet.schemas import PairingCreated, TabletAck, TabletAnswer, TabletStatus, TabletUndo
 
 router = make_router(prefix="/api/v1", tags=["tablet"])
@@ -18,30 +20,31 @@ tablet_api = make_router(prefix="/tablet/api", tags=["tablet"])
 
 
 def pairing_offer(request: Request, session_id: int, token: str, code: str, expires_at) -> PairingCreated:
-    """The offer as the experimenter gets it; the url is absolute (the host the experimenter used)."""
+    """The offer as the experimenter gets it. The link is absolute (the host the experimenter
+    used) and carries the token in its fragment, which browsers never send: opening it (or
+    a chat app's preview of it) spends nothing, the tablet's confirm button posts the
+    token, and no request line (so no access log) ever holds it."""
     base = str(request.base_url).rstrip("/")
-    return PairingCreated(
-        code=code,
-        url=f"{base}/pair/{token}",
-        expires_at=expires_at,
-        qr_svg_url=f"/sessions/{session_id}/pairing/qr.svg?token={token}",
-    )
+    link = f"{base}/pair#{token}"
+    return PairingCreated(code=code, url=link, expires_at=expires_at, qr_svg=qr_data_url(link))
 
 
 @router.post("/sessions/{session_id}/pairing", response_model=PairingCreated, status_code=status.HTTP_201_CREATED)
 def create_pairing(
-    session_id: EntityId, request: Request, db: DbSession, principal: CurrentPrincipal
+    session: SessionExperimenter, request: Request, db: DbSession, principal: CurrentPrincipal
 ) -> PairingCreated:
     """A one-time pairing offer (10 minutes) for this session's subject tablet."""
-    pairing, token, code = service.create_pairing(db, session_id, actor=principal.actor)
-    return pairing_offer(request, session_id, token, code, pairing.expires_at)
+    assert session.session_id is not None
+    pairing, token, code = service.create_pairing(db, session.session_id, actor=principal.actor)
+    return pairing_offer(request, session.session_id, token, code, pairing.expires_at)
 
 
 @router.get("/sessions/{session_id}/tablet", response_model=TabletStatus)
-def tablet_status(session_id: EntityId, db: DbSession, principal: CurrentPrincipal) -> TabletStatus:
+def tablet_status(session: SessionViewer, db: DbSession) -> TabletStatus:
     """Whether a tablet is paired with the session, online, and when it was last seen."""
-    sessions.get_session(db, session_id)
-    return TabletStatus(**service.tablet_status(db, session_id))
+    assert session.session_id is not None
+    sessions.get_session(db, session.session_id)
+    return TabletStatus(**service.tablet_status(db, session.session_id))
 
 
 @tablet_api.get("/state")

@@ -13,9 +13,14 @@ TrialId = Field(ge=1, le=2**31 - 1)
 
 class PairingCreated(BaseModel):
     code: str = Field(description="6 characters to type at /pair (no 0/O, 1/I)")
-    url: str = Field(description="opening it pairs the browser that opens it (one time)")
+    url: str = Field(
+        description="the pairing link: the browser that opens it and confirms pairs (one time); "
+        "the token is in the fragment, never sent in a request line"
+    )
     expires_at: dt.datetime
-    qr_svg_url: str = Field(description="the url as a QR code (SVG), for the experimenter's screen")
+    qr_svg: str = Field(
+        description="the link as a QR code: an SVG data: URL, for an <img> on the experimenter's screen"
+    )
 
 
 class TabletStatus(BaseModel):

@@ -61,6 +61,7 @@ POLL_ENDED_MS = 10000
 USER_AGENT_MAX = 300
 # Wrong codes typed at /pair, per client address, before a pause (the login limits).
 _CODE_FAILURE_KEY = "pair-ip:{}"
+_ALL_FAILURES_KEY = "pair-all"
 
 _answer_adapter: TypeAdapter = TypeAdapter(Answer)
 
@@ -175,39 +176,73 @@ def _pair(
     return device, device_token
 
 
-def exchange_token(
-    db: Session, token: str, user_agent: str | None, *, settings: Settings | None = None
+def _pairing_wait(db: Session, address_key: str, settings: Settings, now: dt.datetime) -> None:
+    """TooManyRequests while this address, or everyone together, has used up the wrong-code budget."""
+    window = dt.timedelta(seconds=settings.login_window_seconds)
+    for key, limit, message in (
+        (address_key, settings.pairing_max_failures, "too many wrong pairing codes; wait a few minutes"),
+        (
+            _ALL_FAILURES_KEY,
+            settings.pairing_max_failures_global,
+            "too many wrong pairing codes here; wait a few minutes",
+        ),
+    ):
+        failures = accounts_repo.failure_times(db, key, now - window)
+        if len(failures) >= limit:
+            wait = (failures[len(failures) - limit] + window - now).total_seconds()
+            raise TooManyRequests(message, retry_after=max(1, int(wait) + 1))
+
+
+def _spend(
+    db: Session,
+    pairing: PairingToken | None,
+    user_agent: str | None,
+    client_ip: str | None,
+    settings: Settings,
+    now: dt.datetime,
 ) -> tuple[TabletDevice, str]:
-    """Spend a pairing url token: a new device session (and its cookie token) for its session."""
+    try:
+        return _pair(db, pairing, user_agent, settings, now)
+    except Unauthorized:
+        accounts_repo.add_failures(db, [_CODE_FAILURE_KEY.format(client_ip or "unknown"), _ALL_FAILURES_KEY], now)
+        db.flush()
+        raise
+
+
+def exchange_token(
+    db: Session,
+    token: str,
+    user_agent: str | None,
+    client_ip: str | None = None,
+    *,
+    settings: Settings | None = None,
+) -> tuple[TabletDevice, str]:
+    """Spend a pairing link's token (posted by the tablet's confirm button): a new device session.
+
+    Counted against the same limits as typed codes; the caller must commit even when
+    this raises Unauthorized.
+    """
+    settings = settings or get_settings()
     now = utcnow()
+    _pairing_wait(db, _CODE_FAILURE_KEY.format(client_ip or "unknown"), settings, now)
     pairing = repo.pairing_by_token_hash(db, security.token_digest(token), for_update=True)
-    return _pair(db, pairing, user_agent, settings or get_settings(), now)
+    return _spend(db, pairing, user_agent, client_ip, settings, now)
 
 
 def exchange_code(
     db: Session, typed_code: str, user_agent: str | None, client_ip: str | None, *, settings: Settings | None = None
 ) -> tuple[TabletDevice, str]:
-    """Spend a typed pairing code; wrong codes count against the client address like failed logins.
+    """Spend a typed pairing code; wrong codes count per client address and from all addresses together.
 
     The caller must commit even when this raises Unauthorized (the failure is the record).
     """
     settings = settings or get_settings()
     now = utcnow()
-    window = dt.timedelta(seconds=settings.login_window_seconds)
-    key = _CODE_FAILURE_KEY.format(client_ip or "unknown")
-    failures = accounts_repo.failure_times(db, key, now - window)
-    # Twice the login limit: a child may mistype; 10 guesses in 32**6 is still nothing.
-    if len(failures) >= 2 * settings.login_max_failures:
-        raise TooManyRequests(
-            "too many wrong pairing codes; wait a few minutes", retry_after=int(window.total_seconds())
-        )
+    # Per address: a child may mistype; 10 guesses in 32**6 is still nothing. All together
+    # (many addresses guessing at once): 100 a window against a handful of live codes.
+    _pairing_wait(db, _CODE_FAILURE_KEY.format(client_ip or "unknown"), settings, now)
     pairing = repo.pairing_by_code_hash(db, security.token_digest(security.normalize_code(typed_code)), for_update=True)
-    try:
-        return _pair(db, pairing, user_agent, settings, now)
-    except Unauthorized:
-        accounts_repo.add_failures(db, [key], now)
-        db.flush()
-        raise
+    return _spend(db, pairing, user_agent, client_ip, settings, now)
 
 
 # --- what the experimenter sees ------------------------------------------------------

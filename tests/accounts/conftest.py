@@ -24,6 +24,7 @@ def settings(database_url, tmp_path) -> Settings:
         data_dir=tmp_path,
         secret_key=SECRET_KEY,
         login_max_failures=3,
+        login_address_max_failures=6,
         login_window_seconds=60,
     )
 

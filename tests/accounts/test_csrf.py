@@ -52,5 +52,5 @@ def test_bearer_write_needs_no_csrf(client, make_user, login):
     csrf = login(make_user())
     token = client.post(TOKENS, json={"name": "script"}, headers={"X-CSRF-Token": csrf}).json()["token"]
     client.cookies.clear()
-    response = client.post(TOKENS, json={"name": "another"}, headers={"Authorization": f"Bearer {token}"})
+    response = client.post("/api/v1/subjects", json={"code": "S01"}, headers={"Authorization": f"Bearer {token}"})
     assert response.status_code == 201

@@ -35,13 +35,24 @@ def test_login_sets_httponly_lax_session_cookie_and_readable_csrf_cookie(client,
     assert me.json()["kind"] == "user" and me.json()["via"] == "cookie"
 
 
-def test_cookie_is_secure_behind_https_proxy(client, make_user):
+def test_cookie_is_secure_over_https_and_a_clients_own_forwarded_proto_is_not_believed(accounts_app, make_user):
+    """Behind a trusted proxy uvicorn turns its X-Forwarded-Proto into the scheme (served tests:
+    tests/security/test_served.py); a header any client sends is not evidence of https."""
+    from fastapi.testclient import TestClient
+
     alice = make_user()
-    response = client.post(
-        LOGIN, json={"username": "alice", "password": alice.password}, headers={"X-Forwarded-Proto": "https"}
-    )
-    session_cookie = next(h for h in response.headers.get_list("set-cookie") if h.startswith(security.SESSION_COOKIE))
-    assert "secure" in session_cookie.lower()
+    body = {"username": "alice", "password": alice.password}
+    with TestClient(accounts_app, base_url="https://testserver") as https:
+        cookie = next(
+            h
+            for h in https.post(LOGIN, json=body).headers.get_list("set-cookie")
+            if h.startswith(security.SESSION_COOKIE)
+        )
+        assert "secure" in cookie.lower()
+    with TestClient(accounts_app) as plain:
+        response = plain.post(LOGIN, json=body, headers={"X-Forwarded-Proto": "https"})
+        cookie = next(h for h in response.headers.get_list("set-cookie") if h.startswith(security.SESSION_COOKIE))
+        assert "secure" not in cookie.lower()
 
 
 def test_username_is_case_insensitive(client, make_user):
@@ -96,7 +107,7 @@ def test_failed_logins_are_rate_limited_per_username(client, make_user, settings
 
 def test_failed_logins_are_rate_limited_per_ip(client, make_user, settings):
     make_user()
-    for i in range(settings.login_max_failures):
+    for i in range(settings.login_address_max_failures):
         client.post(LOGIN, json={"username": f"guess{i}", "password": "wrong password"})
     assert client.post(LOGIN, json={"username": "alice", "password": "anything"}).status_code == 429
 
@@ -152,9 +163,9 @@ def test_relogin_replaces_the_previous_session(client, make_user, login, databas
 
 def test_last_seen_is_stamped_on_reads(client, make_user, login, database):
     login(make_user())
-    an_hour_ago = utcnow() - dt.timedelta(hours=1)
+    a_while_ago = utcnow() - dt.timedelta(minutes=30)  # within the idle timeout
     with database.unit_of_work() as db:
-        db.execute(update(LoginSession).values(last_seen_at=an_hour_ago))
+        db.execute(update(LoginSession).values(last_seen_at=a_while_ago))
     assert client.get(ME).status_code == 200
     with database.unit_of_work() as db:
-        assert db.scalar(select(LoginSession)).last_seen_at > an_hour_ago + dt.timedelta(minutes=59)
+        assert db.scalar(select(LoginSession)).last_seen_at > a_while_ago + dt.timedelta(minutes=29)

@@ -119,7 +119,7 @@ def test_whole_session_on_the_tablet(live_server, new_context, shot):
     dashboard.wait_for_selector("#pairing-qr")
     code = dashboard.locator("#pairing-code").inner_text().replace("\u00a0", "").replace(" ", "")
     url = dashboard.locator("#pairing-url").inner_text().strip()
-    assert len(code) == 6 and url.startswith(live_server.url + "/pair/")
+    assert len(code) == 6 and url.startswith(live_server.url + "/pair#")
     dashboard.wait_for_function(
         "() => { const img = document.querySelector('#pairing-qr');"
         " return img && img.complete && img.naturalWidth > 0; }"
@@ -130,6 +130,7 @@ def test_whole_session_on_the_tablet(live_server, new_context, shot):
     tablet = tablet_ctx.new_page()
     tab_errors = watch_errors(tablet)
     tablet.goto(url)
+    tablet.click("#pair-confirm")  # opening the link spends nothing: only the confirm button pairs
     tablet.wait_for_url(live_server.url + "/tablet")
     tablet.wait_for_selector("text=Waiting for the next trial")
     dashboard.wait_for_selector('#tablet-status[data-paired="true"][data-online="true"]', timeout=10_000)
@@ -196,11 +197,12 @@ def _pair(api, live_server, new_context, sid, viewport, shot=None):
     page = ctx.new_page()
     if shot is None:
         page.goto(offer["url"])
+        page.tap("#pair-confirm")  # the link only shows the confirm button: a preview spends nothing
     else:
         page.goto(live_server.url + "/pair")
         page.fill("#pair-code", offer["code"][:3].lower() + " " + offer["code"][3:])
         shot(page, "pair-by-code")
-        page.tap("button[type=submit]")
+        page.tap("#pair-code-form button[type=submit]")
     page.wait_for_url(live_server.url + "/tablet")
     return ctx, page
 

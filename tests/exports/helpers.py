@@ -78,9 +78,15 @@ def fabricate_study(
 ) -> int:
     """Create an experiment with ``n_subjects`` complete sessions; returns its id.
 
+    Every account that exists already is an owner of it.
+
     Trials are filled in as a rig run would (metrics, state awaiting_responses) and
     answered through the responses service, so every rule of the real path applies.
     """
+    from sqlalchemy import select
+
+    from app.accounts.models import User
+    from app.experiments import members
     from app.experiments import service as experiments
     from app.experiments.schemas import ExperimentCreate
     from app.responses import service as responses
@@ -95,6 +101,9 @@ def fabricate_study(
         exp = experiments.create_experiment(
             db, ExperimentCreate(name=name, protocol=Protocol.model_validate(doc)), actor="test"
         )
+        # every account that exists by now owns the study: these are tests of the data, not of access
+        for user_id in db.scalars(select(User.id)):
+            members.add(db, exp.id, user_id, "owner", actor="test")
         proto = Protocol.model_validate(exp.protocol)
         exp_id = exp.id
         for i in range(n_subjects):

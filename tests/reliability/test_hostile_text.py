@@ -21,6 +21,22 @@ from tests.reliability.test_hostile_input import _assert_error, _counts
 from tests.sessions.helpers import make_session, small_protocol
 
 
+@pytest.fixture
+def signed_in(app, database):
+    """A client signed in with a password (tokens are minted only so), CSRF header set."""
+    from tests.conftest import make_user
+
+    make_user(database, "signedin", password="signed-in-password")
+    with TestClient(app) as c:
+        login = c.post("/api/v1/auth/login", json={"username": "signedin", "password": "signed-in-password"})
+        c.headers["X-CSRF-Token"] = login.json()["csrf_token"]
+        yield c
+
+
+def _client_for(path: str, api, signed_in):
+    return signed_in if path == "/api/v1/tokens" else api
+
+
 def _field_named(r, field: str) -> None:
     assert r.status_code == 422, (r.status_code, r.text[:300])
     body = r.json()
@@ -42,9 +58,9 @@ def _field_named(r, field: str) -> None:
         ("/api/v1/subjects", {"code": "S01", "na\x00me": 1}, "na\x00me"),
     ],
 )
-def test_a_nul_in_a_json_field_is_422_naming_it_and_stores_nothing(api, database, path, body, field):
+def test_a_nul_in_a_json_field_is_422_naming_it_and_stores_nothing(api, signed_in, database, path, body, field):
     before = _counts(database)
-    _field_named(api.post(path, json=body), field)
+    _field_named(_client_for(path, api, signed_in).post(path, json=body), field)
     assert _counts(database) == before
 
 
@@ -111,9 +127,9 @@ def test_a_nul_in_a_page_form_is_422(settings, database):
         ("/api/v1/subjects", {"code": "S01", "notes": "escape \x1b[2J"}, "notes"),
     ],
 )
-def test_control_characters_in_names_are_refused(api, database, path, body, field):
+def test_control_characters_in_names_are_refused(api, signed_in, database, path, body, field):
     before = _counts(database)
-    r = api.post(path, json=body)
+    r = _client_for(path, api, signed_in).post(path, json=body)
     _field_named(r, field)
     assert "control characters" in r.json()["detail"]
     assert _counts(database) == before

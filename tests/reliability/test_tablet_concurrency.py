@@ -45,7 +45,8 @@ def test_tablet_answers_beside_experimenter_writes_never_stall(database, databas
             time.sleep(0.05)
         offer = api.post(f"/api/v1/sessions/{s['id']}/pairing").json()
         tablet = httpx.Client(base_url=server.url, timeout=30)
-        assert tablet.get(offer["url"].replace("http://testserver", server.url)).status_code in (200, 303)
+        paired = tablet.post("/pair", data={"token": offer["url"].partition("#")[2]})  # the link's confirm button
+        assert paired.status_code in (200, 303)
         page = tablet.get("/tablet").text
         csrf = re.search(r'<meta name="tablet-csrf" content="([0-9a-f]+)">', page).group(1)
 

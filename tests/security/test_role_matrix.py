@@ -3,11 +3,14 @@
 The routes come from the app's own route table (``app.routes``), so a route added
 without an entry in ``MATRIX`` fails ``test_every_route_has_an_entry``. The callers:
 anonymous, the tablet paired with session A, the tablet paired with session B, an
-experimenter and an admin by login cookie (with their CSRF token on writes), and an
-experimenter's API token. Expected outcomes are exact where the answer is about who
-is calling (401, 403, a 303 to the login page), and ``OK`` ("got past authorisation":
-any status below 500 that is not 401/403 or a login redirect) where the route lets the
-caller in and the rest depends on the body or state.
+experimenter (the owner of the experiment the matrix acts on) and an admin by login
+cookie (with their CSRF token on writes), the experimenter's API token, another
+experimenter who owns an experiment of their own but is no member of this one, and a
+viewer of this experiment. Expected outcomes are exact where the answer is about who
+is calling (401, 403, a 303 to the login page, and ``HIDDEN``: the 404 a non-member
+gets for another's experiment, its sessions and trials), and ``OK`` ("got past
+authorisation": any status below 500 that is not 401/403 or a login redirect) where
+the route lets the caller in and the rest depends on the body or state.
 
 Elsewhere, not repeated here: pairing tokens and codes single-use and expiring
 (tests/tablet/test_pairing.py), unknown users paying for a dummy hash so they take as
@@ -33,20 +36,50 @@ OK = "ok"
 ANY = "any"  # the body decides, whoever calls (a login form, a pairing code): anything but a 5xx
 LOGIN = "login"  # 303 to /login?next=...
 PAIR = "pair"  # 303 to /pair (the tablet page without a paired tablet)
-CALLERS = ("anonymous", "tablet_a", "tablet_b", "experimenter", "admin", "api_token")
-PASSWORD = {"exp": "experimenter-password-1", "adm": "administrator-password-1"}
+HIDDEN = "hidden"  # 404: not a member, as if the experiment did not exist
+CALLERS = ("anonymous", "tablet_a", "tablet_b", "experimenter", "admin", "api_token", "other_experimenter", "viewer")
+PASSWORD = {
+    "exp": "experimenter-password-1",
+    "adm": "administrator-password-1",
+    "exp2": "other-experimenter-password-1",
+    "view": "viewer-password-1",
+}
+LOGINS = {"experimenter": "exp", "admin": "adm", "other_experimenter": "exp2", "viewer": "view"}
 
 # Rows by kind; each maps a caller to the expected outcome.
 PUBLIC = dict.fromkeys(CALLERS, OK)
 BODY_DECIDES = dict.fromkeys(CALLERS, ANY)
-USER_API = {"anonymous": 401, "tablet_a": 403, "tablet_b": 403, "experimenter": OK, "admin": OK, "api_token": OK}
-ADMIN_API = {**USER_API, "experimenter": 403, "api_token": 403}
+USER_API = {
+    "anonymous": 401,
+    "tablet_a": 403,
+    "tablet_b": 403,
+    "experimenter": OK,
+    "admin": OK,
+    "api_token": OK,
+    "other_experimenter": OK,
+    "viewer": OK,
+}
+ADMIN_API = {**USER_API, "experimenter": 403, "api_token": 403, "other_experimenter": 403, "viewer": 403}
+# what makes credentials or accounts: a person signed in with a password, never a token
+SIGNED_IN_API = {**USER_API, "api_token": 403}
+SIGNED_IN_ADMIN_API = {**ADMIN_API}
 ANY_API = {**USER_API, "tablet_a": OK, "tablet_b": OK}  # any signed-in caller, a tablet included
-TABLET_API = {"anonymous": 401, "tablet_a": OK, "tablet_b": OK, "experimenter": 401, "admin": 401, "api_token": 401}
-USER_PAGE = {"anonymous": LOGIN, "tablet_a": 403, "tablet_b": 403, "experimenter": OK, "admin": OK, "api_token": OK}
+TABLET_API = {**dict.fromkeys(CALLERS, 401), "tablet_a": OK, "tablet_b": OK}
+USER_PAGE = {**USER_API, "anonymous": LOGIN}
 TABLET_PAGE = {**dict.fromkeys(CALLERS, PAIR), "tablet_a": OK, "tablet_b": OK}
 # a page of the report router, guarded like the JSON API: anonymous gets 401, not the login page
 USER_PAGE_401 = {**USER_PAGE, "anonymous": 401}
+# The experiment A the matrix acts on (its sessions, trials, exports): members read, the viewer
+# cannot write, the other experimenter does not see it at all.
+READ_A = {**USER_API, "other_experimenter": HIDDEN}
+RUN_A = {**READ_A, "viewer": 403}
+OWN_A = RUN_A
+READ_A_PAGE = {**READ_A, "anonymous": LOGIN}
+RUN_A_PAGE = {**RUN_A, "anonymous": LOGIN}
+READ_A_PAGE_401 = {**READ_A_PAGE, "anonymous": 401}
+# a subject of experiment A: anyone sees the register; only its experimenters change it
+WRITE_SUBJECT_A = {**USER_API, "other_experimenter": 403, "viewer": 403}
+WRITE_SUBJECT_A_PAGE = {**WRITE_SUBJECT_A, "anonymous": LOGIN}
 
 MATRIX: dict[tuple[str, str], dict[str, object]] = {
     ("GET", "/openapi.json"): PUBLIC,
@@ -58,10 +91,15 @@ MATRIX: dict[tuple[str, str], dict[str, object]] = {
     ("POST", "/api/v1/auth/logout"): {**ANY_API, "tablet_a": 403, "tablet_b": 403},
     ("GET", "/api/v1/auth/me"): ANY_API,
     ("GET", "/api/v1/tokens"): USER_API,
-    ("POST", "/api/v1/tokens"): USER_API,
+    ("POST", "/api/v1/tokens"): SIGNED_IN_API,
     ("DELETE", "/api/v1/tokens/{token_id}"): USER_API,
     ("GET", "/api/v1/users"): ADMIN_API,
-    ("POST", "/api/v1/users"): ADMIN_API,
+    ("POST", "/api/v1/users"): SIGNED_IN_ADMIN_API,
+    ("PATCH", "/api/v1/users/{user_id}"): SIGNED_IN_ADMIN_API,
+    ("POST", "/api/v1/users/{user_id}/password"): SIGNED_IN_ADMIN_API,
+    ("POST", "/api/v1/auth/password"): SIGNED_IN_API,
+    ("GET", "/api/v1/auth/sessions"): USER_API,
+    ("DELETE", "/api/v1/auth/sessions/{login_session_id}"): USER_API,
     ("GET", "/login"): PUBLIC,
     ("POST", "/login"): BODY_DECIDES,
     # signed out (or never signed in): back to the login page; a tablet cannot sign a user out
@@ -70,61 +108,65 @@ MATRIX: dict[tuple[str, str], dict[str, object]] = {
     ("GET", "/api/v1/presets"): USER_API,
     ("GET", "/api/v1/experiments"): USER_API,
     ("POST", "/api/v1/experiments"): USER_API,
-    ("GET", "/api/v1/experiments/{experiment_id}"): USER_API,
-    ("PATCH", "/api/v1/experiments/{experiment_id}"): USER_API,
-    ("DELETE", "/api/v1/experiments/{experiment_id}"): USER_API,
-    ("GET", "/api/v1/experiments/{experiment_id}/protocol"): USER_API,
+    ("GET", "/api/v1/experiments/{experiment_id}"): READ_A,
+    ("PATCH", "/api/v1/experiments/{experiment_id}"): OWN_A,
+    ("DELETE", "/api/v1/experiments/{experiment_id}"): OWN_A,
+    ("GET", "/api/v1/experiments/{experiment_id}/members"): READ_A,
+    ("POST", "/api/v1/experiments/{experiment_id}/members"): OWN_A,
+    ("PATCH", "/api/v1/experiments/{experiment_id}/members/{user_id}"): OWN_A,
+    ("DELETE", "/api/v1/experiments/{experiment_id}/members/{user_id}"): OWN_A,
+    ("GET", "/api/v1/experiments/{experiment_id}/protocol"): READ_A,
     ("POST", "/api/v1/protocols/validate"): USER_API,
     ("GET", "/api/v1/subjects"): USER_API,
     ("POST", "/api/v1/subjects"): USER_API,
     ("GET", "/api/v1/subjects/{subject_id}"): USER_API,
-    ("PATCH", "/api/v1/subjects/{subject_id}"): USER_API,
-    ("GET", "/api/v1/experiments/{experiment_id}/sessions"): USER_API,
-    ("POST", "/api/v1/experiments/{experiment_id}/sessions"): USER_API,
-    ("GET", "/api/v1/sessions/{session_id}"): USER_API,
-    ("POST", "/api/v1/sessions/{session_id}/abandon"): USER_API,
-    ("POST", "/api/v1/sessions/{session_id}/pause"): USER_API,
-    ("POST", "/api/v1/sessions/{session_id}/resume"): USER_API,
-    ("GET", "/api/v1/trials/{trial_id}"): USER_API,
-    ("POST", "/api/v1/trials/{trial_id}/run"): USER_API,
-    ("POST", "/api/v1/trials/{trial_id}/rerun"): USER_API,
-    ("POST", "/api/v1/trials/{trial_id}/responses"): USER_API,
+    ("PATCH", "/api/v1/subjects/{subject_id}"): WRITE_SUBJECT_A,
+    ("GET", "/api/v1/experiments/{experiment_id}/sessions"): READ_A,
+    ("POST", "/api/v1/experiments/{experiment_id}/sessions"): RUN_A,
+    ("GET", "/api/v1/sessions/{session_id}"): READ_A,
+    ("POST", "/api/v1/sessions/{session_id}/abandon"): RUN_A,
+    ("POST", "/api/v1/sessions/{session_id}/pause"): RUN_A,
+    ("POST", "/api/v1/sessions/{session_id}/resume"): RUN_A,
+    ("GET", "/api/v1/trials/{trial_id}"): READ_A,
+    ("POST", "/api/v1/trials/{trial_id}/run"): RUN_A,
+    ("POST", "/api/v1/trials/{trial_id}/rerun"): RUN_A,
+    ("POST", "/api/v1/trials/{trial_id}/responses"): RUN_A,
     # the tablet
-    ("POST", "/api/v1/sessions/{session_id}/pairing"): USER_API,
-    ("GET", "/api/v1/sessions/{session_id}/tablet"): USER_API,
+    ("POST", "/api/v1/sessions/{session_id}/pairing"): RUN_A,
+    ("GET", "/api/v1/sessions/{session_id}/tablet"): READ_A,
     ("GET", "/tablet/api/state"): TABLET_API,
     ("POST", "/tablet/api/answers"): TABLET_API,
     ("POST", "/tablet/api/undo"): TABLET_API,
     ("GET", "/pair"): PUBLIC,
     ("POST", "/pair"): BODY_DECIDES,  # a wrong code: 401
-    ("GET", "/pair/{token}"): BODY_DECIDES,  # an unknown token: 401
     ("GET", "/tablet"): TABLET_PAGE,
-    ("POST", "/sessions/{session_id}/pairing"): USER_PAGE,
-    ("GET", "/sessions/{session_id}/pairing/qr.svg"): USER_PAGE_401,
-    ("GET", "/sessions/{session_id}/pairing/{pairing_id}"): USER_PAGE,
+    ("POST", "/sessions/{session_id}/pairing"): RUN_A_PAGE,
+    ("GET", "/sessions/{session_id}/pairing/{pairing_id}"): RUN_A_PAGE,
     # exports, analysis, report
-    ("GET", "/api/v1/experiments/{experiment_id}/export"): USER_API,
-    ("GET", "/api/v1/experiments/{experiment_id}/analysis"): USER_API,
-    ("GET", "/experiments/{experiment_id}/report"): USER_PAGE_401,
+    ("GET", "/api/v1/experiments/{experiment_id}/export"): READ_A,
+    ("GET", "/api/v1/experiments/{experiment_id}/analysis"): READ_A,
+    ("GET", "/experiments/{experiment_id}/report"): READ_A_PAGE_401,
     # the dashboard (pages)
     ("GET", "/"): USER_PAGE,
     ("GET", "/experiments/new"): USER_PAGE,
     ("POST", "/experiments/new"): USER_PAGE,
-    ("GET", "/experiments/{experiment_id}"): USER_PAGE,
-    ("POST", "/experiments/{experiment_id}/sessions"): USER_PAGE,
-    ("POST", "/experiments/{experiment_id}/dry-run"): USER_PAGE,
+    ("GET", "/experiments/{experiment_id}"): READ_A_PAGE,
+    ("POST", "/experiments/{experiment_id}/members"): RUN_A_PAGE,
+    ("POST", "/experiments/{experiment_id}/members/{user_id}/remove"): RUN_A_PAGE,
+    ("POST", "/experiments/{experiment_id}/sessions"): RUN_A_PAGE,
+    ("POST", "/experiments/{experiment_id}/dry-run"): RUN_A_PAGE,
     ("GET", "/subjects"): USER_PAGE,
     ("POST", "/subjects"): USER_PAGE,
     ("GET", "/subjects/{subject_id}"): USER_PAGE,
-    ("POST", "/subjects/{subject_id}"): USER_PAGE,
-    ("GET", "/sessions/{session_id}"): USER_PAGE,
-    ("POST", "/sessions/{session_id}/trials/{trial_id}/run"): USER_PAGE,
-    ("POST", "/sessions/{session_id}/trials/{trial_id}/rerun"): USER_PAGE,
-    ("POST", "/sessions/{session_id}/pause"): USER_PAGE,
-    ("POST", "/sessions/{session_id}/resume"): USER_PAGE,
-    ("POST", "/sessions/{session_id}/abandon"): USER_PAGE,
-    ("POST", "/sessions/{session_id}/dry-run"): USER_PAGE,
-    ("GET", "/sessions/{session_id}/trials/{trial_id}/trace"): USER_PAGE,
+    ("POST", "/subjects/{subject_id}"): WRITE_SUBJECT_A_PAGE,
+    ("GET", "/sessions/{session_id}"): READ_A_PAGE,
+    ("POST", "/sessions/{session_id}/trials/{trial_id}/run"): RUN_A_PAGE,
+    ("POST", "/sessions/{session_id}/trials/{trial_id}/rerun"): RUN_A_PAGE,
+    ("POST", "/sessions/{session_id}/pause"): RUN_A_PAGE,
+    ("POST", "/sessions/{session_id}/resume"): RUN_A_PAGE,
+    ("POST", "/sessions/{session_id}/abandon"): RUN_A_PAGE,
+    ("POST", "/sessions/{session_id}/dry-run"): RUN_A_PAGE,
+    ("GET", "/sessions/{session_id}/trials/{trial_id}/trace"): READ_A_PAGE,
 }
 
 # Page routes whose error path is a 500 today (see test_a_page_error_renders_its_error_page):
@@ -140,7 +182,11 @@ KNOWN_PAGE_500 = {
 }
 
 # Routes that end the caller's own credentials: the caller is signed in again afterwards.
-ENDS_CREDENTIALS = {("POST", "/api/v1/auth/logout"), ("POST", "/logout")}
+ENDS_CREDENTIALS = {
+    ("POST", "/api/v1/auth/logout"),
+    ("POST", "/logout"),
+    ("DELETE", "/api/v1/auth/sessions/{login_session_id}"),
+}
 
 
 def app_routes(app) -> list[tuple[str, str]]:
@@ -173,7 +219,8 @@ def _pair(app, api: TestClient, session_id: int) -> tuple[TestClient, str]:
     offer = api.post(f"/api/v1/sessions/{session_id}/pairing")
     assert offer.status_code == 201, offer.text
     tablet = TestClient(app, raise_server_exceptions=False)
-    r = tablet.get(offer.json()["url"].replace("http://testserver", ""), follow_redirects=False)
+    token = offer.json()["url"].partition("#")[2]
+    r = tablet.post("/pair", data={"token": token}, follow_redirects=False)
     assert r.status_code == 303, r.text
     page = tablet.get("/tablet")
     return tablet, re.search(r'<meta name="tablet-csrf" content="([0-9a-f]+)">', page.text).group(1)
@@ -187,6 +234,10 @@ def world(settings, database):
     with database.unit_of_work() as s:
         accounts.create_user(s, "exp", PASSWORD["exp"], "experimenter", actor="test")
         accounts.create_user(s, "adm", PASSWORD["adm"], "admin", actor="test")
+        accounts.create_user(s, "exp2", PASSWORD["exp2"], "experimenter", actor="test")
+        accounts.create_user(s, "view", PASSWORD["view"], "experimenter", actor="test")
+        # the member the member routes change and remove (not the viewer, who must stay one)
+        spare_member_id = accounts.create_user(s, "spare", "spare-member-password", "experimenter", actor="test").id
         _t, token = accounts.create_api_token(s, "exp", name="matrix", actor="test")
         spare, _plain = accounts.create_api_token(s, "exp", name="spare", actor="test")
         spare_id = spare.id
@@ -203,10 +254,22 @@ def world(settings, database):
         c_subject = api.post("/api/v1/subjects", json={"code": "C01"}).json()
         c = api.post(f"/api/v1/experiments/{a['experiment_id']}/sessions", json={"subject_id": c_subject["id"]}).json()
         spare_experiment = api.post("/api/v1/experiments", json={"name": "spare", "preset": "rahman2011-exp1"}).json()
+        for username in ("view", "spare"):
+            r = api.post(
+                f"/api/v1/experiments/{a['experiment_id']}/members", json={"username": username, "role": "viewer"}
+            )
+            assert r.status_code == 201, r.text
         clients = {"anonymous": TestClient(app, raise_server_exceptions=False), "api_token": api}
         csrf = {}
-        clients["experimenter"], csrf["experimenter"] = _login(app, "exp", PASSWORD["exp"])
-        clients["admin"], csrf["admin"] = _login(app, "adm", PASSWORD["adm"])
+        for caller, user in LOGINS.items():
+            clients[caller], csrf[caller] = _login(app, user, PASSWORD[user])
+        # the other experimenter owns an experiment of their own, with a session
+        own = clients["other_experimenter"].post(
+            "/api/v1/experiments",
+            json={"name": "B's own", "preset": "rahman2011-exp1"},
+            headers={"X-CSRF-Token": csrf["other_experimenter"]},
+        )
+        assert own.status_code == 201, own.text
         clients["tablet_a"], csrf["tablet_a"] = _pair(app, api, a["id"])
         clients["tablet_b"], csrf["tablet_b"] = _pair(app, api, b["id"])
         ids = {
@@ -215,6 +278,8 @@ def world(settings, database):
             "session_id": c["id"],
             "trial_id": c["trials"][0]["id"],
             "token_id": spare_id,
+            "user_id": spare_member_id,
+            "login_session_id": 999_999,
             "pairing_id": 1,
             "token": "no-such-token",
             "a": a,
@@ -264,8 +329,8 @@ def outcome(r) -> object:
 
 
 def relogin(world: World, caller: str) -> None:
-    if caller in ("experimenter", "admin"):
-        user = "exp" if caller == "experimenter" else "adm"
+    if caller in LOGINS:
+        user = LOGINS[caller]
         world.clients[caller], world.csrf[caller] = _login(world.app, user, PASSWORD[user])
 
 
@@ -287,7 +352,12 @@ def test_role_matrix(world):
             r = call(world, caller, method, path)
             if r.status_code >= 500 and (method, path) not in KNOWN_PAGE_500:
                 errors.append(f"{method} {path} as {caller}: {r.status_code}")
-            got = ANY if expected[caller] == ANY and r.status_code < 500 else outcome(r)
+            if expected[caller] == ANY and r.status_code < 500:
+                got = ANY
+            elif expected[caller] == HIDDEN and r.status_code == 404:
+                got = HIDDEN
+            else:
+                got = outcome(r)
             if got != expected[caller]:
                 wrong.append(
                     f"{method} {path} as {caller}: expected {expected[caller]}, got {got} "
@@ -391,24 +461,45 @@ def test_session_and_device_cookies_are_httponly_and_samesite(world):
     assert "httponly" not in _flags(csrf_cookie) and "samesite=lax" in _flags(csrf_cookie)  # read by the page
     world.clients["experimenter"], world.csrf["experimenter"] = c, r.json()["csrf_token"]
     offer = world.clients["api_token"].post(f"/api/v1/sessions/{world.ids['b']['id']}/pairing").json()
-    paired = TestClient(world.app).get(offer["url"].replace("http://testserver", ""), follow_redirects=False)
+    paired = TestClient(world.app).post("/pair", data={"token": offer["url"].partition("#")[2]}, follow_redirects=False)
     device = [h for h in paired.headers.get_list("set-cookie") if h.startswith(DEVICE_COOKIE + "=")][0]
     assert {"httponly", "samesite=lax"} <= _flags(device)
 
 
-def test_login_failures_are_rate_limited(settings, database):
-    app = create_app(settings, database=database)  # the default limit
+def test_wrong_passwords_delay_that_username_and_address_but_lock_nobody_out(settings, database):
+    """A growing delay per (username, address), not a lockout: five wrong passwords used to
+    lock a known username for 15 minutes, the right password from anywhere included."""
+    import time
+
+    app = create_app(settings, database=database)  # the default limits
     with database.unit_of_work() as s:
         accounts.create_user(s, "victim", "victim-password-1", "experimenter", actor="test")
-    with TestClient(app) as c:
+    wrong = {"username": "victim", "password": "wrong-password"}
+    right = {"username": "victim", "password": "victim-password-1"}
+    with TestClient(app, client=("203.0.113.7", 4000)) as attacker, TestClient(app, client=("10.1.2.3", 5000)) as owner:
         codes = [
-            c.post("/api/v1/auth/login", json={"username": "victim", "password": "wrong-password"}).status_code
-            for _ in range(settings.login_max_failures + 1)
+            attacker.post("/api/v1/auth/login", json=wrong).status_code for _ in range(settings.login_max_failures)
         ]
-        assert codes[:-1] == [401] * settings.login_max_failures and codes[-1] == 429
-        # the right password does not get through the limit either
-        r = c.post("/api/v1/auth/login", json={"username": "victim", "password": "victim-password-1"})
-        assert r.status_code == 429 and int(r.headers["retry-after"]) > 0
+        assert codes == [401] * settings.login_max_failures
+        # the attacker's next try must wait (1 s, then 2, 4, ...), the right password included
+        r = attacker.post("/api/v1/auth/login", json=right)
+        assert r.status_code == 429 and 1 <= int(r.headers["retry-after"]) <= 2
+        # while the victim, from their own address, signs in at once
+        assert owner.post("/api/v1/auth/login", json=right).status_code == 200
+        time.sleep(1.1)
+        assert attacker.post("/api/v1/auth/login", json=wrong).status_code == 401  # allowed again after 1 s ...
+        r = attacker.post("/api/v1/auth/login", json=wrong)
+        assert r.status_code == 429 and int(r.headers["retry-after"]) == 2  # ... and now it waits twice as long
+
+
+def test_successful_logins_are_rate_limited_too(settings, database):
+    app = create_app(settings.model_copy(update={"login_max_successes_per_minute": 3}), database=database)
+    with database.unit_of_work() as s:
+        accounts.create_user(s, "busy", "busy-password-1", "experimenter", actor="test")
+    with TestClient(app) as c:
+        right = {"username": "busy", "password": "busy-password-1"}
+        codes = [c.post("/api/v1/auth/login", json=right).status_code for _ in range(4)]
+        assert codes == [200, 200, 200, 429]
 
 
 def test_security_headers_on_every_kind_of_response(world, settings):

@@ -30,6 +30,7 @@ class LiveServer:
     proc: subprocess.Popen | None = None
     log_path: Path | None = None
     extra_env: dict[str, str] = field(default_factory=dict)
+    log_level: str = "warning"
 
     @property
     def url(self) -> str:
@@ -62,7 +63,7 @@ class LiveServer:
                 "--workers",
                 str(self.workers),
                 "--log-level",
-                "warning",
+                self.log_level,
             ],
             env=self.env(),
             stdout=log,

@@ -18,7 +18,12 @@ class Tablet:
         self.csrf = ""
 
     def pair_with_url(self, url: str):
-        r = self.client.get(url.replace("http://testserver", ""), follow_redirects=False)
+        """Open the pairing link and press its confirm button: the token is in the link's
+        fragment, which the browser keeps to itself (static/js/pair.js posts it)."""
+        path, _, token = url.replace("http://testserver", "").partition("#")
+        page = self.client.get(path)
+        assert page.status_code == 200, page.text
+        r = self.client.post("/pair", data={"token": token}, follow_redirects=False)
         if r.status_code == 303:
             self.load_csrf()
         return r

@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 
+from fastapi.testclient import TestClient
 from sqlalchemy import select, update
 
 from app.db import utcnow
@@ -23,8 +24,8 @@ def test_offer_has_code_url_expiry_and_is_stored_hashed(api, database):
     body = offer(api, s["id"])
     assert len(body["code"]) == 6 and set(body["code"]) <= set(security.CODE_ALPHABET)
     assert not set(body["code"]) & set("0O1I")
-    assert body["url"].startswith("http://testserver/pair/")
-    token = body["url"].rsplit("/", 1)[1]
+    assert body["url"].startswith("http://testserver/pair#")
+    token = body["url"].partition("#")[2]
     expires = dt.datetime.fromisoformat(body["expires_at"])
     assert dt.timedelta(minutes=9) < expires - utcnow() <= dt.timedelta(minutes=10)
     with database.unit_of_work(write=False) as db:
@@ -51,10 +52,10 @@ def test_url_pairs_the_browser_with_an_httponly_lax_cookie(app, api, database):
         assert device.user_agent == "testclient" and device.revoked_at is None
 
 
-def test_cookie_is_secure_behind_https(app, api):
+def test_cookie_is_secure_over_https(app, api):
     s = make_session(api)
-    token = offer(api, s["id"])["url"].rsplit("/", 1)[1]
-    r = Tablet(app).client.get(f"/pair/{token}", headers={"X-Forwarded-Proto": "https"}, follow_redirects=False)
+    token = offer(api, s["id"])["url"].partition("#")[2]
+    r = TestClient(app, base_url="https://testserver").post("/pair", data={"token": token}, follow_redirects=False)
     assert r.status_code == 303 and "secure" in [p.strip().lower() for p in r.headers["set-cookie"].split(";")]
 
 
@@ -90,7 +91,7 @@ def test_expired_offer_is_refused(app, api, database):
 def test_unknown_token_and_code_are_refused(app, api):
     make_session(api)
     tablet = Tablet(app)
-    assert tablet.pair_with_url("/pair/not-a-token").status_code == 401
+    assert tablet.pair_with_url("/pair#not-a-token").status_code == 401
     r = tablet.pair_with_code("ABCDEF")
     assert r.status_code == 401 and "did not work" in r.text
     assert tablet.client.get("/tablet", follow_redirects=False).headers["location"] == "/pair"
@@ -100,7 +101,7 @@ def test_wrong_codes_are_rate_limited_per_client(app, api, settings):
     s = make_session(api)
     code = offer(api, s["id"])["code"]
     tablet = Tablet(app)
-    for _ in range(2 * settings.login_max_failures):
+    for _ in range(settings.pairing_max_failures):
         assert tablet.pair_with_code("ZZZZZZ").status_code == 401
     # Now even the right code waits: guessing cannot go on.
     assert tablet.pair_with_code(code).status_code == 429
@@ -142,17 +143,46 @@ def test_tablet_status_paired_online_last_seen(app, api, database):
     assert api.get(url).json()["online"] is True
 
 
-def test_qr_code_of_a_live_offer(app, api):
+def test_qr_code_is_inline_and_no_request_line_carries_the_token(app, api):
+    import base64
+
     s = make_session(api)
     body = offer(api, s["id"])
-    r = api.get(body["qr_svg_url"])
-    assert r.status_code == 200 and r.headers["content-type"].startswith("image/svg+xml")
-    assert "<svg" in r.text and "<script" not in r.text
-    token = body["url"].rsplit("/", 1)[1]
-    assert api.get(f"/sessions/{s['id']}/pairing/qr.svg?token=nope").status_code == 404
-    assert api.get(f"/sessions/{s['id'] + 1}/pairing/qr.svg?token={token}").status_code == 404
-    Tablet(app).pair_with_url(body["url"])
-    assert api.get(body["qr_svg_url"]).status_code == 404  # spent
+    token = body["url"].partition("#")[2]
+    assert token and token not in body["url"].partition("#")[0]  # only in the fragment, never sent
+    assert "qr_svg_url" not in body and body["qr_svg"].startswith("data:image/svg+xml;base64,")
+    svg = base64.b64decode(body["qr_svg"].split(",", 1)[1]).decode()
+    assert "<svg" in svg and "<script" not in svg
+    # the old routes that carried the token in the path or query are gone
+    assert api.get(f"/sessions/{s['id']}/pairing/qr.svg?token={token}").status_code in (404, 422)
+    assert api.get(f"/pair/{token}", follow_redirects=False).status_code == 404
+
+
+def test_opening_the_link_spends_nothing_only_the_confirm_button_pairs(app, api, database):
+    """A chat app's link preview (a GET, without the fragment) used to spend the offer."""
+    s = make_session(api)
+    url = offer(api, s["id"])["url"]
+    preview = TestClient(app)
+    for _ in range(3):
+        page = preview.get(url.replace("http://testserver", ""))  # httpx, like browsers, drops the fragment
+        assert page.status_code == 200 and 'id="pair-link-form"' in page.text and "pair.js" in page.text
+    with database.unit_of_work(write=False) as db:
+        assert db.scalars(select(PairingToken)).one().used_at is None
+    assert Tablet(app).pair_with_url(url).status_code == 303
+
+
+def test_wrong_codes_are_rate_limited_for_all_clients_together(app, api, settings):
+    from app.main import create_app
+
+    limited = create_app(settings.model_copy(update={"pairing_max_failures_global": 4}), database=app.state.database)
+    s = make_session(api)
+    code = offer(api, s["id"])["code"]
+    with TestClient(limited) as _lifespan:
+        for n in range(4):  # four addresses, one wrong code each: under each address's own limit
+            r = TestClient(limited, client=(f"198.51.100.{n}", 1000)).post("/pair", data={"code": "ZZZZZZ"})
+            assert r.status_code == 401
+        r = TestClient(limited, client=("198.51.100.99", 1000)).post("/pair", data={"code": code})
+        assert r.status_code == 429
 
 
 def test_pairing_panel_for_the_session_runner(client, database):
@@ -165,14 +195,16 @@ def test_pairing_panel_for_the_session_runner(client, database):
     token = make_user(database, "carol")
     client.headers["Authorization"] = f"Bearer {token}"
     s = make_session(client)
+    members = f"/api/v1/experiments/{s['experiment_id']}/members"
+    assert client.post(members, json={"username": "bob", "role": "experimenter"}).status_code == 201
     del client.headers["Authorization"]
     assert client.post(f"/sessions/{s['id']}/pairing").status_code == 403  # no CSRF token
     r = client.post(f"/sessions/{s['id']}/pairing", headers={"X-CSRF-Token": csrf, "HX-Request": "true"})
     assert r.status_code == 200, r.text
     assert 'id="pairing-panel"' in r.text and 'id="pairing-qr"' in r.text and "<html" not in r.text
     assert "<script" not in r.text
-    qr = r.text.split('src="', 1)[1].split('"', 1)[0].replace("&amp;", "&")
-    assert client.get(qr).status_code == 200
+    qr = r.text.split('src="', 1)[1].split('"', 1)[0]
+    assert qr.startswith("data:image/svg+xml;base64,")  # inline: no request of its own carries the token
     # The panel polls its offer: 204 while open, then it gives way to "paired".
     poll = r.text.split('hx-get="', 1)[1].split('"', 1)[0]
     assert client.get(poll, headers={"HX-Request": "true"}).status_code == 204
