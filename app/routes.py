@@ -29,13 +29,14 @@ router = make_router()
 router.include_router(meta.router)
 
 # --- JSON API, /api/v1 ---------------------------------------------------------------
-# /api/v1/auth (login, logout, me)
+# /api/v1/auth (login, logout, me, password, sessions[/{id}])
 router.include_router(accounts_api.router)
 # /api/v1/tokens
 router.include_router(accounts_api.tokens_router)
-# /api/v1/users
+# /api/v1/users[/{id}[/password]]
 router.include_router(accounts_api.users_router)
-# /api/v1/presets, /api/v1/experiments, /api/v1/experiments/{id}[/protocol], /api/v1/protocols/validate
+# /api/v1/presets, /api/v1/experiments, /api/v1/experiments/{id}[/protocol|/members[/{user_id}]],
+# /api/v1/protocols/validate
 router.include_router(experiments_api.router)
 # /api/v1/subjects
 router.include_router(subjects_api.router)
@@ -54,13 +55,14 @@ router.include_router(reports_api.router)
 # --- the subject tablet ----------------------------------------------------------------
 # /tablet/api/state, /tablet/api/answers, /tablet/api/undo
 router.include_router(tablet_api.tablet_api)
-# /pair, /pair/{token}, /tablet, /sessions/{id}/pairing[/qr.svg|/{pairing_id}]
+# /pair (a code, or a pairing link's confirmed token), /tablet, /sessions/{id}/pairing[/{pairing_id}]
 router.include_router(tablet_pages.router)
 
 # --- the experimenter's dashboard (HTML) -----------------------------------------------
 # /login, /logout
 router.include_router(accounts_pages.router)
-# /, /experiments/new, /experiments/{id}, /experiments/{id}/sessions, /experiments/{id}/dry-run
+# /, /experiments/new, /experiments/{id}, /experiments/{id}/sessions, /experiments/{id}/dry-run,
+# /experiments/{id}/members[/{user_id}/remove]
 router.include_router(experiments_pages.router)
 # /subjects, /subjects/{id}
 router.include_router(subjects_pages.router)
