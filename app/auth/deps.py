@@ -195,21 +195,24 @@ def get_login_db(request: Request) -> Iterator[Session]:
         session.close()
 
 
-def require_scoped_user(request: Request, principal: Annotated[Principal, Depends(require_user)]) -> Principal:
-    """`require_user`; and a read-only API token may only read (403 on any other method)."""
+async def require_scoped_user(request: Request, principal: Annotated[Principal, Depends(require_user)]) -> Principal:
+    """`require_user`; and a read-only API token may only read (403 on any other method).
+
+    These checks are ``async``: no I/O, so no hand-off to the thread pool for them.
+    """
     if principal.read_only and request.method not in SAFE_METHODS:
         raise Forbidden("this API token is read-only")
     return principal
 
 
-def require_scoped_admin(principal: Annotated[Principal, Depends(require_scoped_user)]) -> Principal:
+async def require_scoped_admin(principal: Annotated[Principal, Depends(require_scoped_user)]) -> Principal:
     """`require_admin`, with the read-only scope of `require_scoped_user`."""
     if principal.role != "admin":
         raise Forbidden("admin role required")
     return principal
 
 
-def require_signed_in(principal: Annotated[Principal, Depends(require_scoped_user)]) -> Principal:
+async def require_signed_in(principal: Annotated[Principal, Depends(require_scoped_user)]) -> Principal:
     """A person signed in with a password (a login cookie), not an API token.
 
     For what makes or changes credentials (tokens, accounts, passwords): a stolen token
@@ -227,7 +230,7 @@ AdminPrincipal = Annotated[Principal, Depends(require_scoped_admin)]
 SignedInPrincipal = Annotated[Principal, Depends(require_signed_in)]
 
 
-def require_signed_in_admin(principal: SignedInPrincipal) -> Principal:
+async def require_signed_in_admin(principal: SignedInPrincipal) -> Principal:
     """An admin signed in with a password (account changes are not for tokens)."""
     if principal.role != "admin":
         raise Forbidden("admin role required")
@@ -254,7 +257,7 @@ async def require_page_user(request: Request, principal: OptionalPrincipal) -> P
     return principal
 
 
-def require_scoped_page_user(
+async def require_scoped_page_user(
     request: Request, principal: Annotated[Principal, Depends(require_page_user)]
 ) -> Principal:
     """`require_page_user`; a read-only API token only reads pages."""
