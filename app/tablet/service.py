@@ -176,17 +176,17 @@ def _pair(
     return device, device_token
 
 
-def _pairing_wait(db: Session, address_key: str, settings: Settings, now: dt.datetime) -> None:
-    """TooManyRequests while this address, or everyone together, has used up the wrong-code budget."""
+def _pairing_wait(
+    db: Session, address_key: str, settings: Settings, now: dt.datetime, *, everyone: bool = True
+) -> None:
+    """TooManyRequests while this address (with ``everyone``: or all together) has used up the wrong-code budget."""
     window = dt.timedelta(seconds=settings.login_window_seconds)
-    for key, limit, message in (
-        (address_key, settings.pairing_max_failures, "too many wrong pairing codes; wait a few minutes"),
-        (
-            _ALL_FAILURES_KEY,
-            settings.pairing_max_failures_global,
-            "too many wrong pairing codes here; wait a few minutes",
-        ),
-    ):
+    limits = [(address_key, settings.pairing_max_failures, "too many wrong pairing codes; wait a few minutes")]
+    if everyone:
+        limits.append(
+            (_ALL_FAILURES_KEY, settings.pairing_max_failures_global, "too many wrong pairing codes here; wait a while")
+        )
+    for key, limit, message in limits:
         failures = accounts_repo.failure_times(db, key, now - window)
         if len(failures) >= limit:
             wait = (failures[len(failures) - limit] + window - now).total_seconds()
@@ -224,7 +224,9 @@ def exchange_token(
     """
     settings = settings or get_settings()
     now = utcnow()
-    _pairing_wait(db, _CODE_FAILURE_KEY.format(client_ip or "unknown"), settings, now)
+    # Not the limit of all addresses together: a 256-bit token cannot be guessed, and
+    # someone typing wrong codes must not stop the experimenter's links from working.
+    _pairing_wait(db, _CODE_FAILURE_KEY.format(client_ip or "unknown"), settings, now, everyone=False)
     pairing = repo.pairing_by_token_hash(db, security.token_digest(token), for_update=True)
     return _spend(db, pairing, user_agent, client_ip, settings, now)
 

@@ -183,6 +183,12 @@ def test_wrong_codes_are_rate_limited_for_all_clients_together(app, api, setting
             assert r.status_code == 401
         r = TestClient(limited, client=("198.51.100.99", 1000)).post("/pair", data={"code": code})
         assert r.status_code == 429
+        # the link still pairs: its token cannot be guessed, and wrong codes must not block it
+        link = offer(api, s["id"])["url"].partition("#")[2]
+        r = TestClient(limited, client=("198.51.100.99", 1000)).post(
+            "/pair", data={"token": link}, follow_redirects=False
+        )
+        assert r.status_code == 303
 
 
 def test_pairing_panel_for_the_session_runner(client, database):
