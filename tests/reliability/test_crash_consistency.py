@@ -55,10 +55,10 @@ def _seed(database_url: str) -> tuple[str, list[int]]:
     )
     session_ids = []
     with db.unit_of_work() as s:
-        accounts.create_user(s, "crash", "crash-test-password", "experimenter", actor="test")
+        user = accounts.create_user(s, "crash", "crash-test-password", "experimenter", actor="test")
         _t, token = accounts.create_api_token(s, "crash", actor="test")
         e = experiments.create_experiment(
-            s, ExperimentCreate(name="crash", protocol=Protocol.model_validate(doc)), actor="test"
+            s, ExperimentCreate(name="crash", protocol=Protocol.model_validate(doc)), actor="crash", owner_id=user.id
         )
         for i in range(N_CLIENTS):
             subj = subjects.create_subject(s, SubjectCreate(code=f"C{i:02d}"), actor="test")
