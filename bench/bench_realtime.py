@@ -17,8 +17,8 @@ import numpy as np
 
 from sim_backend import AssistParams, ConstantMass, VirtualSubject
 from sim_backend.controller import Controller
-from sim_backend.realtime import run_trial
 from sim_backend.simulated_rig import SimulatedRig
+from sim_backend.trial_runner import run_trial
 
 PARAMS = AssistParams()
 LAW = ConstantMass(0.5)

@@ -18,7 +18,7 @@ BATCH_REPEATS = 5
 
 
 def python_baseline(params: AssistParams, m1: float, sp: np.ndarray, duration: float) -> list[float]:
-    """The same sampled model (DOMAIN.md) as a plain-Python RK4 loop, with the same
+    """The same sampled model (docs/model.md) as a plain-Python RK4 loop, with the same
     virtual-subject force; the baseline the compiled kernel is measured against."""
     dt, G, tau, ve = params.dt, params.gain, params.servo_tau, params.v_eps
     r = params.mu * params.m2 * params.g

@@ -76,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         res.to_csv(args.out)
     if args.plot:
-        from .plotting import plot_trial
+        # matplotlib takes about 2 s to import: only a --plot run pays for it
+        from .plotting import plot_trial  # noqa: PLC0415
 
         plot_trial(res, args.plot, title=f"{args.law} m1={args.m1} m2={args.m2} {args.size}")
     return 0 if res.fault is None else 1

@@ -22,7 +22,7 @@ __all__ = ["Controller", "ServoPlant"]
 
 
 class Controller:
-    """The sampled admittance controller of DOMAIN.md steps 2-4, one step at a time (used by RealtimeLoop).
+    """The sampled admittance controller of docs/model.md steps 2-4, one step at a time (used by RealtimeLoop).
 
     Parameters
     ----------
@@ -99,7 +99,7 @@ class Controller:
 
 
 class ServoPlant:
-    """Simulated velocity-mode servo (DOMAIN.md step 5).
+    """Simulated velocity-mode servo (docs/model.md step 5).
 
     Parameters
     ----------

@@ -87,7 +87,7 @@ FAULT_NONFINITE = 1
 FAULT_STROKE = 2
 FAULT_UNSTABLE = 3
 
-# Flush-to-zero rule (DOMAIN.md "A numerical note"): after every step, a state whose
+# Flush-to-zero rule (docs/model.md, "Numerical notes"): after every step, a state whose
 # magnitude is below FLUSH is set to exactly 0.0, so decaying states never enter the
 # subnormal range (< 2.2e-308) where x86 arithmetic is ~10x slower. 1e-200 is far below
 # any physically meaningful value, so no output changes within any tolerance.
@@ -271,7 +271,7 @@ def _ctrl(dt, gain, r, ive, kind, p0, p1, p2, thr, im1, k, f, xd, vd, x, trigger
 
 @_kernel()
 def controller_sample(pv, lv, k, f, xd, vd, x, triggered, t_on):
-    """One controller sample (DOMAIN.md steps 2-4).
+    """One controller sample (docs/model.md steps 2-4).
 
     Parameters
     ----------
@@ -321,7 +321,7 @@ def _servo(dt, itau, x, v, vc):
 
 @_kernel()
 def servo_advance(pv, x, v, vc):
-    """One servo step (DOMAIN.md step 5): RK4 on (x, v) with vc held.
+    """One servo step (docs/model.md step 5): RK4 on (x, v) with vc held.
 
     Parameters
     ----------
@@ -411,7 +411,7 @@ def _t_quiet(mode, nf, trel, ramp, dt):
 
 @_kernel(inline="always")
 def _source_force(mode, ftr, t, x, v, onset, T, D, K, B, mff, trel, ramp):
-    # f_k (DOMAIN.md step 1): the trace's sample ftr (mode 0) or the virtual subject's
+    # f_k (docs/model.md step 1): the trace's sample ftr (mode 0) or the virtual subject's
     # force from the sampled x_k, v_k (mode 1); sp unpacked as scalars
     if mode == 0:
         return ftr
@@ -420,7 +420,7 @@ def _source_force(mode, ftr, t, x, v, onset, T, D, K, B, mff, trel, ramp):
 
 @_kernel(inline="always")
 def _step_post(dt, itau, stroke, k, n, t_quiet, f, xd, vd, x, v, vc, xd1, vd1, rest):
-    # Step k after the controller (DOMAIN.md step 5 and the run's checks): a_k, the servo
+    # Step k after the controller (docs/model.md step 5 and the run's checks): a_k, the servo
     # (skipped from rest, exactly 0 -> 0), and the status (_ST_*).
     a = (vc - v) * itau
     x1 = x
@@ -449,7 +449,7 @@ def _step_post(dt, itau, stroke, k, n, t_quiet, f, xd, vd, x, v, vc, xd1, vd1, r
 
 @_kernel(inline="always")
 def _step(dt, gain, itau, r, ive, stroke, kind, p0, p1, p2, thr, im1, f, k, n, t_quiet, xd, vd, x, v, triggered, t_on):
-    # One step k of the model (DOMAIN.md steps 1-5): the only implementation, shared by
+    # One step k of the model (docs/model.md steps 1-5): the only implementation, shared by
     # run_trial (all samples) and the batch kernels (metrics only). Returns the outputs
     # of sample k, the state at k + 1 and a status (_ST_*). The state at k + 1 is only
     # meaningful for _ST_GO and _ST_FIXED (then it equals the state at k).

@@ -7,14 +7,14 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .kernel import METRIC_FIELDS, N_METRICS, trial_metrics_kernel
-from .simulate import SimResult
+from .results import SimResult
 
 __all__ = ["TrialMetrics", "trial_metrics"]
 
 
 @dataclass(frozen=True)
 class TrialMetrics:
-    """Metrics of one trial (DOMAIN.md: PLF = max |f|, peak velocity = max |v|, ...).
+    """Metrics of one trial (docs/model.md: PLF = max |f|, peak velocity = max |v|, ...).
 
     Parameters
     ----------

@@ -41,7 +41,7 @@ def _nonnegative(name: str, value: float) -> None:
 
 @dataclass(frozen=True)
 class AssistParams:
-    """Parameters of the power-assist rig model (DOMAIN.md, "The model").
+    """Parameters of the power-assist rig model (docs/model.md).
 
     Parameters
     ----------

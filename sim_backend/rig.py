@@ -2,8 +2,9 @@
 
 A rig is sampled once a step: `read()` gives the calibrated force and slider position
 for the current sample, `write()` sends the commanded velocity that is held until the
-next one. `make_rig(spec)` builds one from a picklable spec, so a trial can be started
-in a process of its own.
+next one. The implementations are `sim_backend.simulated_rig.SimulatedRig` and
+`sim_backend.udp_rig.UdpRig`; `sim_backend.rig_factory.make_rig` builds either from a
+picklable spec.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Rig", "RigError", "RigLost", "SampleTimeout", "make_rig", "RIG_KINDS"]
+__all__ = ["Rig", "RigError", "RigLost", "SampleTimeout"]
 
 
 class RigError(Exception):
@@ -48,7 +49,7 @@ class Rig(Protocol):
     Parameters
     ----------
     args, kwargs
-        Whatever the implementation takes (see `make_rig` for the specs).
+        Whatever the implementation takes (see `sim_backend.rig_factory.make_rig` for the specs).
     """
 
     def open(self) -> None:
@@ -109,57 +110,3 @@ class Rig(Protocol):
         -------
         None
         """
-
-
-RIG_KINDS = ("sim", "udp")
-
-
-def make_rig(spec: Mapping[str, Any] | Rig, params: Any = None) -> Rig:
-    """Build a rig from a picklable spec (a rig object is passed through).
-
-    ``params`` (the trial's `AssistParams`) sets a simulated servo's ``servo_tau`` and
-    ``dt`` unless the spec has its own.
-
-    Specs
-    -----
-    ``{"kind": "sim", "subject_seed": 3, "box": "medium"}``
-        `SimulatedRig` with a `VirtualSubject`; or ``"force_trace": [f0, f1, ...]`` for a
-        `ForceTrace` instead of a subject; optional ``"params"``: a dict of
-        `AssistParams` fields for the simulated servo (defaults to the trial's).
-    ``{"kind": "udp", "host": "127.0.0.1", "port": 5005, "profile": {...}, ...}``
-        `UdpRig`; ``profile`` is a `RigProfile.to_dict()`; other keys are `UdpRig`
-        keyword arguments (``read_timeout_s``, ``lost_after_s``, ``local_port``).
-
-    Parameters
-    ----------
-    spec : mapping or Rig
-        The spec (below), or a rig object, returned as it is.
-    params : AssistParams, optional
-        The trial's parameters.
-
-    Returns
-    -------
-    Rig
-        The rig, not opened yet.
-    """
-    if not isinstance(spec, Mapping):
-        if isinstance(spec, Rig):
-            return spec
-        raise ValueError(f"rig spec: must be a mapping or a Rig, got {type(spec).__name__}")
-    spec = dict(spec)
-    kind = spec.pop("kind", None)
-    if kind == "sim":
-        from .simulated_rig import SimulatedRig
-
-        return SimulatedRig.from_spec(spec, params)
-    if kind == "udp":
-        from .calibration import RigProfile
-        from .udp import UdpRig
-
-        host = spec.pop("host", "127.0.0.1")
-        if "port" not in spec:
-            raise ValueError("port: required for a udp rig")
-        port = spec.pop("port")
-        profile = RigProfile.from_dict(spec.pop("profile", {}) or {})
-        return UdpRig(host, port, profile, **spec)
-    raise ValueError(f"kind: must be one of {RIG_KINDS}, got {kind!r}")

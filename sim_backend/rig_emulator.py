@@ -30,8 +30,10 @@ from typing import Any
 
 import numpy as np
 
-from .calibration import Calibration, RigProfile
-from .udp import (
+from .params import AssistParams
+from .rig_calibration import Calibration, RigProfile
+from .simulated_rig import SimulatedRig
+from .wire import (
     CMD_START,
     CMD_STOP,
     CMD_TARE,
@@ -319,9 +321,6 @@ class RigEmulator:
 
 
 def _build_rig(args: argparse.Namespace) -> Any:
-    from .params import AssistParams
-    from .simulated_rig import SimulatedRig
-
     params = AssistParams(servo_tau=args.servo_tau, dt=args.dt)
     if args.force_trace:
         path = args.force_trace

@@ -9,6 +9,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from .controller import ServoPlant
+from .params import AssistParams
+from .sources import ForceTrace
+from .subjects import VirtualSubject
+
 __all__ = ["SimulatedRig", "source_force"]
 
 
@@ -53,9 +58,6 @@ class SimulatedRig:
     reports_velocity = True
 
     def __init__(self, source: Any, params: Any = None):
-        from .controller import ServoPlant
-        from .params import AssistParams
-
         self.source = source
         self.params = params if params is not None else AssistParams()
         self.plant = ServoPlant(self.params)
@@ -87,19 +89,13 @@ class SimulatedRig:
         SimulatedRig
             The rig.
         """
-        from .params import AssistParams
-
         spec = dict(spec)
         if spec.get("params") is not None:
             params = AssistParams.from_dict(spec.pop("params"))
         spec.pop("params", None)
         if "force_trace" in spec:
-            from . import ForceTrace
-
             source = ForceTrace(list(spec.pop("force_trace")))
         else:
-            from . import VirtualSubject
-
             seed = spec.pop("subject_seed", 0)
             box = spec.pop("box", "medium")
             source = VirtualSubject(seed, box=box)

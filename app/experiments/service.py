@@ -119,7 +119,7 @@ def _check_name_free(db: Session, name: str, *, except_id: int | None = None) ->
 def _validate_rig_profile(profile: dict[str, Any] | None) -> dict[str, Any] | None:
     if profile is None:
         return None
-    from sim_backend.calibration import RigProfile
+    from sim_backend.rig_calibration import RigProfile
 
     try:
         return RigProfile.from_dict(profile).to_dict()

@@ -138,7 +138,7 @@ def execute(
     A paced run (``sim-paced``, ``udp``) runs in a process of its own, so web traffic in
     this one cannot delay a step; ``on_samples`` then receives its `SampleChunk` s here.
     """
-    from sim_backend.realtime import run_trial
+    from sim_backend.trial_runner import run_trial
 
     config = config or RigConfig()
     params = assist_params(protocol, condition)

@@ -26,10 +26,10 @@ from app.accounts import service as accounts
 from app.db import Database
 from app.sessions import rig
 from sim_backend import AssistParams
-from sim_backend.calibration import RigProfile
+from sim_backend.rig_calibration import RigProfile
 from sim_backend.rig_emulator import RigEmulator
 from sim_backend.simulated_rig import SimulatedRig
-from sim_backend.udp import CMD_STOP
+from sim_backend.wire import CMD_STOP
 from tests.sessions.helpers import small_protocol
 from tests.support.server import LiveServer
 

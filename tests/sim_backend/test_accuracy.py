@@ -18,7 +18,7 @@ def _m1(law, t, t_on):
 
 
 def reference_run(p, law, forces, n, substeps):
-    """Plain-Python sampled model (DOMAIN.md) with each step's integration split into
+    """Plain-Python sampled model (docs/model.md) with each step's integration split into
     `substeps` RK4 sub-steps over the same held force and command."""
     r = p.mu * p.m2 * p.g
     xd = vd = x = v = 0.0

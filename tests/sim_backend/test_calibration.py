@@ -1,10 +1,10 @@
-"""Rig profile validation and the A/D, counter and D/A conversions (calibration.py)."""
+"""Rig profile validation and the A/D, counter and D/A conversions (rig_calibration.py)."""
 
 import math
 
 import pytest
 
-from sim_backend.calibration import Calibration, RigProfile
+from sim_backend.rig_calibration import Calibration, RigProfile
 
 
 def test_profile_round_trips_through_dict():

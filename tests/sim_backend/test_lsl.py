@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sim_backend import AssistParams, ConstantMass
-from sim_backend.realtime import run_trial
+from sim_backend.trial_runner import run_trial
 
 pylsl = pytest.importorskip("pylsl")
 

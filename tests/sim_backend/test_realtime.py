@@ -1,4 +1,4 @@
-"""RealtimeLoop pacing, faults, streaming and the own-process runner (realtime.py)."""
+"""RealtimeLoop pacing, faults, streaming and the own-process runner (realtime_loop.py, trial_runner.py)."""
 
 import threading
 import time
@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from sim_backend import AssistParams, ConstantMass, ForceTrace
-from sim_backend.realtime import SIGNALS, RealtimeLoop, TrialProcess, run_trial
+from sim_backend.realtime_loop import SIGNALS, RealtimeLoop
 from sim_backend.rig import SampleTimeout
 from sim_backend.simulated_rig import SimulatedRig
+from sim_backend.trial_runner import TrialProcess, run_trial
 
 PARAMS = AssistParams()
 LAW = ConstantMass(0.5)

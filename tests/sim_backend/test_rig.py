@@ -4,10 +4,12 @@ import numpy as np
 import pytest
 
 from sim_backend import AssistParams, ConstantMass, ExponentialMass, ForceTrace, VirtualSubject, simulate
-from sim_backend.realtime import SIGNALS, run_trial
-from sim_backend.rig import Rig, make_rig
+from sim_backend.realtime_loop import SIGNALS
+from sim_backend.rig import Rig
+from sim_backend.rig_factory import make_rig
 from sim_backend.simulated_rig import SimulatedRig
-from sim_backend.udp import UdpRig
+from sim_backend.trial_runner import run_trial
+from sim_backend.udp_rig import UdpRig
 
 PARAMS = AssistParams()
 

@@ -4,9 +4,31 @@ import inspect
 
 import pytest
 
-from sim_backend import calibration, lsl, realtime, rig, rig_emulator, simulated_rig, udp
+from sim_backend import (
+    lsl,
+    realtime_loop,
+    rig,
+    rig_calibration,
+    rig_emulator,
+    rig_factory,
+    simulated_rig,
+    trial_runner,
+    udp_rig,
+    wire,
+)
 
-MODULES = (rig, realtime, simulated_rig, udp, rig_emulator, lsl, calibration)
+MODULES = (
+    rig,
+    rig_factory,
+    realtime_loop,
+    trial_runner,
+    simulated_rig,
+    udp_rig,
+    wire,
+    rig_emulator,
+    lsl,
+    rig_calibration,
+)
 NAMES = [
     (m, n) for m in MODULES for n in m.__all__ if inspect.isclass(getattr(m, n)) or inspect.isfunction(getattr(m, n))
 ]

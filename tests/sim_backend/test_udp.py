@@ -1,4 +1,4 @@
-"""The UDP wire format, the host's link accounting and the loop over UDP (udp.py, rig_emulator.py)."""
+"""The UDP wire format, the host's link accounting and the loop over UDP (wire.py, udp_rig.py, rig_emulator.py)."""
 
 import contextlib
 import json
@@ -10,16 +10,16 @@ import time
 import pytest
 
 from sim_backend import AssistParams, ConstantMass
-from sim_backend.calibration import RigProfile
-from sim_backend.realtime import run_trial
+from sim_backend.rig_calibration import RigProfile
 from sim_backend.rig_emulator import RigEmulator
 from sim_backend.simulated_rig import SimulatedRig
-from sim_backend.udp import (
+from sim_backend.trial_runner import run_trial
+from sim_backend.udp_rig import LinkCounters
+from sim_backend.wire import (
     CMD_STOP,
     COMMAND_STRUCT,
     SAMPLE_STRUCT,
     Command,
-    LinkCounters,
     Sample,
     pack_command,
     pack_sample,

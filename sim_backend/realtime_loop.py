@@ -4,23 +4,17 @@
 `spin_us` of the wait, then spins on `time.perf_counter_ns`), reads the rig, computes
 the command with `Controller`, writes it. It counts deadline misses and lateness, and
 faults the trial — commanding zero velocity — after a run of consecutive misses, a lost
-rig, a stroke or non-finite state, or an abort. It returns a `TrialRecording`.
-
-`run_trial` is what the server calls: in-process, or in a process of its own (spawned,
-so web traffic cannot delay a step) streaming `SampleChunk`s back over a queue.
+rig, a stroke or non-finite state, or an abort. It returns a `TrialRecording`, and
+streams `SampleChunk`s to a callback while it runs.
 """
 
 from __future__ import annotations
 
 import gc
 import math
-import multiprocessing as mp
 import os
-import queue as queue_mod
-import sys
 import time
-import traceback
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,8 +22,8 @@ import numpy as np
 
 from .controller import Controller
 from .params import AssistParams, MassLaw, stability_report
-from .rig import Rig, RigError, RigLost, SampleTimeout, make_rig
-from .simulate import Fault, SimResult
+from .results import Fault, SimResult
+from .rig import Rig, RigError, RigLost, SampleTimeout
 
 __all__ = [
     "SIGNALS",
@@ -37,8 +31,6 @@ __all__ = [
     "TimingStats",
     "TrialRecording",
     "RealtimeLoop",
-    "TrialProcess",
-    "run_trial",
 ]
 
 SIGNALS = ("t", "force", "xd", "vd", "x", "v", "vc", "m1", "a")
@@ -209,7 +201,10 @@ class TrialRecording:
 def _smooth_derivatives(x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray] | None:
     if x.size < _SAVGOL_WINDOW:
         return None
-    from scipy.signal import savgol_filter
+    # scipy.signal takes seconds to import (numpy and the kernel alone about 1.5 s), and
+    # only the recording of a rig without a velocity sensor needs it: a trial process
+    # that drives the simulated rig never pays for it.
+    from scipy.signal import savgol_filter  # noqa: PLC0415
 
     v = savgol_filter(x, _SAVGOL_WINDOW, _SAVGOL_ORDER, deriv=1, delta=dt, mode="interp")
     a = savgol_filter(x, _SAVGOL_WINDOW, _SAVGOL_ORDER, deriv=2, delta=dt, mode="interp")
@@ -516,326 +511,3 @@ class RealtimeLoop:
             realtime_priority=rt,
         )
         return TrialRecording(result=result, timing=timing, link=link, provenance=prov, read_ns=read_ns[:m].copy())
-
-
-# --- the server's entry points ---------------------------------------------------
-
-
-def _build_rig(rig: Any, params: AssistParams) -> tuple[Rig, bool]:
-    """(rig, made_here): a spec or a factory is built (and later closed) here."""
-    if isinstance(rig, Mapping):
-        return make_rig(rig, params), True
-    if callable(rig) and not isinstance(rig, Rig):
-        return rig(), True
-    return rig, False
-
-
-def _build_lsl(lsl: Any) -> tuple[Any, bool]:
-    if lsl is None or lsl is False:
-        return None, False
-    if lsl is True or isinstance(lsl, Mapping):
-        from .lsl import LslOutlets
-
-        return LslOutlets(**(dict(lsl) if isinstance(lsl, Mapping) else {})), True
-    return lsl, False
-
-
-def _run_here(
-    rig: Any,
-    params: AssistParams,
-    law: MassLaw,
-    duration: float,
-    *,
-    paced: bool,
-    on_samples: Callable | None,
-    stop_event: Any,
-    lsl: Any,
-    trial_info: Mapping[str, Any] | None,
-    **loop_options: Any,
-) -> TrialRecording:
-    rig_obj, made = _build_rig(rig, params)
-    outlets, made_lsl = _build_lsl(lsl)
-    try:
-        rig_obj.open()
-        loop = RealtimeLoop(
-            rig_obj,
-            params,
-            law,
-            duration,
-            paced=paced,
-            on_samples=on_samples,
-            stop_event=stop_event,
-            lsl=outlets,
-            **loop_options,
-        )
-        rec = loop.run(trial_info)
-    finally:
-        if made:
-            rig_obj.close()
-        if made_lsl and outlets is not None:
-            outlets.close()
-    if isinstance(rig, Mapping):
-        rec.provenance.setdefault("rig_spec", dict(rig))
-    return rec
-
-
-def _child_main(
-    q: Any,
-    stop_event: Any,
-    rig: Any,
-    params: AssistParams,
-    law: MassLaw,
-    duration: float,
-    paced: bool,
-    lsl: Any,
-    trial_info: Any,
-    loop_options: dict[str, Any],
-) -> None:
-    # The step must not wait for the GIL behind the queue's feeder thread for long.
-    sys.setswitchinterval(0.0002)
-    try:
-        rec = _run_here(
-            rig,
-            params,
-            law,
-            duration,
-            paced=paced,
-            on_samples=lambda c: q.put(("samples", c)),
-            stop_event=stop_event,
-            lsl=lsl,
-            trial_info=trial_info,
-            **loop_options,
-        )
-        q.put(("done", rec))
-    except BaseException as exc:  # report everything; the parent raises it
-        q.put(("error", f"{type(exc).__name__}: {exc}", traceback.format_exc()))
-
-
-class TrialProcess:
-    """One trial in a spawned process of its own, streaming chunks back.
-
-    ``rig`` must be picklable: a spec dict for `make_rig` (or a module-level factory).
-    Use `start`, then iterate `chunks` (or call `wait`), `abort` to stop early.
-
-    Parameters
-    ----------
-    rig : dict or callable
-        Picklable rig spec or module-level factory.
-    params, law, duration, paced, lsl, trial_info, **loop_options
-        As for `run_trial`.
-    """
-
-    def __init__(
-        self,
-        rig: Any,
-        params: AssistParams,
-        law: MassLaw,
-        duration: float,
-        *,
-        paced: bool = True,
-        lsl: Any = None,
-        trial_info: Mapping[str, Any] | None = None,
-        **loop_options: Any,
-    ):
-        ctx = mp.get_context("spawn")
-        self._queue = ctx.Queue()
-        self._stop = ctx.Event()
-        self.duration = float(duration)
-        self._proc = ctx.Process(
-            target=_child_main,
-            name="assistlab-trial",
-            daemon=True,
-            args=(
-                self._queue,
-                self._stop,
-                rig,
-                params,
-                law,
-                duration,
-                paced,
-                lsl,
-                dict(trial_info or {}),
-                loop_options,
-            ),
-        )
-        self.recording: TrialRecording | None = None
-
-    def start(self) -> TrialProcess:
-        """Spawn the process (imports numpy and the kernel: ~1 s).
-
-        Returns
-        -------
-        TrialProcess
-            self.
-        """
-        self._proc.start()
-        return self
-
-    def abort(self) -> None:
-        """Ask the loop to fault the trial ("aborted") and command zero.
-
-        Returns
-        -------
-        None
-        """
-        self._stop.set()
-
-    def chunks(self, timeout: float | None = None, stop_event: Any = None) -> Iterator[SampleChunk]:
-        """Yield chunks as they arrive until the trial ends (then `recording` is set).
-
-        Raises
-        ------
-        RigError
-            If the process reports an error, dies, or nothing arrives for too long.
-
-        Parameters
-        ----------
-        timeout : float, optional
-            Give up after this long, s (default 2 × duration + 120).
-        stop_event : object with ``is_set()``, optional
-            Checked while waiting; when set the trial is aborted.
-
-        Returns
-        -------
-        iterator of SampleChunk
-            The chunks, in order.
-        """
-        limit = timeout if timeout is not None else 2 * self.duration + 120.0
-        deadline = time.monotonic() + limit
-        while True:
-            if stop_event is not None and stop_event.is_set():
-                self.abort()
-            try:
-                msg = self._queue.get(timeout=0.1)
-            except queue_mod.Empty:
-                if not self._proc.is_alive() and self._queue.empty():
-                    raise RigError(f"trial process died (exit code {self._proc.exitcode})") from None
-                if time.monotonic() > deadline:
-                    self.abort()
-                    raise RigError(f"trial process gave no result within {limit:.0f} s") from None
-                continue
-            kind = msg[0]
-            if kind == "samples":
-                yield msg[1]
-            elif kind == "done":
-                self.recording = msg[1]
-                return
-            else:
-                # The reason is one line (it is stored as the trial's fault reason); the
-                # child's traceback goes with the exception, for the log.
-                err = RigError(f"trial process failed: {msg[1]}")
-                err.remote_traceback = msg[2]
-                raise err
-
-    def wait(
-        self,
-        on_samples: Callable[[SampleChunk], None] | None = None,
-        stop_event: Any = None,
-        timeout: float | None = None,
-    ) -> TrialRecording:
-        """Drain the chunks (passing each to on_samples) and return the recording.
-
-        Parameters
-        ----------
-        on_samples : callable, optional
-            Called with each chunk, in this thread.
-        stop_event : object with ``is_set()``, optional
-            Aborts the trial when set.
-        timeout : float, optional
-            As for `chunks`.
-
-        Returns
-        -------
-        TrialRecording
-            The trial.
-        """
-        try:
-            for c in self.chunks(timeout=timeout, stop_event=stop_event):
-                if on_samples is not None:
-                    on_samples(c)
-        finally:
-            self.close()
-        assert self.recording is not None
-        return self.recording
-
-    def close(self) -> None:
-        """Join the process (terminating it if it does not end by itself).
-
-        Returns
-        -------
-        None
-        """
-        self._proc.join(timeout=5.0)
-        if self._proc.is_alive():
-            self._proc.terminate()
-            self._proc.join(timeout=2.0)
-
-
-def run_trial(
-    rig: Any,
-    params: AssistParams,
-    law: MassLaw,
-    duration: float,
-    *,
-    paced: bool = True,
-    on_samples: Callable[[SampleChunk], None] | None = None,
-    in_process: bool = True,
-    stop_event: Any = None,
-    lsl: Any = None,
-    trial_info: Mapping[str, Any] | None = None,
-    **loop_options: Any,
-) -> TrialRecording:
-    """Run one trial on a rig; what the server calls.
-
-    Parameters
-    ----------
-    rig : dict, Rig or callable
-        A spec for `make_rig` (``{"kind": "sim", "subject_seed": 3, "box": "medium"}``,
-        ``{"kind": "udp", "host": ..., "port": ..., "profile": {...}}``), a rig object
-        (in-process only; opened but not closed here) or a zero-argument factory.
-    params, law, duration
-        As for `simulate`.
-    paced : bool
-        Real time (True) or as fast as possible.
-    on_samples : callable, optional
-        Receives each `SampleChunk` (``chunk_size`` samples, default 50). With
-        ``in_process=False`` it runs in the caller's process and thread, never in the
-        loop's.
-    in_process : bool
-        False: run the loop in a spawned process of its own (a picklable ``rig`` spec)
-        and stream the chunks back; this call blocks until the trial ends.
-    stop_event : object with ``is_set()``, optional
-        Set it to abort the trial (it faults with reason "aborted", command zero).
-    lsl : bool, dict or LslOutlets, optional
-        True or ``{"name": ..., "source_id": ...}``: push to LSL outlets made for the
-        trial (in the loop's process).
-    trial_info : dict, optional
-        Passed to ``rig.start_trial`` and into the LSL start marker.
-    **loop_options
-        `RealtimeLoop` keywords: ``max_consecutive_misses``, ``spin_us``,
-        ``chunk_size``, ``realtime_priority``.
-
-    Returns
-    -------
-    TrialRecording
-    """
-    if in_process:
-        return _run_here(
-            rig,
-            params,
-            law,
-            duration,
-            paced=paced,
-            on_samples=on_samples,
-            stop_event=stop_event,
-            lsl=lsl,
-            trial_info=trial_info,
-            **loop_options,
-        )
-    if not (isinstance(rig, Mapping) or callable(rig)) or isinstance(rig, Rig):
-        raise ValueError("rig: a spec dict (or a module-level factory) is needed to run the trial in its own process")
-    proc = TrialProcess(rig, params, law, duration, paced=paced, lsl=lsl, trial_info=trial_info, **loop_options).start()
-    rec = proc.wait(on_samples=on_samples, stop_event=stop_event)
-    if isinstance(rig, Mapping):
-        rec.provenance.setdefault("rig_spec", dict(rig))
-    return rec

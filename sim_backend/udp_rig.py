@@ -1,16 +1,8 @@
-"""UDP link to the DAQ bridge on the rig PC: the wire format and the host-side `UdpRig`.
+"""The host side of the UDP link to the rig PC's DAQ bridge: `UdpRig` and its link counters.
 
-Wire format, version 1 (all little-endian; see docs/rig.md for the byte table)::
-
-    header (16 B)   magic "AL" | version u8 = 1 | kind u8 | seq u32 | t_ns u64
-    SAMPLE  (36 B)  header(kind=1) | force_volts f64 | encoder_counts i32 | ack_seq u32
-                    | status u16 | reserved u16
-    COMMAND (28 B)  header(kind=2) | command_volts f64 | flags u16 | reserved u16
-
-The host sends one COMMAND a step; the bridge answers each with one SAMPLE whose
-``ack_seq`` is that command's ``seq``. ``seq`` counts each sender's datagrams (wrapping
-at 2**32), ``t_ns`` is the sender's monotonic clock. The values are raw (volts, counts);
-`Calibration` turns them into newtons and metres.
+One COMMAND a step goes out, the SAMPLE that answers it comes back (`sim_backend.wire`);
+`UdpRig` calibrates both ends (`sim_backend.rig_calibration`), counts what the link
+lost, duplicated or reordered, and raises `RigLost` when the bridge goes silent.
 """
 
 from __future__ import annotations
@@ -23,191 +15,33 @@ import sys
 import time
 from collections import deque
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from .calibration import Calibration, RigProfile
 from .rig import RigLost, SampleTimeout
+from .rig_calibration import Calibration, RigProfile
+from .wire import (
+    CMD_START,
+    CMD_STOP,
+    CMD_TARE,
+    SEQ_MOD,
+    ST_CMD_GAP,
+    ST_ESTOP,
+    ST_SERVO_FAULT,
+    VERSION,
+    Command,
+    Sample,
+    pack_command,
+    seq_diff,
+    unpack_sample,
+)
 
-__all__ = [
-    "MAGIC",
-    "VERSION",
-    "KIND_SAMPLE",
-    "KIND_COMMAND",
-    "SAMPLE_STRUCT",
-    "COMMAND_STRUCT",
-    "CMD_TARE",
-    "CMD_START",
-    "CMD_STOP",
-    "ST_RUNNING",
-    "ST_SERVO_FAULT",
-    "ST_ESTOP",
-    "ST_CMD_GAP",
-    "ST_CLAMPED",
-    "ST_TARE",
-    "Sample",
-    "Command",
-    "pack_sample",
-    "unpack_sample",
-    "pack_command",
-    "unpack_command",
-    "LinkCounters",
-    "UdpRig",
-]
+__all__ = ["LinkCounters", "UdpRig"]
 
-MAGIC = b"AL"
-VERSION = 1
-KIND_SAMPLE = 1
-KIND_COMMAND = 2
-
-SAMPLE_STRUCT = struct.Struct("<2sBBIQdiIHH")  # 36 bytes
-COMMAND_STRUCT = struct.Struct("<2sBBIQdHH")  # 28 bytes
-assert SAMPLE_STRUCT.size == 36 and COMMAND_STRUCT.size == 28
-
-# COMMAND flags (host -> rig)
-CMD_TARE = 0x0001  # hold still, answer with a sample at rest (plant frozen, no push)
-CMD_START = 0x0002  # begin a trial: plant at rest at zero, subject clock t = 0; answer sample 0
-CMD_STOP = 0x0004  # zero velocity, end the trial; command_volts is ignored (0 V)
-
-# SAMPLE status flags (rig -> host)
-ST_RUNNING = 0x0001  # a trial is running (between START and STOP)
-ST_SERVO_FAULT = 0x0002  # the servo amplifier reports an alarm
-ST_ESTOP = 0x0004  # the emergency stop is pressed
-ST_CMD_GAP = 0x0008  # the rig saw a gap in command seq since its previous sample
-ST_CLAMPED = 0x0010  # the rig clamped the command at its own limit
-ST_TARE = 0x0020  # a tare sample (answer to CMD_TARE)
-
-_SEQ_MOD = 1 << 32
 _TIMESPEC = struct.Struct("@qq")  # struct timespec (64-bit Linux)
 # Python's socket module does not export it; the value is Linux's (asm-generic/socket.h)
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
-
-
-@dataclass(frozen=True)
-class Sample:
-    """One rig → host datagram.
-
-    Parameters
-    ----------
-    seq, t_ns, force_volts, encoder_counts, ack_seq, status
-        The SAMPLE fields (module docstring, docs/rig.md).
-    """
-
-    seq: int
-    t_ns: int
-    force_volts: float
-    encoder_counts: int
-    ack_seq: int
-    status: int = 0
-
-
-@dataclass(frozen=True)
-class Command:
-    """One host → rig datagram.
-
-    Parameters
-    ----------
-    seq, t_ns, command_volts, flags
-        The COMMAND fields.
-    """
-
-    seq: int
-    t_ns: int
-    command_volts: float
-    flags: int = 0
-
-
-def pack_sample(s: Sample) -> bytes:
-    """Encode a SAMPLE datagram.
-
-    Parameters
-    ----------
-    s : Sample
-        The sample.
-
-    Returns
-    -------
-    bytes
-        36 bytes.
-    """
-    return SAMPLE_STRUCT.pack(
-        MAGIC,
-        VERSION,
-        KIND_SAMPLE,
-        s.seq % _SEQ_MOD,
-        s.t_ns,
-        s.force_volts,
-        s.encoder_counts,
-        s.ack_seq % _SEQ_MOD,
-        s.status,
-        0,
-    )
-
-
-def unpack_sample(buf: bytes) -> Sample | None:
-    """Decode a SAMPLE datagram; None if it is not one (wrong size, magic, version, kind).
-
-    Parameters
-    ----------
-    buf : bytes
-        A datagram.
-
-    Returns
-    -------
-    Sample or None
-        The sample, or None if it is not a version-1 SAMPLE.
-    """
-    if len(buf) != SAMPLE_STRUCT.size:
-        return None
-    magic, ver, kind, seq, t_ns, fv, counts, ack, status, _ = SAMPLE_STRUCT.unpack(buf)
-    if magic != MAGIC or ver != VERSION or kind != KIND_SAMPLE:
-        return None
-    return Sample(seq, t_ns, fv, counts, ack, status)
-
-
-def pack_command(c: Command) -> bytes:
-    """Encode a COMMAND datagram.
-
-    Parameters
-    ----------
-    c : Command
-        The command.
-
-    Returns
-    -------
-    bytes
-        28 bytes.
-    """
-    return COMMAND_STRUCT.pack(MAGIC, VERSION, KIND_COMMAND, c.seq % _SEQ_MOD, c.t_ns, c.command_volts, c.flags, 0)
-
-
-def unpack_command(buf: bytes) -> Command | None:
-    """Decode a COMMAND datagram; None if it is not one.
-
-    Parameters
-    ----------
-    buf : bytes
-        A datagram.
-
-    Returns
-    -------
-    Command or None
-        The command, or None if it is not a version-1 COMMAND.
-    """
-    if len(buf) != COMMAND_STRUCT.size:
-        return None
-    magic, ver, kind, seq, t_ns, volts, flags, _ = COMMAND_STRUCT.unpack(buf)
-    if magic != MAGIC or ver != VERSION or kind != KIND_COMMAND:
-        return None
-    return Command(seq, t_ns, volts, flags)
-
-
-def seq_diff(a: int, b: int) -> int:
-    """a − b in sequence space (wrapping at 2**32), in −2**31 .. 2**31 − 1."""
-    d = (a - b) % _SEQ_MOD
-    return d - _SEQ_MOD if d >= _SEQ_MOD // 2 else d
 
 
 class LinkCounters:
@@ -347,6 +181,31 @@ class UdpRig:
         self._kernel_ts = False
         self.sent = 0
         self.cmd_gaps = 0
+
+    @classmethod
+    def from_spec(cls, spec: Mapping[str, Any], params: Any = None) -> UdpRig:
+        """Build from ``{"host": ..., "port": ..., "profile": {...}, ...}`` (a `make_rig` spec).
+
+        Parameters
+        ----------
+        spec : mapping
+            ``host`` (default loopback), ``port`` (required), ``profile`` (a
+            `RigProfile.to_dict()`), and `UdpRig` keyword arguments.
+        params : AssistParams, optional
+            Unused: the rig's own servo and clock set the step.
+
+        Returns
+        -------
+        UdpRig
+            The rig, not opened yet.
+        """
+        spec = dict(spec)
+        host = spec.pop("host", "127.0.0.1")
+        if "port" not in spec:
+            raise ValueError("port: required for a udp rig")
+        port = spec.pop("port")
+        profile = RigProfile.from_dict(spec.pop("profile", {}) or {})
+        return cls(host, port, profile, **spec)
 
     # --- Rig interface ------------------------------------------------------
     def open(self) -> None:
@@ -531,7 +390,7 @@ class UdpRig:
     # --- internals ----------------------------------------------------------
     def _send(self, volts: float, flags: int) -> None:
         seq = self._seq
-        self._seq = (seq + 1) % _SEQ_MOD
+        self._seq = (seq + 1) % SEQ_MOD
         now = time.perf_counter_ns()
         assert self._sock is not None
         self._sock.send(pack_command(Command(seq, now, volts, flags)))
@@ -556,7 +415,7 @@ class UdpRig:
             self.cmd_gaps += 1
         # late: it answers an older command than the last one sent (the host has
         # given up waiting for it and moved on)
-        d = seq_diff(s.ack_seq, (self._seq - 1) % _SEQ_MOD)
+        d = seq_diff(s.ack_seq, (self._seq - 1) % SEQ_MOD)
         if d < 0:
             self.link.late += 1
             return None
