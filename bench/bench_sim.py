@@ -18,28 +18,32 @@ BATCH_REPEATS = 5
 
 
 def python_baseline(params: AssistParams, m1: float, sp: np.ndarray, duration: float) -> list[float]:
-    """The same sampled model (docs/model.md) as a plain-Python RK4 loop, with the same
-    virtual-subject force; the baseline the compiled kernel is measured against."""
+    """The same sampled model (docs/model.md) as a plain-Python RK4 loop under a constant m1,
+    with the same virtual operator (sim_backend.operator_model); the baseline the compiled
+    kernel is measured against."""
     dt, G, tau, ve = params.dt, params.gain, params.servo_tau, params.v_eps
     r = params.mu * params.m2 * params.g
-    onset, T, D, K, B, mff, trel, ramp = (float(v) for v in sp)
+    onset, inv_t, D, K, B, hold, ramp, m_exp, gam, p_tau, r_ff, inv_vff = (float(v) for v in sp)
+    alpha = -math.expm1(-dt / p_tau)
     n = round(duration / dt)
     xd = vd = x = v = 0.0
+    s, p, trel = 0.0, -1.0, math.inf
     xs = []
     for k in range(n + 1):
         t = k * dt
-        s = (t - onset) / T
-        if s <= 0:
-            xp = vp = ap = 0.0
-        elif s >= 1:
-            xp, vp, ap = D, 0.0, 0.0
-        else:
-            xp = D * s**3 * (10 - 15 * s + 6 * s * s)
-            vp = D / T * s * s * (30 - 60 * s + 30 * s * s)
-            ap = D / (T * T) * s * (60 - 180 * s + 120 * s * s)
-        f = mff * ap + K * (xp - x) + B * (vp - v)
+        if t >= onset:
+            p = m1 if p < 0 else p + alpha * (m1 - p)
+        om = ((m_exp / p) ** gam if p > m_exp else 1.0) * inv_t
+        xp = D * s**3 * (10 - 15 * s + 6 * s * s)
+        vp = D * om * s * s * (30 - 60 * s + 30 * s * s)
+        ap = D * om * om * s * (60 - 180 * s + 120 * s * s)
+        f = max(p, 0.0) * ap + r_ff * min(1.0, vp * inv_vff) + K * (xp - x) + B * (vp - v)
         if t >= trel:
             f = f * 0.5 * (1 + math.cos(math.pi * (t - trel) / ramp)) if t < trel + ramp else 0.0
+        if t >= onset and s < 1.0:
+            s += om * dt
+            if s >= 1.0:
+                s, trel = 1.0, t + hold
         vc = vd + G * (xd - x)
         xs.append(x)
         if k == n:

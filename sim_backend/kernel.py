@@ -6,14 +6,15 @@ Packed inputs (built by :mod:`sim_backend.simulate`):
   1/servo_tau, 1/v_eps, mu*m2*g]``
 * ``lv`` mass law ``[kind, p0, p1, p2, threshold, 1/m1]``; kind 0 constant (p0 = m1),
   kind 1 exponential (p0 = final, p1 = amplitude, p2 = rate)
-* ``sp`` virtual-subject parameters, see ``SUBJECT_FIELDS``
+* ``sp`` virtual-operator parameters, ``SUBJECT_FIELDS`` (= ``operator_model.OPERATOR_FIELDS``)
 * ``out`` a ``(9, n + 1)`` array whose rows are ``SIGNALS``.
 
-One implementation of a step: ``_step`` (built from ``_source_force``, ``_ctrl`` =
+One implementation of a step: ``_step`` (after ``_source_force``, ``_ctrl`` =
 ``_ctrl_pre`` + 4 x ``_ctrl_rate`` + ``_ctrl_post``, ``_servo``, ``_step_post``), all on
 scalars. ``run_trial`` calls it per sample; the batch kernels (metrics only) run the
 very same pieces stage by stage across ``LANES`` interleaved trials, and the public
-per-step functions (``controller_sample``, ``servo_advance``, ``subject_force``) unpack
+per-step functions (``controller_sample``, ``servo_advance``, ``subject_force``,
+``mass_sample``) unpack
 the packed vectors and call the same pieces, so every path gives the same numbers
 (bit-identical, tested).
 """
@@ -26,6 +27,8 @@ import numpy as np
 from numba import get_num_threads, njit, prange
 from numba.core import types as _nbtypes
 from numba.extending import intrinsic
+
+from .operator_model import OPERATOR_FIELDS, _alpha, _operator_force
 
 
 def _kernel(**options):
@@ -48,6 +51,7 @@ __all__ = [
     "controller_sample",
     "servo_advance",
     "subject_force",
+    "mass_sample",
     "run_trial",
     "trial_metrics_kernel",
     "run_batch",
@@ -55,16 +59,7 @@ __all__ = [
 ]
 
 SIGNALS = ("t", "force", "xd", "vd", "x", "v", "vc", "m1", "a")
-SUBJECT_FIELDS = (
-    "onset",  # s, start of the minimum-jerk reach
-    "reach_duration",  # s
-    "reach_distance",  # m
-    "stiffness",  # N/m, hand impedance around the planned path
-    "damping",  # N s/m
-    "feedforward_mass",  # kg, inertia the feed-forward force is planned for
-    "release_time",  # s, start of the release
-    "release_ramp",  # s, the hand's force fades to 0 over this time (raised cosine)
-)
+SUBJECT_FIELDS = OPERATOR_FIELDS
 METRIC_FIELDS = (
     "peak_load_force",
     "time_peak_load_force",
@@ -340,55 +335,72 @@ def servo_advance(pv, x, v, vc):
     return _servo(pv[0], pv[8], x, v, vc)
 
 
-@_kernel(inline="always")
-def _force(t, x, v, onset, T, D, K, B, mff, trel, ramp):
-    # subject_force on scalars: sp[0..7]
-    s = (t - onset) / T
-    if s <= 0.0:
-        xp = 0.0
-        vp = 0.0
-        ap = 0.0
-    elif s >= 1.0:
-        xp = D
-        vp = 0.0
-        ap = 0.0
-    else:
-        s2 = s * s
-        xp = D * s2 * s * (10.0 - 15.0 * s + 6.0 * s2)
-        vp = D / T * s2 * (30.0 - 60.0 * s + 30.0 * s2)
-        ap = D / (T * T) * s * (60.0 - 180.0 * s + 120.0 * s2)
-    f = mff * ap + K * (xp - x) + B * (vp - v)
-    if t >= trel:
-        if ramp > 0.0 and t < trel + ramp:
-            f *= 0.5 * (1.0 + math.cos(math.pi * (t - trel) / ramp))
-        else:
-            f = 0.0
-    return f
-
-
 @_kernel()
-def subject_force(t, x, v, sp):
-    """Virtual operator's force at a sample (see :class:`sim_backend.VirtualSubject`).
+def subject_force(sp, state, t, dt, x, v, m1_prev):
+    """One sample of the virtual operator (the Python-side path of a simulated rig).
 
-    ``f = m_ff * a_p + K (x_p - x) + B (v_p - v)`` around a minimum-jerk plan
-    ``x_p(t)`` of distance D over T from the onset, times a raised-cosine release
-    weight from ``release_time`` over ``release_ramp``.
+    The same arithmetic as the kernel's closed loop (``operator_model._operator_force``).
 
     Parameters
     ----------
-    t : float
-        Sample time, s.
+    sp : numpy.ndarray
+        Packed operator parameters, ``SUBJECT_FIELDS``.
+    state : numpy.ndarray
+        ``operator_model.OPERATOR_STATE``, updated in place.
+    t, dt : float
+        Sample time and period, s.
     x, v : float
         Slider position (m) and velocity (m/s) at the sample.
-    sp : numpy.ndarray
-        Packed subject parameters, ``SUBJECT_FIELDS``.
+    m1_prev : float
+        Inertia m1 of the previous sample, kg.
 
     Returns
     -------
     float
-        Load force, N.
+        Load force f_k, N.
     """
-    return _force(t, x, v, sp[0], sp[1], sp[2], sp[3], sp[4], sp[5], sp[6], sp[7])
+    f, s, p, trel = _operator_force(
+        t, dt, x, v, m1_prev, state[0], state[1], state[2], state[3],
+        sp[0], sp[1], sp[2], sp[3], sp[4], sp[5], sp[6], sp[7], sp[8], sp[10], sp[11],
+    )  # fmt: skip
+    state[0] = s
+    state[1] = p
+    state[2] = trel
+    return f
+
+
+@_kernel()
+def mass_sample(lv, k, dt, vc, triggered, t_on):
+    """m1 at sample k given its command, as the controller finds it (docs/model.md step 3).
+
+    A simulated rig uses it to know the inertia the operator feels.
+
+    Parameters
+    ----------
+    lv : numpy.ndarray
+        Packed mass law.
+    k : int
+        Sample index.
+    dt : float
+        Sample period, s.
+    vc : float
+        The command vc_k of the sample, m/s.
+    triggered : bool
+        Whether the exponential law has triggered before this sample.
+    t_on : float
+        Trigger time (ignored while not triggered).
+
+    Returns
+    -------
+    tuple
+        ``(m1(t_k), triggered, t_on)`` after this sample.
+    """
+    t = k * dt
+    kind = lv[0]
+    if kind == 1.0 and not triggered and abs(vc) > lv[4]:
+        triggered = True
+        t_on = t
+    return _m1s(kind, lv[1], lv[2], lv[3], t, triggered, t_on), triggered, t_on
 
 
 # Status of one step (returned by _step): go on, or why the trial's loop ends there.
@@ -400,22 +412,25 @@ _ST_END = 4  # k == n: last sample written
 
 
 @_kernel(inline="always")
-def _t_quiet(mode, nf, trel, ramp, dt):
-    # time after which the source's force is exactly 0 for good
+def _source_force(
+    mode, ftr, t, dt, x, v, m1_prev, s, p, trel, alpha, sp0, sp1, sp2, sp3, sp4, sp5, sp6, sp7, sp8, sp10, sp11
+):
+    # f_k (docs/model.md step 1): the trace's sample ftr (mode 0) or the virtual
+    # operator's force from the sampled x_k, v_k and the previous m1 (mode 1), with the
+    # operator's state after the sample
     if mode == 0:
-        return nf * dt
-    if ramp > 0.0:
-        return trel + ramp
-    return trel
+        return ftr, s, p, trel
+    return _operator_force(
+        t, dt, x, v, m1_prev, s, p, trel, alpha, sp0, sp1, sp2, sp3, sp4, sp5, sp6, sp7, sp8, sp10, sp11
+    )
 
 
 @_kernel(inline="always")
-def _source_force(mode, ftr, t, x, v, onset, T, D, K, B, mff, trel, ramp):
-    # f_k (docs/model.md step 1): the trace's sample ftr (mode 0) or the virtual subject's
-    # force from the sampled x_k, v_k (mode 1); sp unpacked as scalars
+def _t_quiet(mode, nf, dt, trel, ramp):
+    # time from which the source's force is exactly 0 for good (inf while unknown)
     if mode == 0:
-        return ftr
-    return _force(t, x, v, onset, T, D, K, B, mff, trel, ramp)
+        return nf * dt
+    return trel + ramp
 
 
 @_kernel(inline="always")
@@ -509,16 +524,30 @@ def run_trial(pv, lv, mode, fs, sp, n, out):
     t_on = 0.0
     code = 0
     k = 0
-    t_quiet = _t_quiet(mode, nf, sp[6], sp[7], dt)
     gain, itau, r, ive, stroke = pv[1], pv[8], pv[10], pv[9], pv[7]
     kind, p0, p1, p2, thr, im1 = lv[0], lv[1], lv[2], lv[3], lv[4], lv[5]
-    onset, T, D, K, B, mff, trel, ramp = sp[0], sp[1], sp[2], sp[3], sp[4], sp[5], sp[6], sp[7]
+    # the operator's parameters and state (unused for a trace: sp may be shorter then)
+    sp0 = sp1 = sp2 = sp3 = sp4 = sp5 = sp6 = sp7 = sp8 = sp10 = sp11 = 0.0
+    alpha = 0.0
+    if mode == 1:
+        sp0, sp1, sp2, sp3, sp4, sp5, sp6, sp7, sp8 = sp[0], sp[1], sp[2], sp[3], sp[4], sp[5], sp[6], sp[7], sp[8]
+        sp10, sp11 = sp[10], sp[11]
+        alpha = _alpha(sp[9], dt)
+    s_op = 0.0
+    p_op = -1.0
+    trel = math.inf
+    m1_prev = _m1s(kind, p0, p1, p2, 0.0, False, 0.0)
     while True:
         ftr = fs[k] if (mode == 0 and k < nf) else 0.0
-        f = _source_force(mode, ftr, k * dt, x, v, onset, T, D, K, B, mff, trel, ramp)
+        f, s_op, p_op, trel = _source_force(
+            mode, ftr, k * dt, dt, x, v, m1_prev, s_op, p_op, trel, alpha,
+            sp0, sp1, sp2, sp3, sp4, sp5, sp6, sp7, sp8, sp10, sp11,
+        )  # fmt: skip
+        t_quiet = _t_quiet(mode, nf, dt, trel, sp6)
         f, vc, m1k, a, xd1, vd1, x1, v1, triggered, t_on, status = _step(
             dt, gain, itau, r, ive, stroke, kind, p0, p1, p2, thr, im1, f, k, n, t_quiet, xd, vd, x, v, triggered, t_on
         )
+        m1_prev = m1k
         out[0, k] = k * dt
         out[1, k] = f
         out[2, k] = xd
@@ -624,18 +653,25 @@ LANES = 4
 
 @_kernel(inline="always")
 def _lane_start(j, i, P, L, modes, fs_len, S, ns, st_f, st_i, st_b):
-    # st_f[j]: xd, vd, x, v, t_on, t_quiet, pf, pvel, pa, pd
+    # st_f[j]: xd, vd, x, v, t_on, t_quiet, pf, pvel, pa, pd, then the operator's
+    # phase, percept, release time, percept weight, and the previous sample's m1
     # st_i[j]: trial, k, i_f, i_v, i_a, i_d
+    dt = P[i, 0]
     st_f[j, 0] = 0.0
     st_f[j, 1] = 0.0
     st_f[j, 2] = 0.0
     st_f[j, 3] = 0.0
     st_f[j, 4] = 0.0
-    st_f[j, 5] = _t_quiet(modes[i], fs_len[i], S[i, 6], S[i, 7], P[i, 0])
+    st_f[j, 5] = _t_quiet(modes[i], fs_len[i], dt, math.inf, 0.0)
     st_f[j, 6] = -1.0
     st_f[j, 7] = -1.0
     st_f[j, 8] = -1.0
     st_f[j, 9] = -1.0
+    st_f[j, 10] = 0.0
+    st_f[j, 11] = -1.0
+    st_f[j, 12] = math.inf
+    st_f[j, 13] = _alpha(S[i, 9], dt) if modes[i] == 1 else 0.0
+    st_f[j, 14] = _m1s(L[i, 0], L[i, 1], L[i, 2], L[i, 3], 0.0, False, 0.0)
     st_i[j, 0] = i
     st_i[j, 1] = 0
     st_i[j, 2] = 0
@@ -654,7 +690,7 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
     # fly exactly as trial_metrics_kernel finds them (first sample of the largest |value|);
     # only v is kept per sample (for the movement onset).
     ntask = tasks.shape[0]
-    st_f = np.empty((LANES, 10))
+    st_f = np.empty((LANES, 15))
     st_i = np.empty((LANES, 6), dtype=np.int64)
     st_b = np.zeros(LANES, dtype=np.bool_)
     w_f = np.empty(LANES)
@@ -695,9 +731,15 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
             trig = st_b[j]
             mode = modes[i]
             ftr = fs_flat[fs_off[i] + k] if (mode == 0 and k < fs_len[i]) else 0.0
-            f = _source_force(
-                mode, ftr, k * dt, x, v, S[i, 0], S[i, 1], S[i, 2], S[i, 3], S[i, 4], S[i, 5], S[i, 6], S[i, 7]
-            )
+            f, s_op, p_op, trel = _source_force(
+                mode, ftr, k * dt, dt, x, v, st_f[j, 14], st_f[j, 10], st_f[j, 11], st_f[j, 12], st_f[j, 13],
+                S[i, 0], S[i, 1], S[i, 2], S[i, 3], S[i, 4], S[i, 5], S[i, 6], S[i, 7], S[i, 8], S[i, 10], S[i, 11],
+            )  # fmt: skip
+            st_f[j, 10] = s_op
+            st_f[j, 11] = p_op
+            st_f[j, 12] = trel
+            if mode == 1:
+                st_f[j, 5] = _t_quiet(mode, 0, dt, trel, S[i, 6])
             w_f[j] = f
             rest = f == 0.0 and xd == 0.0 and vd == 0.0 and x == 0.0 and v == 0.0 and not trig
             w_rest[j] = rest
@@ -713,6 +755,7 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
             )
             st_b[j] = trig
             st_f[j, 4] = t_on
+            st_f[j, 14] = m1a
             w_vc[j] = vc
             if trivial:
                 w_xd1[j] = _flush(xd)

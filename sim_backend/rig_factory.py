@@ -16,25 +16,27 @@ from .udp_rig import UdpRig
 
 __all__ = ["RIG_KINDS", "make_rig"]
 
-#: Spec kind -> builder ``(spec without "kind", params) -> Rig``.
-RIG_KINDS: dict[str, Callable[[Mapping[str, Any], Any], Rig]] = {
+#: Spec kind -> builder ``(spec without "kind", params, law) -> Rig``.
+RIG_KINDS: dict[str, Callable[[Mapping[str, Any], Any, Any], Rig]] = {
     "sim": SimulatedRig.from_spec,
     "udp": UdpRig.from_spec,
 }
 
 
-def make_rig(spec: Mapping[str, Any] | Rig, params: Any = None) -> Rig:
+def make_rig(spec: Mapping[str, Any] | Rig, params: Any = None, law: Any = None) -> Rig:
     """Build a rig from a picklable spec (a rig object is passed through).
 
     ``params`` (the trial's `AssistParams`) sets a simulated servo's ``servo_tau`` and
-    ``dt`` unless the spec has its own.
+    ``dt`` unless the spec has its own; ``law`` (the trial's mass law) is the inertia a
+    simulated rig's virtual operator feels.
 
     Specs
     -----
     ``{"kind": "sim", "subject_seed": 3, "box": "medium"}``
         `SimulatedRig` with a `VirtualSubject`; or ``"force_trace": [f0, f1, ...]`` for a
         `ForceTrace` instead of a subject; optional ``"params"``: a dict of
-        `AssistParams` fields for the simulated servo (defaults to the trial's).
+        `AssistParams` fields for the simulated servo (defaults to the trial's), and
+        ``"law"``: the mass law the operator feels (defaults to the trial's).
     ``{"kind": "udp", "host": "127.0.0.1", "port": 5005, "profile": {...}, ...}``
         `UdpRig`; ``profile`` is a `RigProfile.to_dict()`; other keys are `UdpRig`
         keyword arguments (``read_timeout_s``, ``lost_after_s``, ``local_port``).
@@ -45,6 +47,8 @@ def make_rig(spec: Mapping[str, Any] | Rig, params: Any = None) -> Rig:
         The spec (below), or a rig object, returned as it is.
     params : AssistParams, optional
         The trial's parameters.
+    law : ConstantMass or ExponentialMass, optional
+        The trial's mass law.
 
     Returns
     -------
@@ -65,4 +69,4 @@ def make_rig(spec: Mapping[str, Any] | Rig, params: Any = None) -> Rig:
     build = RIG_KINDS.get(kind)
     if build is None:
         raise ValueError(f"kind: must be one of {tuple(RIG_KINDS)}, got {kind!r}")
-    return build(spec, params)
+    return build(spec, params, law)

@@ -1,6 +1,6 @@
 """An in-process rig: the simulated servo plant driven by a virtual subject or a force trace.
 
-Driven unpaced by `RealtimeLoop` it gives the samples of `simulate` (same force calls,
+Driven unpaced by `RealtimeLoop` it gives the samples of `simulate` (same force steps,
 same plant steps, same order); paced, it stands in for the hardware at 1 kHz.
 """
 
@@ -9,38 +9,14 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
+from . import kernel
 from .controller import ServoPlant
-from .params import AssistParams
+from .params import AssistParams, MassLaw, law_from_dict
+from .simulate import law_vector
 from .sources import ForceTrace
-from .subjects import VirtualSubject
+from .subjects import Operator, VirtualSubject
 
-__all__ = ["SimulatedRig", "source_force"]
-
-
-def source_force(source: Any, k: int, t: float, x: float, v: float) -> float:
-    """The operator's force at step k from a `VirtualSubject` or a `ForceTrace`.
-
-    Called exactly once per step (a subject may keep state between samples).
-
-    Parameters
-    ----------
-    source : VirtualSubject or ForceTrace
-        The operator.
-    k : int
-        Step index.
-    t, x, v : float
-        Sample time (s), slider position (m) and velocity (m/s).
-
-    Returns
-    -------
-    float
-        Force, N.
-    """
-    force = getattr(source, "force", None)
-    if callable(force):
-        return float(force(t, x, v))
-    samples = getattr(source, "samples", source)
-    return float(samples[k]) if k < len(samples) else 0.0
+__all__ = ["SimulatedRig"]
 
 
 class SimulatedRig:
@@ -49,40 +25,67 @@ class SimulatedRig:
     Parameters
     ----------
     source : VirtualSubject or ForceTrace
-        The operator: ``force(t, x, v)``, or samples indexed by step.
+        The operator (its hand, `VirtualSubject.operator`, is stepped once per sample),
+        or samples indexed by step.
     params : AssistParams, optional
         The servo's ``servo_tau`` and the step ``dt`` (the rest is the controller's);
         defaults to ``AssistParams()``.
+    law : ConstantMass or ExponentialMass, optional
+        The trial's mass law: the inertia a virtual operator feels. The rig follows the
+        law's trigger from the commands it is sent, as the controller does (the
+        percept is modeled from the stimulus, not estimated from the samples). Without
+        one (an emulator that does not know the host's law) the operator feels the
+        inertia it expects and moves at its own pace.
     """
 
     reports_velocity = True
 
-    def __init__(self, source: Any, params: Any = None):
+    def __init__(self, source: Any, params: Any = None, law: MassLaw | None = None):
         self.source = source
         self.params = params if params is not None else AssistParams()
+        self.law = law
         self.plant = ServoPlant(self.params)
-        # load the compiled steps now, not inside a trial (a subject's force is a pure
-        # function of (t, x, v), so an extra call changes nothing)
+        self._lv = law_vector(law) if law is not None else None
+        self._op: Operator | None = source.operator(self.params.dt) if isinstance(source, VirtualSubject) else None
+        # load the compiled steps now, not inside a trial
         self.plant.step(0.0)
         self.plant.reset()
-        if callable(getattr(source, "force", None)):
-            source.force(0.0, 0.0, 0.0)
+        if self._op is not None:
+            self._op.force(0.0, 0.0, 0.0, 1.0)
+            if self._lv is not None:
+                kernel.mass_sample(self._lv, 0, self.params.dt, 0.0, False, 0.0)
+        self._samples = None if self._op is not None else getattr(source, "samples", source)
         self.k = 0
         self._force: float | None = None
+        self._reset_feel()
         self.running = False
 
+    def _reset_feel(self) -> None:
+        self._triggered = False
+        self._t_on = 0.0
+        if self._lv is not None:
+            lv = self._lv
+            self._m1 = float(lv[1] if lv[0] == 0.0 else lv[1] + lv[2])
+        elif self._op is not None:
+            self._m1 = float(self.source.parameters["expected_inertia"])
+        else:
+            self._m1 = 0.0
+
     @classmethod
-    def from_spec(cls, spec: Mapping[str, Any], params: Any = None) -> SimulatedRig:
+    def from_spec(cls, spec: Mapping[str, Any], params: Any = None, law: MassLaw | None = None) -> SimulatedRig:
         """Build from ``{"subject_seed": 3, "box": "medium"}`` or ``{"force_trace": [...]}``.
 
-        ``spec["params"]`` (a dict of `AssistParams` fields) overrides ``params``.
+        ``spec["params"]`` (a dict of `AssistParams` fields) overrides ``params``, and
+        ``spec["law"]`` (a mass law's ``to_dict()``) overrides ``law``.
 
         Parameters
         ----------
         spec : mapping
-            ``subject_seed``, ``box`` or ``force_trace``, optional ``params``.
+            ``subject_seed``, ``box`` or ``force_trace``, optional ``params``, ``law``.
         params : AssistParams, optional
             Servo parameters when the spec has none.
+        law : ConstantMass or ExponentialMass, optional
+            The trial's mass law when the spec has none.
 
         Returns
         -------
@@ -93,6 +96,9 @@ class SimulatedRig:
         if spec.get("params") is not None:
             params = AssistParams.from_dict(spec.pop("params"))
         spec.pop("params", None)
+        if spec.get("law") is not None:
+            law = law_from_dict(spec.pop("law"))
+        spec.pop("law", None)
         if "force_trace" in spec:
             source = ForceTrace(list(spec.pop("force_trace")))
         else:
@@ -101,7 +107,7 @@ class SimulatedRig:
             source = VirtualSubject(seed, box=box)
         if spec:
             raise ValueError(f"{sorted(spec)[0]}: unknown key in a sim rig spec")
-        return cls(source, params)
+        return cls(source, params, law)
 
     # --- Rig interface ------------------------------------------------------
     def open(self) -> None:
@@ -125,9 +131,9 @@ class SimulatedRig:
         None
         """
         self.plant.reset()
-        reset = getattr(self.source, "reset", None)
-        if callable(reset):
-            reset()
+        if self._op is not None:
+            self._op.reset()
+        self._reset_feel()
         self.k = 0
         self._force = None
         self.running = True
@@ -141,8 +147,11 @@ class SimulatedRig:
             (force N, position m).
         """
         if self._force is None:
-            p = self.plant
-            self._force = source_force(self.source, self.k, self.k * self.params.dt, p.x, p.v)
+            p, k = self.plant, self.k
+            if self._op is not None:
+                self._force = self._op.force(k * self.params.dt, p.x, p.v, self._m1)
+            else:
+                self._force = float(self._samples[k]) if k < len(self._samples) else 0.0
         return self._force, self.plant.x
 
     def velocity(self) -> float:
@@ -169,6 +178,10 @@ class SimulatedRig:
         """
         if not self.running:
             return
+        if self._lv is not None:
+            self._m1, self._triggered, self._t_on = kernel.mass_sample(
+                self._lv, self.k, self.params.dt, float(commanded_velocity_mps), self._triggered, self._t_on
+            )
         self.plant.step(commanded_velocity_mps)
         self.k += 1
         self._force = None
@@ -204,4 +217,6 @@ class SimulatedRig:
             out["seed"] = self.source.seed
         if hasattr(self.source, "box"):
             out["box"] = getattr(self.source.box, "name", str(self.source.box))
+        if self._op is not None:
+            out["felt_law"] = self.law.to_dict() if self.law is not None else None
         return out

@@ -1,13 +1,9 @@
-"""Virtual subjects: a closed-loop operator model and its answers to the lab's instruments.
+"""Virtual subjects: the closed-loop virtual operator and its answers to the lab's instruments.
 
-The operator (docs/sim_backend.md, "The virtual operator"): a minimum-jerk reach of distance D over T from
-an onset, then a hold and a release; hand impedance (stiffness K, damping B) around the
-planned path; a feed-forward force ``m_ff * a_p`` planned for the box's visually
-expected weight ``m_exp = expected_density * volume`` (Gordon et al. 1991). The
-expected weight also sets the vigour of the plan: ``D = D_subject * (m_exp /
-m_ref)^vigor_exponent`` (a box that looks heavier is pushed harder and farther),
-clipped to the reach range. Every effect is a field of :class:`Cohort`; each
-subject's variation is drawn from its seed.
+A `VirtualSubject` is one person drawn from a `Cohort`: its reach, hand impedance and
+vigor (the motor model is :mod:`sim_backend.operator_model`, described with its sources
+in docs/sim_backend.md, "The virtual operator"), and its rating and perception biases.
+The same seed is the same person for every box.
 """
 
 from __future__ import annotations
@@ -20,10 +16,12 @@ from . import kernel
 from .boxes import BOXES, Box
 from .cohort import DEFAULT_COHORT, PERFORMANCE_CRITERIA, Cohort
 from .metrics import trial_metrics
+from .operator_model import initial_state
 from .params import AssistParams, ConstantMass, ExponentialMass, MassLaw
+from .results import SimResult
 from .simulate import simulate
 
-__all__ = ["VirtualSubject", "default_cohort_subjects"]
+__all__ = ["VirtualSubject", "Operator", "default_cohort_subjects", "trial_effort_and_difficulty"]
 
 # drawn per subject, in this order, independent of the box (so one seed is one person)
 _DRAWN = (
@@ -36,8 +34,10 @@ _DRAWN = (
     "maneuver_bias",
     "performance_bias",
     "perceived_bias",
+    "expected_inertia",
+    "difficulty_weight",
 )
-_DERIVED = ("reach_distance", "feedforward_mass", "release_ramp")
+_DERIVED = ("reach_distance", "release_ramp")
 
 
 def _criterion_index(criterion: str) -> int:
@@ -55,33 +55,118 @@ def _check_rng(rng) -> np.random.Generator:
     raise TypeError("rng must be a numpy Generator or an int seed")
 
 
+def trial_effort_and_difficulty(result: SimResult, params: AssistParams) -> tuple[float, float]:
+    """What the maneuverability rating weighs: the trial's effort and its control difficulty.
+
+    Effort is the peak inertial force: the peak load force beyond the resistance,
+    ``PLF - mu m2 g`` (the force spent accelerating the box, which m1 sets; the chapter
+    finds m1 raises the load force but not the perceived weight). Difficulty is the mean
+    of ``|f| / m1`` while the box moves (``|v|`` above 5 % of its peak): the acceleration
+    the hand's force, and so its force noise, gives the box (signal-dependent noise grows
+    with the force: Harris & Wolpert 1998) -- high for a light inertia pushed against a
+    large resistance, where it is about ``mu m2 g / m1``.
+
+    Parameters
+    ----------
+    result : SimResult
+        The trial (``force``, ``v``, ``m1`` are used).
+    params : AssistParams
+        Its rig parameters (the resistance ``mu m2 g``).
+
+    Returns
+    -------
+    tuple of float
+        ``(effort N, difficulty m/s^2)``; difficulty 0 if the box never moved.
+    """
+    f = np.abs(np.asarray(result.force, dtype=np.float64))
+    v = np.abs(np.asarray(result.v, dtype=np.float64))
+    effort = max(0.0, float(f.max()) - params.resistance) if f.size else 0.0
+    peak = float(v.max()) if v.size else 0.0
+    if not peak > 0:
+        return effort, 0.0
+    moving = v > 0.05 * peak
+    return effort, float(np.mean(f[moving] / np.asarray(result.m1, dtype=np.float64)[moving]))
+
+
+class Operator:
+    """One trial of a virtual subject's hand, sample by sample (a simulated rig's force source).
+
+    The same numbers as the compiled closed loop of :func:`sim_backend.simulate`.
+
+    Parameters
+    ----------
+    subject : VirtualSubject
+        Whose hand.
+    dt : float
+        Sample period, s.
+    """
+
+    def __init__(self, subject: VirtualSubject, dt: float):
+        self.subject = subject
+        self.dt = float(dt)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new trial: no contact yet, phase 0.
+
+        Returns
+        -------
+        None
+        """
+        self.state = initial_state(self.subject.vector(), self.dt)
+
+    def force(self, t: float, x: float, v: float, m1_prev: float) -> float:
+        """The hand's force at a sample; call once per sample, in order.
+
+        Parameters
+        ----------
+        t : float
+            Sample time, s.
+        x, v : float
+            Slider position (m) and velocity (m/s) at the sample.
+        m1_prev : float
+            Inertia m1 of the previous sample, kg (what the hand feels).
+
+        Returns
+        -------
+        float
+            Load force, N.
+        """
+        return kernel.subject_force(
+            self.subject.vector(), self.state, float(t), self.dt, float(x), float(v), float(m1_prev)
+        )
+
+
 class VirtualSubject:
     """A closed-loop virtual operator drawn from a cohort.
 
     Parameters
     ----------
     seed : int
-        Subject seed: draws the subject's plan, impedance and rating biases (the same
-        seed is the same person for every box).
+        Subject seed: draws the subject's reach, impedance, vigor and rating biases (the
+        same seed is the same person for every box).
     box : {"large", "medium", "small"} or Box, default "medium"
         Box pushed in the trial.
     cohort : Cohort, optional
         Population parameters; default :data:`DEFAULT_COHORT`.
     **overrides : float
         Replace drawn or derived values: ``reach_distance``, ``reach_duration``,
-        ``onset``, ``hold``, ``stiffness``, ``damping``, ``feedforward_mass``,
-        ``release_ramp``, ``maneuver_bias``, ``performance_bias``, ``perceived_bias``.
+        ``onset``, ``hold``, ``stiffness``, ``damping``, ``expected_inertia``,
+        ``release_ramp``, ``maneuver_bias``, ``difficulty_weight``,
+        ``performance_bias``, ``perceived_bias``.
 
     Attributes
     ----------
     parameters : dict
         The subject's values (drawn, derived, overridden).
+    expected_weight : float
+        The box's visually expected weight, kg.
 
     Examples
     --------
     >>> vs = VirtualSubject(3, box="large")
-    >>> round(vs.force(0.0, 0.0, 0.0), 6)
-    0.0
+    >>> round(vs.pse_kg(AssistParams(m2=0.03)) * 9.81, 3)  # perceived weight at the PSE, N
+    0.055
     """
 
     def __init__(self, seed: int, box: str | Box = "medium", cohort: Cohort | None = None, **overrides: float):
@@ -110,45 +195,50 @@ class VirtualSubject:
             "maneuver_bias": c.maneuver_bias_sd * rng.standard_normal(),
             "performance_bias": c.performance_bias_sd * rng.standard_normal(),
             "perceived_bias": math.exp(c.perceived_bias_log_sd * rng.standard_normal()),
+            "expected_inertia": c.expected_inertia_median * math.exp(c.expected_inertia_log_sd * rng.standard_normal()),
+            "difficulty_weight": c.maneuver_difficulty_weight
+            * math.exp(c.maneuver_difficulty_log_sd * rng.standard_normal()),
         }
         drawn.update({k: float(v) for k, v in overrides.items() if k in _DRAWN})
         m_exp = c.expected_weight(box)
         m_ref = c.expected_weight(BOXES[c.reference_box])
-        distance = drawn["reach_distance_base"] * (m_exp / m_ref) ** c.vigor_exponent
+        distance = drawn["reach_distance_base"] * (m_exp / m_ref) ** c.size_exponent
         derived = {
             "reach_distance": float(np.clip(distance, c.reach_distance_min, c.reach_distance_max)),
-            "feedforward_mass": c.feedforward_gain * m_exp,
             "release_ramp": c.release_ramp,
         }
         derived.update({k: float(v) for k, v in overrides.items() if k in _DERIVED})
         self.parameters: dict[str, float] = {k: float(v) for k, v in {**drawn, **derived}.items()}
         self.expected_weight = m_exp
         p = self.parameters
-        for name in ("reach_duration", "stiffness", "release_ramp"):
-            if not p[name] > 0 and not (name == "release_ramp" and p[name] == 0):
+        for name in ("reach_duration", "stiffness", "expected_inertia"):
+            if not p[name] > 0:
                 raise ValueError(f"{name} must be > 0")
+        if not p["release_ramp"] >= 0:
+            raise ValueError("release_ramp must be >= 0")
         self._vector = np.array(
             [
                 p["onset"],
-                p["reach_duration"],
+                1.0 / p["reach_duration"],
                 p["reach_distance"],
                 p["stiffness"],
                 p["damping"],
-                p["feedforward_mass"],
-                p["onset"] + p["reach_duration"] + p["hold"],
+                p["hold"],
                 p["release_ramp"],
+                p["expected_inertia"],
+                c.vigor_exponent,
+                c.percept_tau,
+                c.resistance_feedforward,
+                1.0 / c.feedforward_speed,
             ],
             dtype=np.float64,
         )
         self._vector.setflags(write=False)
+        # the subject's own reference trials for rate_performance (deterministic)
+        self._references: dict = {}
 
     def __repr__(self) -> str:
         return f"VirtualSubject(seed={self.seed}, box={self.box.name!r})"
-
-    @property
-    def release_time(self) -> float:
-        """Time the release starts, s."""
-        return float(self._vector[6])
 
     def vector(self) -> np.ndarray:
         """Pack the subject for the compiled kernel.
@@ -185,35 +275,87 @@ class VirtualSubject:
         """
         return VirtualSubject(self.seed, box, self.cohort, **self._given)
 
-    def force(self, t: float, x: float, v: float) -> float:
-        """The operator's load force at a sample (same numbers as the compiled closed loop).
+    def operator(self, dt: float = 1e-3) -> Operator:
+        """This subject's hand for one trial, sample by sample (for a simulated rig).
 
         Parameters
         ----------
-        t : float
-            Sample time, s.
-        x : float
-            Slider position sample, m.
-        v : float
-            Slider velocity sample, m/s.
+        dt : float, default 1e-3
+            Sample period, s.
+
+        Returns
+        -------
+        Operator
+            A fresh operator state.
+        """
+        return Operator(self, dt)
+
+    # ----------------------------------------------------------------- instruments
+
+    def maneuverability_latent(self, result: SimResult, params: AssistParams) -> float:
+        """This subject's noise-free maneuverability for a trial: the objective its ratings follow.
+
+        ``maneuver_intercept + bias - maneuver_effort_weight * effort - w_d *
+        difficulty`` with the subject's own difficulty weight ``w_d``
+        (`trial_effort_and_difficulty`). Effort grows with m1, difficulty falls with it
+        and grows with m2: each subject has an optimal inertia for a given m2
+        (docs/sim_backend.md, "Ratings").
+
+        Parameters
+        ----------
+        result : SimResult
+            The trial.
+        params : AssistParams
+            Its rig parameters.
 
         Returns
         -------
         float
-            Load force, N.
+            Latent score on the 5-point scale's units (before noise, rounding,
+            clipping); -inf for a faulted run.
         """
-        return kernel.subject_force(float(t), float(x), float(v), self._vector)
+        if result.fault is not None:
+            return -math.inf
+        c = self.cohort
+        effort, difficulty = trial_effort_and_difficulty(result, params)
+        return (
+            c.maneuver_intercept
+            + self.parameters["maneuver_bias"]
+            - c.maneuver_effort_weight * effort
+            - self.parameters["difficulty_weight"] * difficulty
+        )
 
-    # ----------------------------------------------------------------- instruments
+    def assist_objective(self, params: AssistParams, law: MassLaw, duration: float = 5.0) -> float:
+        """The true objective of an assist setting for this subject (for assist optimization).
+
+        Simulates the subject's trial under ``(params, law)`` and returns its
+        `maneuverability_latent`: deterministic, the quantity the subject's noisy
+        ratings of that setting scatter around (before rounding and clipping).
+
+        Parameters
+        ----------
+        params : AssistParams
+            Rig parameters (m2 among them).
+        law : ConstantMass or ExponentialMass
+            Mass law (m1).
+        duration : float, default 5.0
+            Trial length, s.
+
+        Returns
+        -------
+        float
+            Latent maneuverability; -inf for a faulted run.
+        """
+        res = simulate(params, law, self, duration)
+        if res.fault is not None:
+            return -math.inf
+        return self.maneuverability_latent(res, params)
 
     def rate_maneuverability(self, result, params: AssistParams, law: MassLaw, *, rng) -> int:
         """Rate the trial's maneuverability on the 5-point scale (+2 very easy .. -2 very uneasy).
 
-        Latent score (Table 2's pattern): ``maneuver_intercept + maneuver_m1_slope *
-        (m1_eff - 0.5) + maneuver_m2_slope * (m2 - 0.03) / 0.03 + subject bias +
-        noise``, rounded and clipped; ``m1_eff`` is the mean m1 while the slider moves
-        (``|v|`` > 5 % of its peak), so a decaying law rates like its felt inertia.
-        A faulted run rates -2.
+        `maneuverability_latent` plus a trial noise (SD ``maneuver_noise_sd``), rounded
+        and clipped. A faulted run rates -2.
 
         Parameters
         ----------
@@ -232,18 +374,10 @@ class VirtualSubject:
             Score in -2..+2.
         """
         rng = _check_rng(rng)
-        c = self.cohort
         noise = rng.standard_normal()
         if result.fault is not None:
             return -2
-        m1_eff = _moving_mean_m1(result, law)
-        latent = (
-            c.maneuver_intercept
-            + c.maneuver_m1_slope * (m1_eff - 0.5)
-            + c.maneuver_m2_slope * (params.m2 - 0.03) / 0.03
-            + self.parameters["maneuver_bias"]
-            + c.maneuver_noise_sd * noise
-        )
+        latent = self.maneuverability_latent(result, params) + self.cohort.maneuver_noise_sd * noise
         return int(np.clip(np.rint(latent), -2, 2))
 
     def rate_performance(self, result, params: AssistParams, law: MassLaw, criterion: str, *, rng) -> int:
@@ -281,7 +415,10 @@ class VirtualSubject:
             return -3
         final = law.final if isinstance(law, ExponentialMass) else law.m1
         duration = float(result.t[-1] - result.t[0]) if len(result.t) > 1 else 5.0
-        ref = trial_metrics(simulate(params, ConstantMass(final), self, duration))
+        key = (params, float(final), duration)
+        ref = self._references.get(key)
+        if ref is None:
+            ref = self._references[key] = trial_metrics(simulate(params, ConstantMass(final), self, duration))
         met = trial_metrics(result)
         tiny = 1e-12
         latent = (
@@ -293,11 +430,49 @@ class VirtualSubject:
         )
         return int(np.clip(np.rint(latent), -3, 3))
 
-    def perceived_weight_kg(self, params: AssistParams, *, rng) -> float:
-        """Perceived weight of the box, kg: ``perceived_fraction * m2`` with noise.
+    def pse_kg(self, params: AssistParams) -> float:
+        """This subject's point of subjective equality for the box's weight, kg.
 
-        A per-subject log-normal bias and a per-trial Weber-law noise (relative SD
-        ``weber_fraction``); the box's size has no effect (Fig. 8, F(2,18) < 1).
+        The reference weight it judges heavier than the box half the time:
+        ``perceived_fraction * m2 * perceived_bias`` (the median of its perceived
+        weight; the chapter's mean is 0.052 N at m2 = 0.03 kg, about 18 % of m2 g).
+        A psychometric observer can take it, with `jnd_kg`, as the subject's truth.
+
+        Parameters
+        ----------
+        params : AssistParams
+            Rig parameters (m2 is used).
+
+        Returns
+        -------
+        float
+            PSE, kg.
+        """
+        return float(self.cohort.perceived_fraction * params.m2 * self.parameters["perceived_bias"])
+
+    def jnd_kg(self, params: AssistParams) -> float:
+        """This subject's just-noticeable difference at the PSE (75 % point), kg.
+
+        The perceived weight is log-normal around the PSE with log-SD ``weber_fraction``:
+        ``JND = PSE * (exp(0.6745 * weber_fraction) - 1)``.
+
+        Parameters
+        ----------
+        params : AssistParams
+            Rig parameters (m2 is used).
+
+        Returns
+        -------
+        float
+            JND, kg.
+        """
+        return self.pse_kg(params) * math.expm1(0.6744897501960817 * self.cohort.weber_fraction)
+
+    def perceived_weight_kg(self, params: AssistParams, *, rng) -> float:
+        """One trial's perceived weight of the box, kg: the `pse_kg` with Weber noise.
+
+        Log-normal trial noise (relative SD ``weber_fraction``) around the subject's PSE;
+        the box's size has no effect (the chapter's Fig. 8, F(2,18) < 1).
 
         Parameters
         ----------
@@ -312,9 +487,7 @@ class VirtualSubject:
             Perceived weight, kg (> 0).
         """
         rng = _check_rng(rng)
-        c = self.cohort
-        mean = c.perceived_fraction * params.m2 * self.parameters["perceived_bias"]
-        return float(mean * math.exp(c.weber_fraction * rng.standard_normal()))
+        return float(self.pse_kg(params) * math.exp(self.cohort.weber_fraction * rng.standard_normal()))
 
     def judge_weight(self, params: AssistParams, reference_kg: float, *, rng, allow_same: bool = True) -> str:
         """Compare the box with a reference weight (method of constant stimuli).
@@ -342,17 +515,6 @@ class VirtualSubject:
         if allow_same and abs(perceived - reference_kg) <= self.cohort.same_band * reference_kg:
             return "same"
         return "heavier" if perceived > reference_kg else "lighter"
-
-
-def _moving_mean_m1(result, law: MassLaw) -> float:
-    if isinstance(law, ConstantMass):
-        return float(law.m1)
-    v = np.abs(result.v)
-    peak = v.max() if v.size else 0.0
-    if not peak > 0:
-        return float(law.final + law.amplitude)
-    moving = v > 0.05 * peak
-    return float(np.mean(result.m1[moving]))
 
 
 def default_cohort_subjects(n: int = 10, box: str | Box = "medium", first_seed: int = 0) -> list[VirtualSubject]:

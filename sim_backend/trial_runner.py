@@ -25,10 +25,10 @@ from .rig_factory import make_rig
 __all__ = ["TrialProcess", "run_trial"]
 
 
-def _build_rig(rig: Any, params: AssistParams) -> tuple[Rig, bool]:
+def _build_rig(rig: Any, params: AssistParams, law: MassLaw) -> tuple[Rig, bool]:
     """(rig, made_here): a spec or a factory is built (and later closed) here."""
     if isinstance(rig, Mapping):
-        return make_rig(rig, params), True
+        return make_rig(rig, params, law), True
     if callable(rig) and not isinstance(rig, Rig):
         return rig(), True
     return rig, False
@@ -55,7 +55,7 @@ def _run_here(
     trial_info: Mapping[str, Any] | None,
     **loop_options: Any,
 ) -> TrialRecording:
-    rig_obj, made = _build_rig(rig, params)
+    rig_obj, made = _build_rig(rig, params, law)
     outlets, made_lsl = _build_lsl(lsl)
     try:
         rig_obj.open()

@@ -183,7 +183,7 @@ class UdpRig:
         self.cmd_gaps = 0
 
     @classmethod
-    def from_spec(cls, spec: Mapping[str, Any], params: Any = None) -> UdpRig:
+    def from_spec(cls, spec: Mapping[str, Any], params: Any = None, law: Any = None) -> UdpRig:
         """Build from ``{"host": ..., "port": ..., "profile": {...}, ...}`` (a `make_rig` spec).
 
         Parameters
@@ -191,8 +191,8 @@ class UdpRig:
         spec : mapping
             ``host`` (default loopback), ``port`` (required), ``profile`` (a
             `RigProfile.to_dict()`), and `UdpRig` keyword arguments.
-        params : AssistParams, optional
-            Unused: the rig's own servo and clock set the step.
+        params, law : optional
+            Unused: the rig's own servo, clock and operator.
 
         Returns
         -------

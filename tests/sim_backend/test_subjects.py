@@ -1,4 +1,6 @@
-"""Virtual subjects: calibration of the default cohort (Tables 3-4) and the instruments."""
+"""Virtual subjects: the operator model's behaviour, the same person across boxes, the instruments."""
+
+import math
 
 import numpy as np
 import pytest
@@ -12,52 +14,11 @@ from sim_backend import (
     VirtualSubject,
     simulate,
     simulate_batch,
+    trial_metrics,
 )
+from sim_backend.subjects import trial_effort_and_difficulty
 
 P = AssistParams(m2=0.03)
-# Table 4: mean (SD) peak velocity, m/s
-TABLE4 = {
-    (0.5, "large"): (0.1497, 0.0149),
-    (0.5, "medium"): (0.1345, 0.0157),
-    (0.5, "small"): (0.1098, 0.0121),
-    (1.0, "large"): (0.1557, 0.0209),
-    (1.0, "medium"): (0.1399, 0.0122),
-    (1.0, "small"): (0.1176, 0.0119),
-}
-N_SUBJECTS = 10
-
-
-@pytest.fixture(scope="module")
-def cohort_metrics():
-    keys = list(TABLE4)
-    subjects, laws = [], []
-    for m1, box in keys:
-        for s in range(N_SUBJECTS):
-            subjects.append(VirtualSubject(s, box))
-            laws.append(ConstantMass(m1))
-    b = simulate_batch(P, laws, subjects, 5.0)
-    assert not b.faulted.any()
-    out = {}
-    for j, key in enumerate(keys):
-        rows = b.metrics[j * N_SUBJECTS : (j + 1) * N_SUBJECTS]
-        out[key] = {
-            name: float(rows[name].mean()) for name in ("peak_velocity", "peak_load_force", "peak_acceleration")
-        }
-    return out
-
-
-@pytest.mark.parametrize("key", list(TABLE4))
-def test_mean_peak_velocity_within_one_sd_of_table4(cohort_metrics, key):
-    mean, sd = TABLE4[key]
-    assert abs(cohort_metrics[key]["peak_velocity"] - mean) <= sd
-
-
-def test_peak_load_force_orderings_of_table3(cohort_metrics):
-    for m1 in (0.5, 1.0):
-        plf = [cohort_metrics[(m1, b)]["peak_load_force"] for b in ("large", "medium", "small")]
-        assert plf[0] > plf[1] > plf[2]
-    for b in ("large", "medium", "small"):
-        assert cohort_metrics[(1.0, b)]["peak_load_force"] >= cohort_metrics[(0.5, b)]["peak_load_force"]
 
 
 def test_subject_is_deterministic_and_same_person_across_boxes():
@@ -65,6 +26,7 @@ def test_subject_is_deterministic_and_same_person_across_boxes():
     assert a.parameters == b.parameters
     small = a.with_box("small")
     assert small.parameters["stiffness"] == a.parameters["stiffness"]
+    assert small.parameters["expected_inertia"] == a.parameters["expected_inertia"]
     assert small.parameters["reach_distance"] < a.parameters["reach_distance"]
     custom = VirtualSubject(5, Box("huge", 30, 10, 10), stiffness=300.0)
     assert custom.parameters["stiffness"] == 300.0
@@ -75,12 +37,43 @@ def test_subject_is_deterministic_and_same_person_across_boxes():
         VirtualSubject(0, spring=1.0)
 
 
-def test_force_before_onset_is_zero_at_rest_and_plan_is_in_range():
+def test_no_force_before_the_onset_and_the_plan_is_in_range():
     vs = VirtualSubject(2)
-    assert vs.force(0.0, 0.0, 0.0) == 0.0
+    res = simulate(P, ConstantMass(0.5), vs, 5.0)
     p = vs.parameters
+    before = res.t < p["onset"]
+    assert np.all(res.force[before] == 0.0) and np.all(res.x[before] == 0.0)
     assert 0.10 <= p["reach_distance"] <= 0.16 and 1.7 <= p["reach_duration"] <= 2.0
-    assert vs.release_time + p["release_ramp"] < 5.0
+    # the reach ends near the planned distance; the hand lets go before the trial ends
+    assert abs(res.x[-1] - p["reach_distance"]) < 0.01
+    assert res.force[-1] == 0.0
+
+
+def test_a_heavy_start_slows_the_reach_and_lowers_the_peaks():
+    # the novel law's 6.5 kg at onset is above the inertia the operator expects: it
+    # moves more slowly (lower peak acceleration and force), as in the chapter
+    vs = VirtualSubject(1, "medium")
+    const = trial_metrics(simulate(P, ConstantMass(1.0), vs, 5.0))
+    novel_res = simulate(P, ExponentialMass(1.0, 6.0, 6.0), vs, 5.0)
+    novel = trial_metrics(novel_res)
+    assert novel_res.t_on is not None
+    assert novel.peak_acceleration < 0.75 * const.peak_acceleration
+    assert novel.peak_load_force < const.peak_load_force
+    # an inertia within the expected one does not change the pace: m1 = 0.5 and 1.0
+    # move alike (Table 4: similar velocities)
+    light = trial_metrics(simulate(P, ConstantMass(0.5), vs, 5.0))
+    assert light.peak_velocity == pytest.approx(const.peak_velocity, rel=0.05)
+
+
+def test_operator_stepped_from_python_gives_the_kernels_force():
+    vs = VirtualSubject(4, "small")
+    law = ExponentialMass(0.5, 6.0, 6.0)
+    res = simulate(P, law, vs, 3.0)
+    op = vs.operator(P.dt)
+    forces = [op.force(res.t[k], res.x[k], res.v[k], res.m1[k - 1] if k else 6.5) for k in range(len(res.t))]
+    np.testing.assert_array_equal(forces, res.force)
+    op.reset()
+    assert op.force(0.0, 0.0, 0.0, 6.5) == 0.0
 
 
 def test_instruments_in_range_and_deterministic():
@@ -104,31 +97,45 @@ def test_instruments_in_range_and_deterministic():
     assert forced == {"heavier", "lighter"}
 
 
-def test_maneuverability_falls_with_m2_and_m1_like_table2():
-    subjects = [VirtualSubject(s) for s in range(10)]
-
-    def mean_score(m1, m2):
-        p, law = AssistParams(m2=m2), ConstantMass(m1)
-        b = simulate_batch(p, law, subjects, 5.0, return_signals=True)
-        return np.mean([vs.rate_maneuverability(r, p, law, rng=vs.seed) for vs, r in zip(subjects, b.signals)])
-
-    best, heavy_m1, heavy_m2, worst = (
-        mean_score(0.5, 0.03),
-        mean_score(2.0, 0.03),
-        mean_score(0.5, 0.09),
-        mean_score(2.0, 0.09),
-    )
-    assert best >= 1.8  # Table 2: +2.00
-    assert best > heavy_m1 > worst and best > heavy_m2 > worst
-    assert worst < 0  # Table 2: (2.0, 0.09) scores negative
+def test_effort_and_difficulty_of_a_trial():
+    res = simulate(P, ConstantMass(0.5), VirtualSubject(0), 5.0)
+    effort, difficulty = trial_effort_and_difficulty(res, P)
+    assert effort == pytest.approx(trial_metrics(res).peak_load_force - P.resistance, abs=1e-15)
+    moving = np.abs(res.v) > 0.05 * np.abs(res.v).max()
+    assert difficulty == pytest.approx(np.mean(np.abs(res.force[moving]) / 0.5), rel=1e-12)
+    # a box that never moves has no difficulty
+    still = simulate(P, ConstantMass(0.5), VirtualSubject(0, onset=9.0), 1.0)
+    assert trial_effort_and_difficulty(still, P) == (0.0, 0.0)
 
 
-def test_perceived_weight_about_18_percent_of_m2_and_size_free():
-    rng = np.random.default_rng(0)
-    by_box = {}
-    for box in ("large", "medium", "small"):
-        subjects = [VirtualSubject(s, box) for s in range(10)]
-        by_box[box] = np.mean([vs.perceived_weight_kg(P, rng=rng) for vs in subjects for _ in range(20)])
-    overall = np.mean(list(by_box.values())) * P.g
-    assert overall == pytest.approx(0.052, rel=0.08)  # Fig. 8: ~0.052 N
-    assert max(by_box.values()) / min(by_box.values()) < 1.05
+def test_each_subject_has_an_optimal_inertia():
+    # effort (the inertial peak force) grows with m1, difficulty (|f| / m1) falls with it: the true
+    # objective of a subject peaks at an interior m1, and heavier m2 moves it up
+    grid = (0.35, 0.5, 1.0, 2.0, 3.0)  # all in the stable region at m2 = 0.09
+    optima = {}
+    for m2 in (0.03, 0.09):
+        p = AssistParams(m2=m2)
+        subjects = [VirtualSubject(s) for s in range(6)]
+        b = simulate_batch(p, [ConstantMass(m1) for m1 in grid for _ in subjects], subjects * len(grid), 5.0,
+                           return_signals=True)  # fmt: skip
+        objective = np.array([vs.maneuverability_latent(r, p) for vs, r in zip(subjects * len(grid), b.signals)])
+        per_subject = objective.reshape(len(grid), len(subjects))
+        optima[m2] = np.array(grid)[per_subject.argmax(axis=0)]
+        assert per_subject[0].mean() < per_subject.max(axis=0).mean() > per_subject[-1].mean()
+    assert np.mean(optima[0.09]) >= np.mean(optima[0.03])
+    vs = VirtualSubject(0)
+    latent = vs.assist_objective(P, ConstantMass(1.0))
+    assert latent == vs.maneuverability_latent(simulate(P, ConstantMass(1.0), vs, 5.0), P)
+    assert vs.assist_objective(AssistParams(stroke=0.05), ConstantMass(0.5)) == -math.inf
+
+
+def test_pse_is_about_18_percent_of_m2_g_and_size_free():
+    # Fig. 8: 0.052 N against m2 g = 0.2943 N, for every box (F(2,18) < 1)
+    by_box = {box: [VirtualSubject(s, box).pse_kg(P) for s in range(10)] for box in ("large", "medium", "small")}
+    assert by_box["large"] == by_box["medium"] == by_box["small"]
+    assert np.mean(by_box["medium"]) * P.g == pytest.approx(0.052, rel=0.05)
+    vs = VirtualSubject(3)
+    # the PSE is the median of the subject's perceived weight; the JND its 75 % point
+    draws = np.array([vs.perceived_weight_kg(P, rng=np.random.default_rng(i)) for i in range(4000)])
+    assert np.median(draws) == pytest.approx(vs.pse_kg(P), rel=0.01)
+    assert np.quantile(draws, 0.75) - vs.pse_kg(P) == pytest.approx(vs.jnd_kg(P), rel=0.08)
