@@ -183,8 +183,8 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
             f"{rate_par:,.0f} trials/s best of {BATCH_REPEATS} ({t_par:.2f} s; median {rate_par_med:,.0f}/s; "
             f"{faults} faults, identical metrics to serial: {same})",
             f"{rate:,.0f} trials/s best, {rate_med:,.0f} median (parallel=False); {1 / t_base:,.0f} trials/s (Python)",
-            ">= 5,000 trials/s",
-            rate_par >= 5000 and same,
+            ">= 8,000 trials/s",
+            rate_par >= 8000 and same,
         ),
         (
             "simulate_batch, same, parallel=False (one thread)",

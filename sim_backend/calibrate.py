@@ -442,28 +442,29 @@ def format_table(table: CohortTable) -> str:
 
 # --------------------------------------------------------------------------- fitting
 
-# (field, lower, upper) of the motor model's fitted population parameters
+# (field, lower, upper, start) of the motor model's fitted population parameters; the
+# start values are fixed here, so a fit does not depend on the checked-in one
 MOTOR_BOUNDS = (
-    ("reach_distance_mean", 0.11, 0.15),
-    ("stiffness_median", 150.0, 700.0),
-    ("damping_median", 2.0, 25.0),
-    ("expected_inertia_median", 1.0, 4.5),
-    ("expected_inertia_log_sd", 0.0, 0.4),
-    ("stiffness_log_sd", 0.05, 0.6),
-    ("vigor_exponent", 0.3, 2.5),
-    ("percept_tau", 0.2, 3.0),
-    ("resistance_feedforward", 0.0, 0.3),
-    ("feedforward_speed", 0.003, 0.05),
+    ("reach_distance_mean", 0.11, 0.15, 0.134),
+    ("stiffness_median", 150.0, 700.0, 300.0),
+    ("damping_median", 2.0, 25.0, 8.0),
+    ("expected_inertia_median", 1.0, 4.5, 2.5),
+    ("expected_inertia_log_sd", 0.0, 0.4, 0.15),
+    ("stiffness_log_sd", 0.05, 0.6, 0.2),
+    ("vigor_exponent", 0.3, 2.5, 1.0),
+    ("percept_tau", 0.2, 3.0, 1.0),
+    ("resistance_feedforward", 0.0, 0.3, 0.1),
+    ("feedforward_speed", 0.003, 0.05, 0.02),
 )
 # (field, lower, upper) of the rating model's fitted population parameters; a rater's
 # trial-to-trial noise is at least 0.15 points
 RATING_BOUNDS = (
-    ("maneuver_intercept", -2.0, 10.0),
-    ("maneuver_effort_weight", 0.0, 8.0),
-    ("maneuver_difficulty_weight", 0.0, 4.0),
-    ("maneuver_difficulty_log_sd", 0.0, 1.0),
-    ("maneuver_noise_sd", 0.15, 1.0),
-    ("maneuver_bias_sd", 0.0, 0.8),
+    ("maneuver_intercept", -2.0, 10.0, 3.0),
+    ("maneuver_effort_weight", 0.0, 8.0, 2.0),
+    ("maneuver_difficulty_weight", 0.0, 4.0, 0.5),
+    ("maneuver_difficulty_log_sd", 0.0, 1.0, 0.3),
+    ("maneuver_noise_sd", 0.15, 1.0, 0.4),
+    ("maneuver_bias_sd", 0.0, 0.8, 0.25),
 )
 RATING_FIELDS = tuple(b[0] for b in RATING_BOUNDS)
 
@@ -527,7 +528,8 @@ def fit_cohort(
     Parameters
     ----------
     start : Cohort, default DEFAULT_COHORT
-        Values of the fields not fitted, and the rating fit's start.
+        Values of the fields not fitted (the fit starts from `MOTOR_BOUNDS` and
+        `RATING_BOUNDS`, and with ``ratings_only`` keeps ``start``'s motor model).
     n_subjects : int, default 10
         Subjects per cell.
     seed : int, default 0
@@ -553,16 +555,15 @@ def fit_cohort(
         cohort = dataclasses.replace(start, **dict(zip(names, map(float, x))))
         return _motor_cost(_motor_runs(cohort, n_subjects))
 
-    x0 = [getattr(start, n) for n in names]
-    best = {"cost": motor(x0)}
-    log(f"motor cost at start {best['cost']:.3f}")
+    x0 = [b[3] for b in MOTOR_BOUNDS]
+    log(f"motor cost at start {motor(x0):.3f}")
 
     def progress(xk, convergence):
         log(f"  motor cost {motor(xk):.3f} (convergence {convergence:.3f}, {time.perf_counter() - t0:.0f} s)")
 
     res = optimize.differential_evolution(
         motor,
-        [(lo, hi) for _, lo, hi in MOTOR_BOUNDS],
+        [(lo, hi) for _, lo, hi, _ in MOTOR_BOUNDS],
         seed=seed,
         maxiter=maxiter,
         popsize=popsize,
@@ -596,13 +597,13 @@ def _fit_ratings(cohort: Cohort, n_subjects: int, seed: int, log, t0: float, pro
 
     rres = optimize.differential_evolution(
         rating,
-        [(lo, hi) for _, lo, hi in RATING_BOUNDS],
+        [(lo, hi) for _, lo, hi, _ in RATING_BOUNDS],
         seed=seed,
         maxiter=200,
         popsize=15,
         tol=1e-9,
         polish=True,
-        x0=[getattr(cohort, n) for n in RATING_FIELDS],
+        x0=[start for *_, start in RATING_BOUNDS],
     )
     cohort = dataclasses.replace(cohort, **dict(zip(RATING_FIELDS, (float(v) for v in rres.x))))
     log(f"rating fit: cost {rres.fun:.3f}")
@@ -616,6 +617,12 @@ def _fit_ratings(cohort: Cohort, n_subjects: int, seed: int, log, t0: float, pro
     return cohort, provenance
 
 
+def _literal(d: dict) -> str:
+    # a dict as ruff formats it (one item a line, trailing commas)
+    items = "".join(f"    {json.dumps(k)}: {json.dumps(v)},\n" for k, v in d.items())
+    return "{\n" + items + "}"
+
+
 def _write_default(cohort: Cohort, provenance: dict, path: Path) -> None:
     values = {name: round(float(getattr(cohort, name)), 6) for name in FITTED_FIELDS}
     text = (
@@ -623,9 +630,9 @@ def _write_default(cohort: Cohort, provenance: dict, path: Path) -> None:
         "``python -m sim_backend.calibrate --fit --write``.\n\n"
         'Do not edit by hand; rerun the calibration (docs/sim_backend.md, "Calibration").\n"""\n\n'
         "#: Cohort fields fitted to the chapter's tables (the other fields keep their defaults).\n"
-        f"FITTED = {json.dumps(values, indent=4)}\n\n"
+        f"FITTED = {_literal(values)}\n\n"
         "#: How the values above were obtained.\n"
-        f"PROVENANCE = {json.dumps(provenance, indent=4)}\n"
+        f"PROVENANCE = {_literal(provenance)}\n"
     )
     path.write_text(text, encoding="utf-8")
 

@@ -20,7 +20,7 @@ FITTED = {
     "maneuver_difficulty_weight": 1.621727,
     "maneuver_difficulty_log_sd": 0.440864,
     "maneuver_noise_sd": 0.15,
-    "maneuver_bias_sd": 0.16279
+    "maneuver_bias_sd": 0.16279,
 }
 
 #: How the values above were obtained.
@@ -29,5 +29,5 @@ PROVENANCE = {
     "n_subjects": 10,
     "motor": "kept from the start cohort",
     "rating_cost": 2.113531,
-    "seconds": 132.8
+    "seconds": 132.8,
 }

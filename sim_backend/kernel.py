@@ -11,12 +11,12 @@ Packed inputs (built by :mod:`sim_backend.simulate`):
 
 One implementation of a step: ``_step`` (after ``_source_force``, ``_ctrl`` =
 ``_ctrl_pre`` + 4 x ``_ctrl_rate`` + ``_ctrl_post``, ``_servo``, ``_step_post``), all on
-scalars. ``run_trial`` calls it per sample; the batch kernels (metrics only) run the
-very same pieces stage by stage across ``LANES`` interleaved trials, and the public
-per-step functions (``controller_sample``, ``servo_advance``, ``subject_force``,
-``mass_sample``) unpack
-the packed vectors and call the same pieces, so every path gives the same numbers
-(bit-identical, tested).
+scalars. ``run_trial`` calls it per sample, and the public per-step functions
+(``controller_sample``, ``servo_advance``, ``subject_force``, ``mass_sample``) unpack the
+packed vectors and call the same pieces. The batch (metrics only) runs ``LANES`` trials
+per worker with the step's arithmetic written branch-free over the lanes, which LLVM
+vectorises; every select reproduces the branch of ``_step`` it stands for. Every path
+gives the same numbers (bit for bit, tested).
 """
 
 from __future__ import annotations
@@ -28,15 +28,17 @@ from numba import get_num_threads, njit, prange
 from numba.core import types as _nbtypes
 from numba.extending import intrinsic
 
-from .operator_model import OPERATOR_FIELDS, _alpha, _operator_force
+from .operator_model import OPERATOR_FIELDS
 
 
 def _kernel(**options):
-    # Every compiled function of the kernel: cached, and numpy's error model. Under it a
-    # float division by zero gives inf/nan (which a run's non-finite check turns into a
-    # fault; the parameters' validation rules it out anyway) instead of a zero test and a
-    # ZeroDivisionError branch before every division, which costs ~2 % of the batch and
-    # keeps LLVM from treating the arithmetic as straight-line code.
+    # Every compiled function of the package: cached, with numpy's error model. They all
+    # live in this file because numba's on-disk cache is invalidated per source file: a
+    # function inlined from another file would keep its old machine code here after an
+    # edit. Under numpy's error model a float division by zero gives inf/nan (which a
+    # run's non-finite check turns into a fault; the parameters' validation rules it out
+    # anyway) instead of a zero test and a ZeroDivisionError branch before every
+    # division, which would keep LLVM from treating the arithmetic as straight-line code.
     return njit(cache=True, error_model="numpy", **options)
 
 
@@ -51,6 +53,7 @@ __all__ = [
     "controller_sample",
     "servo_advance",
     "subject_force",
+    "operator_start",
     "mass_sample",
     "run_trial",
     "trial_metrics_kernel",
@@ -92,14 +95,12 @@ FLUSH = 1e-200
 # Cephes' rational approximation for |z| < 0.625 and, above, (1 - e) / (1 + e) with
 # e = exp(-2|z|) from Cephes' exp (Cody-Waite reduction, a Pade form, 2**n by a bitcast),
 # both merged into one division. Within 3 ulp of numpy's tanh (tested). Inline
-# arithmetic instead of calls to exp/expm1 made the batch ~25 % faster (A/B, same
-# machine, interleaved): a call is a barrier across which every lane's live values are
-# spilled, and the hold phase of a trial (|vd| ~ v_eps) evaluates four of these a step.
+# arithmetic rather than calls to exp/expm1: the step evaluates four of these, and a call
+# is a barrier to the compiler (docs/decisions/0001-tanh-without-libm.md).
 _TANH_SAT = 22.0
 # Below 2**-55, tanh(z) = z - z**3/3 + ... rounds to z, and the rational branch gives
-# exactly |z| (tested); the shortcut matters after the release, where vd decays through
-# ~400 decades (down to the flush threshold) and ~90 % of those steps are in this range,
-# and it keeps z * z there out of the subnormal range.
+# exactly |z| (tested); after the release vd decays through hundreds of decades, most of
+# them in this range, and the shortcut keeps z * z there out of the subnormal range.
 _TANH_TINY = 2.0**-55
 _TANH_SMALL = 0.625
 # Cephes tanh.c (|x| < 0.625): tanh x = x + x^3 P(x^2) / Q(x^2)
@@ -119,7 +120,7 @@ _EQ0, _EQ1, _EQ2, _EQ3 = (
 # x * log2(e) + 1.5 * 2**52 rounds to an integer n held in the low mantissa bits
 _ROUND_SHIFT = 6755399441055744.0
 # The 1/6 of the RK4 updates as a product (a rounding-level change, the same in every
-# path; ~3 % of the batch: a division's latency sits on each lane's dependency chain)
+# path): a division's latency would sit on each step's dependency chain
 _SIXTH = 1.0 / 6.0
 
 
@@ -333,6 +334,75 @@ def servo_advance(pv, x, v, vc):
         ``(x_{k+1}, v_{k+1})``.
     """
     return _servo(pv[0], pv[8], x, v, vc)
+
+
+# --- the virtual operator (sim_backend.operator_model describes it) ----------------
+
+
+@_kernel(inline="always")
+def _alpha(tau, dt):
+    # per-sample weight of the percept's first-order lag, exact for a held m1
+    return -math.expm1(-dt / tau)
+
+
+@_kernel(inline="always")
+def _operator_force(t, dt, x, v, m1_prev, s, p, trel, alpha, onset, iT, D, K, B, hold, ramp, mexp, gam, rff, ivff):
+    # The hand's force f_k at sample time t from the slider's x_k, v_k and the inertia
+    # m1 of the previous sample (the percept's input), and the operator state after
+    # the sample: (f, s, p, trel). Scalars only (inlined in the kernel's loops).
+    if t >= onset:
+        # the percept starts at the first inertia felt, then lags m1
+        p = m1_prev if p < 0.0 else p + alpha * (m1_prev - p)
+    pace = 1.0
+    if p > mexp:
+        pace = (mexp / p) ** gam
+    om = pace * iT
+    # min-jerk shape at the phase s in [0, 1] (s = 0 until the onset): exactly 0 at
+    # s = 0 and (D, 0, 0) at s = 1, so no branch is needed before or after the reach
+    s2 = s * s
+    xp = D * s2 * s * (10.0 - 15.0 * s + 6.0 * s2)
+    vp = D * om * s2 * (30.0 - 60.0 * s + 30.0 * s2)
+    ap = D * om * om * s * (60.0 - 180.0 * s + 120.0 * s2)
+    ff = vp * ivff
+    if ff > 1.0:
+        ff = 1.0
+    mf = p if p > 0.0 else 0.0
+    f = mf * ap + rff * ff + K * (xp - x) + B * (vp - v)
+    if t >= trel:
+        if t < trel + ramp:
+            f *= 0.5 * (1.0 + math.cos(math.pi * (t - trel) / ramp))
+        else:
+            f = 0.0
+    if t >= onset and s < 1.0:
+        s += om * dt
+        if s >= 1.0:
+            s = 1.0
+            trel = t + hold
+    return f, s, p, trel
+
+
+@_kernel()
+def operator_start(sp, dt):
+    """A fresh operator state for one trial (``operator_model.OPERATOR_STATE``).
+
+    Parameters
+    ----------
+    sp : numpy.ndarray
+        Packed operator parameters, ``SUBJECT_FIELDS``.
+    dt : float
+        Sample period, s.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``[phase 0, percept -1 (no contact yet), release time inf, percept weight]``.
+    """
+    out = np.empty(4)
+    out[0] = 0.0
+    out[1] = -1.0
+    out[2] = math.inf
+    out[3] = _alpha(sp[9], dt)
+    return out
 
 
 @_kernel()
@@ -645,225 +715,401 @@ def trial_metrics_kernel(t, f, x, v, a, m, res):
     res[12] = m
 
 
-# Trials interleaved per batch worker: independent dependency chains in one loop, so
-# the CPU overlaps one trial's exp/division latency with the others' work (each lane
-# runs the very same scalar _step, so every lane's numbers are those of run_trial).
-LANES = 4
+# --- the batch: LANES trials in flight per worker, their arithmetic vectorised ---------
+#
+# Each worker keeps LANES trials in flight, each at its own sample. A step of all lanes
+# is three passes: a scalar pass for what needs a library call or a gather (the
+# operator's percept and pace, its release weight, a trace's sample, the exponential
+# law's m1), four loops over the lanes for the arithmetic (the operator's force, the
+# controller's four RK4 stages, the servo, the checks and the running peaks), which LLVM
+# vectorises (AVX2: four lanes an instruction), and a scalar pass that ends and starts
+# trials. The vector loops are branch-free: every select reproduces the branch of the
+# scalar step (_step, _tanh) it stands for, so each lane's numbers are run_trial's
+# (tested bit for bit). Lane data live in two flat arrays, W (state and work) and C
+# (constants), row r of lane j at r * LANES + j: constant offsets from one base, so
+# LLVM needs no run-time alias checks between rows.
+LANES = 16
+
+# W rows: state, running peaks (value, sample index), the step's work values
+(_XD, _VD, _X, _V, _SOP, _POP, _TREL, _M1P, _TQ,
+ _PF, _PVL, _PAC, _PDS, _IPF, _IPV, _IPA, _IPD,
+ _OM, _RW, _FTR, _IA, _IB, _IC, _M1A, _STAT, _T, _KK, _NN, _XK, _VK,
+ _F, _K1, _K2, _K3, _Y2, _Y3, _Y4) = range(37)  # fmt: skip
+_NW = 37
+# C rows: per-lane constants (rig, operator)
+(_CDT, _CGAIN, _CITAU, _CR, _CIVE, _CSTROKE, _CMODE, _CONSET, _CIT, _CD, _CK, _CB, _CHOLD, _CRAMP,
+ _CRFF, _CIVFF) = range(16)  # fmt: skip
+_NC = 16
+# L rows (scalar pass): law kind, p0, p1, p2, threshold, 1/m1; operator expected inertia,
+# vigor exponent, percept weight
+_NLC = 9
 
 
 @_kernel(inline="always")
-def _lane_start(j, i, P, L, modes, fs_len, S, ns, st_f, st_i, st_b):
-    # st_f[j]: xd, vd, x, v, t_on, t_quiet, pf, pvel, pa, pd, then the operator's
-    # phase, percept, release time, percept weight, and the previous sample's m1
-    # st_i[j]: trial, k, i_f, i_v, i_a, i_d
+def _tanh_vec(z):
+    # _tanh without branches, for the vector loops: both of its arithmetic branches are
+    # computed (each on an argument in its own range, so the other lanes' values neither
+    # under- nor overflow: subnormal arithmetic is slow) and merged into one division,
+    # then the result of the branch _tanh takes is selected. The same numbers as _tanh
+    # for every z (tested).
+    az = abs(z)
+    small = az < _TANH_SMALL
+    a_s = az if (small and az >= _TANH_TINY) else 0.5
+    a_l = az if (not small and az < _TANH_SAT) else 1.0
+    s = a_s * a_s
+    num_s = a_s * s * ((_TP0 * s + _TP1) * s + _TP2)
+    den_s = ((s + _TQ0) * s + _TQ1) * s + _TQ2
+    x = -2.0 * a_l
+    kd = x * _LOG2E + _ROUND_SHIFT
+    n = kd - _ROUND_SHIFT
+    r = (x - n * _LN2_HI) - n * _LN2_LO
+    rr = r * r
+    p = r * ((_EP0 * rr + _EP1) * rr + _EP2)
+    q = ((_EQ0 * rr + _EQ1) * rr + _EQ2) * rr + _EQ3
+    se = _bits_to_float((_float_to_bits(kd) + 1023) << 52) * (q + p)
+    qm = q - p
+    num = num_s if small else qm - se
+    den = den_s if small else qm + se
+    qq = num / den
+    t = a_s + qq if small else qq
+    t = az if az < _TANH_TINY else t
+    t = 1.0 if az >= _TANH_SAT else t
+    t = az if az != az else t  # NaN stays NaN, as in _tanh
+    return t if z >= 0.0 else -t
+
+
+@_kernel(inline="always")
+def _flush_vec(s):
+    # _flush as a select
+    return 0.0 if abs(s) < FLUSH else s
+
+
+@_kernel(inline="always")
+def _lane_start(j, i, P, L, modes, fs_len, S, ns, W, C, LC, kk, trial, trig, ton):
+    # trial i into lane j: its constants, the state at rest, no peaks yet
     dt = P[i, 0]
-    st_f[j, 0] = 0.0
-    st_f[j, 1] = 0.0
-    st_f[j, 2] = 0.0
-    st_f[j, 3] = 0.0
-    st_f[j, 4] = 0.0
-    st_f[j, 5] = _t_quiet(modes[i], fs_len[i], dt, math.inf, 0.0)
-    st_f[j, 6] = -1.0
-    st_f[j, 7] = -1.0
-    st_f[j, 8] = -1.0
-    st_f[j, 9] = -1.0
-    st_f[j, 10] = 0.0
-    st_f[j, 11] = -1.0
-    st_f[j, 12] = math.inf
-    st_f[j, 13] = _alpha(S[i, 9], dt) if modes[i] == 1 else 0.0
-    st_f[j, 14] = _m1s(L[i, 0], L[i, 1], L[i, 2], L[i, 3], 0.0, False, 0.0)
-    st_i[j, 0] = i
-    st_i[j, 1] = 0
-    st_i[j, 2] = 0
-    st_i[j, 3] = 0
-    st_i[j, 4] = 0
-    st_i[j, 5] = 0
-    st_b[j] = False
+    mode = modes[i]
+    C[_CDT * LANES + j] = dt
+    C[_CGAIN * LANES + j] = P[i, 1]
+    C[_CITAU * LANES + j] = P[i, 8]
+    C[_CR * LANES + j] = P[i, 10]
+    C[_CIVE * LANES + j] = P[i, 9]
+    C[_CSTROKE * LANES + j] = P[i, 7]
+    C[_CMODE * LANES + j] = float(mode)
+    C[_CONSET * LANES + j] = S[i, 0]
+    C[_CIT * LANES + j] = S[i, 1]
+    C[_CD * LANES + j] = S[i, 2]
+    C[_CK * LANES + j] = S[i, 3]
+    C[_CB * LANES + j] = S[i, 4]
+    C[_CHOLD * LANES + j] = S[i, 5]
+    C[_CRAMP * LANES + j] = S[i, 6]
+    C[_CRFF * LANES + j] = S[i, 10]
+    C[_CIVFF * LANES + j] = S[i, 11]
+    for q in range(6):
+        LC[q, j] = L[i, q]
+    LC[6, j] = S[i, 7]
+    LC[7, j] = S[i, 8]
+    LC[8, j] = _alpha(S[i, 9], dt) if mode == 1 else 0.0
+    for q in range(_NW):
+        W[q * LANES + j] = 0.0
+    W[_POP * LANES + j] = -1.0
+    W[_TREL * LANES + j] = math.inf
+    W[_M1P * LANES + j] = _m1s(L[i, 0], L[i, 1], L[i, 2], L[i, 3], 0.0, False, 0.0)
+    W[_TQ * LANES + j] = _t_quiet(mode, fs_len[i], dt, math.inf, 0.0)
+    W[_PF * LANES + j] = -1.0
+    W[_PVL * LANES + j] = -1.0
+    W[_PAC * LANES + j] = -1.0
+    W[_PDS * LANES + j] = -1.0
+    W[_NN * LANES + j] = ns[i]
+    if L[i, 0] == 0.0:
+        # a constant law: m1 and the stages' 1/m1 for the whole trial (the exponential
+        # law's are set each step by the scalar pass)
+        W[_M1A * LANES + j] = L[i, 1]
+        W[_IA * LANES + j] = L[i, 5]
+        W[_IB * LANES + j] = L[i, 5]
+        W[_IC * LANES + j] = L[i, 5]
+    kk[j] = 0
+    trial[j] = i
+    trig[j] = False
+    ton[j] = 0.0
+
+
+@_kernel(inline="always")
+def _lanes_scalar_pass(W, C, LC, kk, trial, trig, ton, fs_flat, fs_off, fs_len):
+    # per lane, what needs a library call or a gather, as _operator_force and _ctrl_pre
+    # compute it: the percept and the pace, the release weight (RW: 0 none, 1 fading by
+    # FTR, 2 let go), a trace's force (FTR), m1 and the 1/m1 of the RK4 stages
+    for j in range(LANES):
+        i = trial[j]
+        if i < 0:
+            continue
+        k = kk[j]
+        dt = C[_CDT * LANES + j]
+        t = k * dt
+        W[_T * LANES + j] = t
+        W[_KK * LANES + j] = k
+        if C[_CMODE * LANES + j] == 1.0:
+            p = W[_POP * LANES + j]
+            if t >= C[_CONSET * LANES + j]:
+                m1p = W[_M1P * LANES + j]
+                p = m1p if p < 0.0 else p + LC[8, j] * (m1p - p)
+            W[_POP * LANES + j] = p
+            pace = 1.0
+            mexp = LC[6, j]
+            if p > mexp:
+                pace = (mexp / p) ** LC[7, j]
+            W[_OM * LANES + j] = pace * C[_CIT * LANES + j]
+            trel = W[_TREL * LANES + j]
+            rw = 0.0
+            if t >= trel:
+                ramp = C[_CRAMP * LANES + j]
+                if t < trel + ramp:
+                    rw = 1.0
+                    W[_FTR * LANES + j] = 0.5 * (1.0 + math.cos(math.pi * (t - trel) / ramp))
+                else:
+                    rw = 2.0
+            W[_RW * LANES + j] = rw
+        else:
+            W[_RW * LANES + j] = 0.0
+            W[_FTR * LANES + j] = fs_flat[fs_off[i] + k] if k < fs_len[i] else 0.0
+        kind = LC[0, j]
+        if kind == 1.0:
+            p0, p1, p2 = LC[1, j], LC[2, j], LC[3, j]
+            vc = W[_VD * LANES + j] + C[_CGAIN * LANES + j] * (W[_XD * LANES + j] - W[_X * LANES + j])
+            tr = trig[j]
+            t_on = ton[j]
+            if not tr and abs(vc) > LC[4, j]:
+                tr = True
+                t_on = t
+            trig[j] = tr
+            ton[j] = t_on
+            m1a = _m1s(kind, p0, p1, p2, t, tr, t_on)
+            W[_M1A * LANES + j] = m1a
+            W[_IA * LANES + j] = 1.0 / m1a
+            W[_IB * LANES + j] = 1.0 / _m1s(kind, p0, p1, p2, t + dt / 2, tr, t_on)
+            W[_IC * LANES + j] = 1.0 / _m1s(kind, p0, p1, p2, t + dt, tr, t_on)
+
+
+@_kernel(inline="always")
+def _lanes_vector_pass(W, C):
+    # the step's arithmetic for every lane: docs/model.md steps 1-5 as _step computes
+    # them, in four loops (one per RK4 stage) whose iterations are independent, so the
+    # CPU overlaps their latency
+    for j in range(LANES):
+        dt = C[_CDT * LANES + j]
+        t = W[_T * LANES + j]
+        x = W[_X * LANES + j]
+        v = W[_V * LANES + j]
+        vd = W[_VD * LANES + j]
+        # step 1: the operator's force (_operator_force) or the trace's sample
+        s = W[_SOP * LANES + j]
+        om = W[_OM * LANES + j]
+        p = W[_POP * LANES + j]
+        D = C[_CD * LANES + j]
+        s2 = s * s
+        xp = D * s2 * s * (10.0 - 15.0 * s + 6.0 * s2)
+        vp = D * om * s2 * (30.0 - 60.0 * s + 30.0 * s2)
+        ap = D * om * om * s * (60.0 - 180.0 * s + 120.0 * s2)
+        ff = vp * C[_CIVFF * LANES + j]
+        ff = 1.0 if ff > 1.0 else ff
+        mf = p if p > 0.0 else 0.0
+        fo = mf * ap + C[_CRFF * LANES + j] * ff + C[_CK * LANES + j] * (xp - x) + C[_CB * LANES + j] * (vp - v)
+        rw = W[_RW * LANES + j]
+        fo = fo * W[_FTR * LANES + j] if rw == 1.0 else fo
+        fo = 0.0 if rw == 2.0 else fo
+        operator = C[_CMODE * LANES + j] == 1.0
+        f = fo if operator else W[_FTR * LANES + j]
+        W[_F * LANES + j] = f
+        adv = t >= C[_CONSET * LANES + j] and s < 1.0
+        s_new = s + om * dt
+        done = adv and s_new >= 1.0
+        s_new = 1.0 if done else s_new
+        W[_SOP * LANES + j] = s_new if adv else s
+        trel = t + C[_CHOLD * LANES + j] if done else W[_TREL * LANES + j]
+        W[_TREL * LANES + j] = trel
+        W[_TQ * LANES + j] = trel + C[_CRAMP * LANES + j] if operator else W[_TQ * LANES + j]
+        # step 4, the controller's first RK4 stage
+        k1v = (f - C[_CR * LANES + j] * _tanh_vec(vd * C[_CIVE * LANES + j])) * W[_IA * LANES + j]
+        W[_K1 * LANES + j] = k1v
+        W[_Y2 * LANES + j] = vd + dt * k1v / 2
+    for j in range(LANES):
+        f = W[_F * LANES + j]
+        k2v = (f - C[_CR * LANES + j] * _tanh_vec(W[_Y2 * LANES + j] * C[_CIVE * LANES + j])) * W[_IB * LANES + j]
+        W[_K2 * LANES + j] = k2v
+        W[_Y3 * LANES + j] = W[_VD * LANES + j] + C[_CDT * LANES + j] * k2v / 2
+    for j in range(LANES):
+        f = W[_F * LANES + j]
+        k3v = (f - C[_CR * LANES + j] * _tanh_vec(W[_Y3 * LANES + j] * C[_CIVE * LANES + j])) * W[_IB * LANES + j]
+        W[_K3 * LANES + j] = k3v
+        W[_Y4 * LANES + j] = W[_VD * LANES + j] + C[_CDT * LANES + j] * k3v
+    for j in range(LANES):
+        dt = C[_CDT * LANES + j]
+        xd = W[_XD * LANES + j]
+        vd = W[_VD * LANES + j]
+        x = W[_X * LANES + j]
+        v = W[_V * LANES + j]
+        f = W[_F * LANES + j]
+        y2 = W[_Y2 * LANES + j]
+        y3 = W[_Y3 * LANES + j]
+        y4 = W[_Y4 * LANES + j]
+        k4v = (f - C[_CR * LANES + j] * _tanh_vec(y4 * C[_CIVE * LANES + j])) * W[_IC * LANES + j]
+        k1v = W[_K1 * LANES + j]
+        k2v = W[_K2 * LANES + j]
+        k3v = W[_K3 * LANES + j]
+        xd1 = _flush_vec(xd + dt * (vd + 2 * y2 + 2 * y3 + y4) * _SIXTH)
+        vd1 = _flush_vec(vd + dt * (k1v + 2 * k2v + 2 * k3v + k4v) * _SIXTH)
+        # step 2's command and step 5, the servo (_servo)
+        vc = vd + C[_CGAIN * LANES + j] * (xd - x)
+        itau = C[_CITAU * LANES + j]
+        a = (vc - v) * itau
+        s1 = (vc - v) * itau
+        z2 = v + dt * s1 / 2
+        s2 = (vc - z2) * itau
+        z3 = v + dt * s2 / 2
+        s3 = (vc - z3) * itau
+        z4 = v + dt * s3
+        s4 = (vc - z4) * itau
+        x1 = _flush_vec(x + dt * (v + 2 * z2 + 2 * z3 + z4) * _SIXTH)
+        v1 = _flush_vec(v + dt * (s1 + 2 * s2 + 2 * s3 + s4) * _SIXTH)
+        # the status, as _step_post finds it
+        k = W[_KK * LANES + j]
+        end = k >= W[_NN * LANES + j]
+        finite = abs(xd1) < math.inf and abs(vd1) < math.inf and abs(x1) < math.inf and abs(v1) < math.inf
+        quiet = W[_T * LANES + j] + dt >= W[_TQ * LANES + j]
+        fixed = f == 0.0 and vd == 0.0 and vd1 == 0.0 and xd1 == xd and x1 == x and v1 == v and quiet
+        st = float(_ST_GO)
+        st = float(_ST_FIXED) if fixed else st
+        st = float(_ST_STROKE) if abs(x1) > C[_CSTROKE * LANES + j] else st
+        st = float(_ST_NONFINITE) if not finite else st
+        st = float(_ST_END) if end else st
+        W[_STAT * LANES + j] = st
+        # running peaks: the first sample of the largest |value|
+        af = abs(f)
+        up = af > W[_PF * LANES + j]
+        W[_PF * LANES + j] = af if up else W[_PF * LANES + j]
+        W[_IPF * LANES + j] = k if up else W[_IPF * LANES + j]
+        av = abs(v)
+        up = av > W[_PVL * LANES + j]
+        W[_PVL * LANES + j] = av if up else W[_PVL * LANES + j]
+        W[_IPV * LANES + j] = k if up else W[_IPV * LANES + j]
+        aa = abs(a)
+        up = aa > W[_PAC * LANES + j]
+        W[_PAC * LANES + j] = aa if up else W[_PAC * LANES + j]
+        W[_IPA * LANES + j] = k if up else W[_IPA * LANES + j]
+        ax = abs(x)
+        up = ax > W[_PDS * LANES + j]
+        W[_PDS * LANES + j] = ax if up else W[_PDS * LANES + j]
+        W[_IPD * LANES + j] = k if up else W[_IPD * LANES + j]
+        W[_XK * LANES + j] = x
+        W[_VK * LANES + j] = v
+        # the state at k + 1 (the last sample keeps its own)
+        W[_XD * LANES + j] = xd if end else xd1
+        W[_VD * LANES + j] = vd if end else vd1
+        W[_X * LANES + j] = x if end else x1
+        W[_V * LANES + j] = v if end else v1
+        W[_M1P * LANES + j] = W[_M1A * LANES + j]
+
+
+@_kernel()
+def _settled(W, C, LC, j, triggered):
+    # An exact shortcut of the metrics-only batch: after the operator has let go for
+    # good, the state decays toward its fixed point and, long before vd reaches the flush
+    # threshold, x and xd stop changing in floating point. From then on no sample can
+    # change a metric, and the rest of the trial need not be run. With the force 0 for
+    # good, |vd| decays monotonically (the RK4 factor of the linearised resistance is in
+    # (0, 1) inside the stable region), so the command is bounded by |vd| + G |xd - x|
+    # and the servo's velocity by that or its own size (its RK4 factor is in (0, 1) too):
+    # vb. If every later step moves x and xd by less than a quarter of their spacing,
+    # neither changes again, and if vb stays below the peak velocity (and 2 vb / tau
+    # below the peak acceleration, and the law's threshold while it has not triggered),
+    # no peak, time, onset or trigger changes. The batch then records the trial as
+    # ending at a fixed point: n + 1 samples, the final displacement x (tested against
+    # full runs).
+    dt = C[_CDT * LANES + j]
+    if not (W[_F * LANES + j] == 0.0 and W[_T * LANES + j] + dt >= W[_TQ * LANES + j]):
+        return False
+    x = W[_X * LANES + j]
+    xd = W[_XD * LANES + j]
+    if not (x == W[_XK * LANES + j] and x != 0.0):
+        return False
+    vd = abs(W[_VD * LANES + j])
+    vb = 1.01 * max(abs(W[_V * LANES + j]), vd + C[_CGAIN * LANES + j] * abs(xd - x))
+    if not (dt * vb < 0.25 * _spacing(x) and dt * 1.01 * vd < 0.25 * _spacing(xd)):
+        return False
+    if not (vb < W[_PVL * LANES + j] and 2.0 * vb * C[_CITAU * LANES + j] < W[_PAC * LANES + j]):
+        return False
+    return triggered or LC[0, j] == 0.0 or vb < LC[4, j]
+
+
+@_kernel(inline="always")
+def _spacing(x):
+    # the distance from |x| to the next float up
+    ax = abs(x)
+    return _bits_to_float(_float_to_bits(ax) + 1) - ax
 
 
 @_kernel()
 def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, out_code, out_step, out_ton):
-    # Metrics-only run of the trials ``tasks`` with LANES of them in flight, advanced
-    # stage by stage across the lanes: the same scalar pieces as _step / _ctrl (so every
-    # lane's numbers are run_trial's), but the lanes' independent tanh/exp and divisions
-    # sit side by side, where the CPU overlaps their latency. Peaks are tracked on the
-    # fly exactly as trial_metrics_kernel finds them (first sample of the largest |value|);
-    # only v is kept per sample (for the movement onset).
+    # Metrics-only run of the trials ``tasks``, LANES of them in flight (a finished lane
+    # takes the next trial). Only v is kept per sample (for the movement onset); after a
+    # fixed point nothing is filled (those samples repeat sample k with f = 0: no peak or
+    # onset changes).
     ntask = tasks.shape[0]
-    st_f = np.empty((LANES, 15))
-    st_i = np.empty((LANES, 6), dtype=np.int64)
-    st_b = np.zeros(LANES, dtype=np.bool_)
-    w_f = np.empty(LANES)
-    w_vc = np.empty(LANES)
-    w_ib = np.empty(LANES)
-    w_ic = np.empty(LANES)
-    w_k1 = np.empty(LANES)
-    w_k2 = np.empty(LANES)
-    w_k3 = np.empty(LANES)
-    w_y2 = np.empty(LANES)
-    w_y3 = np.empty(LANES)
-    w_y4 = np.empty(LANES)
-    w_xd1 = np.empty(LANES)
-    w_vd1 = np.empty(LANES)
-    w_rk = np.zeros(LANES, dtype=np.bool_)
-    w_rest = np.zeros(LANES, dtype=np.bool_)
+    W = np.zeros(_NW * LANES)
+    C = np.zeros(_NC * LANES)
+    LC = np.zeros((_NLC, LANES))
+    kk = np.zeros(LANES, dtype=np.int64)
+    trial = np.full(LANES, -1, dtype=np.int64)
+    trig = np.zeros(LANES, dtype=np.bool_)
+    ton = np.zeros(LANES)
     nxt = 0
     active = 0
     for j in range(LANES):
         if nxt < ntask:
-            _lane_start(j, tasks[nxt], P, L, modes, fs_len, S, ns, st_f, st_i, st_b)
+            _lane_start(j, tasks[nxt], P, L, modes, fs_len, S, ns, W, C, LC, kk, trial, trig, ton)
             nxt += 1
             active += 1
         else:
-            st_i[j, 0] = -1
+            W[_NN * LANES + j] = -1.0  # an idle lane: computed, never read
+            C[_CDT * LANES + j] = 1e-3
     while active > 0:
-        # steps 1-3 and the first RK4 stage
+        _lanes_scalar_pass(W, C, LC, kk, trial, trig, ton, fs_flat, fs_off, fs_len)
+        _lanes_vector_pass(W, C)
         for j in range(LANES):
-            i = st_i[j, 0]
+            i = trial[j]
             if i < 0:
                 continue
-            k = st_i[j, 1]
-            dt = P[i, 0]
-            xd = st_f[j, 0]
-            vd = st_f[j, 1]
-            x = st_f[j, 2]
-            v = st_f[j, 3]
-            trig = st_b[j]
-            mode = modes[i]
-            ftr = fs_flat[fs_off[i] + k] if (mode == 0 and k < fs_len[i]) else 0.0
-            f, s_op, p_op, trel = _source_force(
-                mode, ftr, k * dt, dt, x, v, st_f[j, 14], st_f[j, 10], st_f[j, 11], st_f[j, 12], st_f[j, 13],
-                S[i, 0], S[i, 1], S[i, 2], S[i, 3], S[i, 4], S[i, 5], S[i, 6], S[i, 7], S[i, 8], S[i, 10], S[i, 11],
-            )  # fmt: skip
-            st_f[j, 10] = s_op
-            st_f[j, 11] = p_op
-            st_f[j, 12] = trel
-            if mode == 1:
-                st_f[j, 5] = _t_quiet(mode, 0, dt, trel, S[i, 6])
-            w_f[j] = f
-            rest = f == 0.0 and xd == 0.0 and vd == 0.0 and x == 0.0 and v == 0.0 and not trig
-            w_rest[j] = rest
-            w_rk[j] = False
-            if rest:
-                # as in _step: from rest with zero force the step maps 0 -> 0
-                w_vc[j] = 0.0
-                w_xd1[j] = 0.0
-                w_vd1[j] = 0.0
-                continue
-            vc, m1a, trig, t_on, trivial, ia, ib, ic = _ctrl_pre(
-                dt, P[i, 1], L[i, 0], L[i, 1], L[i, 2], L[i, 3], L[i, 4], L[i, 5], k, f, xd, vd, x, trig, st_f[j, 4]
-            )
-            st_b[j] = trig
-            st_f[j, 4] = t_on
-            st_f[j, 14] = m1a
-            w_vc[j] = vc
-            if trivial:
-                w_xd1[j] = _flush(xd)
-                w_vd1[j] = 0.0
-                continue
-            w_rk[j] = True
-            w_ib[j] = ib
-            w_ic[j] = ic
-            k1v = _ctrl_rate(f, P[i, 10], P[i, 9], vd, ia)
-            w_k1[j] = k1v
-            w_y2[j] = vd + dt * k1v / 2
-        # RK4 stages 2 and 3
-        for j in range(LANES):
-            if w_rk[j]:
-                i = st_i[j, 0]
-                k2v = _ctrl_rate(w_f[j], P[i, 10], P[i, 9], w_y2[j], w_ib[j])
-                w_k2[j] = k2v
-                w_y3[j] = st_f[j, 1] + P[i, 0] * k2v / 2
-        for j in range(LANES):
-            if w_rk[j]:
-                i = st_i[j, 0]
-                k3v = _ctrl_rate(w_f[j], P[i, 10], P[i, 9], w_y3[j], w_ib[j])
-                w_k3[j] = k3v
-                w_y4[j] = st_f[j, 1] + P[i, 0] * k3v
-        # RK4 stage 4 and the update of (xd, vd)
-        for j in range(LANES):
-            if w_rk[j]:
-                i = st_i[j, 0]
-                k4v = _ctrl_rate(w_f[j], P[i, 10], P[i, 9], w_y4[j], w_ic[j])
-                xd1, vd1 = _ctrl_post(
-                    P[i, 0], st_f[j, 0], st_f[j, 1], w_y2[j], w_y3[j], w_y4[j], w_k1[j], w_k2[j], w_k3[j], k4v
-                )
-                w_xd1[j] = xd1
-                w_vd1[j] = vd1
-        # step 5, checks, metrics
-        for j in range(LANES):
-            i = st_i[j, 0]
-            if i < 0:
-                continue
-            k = st_i[j, 1]
-            dt = P[i, 0]
-            x = st_f[j, 2]
-            v = st_f[j, 3]
-            f = w_f[j]
-            xd1 = w_xd1[j]
-            vd1 = w_vd1[j]
-            a, x1, v1, status = _step_post(
-                dt,
-                P[i, 8],
-                P[i, 7],
-                k,
-                ns[i],
-                st_f[j, 5],
-                f,
-                st_f[j, 0],
-                st_f[j, 1],
-                x,
-                v,
-                w_vc[j],
-                xd1,
-                vd1,
-                w_rest[j],
-            )
-            vbuf[j, k] = v
-            af = abs(f)
-            if af > st_f[j, 6]:
-                st_f[j, 6] = af
-                st_i[j, 2] = k
-            av = abs(v)
-            if av > st_f[j, 7]:
-                st_f[j, 7] = av
-                st_i[j, 3] = k
-            aa = abs(a)
-            if aa > st_f[j, 8]:
-                st_f[j, 8] = aa
-                st_i[j, 4] = k
-            ax = abs(x)
-            if ax > st_f[j, 9]:
-                st_f[j, 9] = ax
-                st_i[j, 5] = k
-            if status == _ST_GO:
-                st_f[j, 0] = xd1
-                st_f[j, 1] = vd1
-                st_f[j, 2] = x1
-                st_f[j, 3] = v1
-                st_i[j, 1] = k + 1
-                continue
-            # the trial ends at sample k; after a fixed point the samples k+1..n repeat
-            # sample k's x, v, a with f = 0, which changes no peak (first sample wins) and
-            # no onset (|v| stays what it was at k)
+            k = kk[j]
+            vbuf[j, k] = W[_VK * LANES + j]
+            st = W[_STAT * LANES + j]
+            if st == _ST_GO:
+                # a settled trial ends here (checked every 32nd sample once the force is
+                # off for good: the check costs a call, and a trial that has settled stays so)
+                quiet = W[_F * LANES + j] == 0.0 and W[_T * LANES + j] + C[_CDT * LANES + j] >= W[_TQ * LANES + j]
+                if not (quiet and (k & 31) == 0 and _settled(W, C, LC, j, trig[j])):
+                    kk[j] = k + 1
+                    continue
+                st = _ST_FIXED  # no later sample can change a metric: as a fixed point
+            # the trial ends at sample k
             code = 0
             m = k + 1
-            if status == _ST_FIXED:
+            if st == _ST_FIXED:
                 m = ns[i] + 1
-            elif status != _ST_END:
-                code = status
+            elif st != _ST_END:
+                code = int(st)
+            dt = C[_CDT * LANES + j]
             res = out_m[i]
-            pvel = st_f[j, 7]
-            res[0] = st_f[j, 6]
-            res[1] = st_i[j, 2] * dt
+            pvel = W[_PVL * LANES + j]
+            res[0] = W[_PF * LANES + j]
+            res[1] = W[_IPF * LANES + j] * dt
             res[2] = pvel
-            res[3] = st_i[j, 3] * dt
-            res[4] = st_f[j, 8]
-            res[5] = st_i[j, 4] * dt
-            res[6] = st_f[j, 9]
-            res[7] = st_i[j, 5] * dt
-            res[8] = st_i[j, 5] * dt - st_i[j, 2] * dt
-            res[9] = x
+            res[3] = W[_IPV * LANES + j] * dt
+            res[4] = W[_PAC * LANES + j]
+            res[5] = W[_IPA * LANES + j] * dt
+            res[6] = W[_PDS * LANES + j]
+            res[7] = W[_IPD * LANES + j] * dt
+            res[8] = W[_IPD * LANES + j] * dt - W[_IPF * LANES + j] * dt
+            res[9] = W[_XK * LANES + j]
             onset = np.nan
             if pvel > 0.0:
                 thr = 0.05 * pvel
@@ -876,12 +1122,13 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
             res[12] = m
             out_code[i] = code
             out_step[i] = k + 1 if code != 0 else -1
-            out_ton[i] = st_f[j, 4] if st_b[j] else np.nan
+            out_ton[i] = ton[j] if trig[j] else np.nan
             if nxt < ntask:
-                _lane_start(j, tasks[nxt], P, L, modes, fs_len, S, ns, st_f, st_i, st_b)
+                _lane_start(j, tasks[nxt], P, L, modes, fs_len, S, ns, W, C, LC, kk, trial, trig, ton)
                 nxt += 1
             else:
-                st_i[j, 0] = -1
+                trial[j] = -1
+                W[_NN * LANES + j] = -1.0
                 active -= 1
 
 

@@ -16,7 +16,6 @@ from . import kernel
 from .boxes import BOXES, Box
 from .cohort import DEFAULT_COHORT, PERFORMANCE_CRITERIA, Cohort
 from .metrics import trial_metrics
-from .operator_model import initial_state
 from .params import AssistParams, ConstantMass, ExponentialMass, MassLaw
 from .results import SimResult
 from .simulate import simulate
@@ -113,7 +112,7 @@ class Operator:
         -------
         None
         """
-        self.state = initial_state(self.subject.vector(), self.dt)
+        self.state = kernel.operator_start(self.subject.vector(), self.dt)
 
     def force(self, t: float, x: float, v: float, m1_prev: float) -> float:
         """The hand's force at a sample; call once per sample, in order.

@@ -93,17 +93,27 @@ def test_batch_of_fewer_trials_than_lanes_or_threads():
         assert b.metrics[key][0] == val or (np.isnan(val) and np.isnan(b.metrics[key][0]))
 
 
-@njit(cache=True)
+# not cached: these inline the kernel's functions, and numba's cache would not see an
+# edit of kernel.py
+@njit
 def _rational_branch(z):
     # the |z| < 0.625 branch of kernel._tanh, without the tiny-argument shortcut
     t = kernel._tanh_small(abs(z))
     return t if z >= 0.0 else -t
 
 
-@njit(cache=True)
+@njit
 def _kernel_tanh_many(z, out):
     for i in range(z.shape[0]):
         out[i] = kernel._tanh(z[i])
+    return out
+
+
+@njit
+def _vector_tanh_many(z, out):
+    # the batch's branch-free tanh, in a loop LLVM vectorises as it does the batch's
+    for i in range(z.shape[0]):
+        out[i] = kernel._tanh_vec(z[i])
     return out
 
 
@@ -143,6 +153,29 @@ def test_kernel_tanh_is_within_3_ulp_of_numpy():
     assert ulps.max() <= 3.0, (ulps.max(), z[ulps.argmax()])
     assert np.all(got[np.abs(z) >= 22.0] == np.sign(z[np.abs(z) >= 22.0]))
     assert np.array_equal(got[: z.size // 2], -got[z.size // 2 :])
+
+
+def test_the_batchs_branch_free_tanh_is_the_step_tanh_bit_for_bit():
+    # every band (saturated, exp, rational, tiny), their edges, both signs, non-finite
+    rng = np.random.default_rng(3)
+    edges = np.array([22.0, 0.625, 2.0**-55, 1e-200, 1e-300, 0.0])
+    z = np.concatenate(
+        [
+            np.linspace(-30.0, 30.0, 200_001),
+            10.0 ** rng.uniform(-320, 3, 200_000),
+            edges,
+            np.nextafter(edges, 0.0),
+            np.nextafter(edges, np.inf),
+            np.array([np.inf, 700.0, 1e300]),
+        ]
+    )
+    z = np.concatenate([z, -z])
+    scalar = _kernel_tanh_many(z, np.empty_like(z))
+    vector = _vector_tanh_many(z, np.empty_like(z))
+    assert np.array_equal(scalar, vector)
+    assert np.array_equal(np.signbit(scalar), np.signbit(vector))
+    nan = _vector_tanh_many(np.array([np.nan] * 8), np.empty(8))
+    assert np.isnan(nan).all()
 
 
 def test_controller_shortcut_at_zero_velocity_and_force_matches_full_step():
