@@ -141,17 +141,21 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
     # This VM's speed drifts by up to ~60 % within minutes (other tenants on the host):
     # each configuration runs BATCH_REPEATS times, interleaved, and the table gives the
     # best run (as timeit does: interference only ever slows a run down) and the median.
-    t_ser, c_ser, t_pars = [], [], []
+    # The CPU time (process_time: all threads) is given beside the wall clock: it does not
+    # count the time other jobs hold the cores.
+    t_ser, c_ser, t_pars, c_pars = [], [], [], []
     for _ in range(BATCH_REPEATS):
         c0 = time.process_time()
         t0 = time.perf_counter()
         b = simulate_batch(ps, ls, ss, DURATION, parallel=False)
         t_ser.append(time.perf_counter() - t0)
         c_ser.append(time.process_time() - c0)
+        c0 = time.process_time()
         t0 = time.perf_counter()
         bp = simulate_batch(ps, ls, ss, DURATION)  # the default: parallel=True, all threads
         t_pars.append(time.perf_counter() - t0)
-    t_batch, c_batch, t_par = min(t_ser), min(c_ser), min(t_pars)
+        c_pars.append(time.process_time() - c0)
+    t_batch, c_batch, t_par, c_par = min(t_ser), min(c_ser), min(t_pars), min(c_pars)
     rate = len(b) / t_batch
     rate_med = len(b) / statistics.median(t_ser)
     faults = int(b.faulted.sum())
@@ -181,7 +185,7 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
         (
             f"simulate_batch, 3,600 trials (100 subjects x 36 conditions), default (parallel, {threads} threads)",
             f"{rate_par:,.0f} trials/s best of {BATCH_REPEATS} ({t_par:.2f} s; median {rate_par_med:,.0f}/s; "
-            f"{faults} faults, identical metrics to serial: {same})",
+            f"{len(bp) / c_par:,.0f} trials per CPU-second; {faults} faults, identical metrics to serial: {same})",
             f"{rate:,.0f} trials/s best, {rate_med:,.0f} median (parallel=False); {1 / t_base:,.0f} trials/s (Python)",
             ">= 8,000 trials/s",
             rate_par >= 8000 and same,

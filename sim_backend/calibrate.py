@@ -247,10 +247,19 @@ def _maneuverability(cohort: Cohort, features: dict, n: int, first_seed: int = 0
     subjects = [VirtualSubject(s, "medium", cohort) for s in range(first_seed, first_seed + n)]
     bias = np.array([vs.parameters["maneuver_bias"] for vs in subjects])
     w_d = np.array([vs.parameters["difficulty_weight"] for vs in subjects])
+    # slowness: (m1 / expected inertia) ** vigor_exponent - 1 where positive (a constant m1)
+    m_exp = np.array([vs.parameters["expected_inertia"] for vs in subjects])
     scores = np.arange(-2, 3)
     out = {}
     for key, (feats, faults) in features.items():
-        latent = cohort.maneuver_intercept + bias - cohort.maneuver_effort_weight * feats[:, 0] - w_d * feats[:, 1]
+        slow = np.maximum((key[0] / m_exp) ** cohort.vigor_exponent - 1.0, 0.0)
+        latent = (
+            cohort.maneuver_intercept
+            + bias
+            - cohort.maneuver_effort_weight * feats[:, 0]
+            - w_d * feats[:, 1]
+            - cohort.maneuver_slowness_weight * slow
+        )
         prob = _score_distribution(latent, cohort.maneuver_noise_sd)
         prob[faults] = np.eye(5)[0]  # a faulted run rates -2
         mix = prob.mean(axis=0)

@@ -90,6 +90,11 @@ class Cohort:
     maneuver_difficulty_log_sd : float
         Between-subject log-SD of the difficulty weight (fitted): each subject's optimal
         m1 differs.
+    maneuver_slowness_weight : float, default 2.0
+        Cost of a reach slower than the operator's own: ``slowness_weight *
+        ((m1 / expected inertia) ** vigor_exponent - 1)`` for an inertia above the
+        expected one (assumed: a reach twice as long costs 2 points; no cell of Table 2
+        is slowed, so it cannot be fitted there).
     maneuver_noise_sd, maneuver_bias_sd : float
         Trial noise and per-subject leniency on the latent score (fitted).
     performance_force_weight, performance_accel_weight : float, default 1.5, 1.5
@@ -139,6 +144,7 @@ class Cohort:
     maneuver_effort_weight: float = FITTED["maneuver_effort_weight"]
     maneuver_difficulty_weight: float = FITTED["maneuver_difficulty_weight"]
     maneuver_difficulty_log_sd: float = FITTED["maneuver_difficulty_log_sd"]
+    maneuver_slowness_weight: float = 2.0
     maneuver_noise_sd: float = FITTED["maneuver_noise_sd"]
     maneuver_bias_sd: float = FITTED["maneuver_bias_sd"]
     performance_force_weight: float = 1.5

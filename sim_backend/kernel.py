@@ -917,8 +917,8 @@ def _lanes_vector_pass(W, C):
         rw = W[_RW * LANES + j]
         fo = fo * W[_FTR * LANES + j] if rw == 1.0 else fo
         fo = 0.0 if rw == 2.0 else fo
-        operator = C[_CMODE * LANES + j] == 1.0
-        f = fo if operator else W[_FTR * LANES + j]
+        closed_loop = C[_CMODE * LANES + j] == 1.0
+        f = fo if closed_loop else W[_FTR * LANES + j]
         W[_F * LANES + j] = f
         adv = t >= C[_CONSET * LANES + j] and s < 1.0
         s_new = s + om * dt
@@ -927,7 +927,7 @@ def _lanes_vector_pass(W, C):
         W[_SOP * LANES + j] = s_new if adv else s
         trel = t + C[_CHOLD * LANES + j] if done else W[_TREL * LANES + j]
         W[_TREL * LANES + j] = trel
-        W[_TQ * LANES + j] = trel + C[_CRAMP * LANES + j] if operator else W[_TQ * LANES + j]
+        W[_TQ * LANES + j] = trel + C[_CRAMP * LANES + j] if closed_loop else W[_TQ * LANES + j]
         # step 4, the controller's first RK4 stage
         k1v = (f - C[_CR * LANES + j] * _tanh_vec(vd * C[_CIVE * LANES + j])) * W[_IA * LANES + j]
         W[_K1 * LANES + j] = k1v

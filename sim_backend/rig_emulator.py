@@ -5,7 +5,7 @@ inverse of the rig profile's calibration, so a host drives it exactly as it woul
 real bridge. Faults can be injected (dropped, duplicated, delayed datagrams, a stall, a
 servo alarm) to test the host's accounting.
 
-    python -m sim_backend.rig_emulator --port 5005 [--subject-seed 3] [--box medium]
+    python -m sim_backend.rig_emulator --port 5005 [--subject-seed 3] [--box medium] [--law JSON]
         [--drop-every K] [--duplicate-every K] [--delay-every K --delay-ms D]
         [--stall-after S] [--fault-after S] [--exit-after S]
 
@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from .params import AssistParams
+from .params import AssistParams, law_from_dict
 from .rig_calibration import Calibration, RigProfile
 from .simulated_rig import SimulatedRig
 from .wire import (
@@ -322,11 +322,12 @@ class RigEmulator:
 
 def _build_rig(args: argparse.Namespace) -> Any:
     params = AssistParams(servo_tau=args.servo_tau, dt=args.dt)
+    law = law_from_dict(json.loads(args.law)) if args.law else None
     if args.force_trace:
         path = args.force_trace
         samples = np.load(path) if path.endswith(".npy") else np.loadtxt(path, delimiter=",", ndmin=1)
         return SimulatedRig.from_spec({"force_trace": np.ravel(samples).tolist()}, params)
-    return SimulatedRig.from_spec({"subject_seed": args.subject_seed, "box": args.box}, params)
+    return SimulatedRig.from_spec({"subject_seed": args.subject_seed, "box": args.box}, params, law)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -350,6 +351,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--subject-seed", type=int, default=0)
     ap.add_argument("--box", default="medium", choices=("small", "medium", "large"))
     ap.add_argument("--force-trace", help="a .npy or one-column .csv of forces (N) per step")
+    ap.add_argument(
+        "--law",
+        help="the mass law the virtual operator feels, as JSON (a law's to_dict(); default: the inertia it expects)",
+    )
     ap.add_argument("--profile", help="rig profile as JSON text or a path to a JSON file")
     ap.add_argument("--servo-tau", type=float, default=0.01)
     ap.add_argument("--dt", type=float, default=0.001)

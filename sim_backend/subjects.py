@@ -295,10 +295,12 @@ class VirtualSubject:
         """This subject's noise-free maneuverability for a trial: the objective its ratings follow.
 
         ``maneuver_intercept + bias - maneuver_effort_weight * effort - w_d *
-        difficulty`` with the subject's own difficulty weight ``w_d``
-        (`trial_effort_and_difficulty`). Effort grows with m1, difficulty falls with it
-        and grows with m2: each subject has an optimal inertia for a given m2
-        (docs/sim_backend.md, "Ratings").
+        difficulty - maneuver_slowness_weight * slowness`` with the subject's own
+        difficulty weight ``w_d`` (`trial_effort_and_difficulty`); slowness is how much
+        longer than its own the reach is, by the vigor law (0 while the felt inertia is
+        within the expected one). Effort grows with m1, difficulty falls with it and
+        grows with m2: each subject has an optimal inertia for a given m2
+        (docs/sim_backend.md, "Ratings and perceived weight").
 
         Parameters
         ----------
@@ -322,7 +324,19 @@ class VirtualSubject:
             + self.parameters["maneuver_bias"]
             - c.maneuver_effort_weight * effort
             - self.parameters["difficulty_weight"] * difficulty
+            - c.maneuver_slowness_weight * self._slowness(result)
         )
+
+    def _slowness(self, result: SimResult) -> float:
+        # how much longer than its own the reach is, by the vigor law: the mean over the
+        # moving samples of (m1 / expected inertia) ** vigor_exponent - 1 where positive
+        m1 = np.asarray(result.m1, dtype=np.float64)
+        v = np.abs(np.asarray(result.v, dtype=np.float64))
+        peak = float(v.max()) if v.size else 0.0
+        if not peak > 0:
+            return 0.0
+        ratio = m1[v > 0.05 * peak] / self.parameters["expected_inertia"]
+        return float(np.mean(np.maximum(ratio**self.cohort.vigor_exponent - 1.0, 0.0)))
 
     def assist_objective(self, params: AssistParams, law: MassLaw, duration: float = 5.0) -> float:
         """The true objective of an assist setting for this subject (for assist optimization).
