@@ -785,7 +785,7 @@ def _flush_vec(s):
 
 
 @_kernel(inline="always")
-def _lane_start(j, i, P, L, modes, fs_len, S, ns, W, C, LC, kk, trial, trig, ton):
+def _lane_start(j, i, P, L, modes, fs_len, S, ns, W, C, LC, kk, trial, trig, ton, vbuf):
     # trial i into lane j: its constants, the state at rest, no peaks yet
     dt = P[i, 0]
     mode = modes[i]
@@ -832,6 +832,25 @@ def _lane_start(j, i, P, L, modes, fs_len, S, ns, W, C, LC, kk, trial, trig, ton
     trial[j] = i
     trig[j] = False
     ton[j] = 0.0
+    if mode == 1:
+        # An exact shortcut: before the operator's onset every sample is at rest with
+        # zero force (s = 0 gives a zero plan, the percept waits for contact), so the
+        # lane starts at the onset's sample with the peaks of those samples (0, at
+        # sample 0) and their zero velocities kept for the movement onset.
+        onset = S[i, 0]
+        k0 = max(0, int(onset / dt))
+        while k0 * dt < onset:
+            k0 += 1
+        while k0 > 0 and (k0 - 1) * dt >= onset:
+            k0 -= 1
+        if 0 < k0 < ns[i]:
+            for q in range(k0):
+                vbuf[j, q] = 0.0
+            kk[j] = k0
+            W[_PF * LANES + j] = 0.0
+            W[_PVL * LANES + j] = 0.0
+            W[_PAC * LANES + j] = 0.0
+            W[_PDS * LANES + j] = 0.0
 
 
 @_kernel(inline="always")
@@ -1066,7 +1085,7 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
     active = 0
     for j in range(LANES):
         if nxt < ntask:
-            _lane_start(j, tasks[nxt], P, L, modes, fs_len, S, ns, W, C, LC, kk, trial, trig, ton)
+            _lane_start(j, tasks[nxt], P, L, modes, fs_len, S, ns, W, C, LC, kk, trial, trig, ton, vbuf)
             nxt += 1
             active += 1
         else:
@@ -1124,7 +1143,7 @@ def _run_lanes(tasks, P, L, modes, fs_flat, fs_off, fs_len, S, ns, vbuf, out_m, 
             out_step[i] = k + 1 if code != 0 else -1
             out_ton[i] = ton[j] if trig[j] else np.nan
             if nxt < ntask:
-                _lane_start(j, tasks[nxt], P, L, modes, fs_len, S, ns, W, C, LC, kk, trial, trig, ton)
+                _lane_start(j, tasks[nxt], P, L, modes, fs_len, S, ns, W, C, LC, kk, trial, trig, ton, vbuf)
                 nxt += 1
             else:
                 trial[j] = -1
