@@ -73,3 +73,17 @@ def test_simulated_rig_stops_driving_the_servo():
     rig.stop()
     rig.write(0.1)
     assert rig.read()[1] == x
+
+
+def test_simulated_operator_feels_the_law_of_the_spec_or_its_expected_inertia():
+    # a spec's "law" is what the virtual operator feels; without any law (an emulator
+    # that does not know the host's) it feels the inertia it expects
+    vs = VirtualSubject(3, box="medium")
+    ref = simulate(PARAMS, ConstantMass(0.5), vs, 2.0)
+    spec = {"kind": "sim", "subject_seed": 3, "box": "medium", "law": ConstantMass(0.5).to_dict()}
+    rig = make_rig(spec, PARAMS, ExponentialMass(0.5, 6.0, 6.0))  # the spec's law wins
+    rec = run_trial(rig, PARAMS, ConstantMass(0.5), 2.0, paced=False)
+    np.testing.assert_array_equal(rec.result.force, ref.force)
+    blind = run_trial(SimulatedRig(vs, PARAMS), PARAMS, ConstantMass(0.5), 2.0, paced=False)
+    assert blind.fault is None and not np.array_equal(blind.result.force, ref.force)
+    assert blind.provenance["felt_law"] is None and rec.provenance["felt_law"] == ConstantMass(0.5).to_dict()
