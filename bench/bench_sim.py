@@ -18,28 +18,32 @@ BATCH_REPEATS = 5
 
 
 def python_baseline(params: AssistParams, m1: float, sp: np.ndarray, duration: float) -> list[float]:
-    """The same sampled model (DOMAIN.md) as a plain-Python RK4 loop, with the same
-    virtual-subject force; the baseline the compiled kernel is measured against."""
+    """The same sampled model (docs/model.md) as a plain-Python RK4 loop under a constant m1,
+    with the same virtual operator (sim_backend.operator_model); the baseline the compiled
+    kernel is measured against."""
     dt, G, tau, ve = params.dt, params.gain, params.servo_tau, params.v_eps
     r = params.mu * params.m2 * params.g
-    onset, T, D, K, B, mff, trel, ramp = (float(v) for v in sp)
+    onset, inv_t, D, K, B, hold, ramp, m_exp, gam, p_tau, r_ff, inv_vff = (float(v) for v in sp)
+    alpha = -math.expm1(-dt / p_tau)
     n = round(duration / dt)
     xd = vd = x = v = 0.0
+    s, p, trel = 0.0, -1.0, math.inf
     xs = []
     for k in range(n + 1):
         t = k * dt
-        s = (t - onset) / T
-        if s <= 0:
-            xp = vp = ap = 0.0
-        elif s >= 1:
-            xp, vp, ap = D, 0.0, 0.0
-        else:
-            xp = D * s**3 * (10 - 15 * s + 6 * s * s)
-            vp = D / T * s * s * (30 - 60 * s + 30 * s * s)
-            ap = D / (T * T) * s * (60 - 180 * s + 120 * s * s)
-        f = mff * ap + K * (xp - x) + B * (vp - v)
+        if t >= onset:
+            p = m1 if p < 0 else p + alpha * (m1 - p)
+        om = ((m_exp / p) ** gam if p > m_exp else 1.0) * inv_t
+        xp = D * s**3 * (10 - 15 * s + 6 * s * s)
+        vp = D * om * s * s * (30 - 60 * s + 30 * s * s)
+        ap = D * om * om * s * (60 - 180 * s + 120 * s * s)
+        f = max(p, 0.0) * ap + r_ff * min(1.0, vp * inv_vff) + K * (xp - x) + B * (vp - v)
         if t >= trel:
             f = f * 0.5 * (1 + math.cos(math.pi * (t - trel) / ramp)) if t < trel + ramp else 0.0
+        if t >= onset and s < 1.0:
+            s += om * dt
+            if s >= 1.0:
+                s, trel = 1.0, t + hold
         vc = vd + G * (xd - x)
         xs.append(x)
         if k == n:
@@ -137,17 +141,21 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
     # This VM's speed drifts by up to ~60 % within minutes (other tenants on the host):
     # each configuration runs BATCH_REPEATS times, interleaved, and the table gives the
     # best run (as timeit does: interference only ever slows a run down) and the median.
-    t_ser, c_ser, t_pars = [], [], []
+    # The CPU time (process_time: all threads) is given beside the wall clock: it does not
+    # count the time other jobs hold the cores.
+    t_ser, c_ser, t_pars, c_pars = [], [], [], []
     for _ in range(BATCH_REPEATS):
         c0 = time.process_time()
         t0 = time.perf_counter()
         b = simulate_batch(ps, ls, ss, DURATION, parallel=False)
         t_ser.append(time.perf_counter() - t0)
         c_ser.append(time.process_time() - c0)
+        c0 = time.process_time()
         t0 = time.perf_counter()
         bp = simulate_batch(ps, ls, ss, DURATION)  # the default: parallel=True, all threads
         t_pars.append(time.perf_counter() - t0)
-    t_batch, c_batch, t_par = min(t_ser), min(c_ser), min(t_pars)
+        c_pars.append(time.process_time() - c0)
+    t_batch, c_batch, t_par, c_par = min(t_ser), min(c_ser), min(t_pars), min(c_pars)
     rate = len(b) / t_batch
     rate_med = len(b) / statistics.median(t_ser)
     faults = int(b.faulted.sum())
@@ -177,10 +185,10 @@ def measure() -> list[tuple[str, str, str, str, bool]]:
         (
             f"simulate_batch, 3,600 trials (100 subjects x 36 conditions), default (parallel, {threads} threads)",
             f"{rate_par:,.0f} trials/s best of {BATCH_REPEATS} ({t_par:.2f} s; median {rate_par_med:,.0f}/s; "
-            f"{faults} faults, identical metrics to serial: {same})",
+            f"{len(bp) / c_par:,.0f} trials per CPU-second; {faults} faults, identical metrics to serial: {same})",
             f"{rate:,.0f} trials/s best, {rate_med:,.0f} median (parallel=False); {1 / t_base:,.0f} trials/s (Python)",
-            ">= 5,000 trials/s",
-            rate_par >= 5000 and same,
+            ">= 8,000 trials/s",
+            rate_par >= 8000 and same,
         ),
         (
             "simulate_batch, same, parallel=False (one thread)",

@@ -14,7 +14,7 @@ from app.experiments import repository as repo
 from app.experiments.models import Experiment
 from app.experiments.schemas import ExperimentCreate, ExperimentPublic, ExperimentUpdate, PresetPublic
 from app.protocols import PRESETS, Protocol, UnknownPreset, get_preset
-from sim_backend.calibration import RigProfile
+from sim_backend.rig_calibration import RigProfile
 
 # Allowed status moves; a session's creation moves draft → active by itself.
 _TRANSITIONS = {("draft", "active"), ("active", "closed"), ("draft", "closed")}

@@ -19,7 +19,7 @@ import sim_backend
 from app import __version__
 from app.protocols import Protocol, derive_trial_seed, get_preset
 from sim_backend import AssistParams, Box, ConstantMass, ExponentialMass, trial_metrics
-from sim_backend.realtime import run_trial
+from sim_backend.trial_runner import run_trial
 
 SIGNAL_NAMES = ("t", "force", "xd", "vd", "x", "v", "vc", "m1", "a")
 # zlib over the float32 samples, signal-major: 9 rows of n values in SIGNAL_NAMES order.

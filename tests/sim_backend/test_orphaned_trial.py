@@ -21,10 +21,10 @@ from pathlib import Path
 import pytest
 
 from sim_backend import AssistParams
-from sim_backend.calibration import RigProfile
+from sim_backend.rig_calibration import RigProfile
 from sim_backend.rig_emulator import RigEmulator
 from sim_backend.simulated_rig import SimulatedRig
-from sim_backend.udp import CMD_STOP
+from sim_backend.wire import CMD_STOP
 
 PROFILE = RigProfile(tare_samples=50)
 
@@ -32,7 +32,7 @@ PARENT = textwrap.dedent(
     """
     import sys
     from sim_backend import AssistParams, ConstantMass
-    from sim_backend.realtime import TrialProcess
+    from sim_backend.trial_runner import TrialProcess
 
     spec = {"kind": "udp", "host": "127.0.0.1", "port": int(sys.argv[1]), "profile": eval(sys.argv[2]),
             "lost_after_s": 60.0}
