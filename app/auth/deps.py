@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hmac
+import logging
 from collections.abc import Iterator
 from typing import Annotated
 
@@ -14,8 +15,8 @@ from app.accounts.cookies import csrf_token_for_request
 from app.accounts.principal import Principal
 from app.auth import service
 from app.db import Database
-from app.deps import SAFE_METHODS, DbSession
-from app.errors import Forbidden, Unauthorized
+from app.deps import SAFE_METHODS
+from app.errors import Forbidden, ServiceBusy, Unauthorized
 from app.tablet.security import DEVICE_COOKIE, device_csrf_token
 from app.web.errors import LoginRequired
 
@@ -39,6 +40,8 @@ __all__ = [
     "require_user",
 ]
 
+log = logging.getLogger("assistlab.auth")
+
 CSRF_FAILED = "CSRF token missing or invalid"
 FORM_TYPES = ("application/x-www-form-urlencoded", "multipart/form-data")
 
@@ -54,48 +57,49 @@ def _bearer(request: Request) -> str | None:
     return value
 
 
-def get_principal(request: Request, db: DbSession) -> Principal | None:
+def get_principal(request: Request) -> Principal | None:
     """The caller from ``Authorization: Bearer`` or the session cookie; None if anonymous.
 
     An invalid bearer token is a 401; an unknown or expired cookie is anonymous.
     """
-
-    writing = request.method not in SAFE_METHODS
     cookie, bearer, device = (
         request.cookies.get(security.SESSION_COOKIE),
         _bearer(request),
         request.cookies.get(DEVICE_COOKIE),
     )
-    if not writing:
-        principal = service.resolve_principal(db, cookie, bearer, touch=False, device_token=device)
-        _touch_after_read(request, principal, writing)
-        return principal
     with _auth_read(request) as read_db:
         principal = service.resolve_principal(read_db, cookie, bearer, touch=False, device_token=device)
-    if principal is not None and principal.touch_due:
-        service.touch_principal(db, principal)
+    _touch(request, principal)
     return principal
 
 
 def _auth_read(request: Request):
-    # A write request's caller is looked up in a short read transaction of its own. On
-    # SQLite the request's write transaction takes the writers' turn at its first
-    # statement; were that the lookup, the turn would be held from this dependency across
-    # FastAPI's hand-offs to the handler's thread and back (measured under the lab load:
-    # an answer held it 6.9 ms at the median, 24 ms at p99, and the next writer waited).
-    # The lookup only reads, and a token revoked meanwhile is the same race as a token
-    # revoked just after the request.
+    # The caller is looked up in a short read transaction of its own, whose connection is
+    # back in the pool before this dependency returns: no request holds a pooled
+    # connection across FastAPI's hand-off to another thread-pool slot (the access
+    # dependency's, the handler's). Were the lookup the request's own session, a burst of
+    # requests would each hold one connection while waiting for a thread and a second
+    # connection, and the pool would deadlock (every checkout waiting for its timeout).
+    # On SQLite a write request's own transaction would also take the writers' turn at
+    # the lookup and hold it into the handler. A token revoked between the lookup and the
+    # handler is the same race as a token revoked just after the request.
     database: Database = request.app.state.database
     return database.unit_of_work(write=False)
 
 
-def _touch_after_read(request: Request, principal: Principal | None, writing: bool) -> None:
-    if principal is not None and principal.touch_due and not writing:
-        # A GET's session is read-only (deferred BEGIN on SQLite); stamp last-seen in a
-        # short write transaction of its own instead of upgrading the read.
-        database: Database = request.app.state.database
+def _touch(request: Request, principal: Principal | None) -> None:
+    # The last-seen stamp is bookkeeping: it is written in a short write transaction of
+    # its own, after the lookup's connection went back to the pool (one connection at a
+    # time per request), and a stamp that finds the database busy is skipped (the next
+    # request writes it) rather than failing the request.
+    if principal is None or not principal.touch_due:
+        return
+    database: Database = request.app.state.database
+    try:
         with database.unit_of_work() as write_db:
             service.touch_principal(write_db, principal)
+    except ServiceBusy:
+        log.info("last-seen stamp skipped: the database is busy")
 
 
 async def _submitted_csrf_token(request: Request) -> str | None:
@@ -145,7 +149,7 @@ async def _submitted_csrf_for_write(request: Request) -> str | None:
 
 
 def require_subject(
-    request: Request, db: DbSession, submitted: Annotated[str | None, Depends(_submitted_csrf_for_write)]
+    request: Request, submitted: Annotated[str | None, Depends(_submitted_csrf_for_write)]
 ) -> Principal:
     """A paired subject tablet (its device cookie only); its writes must carry its CSRF token.
 
@@ -154,23 +158,18 @@ def require_subject(
     A plain ``def``: FastAPI runs it in the thread pool, off the event loop.
     """
 
-    writing = request.method not in SAFE_METHODS
     device_token = request.cookies.get(DEVICE_COOKIE)
-    if writing and device_token:
+    principal = None
+    if device_token:
         with _auth_read(request) as read_db:  # see _auth_read
             principal = service.resolve_subject_principal(read_db, device_token)
-    else:
-        principal = service.resolve_subject_principal(db, device_token) if device_token else None
     if principal is None:
         raise Unauthorized("this tablet is not paired with a session")
-    if writing:
+    if request.method not in SAFE_METHODS:
         expected = device_csrf_token(request.app.state.secret_key, device_token or "")
         if not submitted or not hmac.compare_digest(expected, submitted):
             raise Forbidden(CSRF_FAILED)
-        if principal.touch_due:
-            service.touch_principal(db, principal)
-    else:
-        _touch_after_read(request, principal, writing)
+    _touch(request, principal)
     return principal
 
 
