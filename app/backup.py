@@ -122,7 +122,9 @@ def _check_assistlab_database(engine: Engine, what: str) -> str:
         report = verify(db)
     if not report.ok:
         raise BackupError(
-            f"{what}: its audit chain is broken at event {report.broken_seq} ({report.reason}); nothing restored"
+            f"{what}: its audit chain is broken at "
+            f"{'an unsealed event' if report.broken_seq is None else f'event {report.broken_seq}'} "
+            f"({report.reason}); nothing restored"
         )
     return revision
 

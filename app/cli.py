@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import time
 from pathlib import Path
 
 from app.config import InsecureSettings, get_settings
@@ -122,20 +123,60 @@ def cmd_member(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_audit_verify(args: argparse.Namespace) -> int:
-    from app.audit.service import verify
+def _seal_all(database) -> None:
+    """Seal every pending event (PostgreSQL: waits its turn if a server's sealer is sealing)."""
+    from app.audit.service import has_pending, seal_pending
 
+    deadline = time.monotonic() + 30
+    while True:
+        with database.unit_of_work(write=True) as db:
+            seal_pending(db)
+        with database.unit_of_work(write=False) as db:
+            if not has_pending(db) or time.monotonic() > deadline:
+                return
+        time.sleep(0.1)
+
+
+def cmd_audit_verify(args: argparse.Namespace) -> int:
+    from app.audit.service import BadCheckpoint, chain_key, parse_checkpoint, verify
+
+    against = None
+    if args.against is not None:
+        text = Path(args.against).read_text() if Path(args.against).is_file() else args.against
+        try:
+            against = parse_checkpoint(text, chain_key())
+        except BadCheckpoint as exc:
+            print(f"--against: {exc}", file=sys.stderr)
+            return 2
     with _database().unit_of_work(write=False) as db:
-        report = verify(db)
+        report = verify(db, against=against)
     if report.ok:
-        print(f"audit chain ok: {report.checked} events verified")
+        pending = f" ({report.pending} written, not yet sealed)" if report.pending else ""
+        since = f"; the checkpoint's head (event {against.seq}) is intact" if against is not None else ""
+        print(f"audit chain ok: {report.checked} events verified{pending}{since}")
         return 0
+    where = f"event {report.broken_seq}" if report.broken_seq is not None else "an unsealed event"
     print(
-        f"audit chain BROKEN at event {report.broken_seq}: {report.reason} "
-        f"({report.checked} events before it verified)",
+        f"audit chain BROKEN at {where}: {report.reason} ({report.checked} events before it verified)",
         file=sys.stderr,
     )
     return 1
+
+
+def cmd_audit_checkpoint(args: argparse.Namespace) -> int:
+    from app.audit.service import chain_key, checkpoint
+
+    database = _database()
+    _seal_all(database)
+    with database.unit_of_work(write=False) as db:
+        head = checkpoint(db)
+    print(head.token(chain_key()))
+    print(
+        f"checkpoint of event {head.seq}: keep this line outside the server; "
+        "`assistlab audit verify --against LINE` finds events removed or rewritten since",
+        file=sys.stderr,
+    )
+    return 0
 
 
 def cmd_backup(args: argparse.Namespace) -> int:
@@ -317,8 +358,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("audit", help="audit log tools")
     audit_sub = p.add_subparsers(dest="audit_command", required=True)
-    v = audit_sub.add_parser("verify", help="verify the hash chain; report the first broken link")
+    v = audit_sub.add_parser("verify", help="verify the keyed chain; report the first broken link")
+    v.add_argument(
+        "--against", metavar="CHECKPOINT", help="a line printed by `audit checkpoint` (or a file holding it)"
+    )
     v.set_defaults(func=cmd_audit_verify)
+    c = audit_sub.add_parser("checkpoint", help="print the chain's signed head, for `verify --against`")
+    c.set_defaults(func=cmd_audit_checkpoint)
 
     p = sub.add_parser("backup", help="write a consistent copy of the database while it is in use")
     p.add_argument("path", type=Path)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import secrets
+import time
 from functools import lru_cache
 from pathlib import Path
 from typing import Literal
@@ -38,6 +40,10 @@ class Settings(BaseSettings):
 
     database_url: str = "sqlite:///./var/assistlab.db"
     secret_key: SecretStr | None = None
+    # The key of the audit chain's HMACs; unset: a random key in DATA_DIR/audit_key (0600).
+    # It lives outside the database so that whoever can write the database cannot forge
+    # the chain; back it up apart from the database backups.
+    audit_key: SecretStr | None = None
     data_dir: Path = Path("./var")
     environment: Literal["development", "production", "test"] = "development"
     # Cookies get the Secure flag when the request arrived over https (directly or via a
@@ -98,6 +104,34 @@ class Settings(BaseSettings):
         path.write_text(value + "\n")
         path.chmod(0o600)
         return value
+
+    def resolved_audit_key(self) -> bytes:
+        """Return the audit chain's key: ASSISTLAB_AUDIT_KEY, else DATA_DIR/audit_key.
+
+        The file is created once, 0600, with 32 random bytes (hex); two processes starting
+        together create it at most once (O_EXCL) and both read the same key.
+        """
+        if self.audit_key is not None:
+            value = self.audit_key.get_secret_value().strip()
+            if len(value) < 32:
+                raise InsecureSettings("ASSISTLAB_AUDIT_KEY must be at least 32 characters")
+            return value.encode()
+        path = self.data_dir / "audit_key"
+        if not path.exists():
+            self.data_dir.mkdir(parents=True, exist_ok=True)
+            try:
+                fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            except FileExistsError:
+                pass
+            else:
+                with os.fdopen(fd, "w") as f:
+                    f.write(secrets.token_hex(32) + "\n")
+        for _ in range(50):  # another process may have created it and not yet written it
+            value = path.read_text().strip()
+            if value:
+                return value.encode()
+            time.sleep(0.01)
+        raise InsecureSettings(f"{path} is empty: delete it or set ASSISTLAB_AUDIT_KEY")
 
 
 @lru_cache

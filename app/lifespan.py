@@ -1,5 +1,5 @@
 """What each server process starts and stops around its requests: the trial runner and
-its lost-run watchdog, and (when serving) the worker's warm-up."""
+its lost-run watchdog, the audit chain's sealer, and (when serving) the worker's warm-up."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from contextlib import AbstractAsyncContextManager, asynccontextmanager
 from fastapi import FastAPI
 
 from app import storage
+from app.audit.sealer import ChainSealer
 from app.config import Settings
 from app.db import Database
 from app.sessions.rig import RigConfig, warm_up
@@ -63,12 +64,15 @@ def make_lifespan(
             app.state.runner = runner
             runner.recover()
             runner.start_watchdog(lost_run_check_interval_s(settings))
+            sealer = ChainSealer(database)
+            sealer.start()
             if serving:
                 prepare_worker()
             try:
                 yield
             finally:
                 runner.shutdown()
+                sealer.stop()
                 if getattr(app.state, "runner", None) is runner:
                     # no trial is handed to a runner that has stopped: the app gets back the
                     # runner of an outer lifespan, if one is still running, or none (503)

@@ -15,6 +15,8 @@ from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
 PG_URL = os.environ.get("ASSISTLAB_TEST_DATABASE_URL")
+# One audit key for the test run: the CLI's subprocesses and this process sign the same chain.
+os.environ.setdefault("ASSISTLAB_AUDIT_KEY", "test-audit-key-" + "k" * 40)
 _counter = itertools.count()
 
 

@@ -1,4 +1,4 @@
-"""The audit_events table: one row per write, chained by SHA-256."""
+"""The audit_events table: one row per write, each with its own HMAC, linked into one keyed chain."""
 
 from __future__ import annotations
 
@@ -14,9 +14,8 @@ from app.db import Base, JSONType, UTCDateTime
 class AuditEvent(Base):
     __tablename__ = "audit_events"
 
-    # seq is assigned by the writer (previous seq + 1) under the chain lock, so the
-    # content hashed never depends on a database-generated value.
-    seq: Mapped[int] = mapped_column(primary_key=True, autoincrement=False)
+    # The order of writing; gaps are rolled-back transactions.
+    id: Mapped[int] = mapped_column(primary_key=True)
     at: Mapped[dt.datetime] = mapped_column(UTCDateTime())
     actor: Mapped[str] = mapped_column(String(120))
     action: Mapped[str] = mapped_column(String(60))
@@ -24,6 +23,11 @@ class AuditEvent(Base):
     entity_id: Mapped[str | None] = mapped_column(String(120))
     before: Mapped[Any | None] = mapped_column(JSONType)
     after: Mapped[Any | None] = mapped_column(JSONType)
-    prev_hash: Mapped[str] = mapped_column(String(64))
-    hash: Mapped[str] = mapped_column(String(64), unique=True)
     note: Mapped[str | None] = mapped_column(Text)
+    # HMAC of the event's content, computed by the writer (no lock needed).
+    mac: Mapped[str] = mapped_column(String(64), unique=True)
+    # The chain: position (1, 2, …), the previous link and this link, set when the event
+    # is sealed (SQLite: by the writer; PostgreSQL: by the sealer, in commit order).
+    seq: Mapped[int | None] = mapped_column(unique=True)
+    prev_hash: Mapped[str | None] = mapped_column(String(64))
+    hash: Mapped[str | None] = mapped_column(String(64), unique=True)
