@@ -1,8 +1,13 @@
 """Load benchmark: the real server under a lab's load, then a ramp to saturation (`make bench-load`).
 
 For each backend (SQLite file, then a PostgreSQL database of its own on 127.0.0.1:5432):
-a fresh database holding a 10-subject study, `assistlab serve --workers 2` on loopback, then
+a fresh database holding a 10-subject study (and 100 paired tablets of a burst study),
+`assistlab serve --workers N` on loopback (2 on SQLite, 4 on PostgreSQL unless --workers), then
 
+- burst: 300 simultaneous requests carrying made-up cookies (401 expected), then 100
+  paired tablets polling their state at the same moment (200 expected), while a probe
+  asks `/healthz` every 50 ms. Target: no 5xx, every answer within 10 s, `/healthz`
+  within 1 s throughout;
 - lab load: 50 tablets answering about every 2 s each (Poisson arrivals, one idempotency
   key per prompt, 5 % of arrivals a retry of an earlier answer) and 5 dashboards polling
   the session JSON and the session page every second and running the next trial when
@@ -11,13 +16,16 @@ a fresh database holding a 10-subject study, `assistlab serve --workers 2` on lo
 - stress: the same with the total answer rate ramped step by step until the answer
   p99 passes 50 ms or an error appears; the last step within target is the saturation
   rate. CPU time of the server processes, of this load generator and of the whole machine
-  is measured per step, to say what limits it.
+  is measured per step, to say what limits it. Targets: >= 200 answers/s on PostgreSQL
+  (4 workers), >= 100 on SQLite, nothing lost or doubled.
 
 After each phase the database is checked: exactly one row per acknowledged key, none
 doubled. The generator is bounded in time and requests and stops by itself; loopback only.
 Answers go to the JSON API (POST /api/v1/trials/{id}/responses, bearer token).
 
-    python -m bench.load [--quick] [--backend sqlite|postgresql|both] [--lab-seconds 60]
+Every figure is printed beside the same run's idle baseline (one request at a time).
+
+    python -m bench.load [--quick] [--backend sqlite|postgresql|both] [--workers N] [--lab-seconds 60]
 """
 
 from __future__ import annotations
@@ -39,7 +47,16 @@ from pathlib import Path
 
 import httpx
 
+# This process seeds the study and verifies the chain; the server signs it: one audit key.
+os.environ.setdefault("ASSISTLAB_AUDIT_KEY", "bench-load-audit-key-" + "a" * 40)
+
 TARGET_P99_MS = 50.0
+TARGET_SATURATION = {"sqlite": 100.0, "postgresql": 200.0}  # answers/s within TARGET_P99_MS
+DEFAULT_WORKERS = {"sqlite": 2, "postgresql": 4}
+N_BURST_UNAUTHENTICATED = 300
+N_BURST_TABLETS = 100
+HEALTHZ_TARGET_MS = 1000.0
+BURST_TIMEOUT_S = 10.0
 N_SUBJECTS = 10
 N_TABLETS = 50
 N_DASHBOARDS = 5
@@ -67,9 +84,12 @@ def _protocol() -> dict:
     return doc
 
 
-def seed_study(url: str) -> tuple[str, list[int]]:
-    """Migrate a fresh database and create the experimenter, the experiment and 10 sessions."""
+def seed_study(url: str, data_dir: Path) -> tuple[str, list[int], list[str]]:
+    """Migrate a fresh database and create the experimenter (owner of the experiment), the
+    experiment and its 10 sessions, and a burst study of 100 sessions, each with a paired
+    tablet; returns the API token, the session ids and the tablets' device tokens."""
     from app.accounts import service as accounts
+    from app.config import Settings
     from app.db import Database
     from app.experiments import service as experiments
     from app.experiments.schemas import ExperimentCreate
@@ -79,23 +99,36 @@ def seed_study(url: str) -> tuple[str, list[int]]:
     from app.sessions.schemas import SessionCreate
     from app.subjects import service as subjects
     from app.subjects.schemas import SubjectCreate
+    from app.tablet import service as tablets
 
     upgrade(url)
     db = Database(url)
+    settings = Settings(database_url=url, data_dir=data_dir, environment="test")
     try:
         with db.unit_of_work() as s:
-            accounts.create_user(s, "bench", "bench-password-1", "experimenter", actor="bench")
+            user = accounts.create_user(s, "bench", "bench-password-1", "experimenter", actor="bench")
             _t, token = accounts.create_api_token(s, "bench", name="load", actor="bench")
+            protocol = Protocol.model_validate(_protocol())
             e = experiments.create_experiment(
-                s, ExperimentCreate(name="Load study", protocol=Protocol.model_validate(_protocol())), actor="bench"
+                s, ExperimentCreate(name="Load study", protocol=protocol), actor="bench", owner_id=user.id
             )
             ids = []
             for i in range(N_SUBJECTS):
                 subject = subjects.create_subject(s, SubjectCreate(code=f"L{i + 1:02d}"), actor="bench")
                 ids.append(sessions.create_session(s, e.id, SessionCreate(subject_id=subject.id), actor="bench").id)
+            burst = experiments.create_experiment(
+                s, ExperimentCreate(name="Burst study", protocol=protocol), actor="bench", owner_id=user.id
+            )
+            devices = []
+            for i in range(N_BURST_TABLETS):
+                subject = subjects.create_subject(s, SubjectCreate(code=f"B{i + 1:03d}"), actor="bench")
+                sid = sessions.create_session(s, burst.id, SessionCreate(subject_id=subject.id), actor="bench").id
+                _p, pairing_token, _code = tablets.create_pairing(s, sid, actor="bench")
+                _d, device_token = tablets.exchange_token(s, pairing_token, "bench", "127.0.0.1", settings=settings)
+                devices.append(device_token)
     finally:
         db.dispose()
-    return token, ids
+    return token, ids, devices
 
 
 def check_database(url: str, acked: dict[str, tuple[int, int]], prefix: str) -> dict:
@@ -141,7 +174,9 @@ def audit_verify(url: str) -> str:
             report = verify(s)
     finally:
         db.dispose()
-    return f"{report.checked} events, whole" if report.ok else f"BROKEN at seq {report.broken_seq}: {report.reason}"
+    if not report.ok:
+        return f"BROKEN at seq {report.broken_seq}: {report.reason}"
+    return f"{report.checked} events, whole ({report.head} sealed, {report.pending} awaiting the sealer)"
 
 
 # -- the server -----------------------------------------------------------------------------
@@ -154,9 +189,9 @@ def _free_port() -> int:
 
 
 class Server:
-    """`assistlab serve --workers 2` on a free loopback port."""
+    """`assistlab serve --workers N` on a free loopback port."""
 
-    def __init__(self, url: str, data_dir: Path, workers: int = 2):
+    def __init__(self, url: str, data_dir: Path, workers: int):
         self.port = _free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         env = dict(
@@ -513,6 +548,7 @@ def idle_baseline(base_url: str, token: str, boards: list[Board], acked: dict, n
     with phase.client() as http:
         for board in boards:
             for _ in range(3):
+                phase.timed(http, "GET /healthz", "GET", "/healthz")
                 phase.timed(http, "GET session", "GET", f"/api/v1/sessions/{board.session_id}")
                 phase.timed(http, "GET session page", "GET", f"/sessions/{board.session_id}")
         done = 0
@@ -536,6 +572,137 @@ def idle_baseline(base_url: str, token: str, boards: list[Board], acked: dict, n
             board.acked(trial_id)
             done += 1
     return phase.rec.latencies
+
+
+# -- the burst ------------------------------------------------------------------------------
+
+
+class HealthProbe:
+    """Asks `/healthz` every 50 ms on a connection of its own while a burst runs."""
+
+    def __init__(self, base_url: str):
+        self.base_url = base_url
+        self.latencies: list[float] = []
+        self.failures: Counter = Counter()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        with httpx.Client(base_url=self.base_url, timeout=30.0) as http:
+            while not self._stop.is_set():
+                t0 = time.perf_counter()
+                try:
+                    r = http.get("/healthz")
+                    if r.status_code != 200:
+                        self.failures[str(r.status_code)] += 1
+                except httpx.HTTPError as exc:
+                    self.failures[type(exc).__name__] += 1
+                self.latencies.append((time.perf_counter() - t0) * 1000)
+                self._stop.wait(0.05)
+
+    def __enter__(self) -> HealthProbe:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        time.sleep(0.3)  # a few more probes after the burst
+        self._stop.set()
+        self._thread.join(timeout=35)
+
+
+def burst(base_url: str, requests: list[tuple[str, dict[str, str], int]]) -> dict:
+    """Send every request at the same moment, each on a new connection of its own.
+
+    ``requests``: (path, cookies, expected status). Returns the latencies, the statuses
+    that were not the expected one, the count of 5xx, and the /healthz probe meanwhile.
+    """
+    barrier = threading.Barrier(len(requests) + 1)
+    latencies: list[float] = []
+    unexpected: Counter = Counter()
+    lock = threading.Lock()
+    done: list[int] = []
+
+    def one(path: str, cookies: dict[str, str], expected: int) -> None:
+        with httpx.Client(base_url=base_url, cookies=cookies, timeout=BURST_TIMEOUT_S) as http:
+            try:
+                barrier.wait(timeout=60)
+            except threading.BrokenBarrierError:
+                return
+            t0 = time.perf_counter()
+            try:
+                status = http.get(path).status_code
+            except httpx.HTTPError as exc:
+                status = type(exc).__name__
+            ms = (time.perf_counter() - t0) * 1000
+        with lock:
+            done.append(1)
+            if isinstance(status, int):
+                latencies.append(ms)
+            if status != expected:
+                unexpected[f"{path} {status}"] += 1
+
+    threads = [threading.Thread(target=one, args=r, daemon=True) for r in requests]
+    for t in threads:
+        t.start()
+    with HealthProbe(base_url) as probe:
+        t0 = time.perf_counter()
+        barrier.wait(timeout=60)
+        for t in threads:
+            t.join(timeout=BURST_TIMEOUT_S + 30)
+        elapsed = time.perf_counter() - t0
+    five_xx = sum(n for k, n in unexpected.items() if k.rsplit(" ", 1)[1].startswith("5"))
+    return {
+        "n": len(requests),
+        "answered": len(latencies),
+        "elapsed": elapsed,
+        "latencies": latencies,
+        "unexpected": unexpected,
+        "unfinished": len(requests) - len(done),
+        "5xx": five_xx,
+        "healthz": probe.latencies,
+        "healthz_failures": probe.failures,
+    }
+
+
+def burst_phase(base_url: str, devices: list[str], out: list[str], backend: str, idle_healthz_p50: float) -> dict:
+    """300 made-up cookies at once, then 100 paired tablets polling at once."""
+    from app.accounts.security import SESSION_COOKIE
+    from app.tablet.security import DEVICE_COOKIE
+
+    fake = [
+        ("/api/v1/auth/me", {SESSION_COOKIE: f"made-up-{i}"}, 401)
+        if i % 2 == 0
+        else ("/tablet/api/state", {DEVICE_COOKIE: f"made-up-{i}"}, 401)
+        for i in range(N_BURST_UNAUTHENTICATED)
+    ]
+    polls = [("/tablet/api/state", {DEVICE_COOKIE: d}, 200) for d in devices]
+    rows, worst = [], {"5xx": 0, "unexpected": 0, "healthz_max": 0.0, "slowest": 0.0}
+    for name, reqs in (
+        (f"{N_BURST_UNAUTHENTICATED} simultaneous made-up cookies (401)", fake),
+        (f"{len(polls)} simultaneous tablet polls (200)", polls),
+    ):
+        r = burst(base_url, reqs)
+        lat, hz = r["latencies"], r["healthz"]
+        unexpected = ", ".join(f"{k} ×{n}" for k, n in r["unexpected"].most_common(4)) or "none"
+        rows.append(
+            f"| {name} | {r['answered']}/{r['n']} | {r['elapsed']:.2f} | {pct(lat, 50):.0f} | {pct(lat, 99):.0f} | "
+            f"{max(lat, default=float('nan')):.0f} | {r['5xx']} | {unexpected} | {len(hz)} | {pct(hz, 99):.0f} | "
+            f"{max(hz, default=float('nan')):.0f} |"
+        )
+        worst["5xx"] += r["5xx"]
+        worst["unexpected"] += sum(r["unexpected"].values()) + r["unfinished"]
+        worst["healthz_max"] = max(worst["healthz_max"], max(hz, default=float("inf")))
+        worst["slowest"] = max(worst["slowest"], max(lat, default=float("inf")))
+    out.append(
+        f"### {backend}: burst (all at once, a new connection each; /healthz probed every 50 ms)\n\n"
+        "| burst | answered (HTTP) | all done s | p50 ms | p99 ms | max ms | 5xx | not the expected status | "
+        "/healthz probes | /healthz p99 ms | /healthz max ms |\n|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|\n"
+        + "\n".join(rows)
+        + f"\n\n/healthz idle p50 of this run: {idle_healthz_p50:.1f} ms; target during a burst: every probe "
+        f"within {HEALTHZ_TARGET_MS:.0f} ms, no 5xx, every request answered within {BURST_TIMEOUT_S:.0f} s\n"
+    )
+    print(out[-1], flush=True)
+    return worst
 
 
 # -- reporting ------------------------------------------------------------------------------
@@ -575,19 +742,19 @@ def answer_p99(phase: Phase) -> float:
     return pct(phase.rec.latencies.get("POST answer", []), 99)
 
 
-def limiting_factor(backend: str, stats: dict) -> str:
+def limiting_factor(backend: str, stats: dict, workers: int) -> str:
     ncpu = os.cpu_count() or 1
     if stats["machine_busy"] >= 0.9 * ncpu:
         return (
             f"CPU: the machine was {stats['machine_busy']:.2f}/{ncpu} cores busy (server "
             f"{stats['server_cpu']:.2f}, load generator {stats['client_cpu']:.2f}, the rest other jobs)"
         )
-    if stats["server_cpu"] >= 0.85 * 2:
-        return f"CPU of the two server workers ({stats['server_cpu']:.2f} cores)"
+    if stats["server_cpu"] >= 0.85 * min(workers, ncpu):
+        return f"CPU of the {workers} server workers ({stats['server_cpu']:.2f} cores)"
     lock = (
         "the SQLite write lock (every write request holds BEGIN IMMEDIATE; writes run one at a time)"
         if backend == "sqlite"
-        else "the audit chain's advisory lock (every write appends to one chain)"
+        else "a wait inside the server that is not CPU (row locks, the connection pool)"
     )
     return f"not CPU (machine {stats['machine_busy']:.2f}/{ncpu} cores busy): most likely {lock}"
 
@@ -610,16 +777,17 @@ def bench_backend(backend: str, args, out: list[str]) -> dict:
             with admin.connect() as conn:
                 conn.execute(text(f'CREATE DATABASE "{pg_name}"'))
             url = make_url(PG_ADMIN_URL).set(database=pg_name).render_as_string(hide_password=False)
-        token, session_ids = seed_study(url)
-        server = Server(url, work)
-        summary = {"backend": backend}
+        token, session_ids, devices = seed_study(url, work)
+        workers = args.workers or DEFAULT_WORKERS[backend]
+        server = Server(url, work, workers)
+        summary = {"backend": backend, "workers": workers}
         try:
             boards = [Board(sid) for sid in session_ids]
             acked: dict[str, tuple[int, int]] = {}  # every acknowledged key of every phase
             warm_up(server.url, token, boards, acked)
             idle = idle_baseline(server.url, token, boards, acked)
             out.append(
-                f"### {backend}: idle baseline (same run, one request at a time)\n\n"
+                f"### {backend}: idle baseline (same run, one request at a time; {workers} workers)\n\n"
                 "| endpoint | requests | p50 ms | p99 ms |\n|---|---:|---:|---:|\n"
                 + "\n".join(
                     f"| {ep} | {len(v)} | {pct(v, 50):.1f} | {pct(v, 99):.1f} |" for ep, v in sorted(idle.items())
@@ -628,6 +796,7 @@ def bench_backend(backend: str, args, out: list[str]) -> dict:
             )
             print(out[-1], flush=True)
             summary["idle_p50"] = pct(idle.get("POST answer", []), 50)
+            summary["idle_healthz_p50"] = pct(idle.get("GET /healthz", []), 50)
             lab = Phase(
                 server.url,
                 token,
@@ -681,10 +850,12 @@ def bench_backend(backend: str, args, out: list[str]) -> dict:
                 print(line, flush=True)
                 if ok:
                     passed = (rate, s_stats["answers"] / s_stats["elapsed"], s_stats)
+                    summary["saturation"] = passed[1]
                 else:
                     reached = (rate, s_stats)
                     break
             if not args.ramp:
+                summary["burst"] = burst_phase(server.url, devices, out, backend, summary["idle_healthz_p50"])
                 return summary
             out.append(
                 f"### {backend}: stress (answer rate ramped, {args.step_seconds:.0f} s a step)\n\n"
@@ -698,7 +869,7 @@ def bench_backend(backend: str, args, out: list[str]) -> dict:
                     f"saturation ({backend}): {passed[1]:.0f} answers/s within target "
                     f"(offered {passed[0]}/s)"
                     + (
-                        f"; at {reached[0]}/s: {limiting_factor(backend, reached[1])}"
+                        f"; at {reached[0]}/s: {limiting_factor(backend, reached[1], workers)}"
                         if reached
                         else "; the ramp ended within target"
                     )
@@ -707,9 +878,11 @@ def bench_backend(backend: str, args, out: list[str]) -> dict:
             else:
                 out.append(
                     f"saturation ({backend}): below the first step; "
-                    f"{limiting_factor(backend, reached[1]) if reached else ''}\n"
+                    f"{limiting_factor(backend, reached[1], workers) if reached else ''}\n"
                 )
             print(out[-1], flush=True)
+            # last: on a server that stalls under a burst, the figures above stay its own
+            summary["burst"] = burst_phase(server.url, devices, out, backend, summary["idle_healthz_p50"])
         finally:
             server.stop()
         out.append(f"audit chain after the load ({backend}): {audit_verify(url)}\n")
@@ -725,9 +898,70 @@ def bench_backend(backend: str, args, out: list[str]) -> dict:
         shutil.rmtree(work, ignore_errors=True)
 
 
+def targets(summaries: list[dict]) -> tuple[str, list[str]]:
+    """The targets of `make bench-load`, each beside the same run's idle baseline."""
+    lines = [
+        "### targets (each beside the same run's idle baseline)\n",
+        "| backend | target | measured | idle baseline (same run) | met |",
+        "|---|---|---|---|---|",
+    ]
+    missed = []
+
+    def row(s: dict, target: str, measured: str, baseline: str, ok: bool) -> None:
+        lines.append(
+            f"| {s['backend']} ({s['workers']} workers) | {target} | {measured} | {baseline} | {'yes' if ok else 'NO'} |"
+        )
+        if not ok:
+            missed.append(f"{s['backend']}: {target}")
+
+    for s in summaries:
+        b, lab = s["burst"], s["lab"]
+        hz = f"/healthz p50 {s['idle_healthz_p50']:.1f} ms"
+        row(
+            s,
+            "burst: no 5xx, every request its 401/200",
+            f"{b['5xx']} 5xx, {b['unexpected']} other",
+            "—",
+            b["5xx"] == 0 and b["unexpected"] == 0,
+        )
+        row(
+            s,
+            f"burst: /healthz within {HEALTHZ_TARGET_MS:.0f} ms",
+            f"max {b['healthz_max']:.0f} ms",
+            hz,
+            b["healthz_max"] <= HEALTHZ_TARGET_MS,
+        )
+        row(
+            s,
+            f"lab load: answer p99 <= {TARGET_P99_MS:.0f} ms",
+            f"{lab['p99']:.1f} ms",
+            f"answer p50 {s['idle_p50']:.1f} ms",
+            lab["p99"] <= TARGET_P99_MS,
+        )
+        row(
+            s,
+            "lab load: no error, nothing lost or doubled",
+            f"{lab['errors']} errors, {lab['lost']} lost, {lab['doubled']} doubled",
+            "—",
+            lab["errors"] == lab["lost"] == lab["doubled"] == 0,
+        )
+        if "ramp" in s:
+            sat = s.get("saturation", 0.0)
+            goal = TARGET_SATURATION[s["backend"]]
+            row(
+                s,
+                f"saturation >= {goal:.0f} answers/s within p99 {TARGET_P99_MS:.0f} ms",
+                f"{sat:.0f} answers/s",
+                f"answer p50 {s['idle_p50']:.1f} ms",
+                sat >= goal,
+            )
+    return "\n".join(lines) + "\n", missed
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.load", description=__doc__.splitlines()[0])
     ap.add_argument("--backend", choices=("sqlite", "postgresql", "both"), default="both")
+    ap.add_argument("--workers", type=int, default=None, help="server workers (default: 2 on SQLite, 4 on PostgreSQL)")
     ap.add_argument("--lab-seconds", type=float, default=60.0)
     ap.add_argument("--step-seconds", type=float, default=12.0)
     ap.add_argument(
@@ -741,18 +975,13 @@ def main(argv: list[str] | None = None) -> int:
     print(out[0], flush=True)
     backends = ("sqlite", "postgresql") if args.backend == "both" else (args.backend,)
     summaries = [bench_backend(b, args, out) for b in backends]
+    table_text, missed = targets(summaries)
+    out.append(table_text)
+    out.append(f"load average at the end: {os.getloadavg()[0]:.2f}\n")
     print("\n\n" + "\n".join(out))
-    failed = [
-        s["backend"]
-        for s in summaries
-        if s["lab"]["errors"]
-        or s["lab"]["lost"]
-        or s["lab"]["doubled"]
-        or (s["backend"] == "sqlite" and s["lab"]["p99"] > TARGET_P99_MS)
-    ]
-    if failed:
-        print(f"\nlab-load target missed on: {', '.join(failed)}")
-    return 1 if failed else 0
+    if missed:
+        print("\ntargets missed: " + "; ".join(missed))
+    return 1 if missed else 0
 
 
 if __name__ == "__main__":
