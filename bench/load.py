@@ -222,7 +222,7 @@ class Server:
             stderr=subprocess.STDOUT,
             start_new_session=True,
         )
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300  # 4 workers each load the kernels: slow on a busy machine
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"server exited: {(data_dir / 'server.log').read_text()[-2000:]}")
@@ -232,7 +232,8 @@ class Server:
                         return
             except OSError:
                 time.sleep(0.2)
-        raise RuntimeError("server did not start")
+        self.stop()
+        raise RuntimeError(f"server did not start: {(data_dir / 'server.log').read_text()[-2000:]}")
 
     def pids(self) -> list[int]:
         """The server and every process below it (uvicorn's workers)."""

@@ -24,7 +24,10 @@ class AuditEvent(Base):
     before: Mapped[Any | None] = mapped_column(JSONType)
     after: Mapped[Any | None] = mapped_column(JSONType)
     note: Mapped[str | None] = mapped_column(Text)
-    # HMAC of the event's content, computed by the writer (no lock needed).
+    # Random, so that two equal events in one microsecond get different MACs, and the
+    # unique MAC refuses only a copied row.
+    nonce: Mapped[str] = mapped_column(String(16))
+    # HMAC of the event's content and nonce, computed by the writer (no lock needed).
     mac: Mapped[str] = mapped_column(String(64), unique=True)
     # The chain: position (1, 2, …), the previous link and this link, set when the event
     # is sealed (SQLite: by the writer; PostgreSQL: by the sealer, in commit order).

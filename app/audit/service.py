@@ -22,6 +22,7 @@ import hashlib
 import hmac
 import json
 import logging
+import secrets
 from dataclasses import dataclass
 from typing import Any
 
@@ -79,6 +80,7 @@ def canonical_content(event: Any) -> str:
         "before": event.before,
         "after": event.after,
         "note": event.note,
+        "nonce": event.nonce,
     }
     return json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
 
@@ -105,6 +107,7 @@ class _Event:
     before: Any
     after: Any
     note: str | None
+    nonce: str
 
 
 def record(
@@ -129,6 +132,7 @@ def record(
         before=jsonable(before),
         after=jsonable(after),
         note=note,
+        nonce=secrets.token_hex(8),
     )
     key = chain_key()
     row = {**event.__dict__, "mac": event_mac(key, event)}
@@ -157,6 +161,7 @@ _CONTENT = (
     AuditEvent.before,
     AuditEvent.after,
     AuditEvent.note,
+    AuditEvent.nonce,
     AuditEvent.mac,
 )
 _SEAL = (

@@ -16,6 +16,7 @@ import datetime as dt
 import hashlib
 import hmac
 import json
+import secrets
 from types import SimpleNamespace
 
 import sqlalchemy as sa
@@ -49,6 +50,8 @@ def _content(row, *, with_chain: bool) -> str:
     }
     if with_chain:  # the SHA-256 chain of 0001 hashed its own seq and prev_hash as well
         payload.update(seq=row.seq, prev_hash=row.prev_hash)
+    else:
+        payload["nonce"] = row.nonce
     return json.dumps(payload, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
 
 
@@ -92,6 +95,7 @@ def upgrade() -> None:
         sa.Column("before", _JSON, nullable=True),
         sa.Column("after", _JSON, nullable=True),
         sa.Column("note", sa.Text(), nullable=True),
+        sa.Column("nonce", sa.String(length=16), nullable=False),
         sa.Column("mac", sa.String(length=64), nullable=False),
         sa.Column("seq", sa.Integer(), nullable=True),
         sa.Column("prev_hash", sa.String(length=64), nullable=True),
@@ -120,13 +124,15 @@ def upgrade() -> None:
                     elif hashlib.sha256(_content(row, with_chain=True).encode()).hexdigest() != row.hash:
                         broken = f"event {row.seq}'s content did not match its hash (edited)"
                 seq, prev_old = row.seq, row.hash
-                mac = _mac(key, _content(row, with_chain=False))
+                nonce = secrets.token_hex(8)
+                mac = _mac(key, _content(SimpleNamespace(**row._asdict(), nonce=nonce), with_chain=False))
                 link = _mac(key, f"{row.seq}|{prev_new}|{mac}")
                 batch.append({c: getattr(row, c) for c in ("at", "actor", "action", "entity", "entity_id", "note")})
                 batch[-1].update(
                     id=row.seq,
                     before=row.before,
                     after=row.after,
+                    nonce=nonce,
                     mac=mac,
                     seq=row.seq,
                     prev_hash=prev_new,
@@ -146,6 +152,7 @@ def upgrade() -> None:
             "before": None,
             "after": {"events": count, "sha256_chain": broken or "whole"},
             "note": note,
+            "nonce": secrets.token_hex(8),
         }
         mac = _mac(key, _content(SimpleNamespace(**event), with_chain=False))
         seq += 1

@@ -146,8 +146,8 @@ def test_events_written_without_the_key_are_named_before_sealing(api, database):
     with database.engine.begin() as conn:
         conn.execute(
             text(
-                "INSERT INTO audit_events (at, actor, action, entity, mac) "
-                "VALUES (:at, 'mallory', 'subject.delete', 'subject', :mac)"
+                "INSERT INTO audit_events (at, actor, action, entity, nonce, mac) "
+                "VALUES (:at, 'mallory', 'subject.delete', 'subject', '00', :mac)"
             ),
             {"at": "2026-01-01 00:00:00.000000+00:00", "mac": "0" * 64},
         )
