@@ -58,9 +58,10 @@ def test_audit_verify_reports_tampering(env, database):
     r = run_cli(["audit", "verify"], env)
     assert r.returncode == 0 and "audit chain ok: 2 events" in r.stdout
     with database.engine.begin() as conn:
-        conn.execute(text("UPDATE audit_events SET action = 'forged' WHERE seq = 1"))
+        conn.execute(text("UPDATE audit_events SET action = 'forged' WHERE id = 1"))
     r = run_cli(["audit", "verify"], env)
-    assert r.returncode == 1 and "BROKEN at event 1" in r.stderr
+    # SQLite seals at once (event 1); PostgreSQL's events wait for a server's sealer
+    assert r.returncode == 1 and ("BROKEN at event 1" in r.stderr or "unsealed event id 1" in r.stderr), r.stderr
 
 
 def test_migrate_on_a_new_database(tmp_path):
