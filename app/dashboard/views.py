@@ -92,8 +92,11 @@ class ResponseLine:
 
 
 def _response_lines(protocol: Protocol, responses: list[Any]) -> list[ResponseLine]:
-    w = protocol.instruments.weight_estimation
-    labels = w.labels() if w is not None else {}
+    ins = protocol.instruments
+    if ins.weight_estimation is not None:
+        labels = ins.weight_estimation.labels()
+    else:
+        labels = ins.adaptive.comparison.labels() if ins.adaptive is not None else {}
     lines = []
     for r in responses:
         if r.kind == "maneuverability":
@@ -113,6 +116,8 @@ def _response_lines(protocol: Protocol, responses: list[Any]) -> list[ResponseLi
         elif r.kind == "weight_judgement":
             label = labels.get(r.reference_kg, "?")
             lines.append(ResponseLine(f"Reference {label} ({r.reference_kg:g} kg)", r.judgement, r.created_at))
+        elif r.kind == "interval_judgement":
+            lines.append(ResponseLine("Heavier lift", r.judgement, r.created_at))
         else:
             lines.append(ResponseLine("Weight estimate", f"{r.value:g} kg", r.created_at))
     return lines
@@ -162,6 +167,40 @@ class RunnerView:
         return self.is_open
 
     @property
+    def adaptive(self) -> bool:
+        """An adaptive protocol: a condition's run may finish before its last slot."""
+        return self.protocol.instruments.adaptive_method is not None
+
+    @property
+    def of_slots(self) -> str:
+        """ "of N" after "Trial k": an adaptive session's N is an upper bound."""
+        return f"of at most {self.n_slots}" if self.adaptive else f"of {self.n_slots}"
+
+    @property
+    def slots_skipped(self) -> int:
+        return sum(1 for t in self.attempts if t.state == "skipped")
+
+    @property
+    def stimulus_text(self) -> str:
+        """What the rig or the experimenter presents in an adaptive trial (the subject never sees it)."""
+        if self.trial is None or not self.adaptive:
+            return ""
+        comparison = self.protocol.instruments.adaptive.comparison  # type: ignore[union-attr]
+        per = self.protocol.slots_per_condition
+        s = self.trial.stimulus
+        if s is None:
+            if comparison.kind == "rendered":
+                return (
+                    "The rig renders two lifts: the standard and a comparison; its level is chosen when the trial runs."
+                )
+            return "The reference weight to hand over is chosen when the trial runs."
+        where = f"{s['method'].replace('_', ' ')} · track {s['track']} · trial {s['index'] + 1} of at most {per} of this condition"
+        if s["comparison"] == "rendered":
+            order = "comparison, then standard" if s["interval"] == 1 else "standard, then comparison"
+            return f"The rig renders two lifts ({order}); comparison m2 = {s['level_kg']:.4g} kg. {where}"
+        return f"After the run, hand over reference {s['reference_label']} ({s['level_kg']:.4g} kg). {where}"
+
+    @property
     def condition_text(self) -> str:
         if self.trial is None:
             return ""
@@ -206,7 +245,9 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
         stored = answers.open_responses(db, trial.id)
         responses = _response_lines(protocol, stored)
         if trial.state == "awaiting_responses":
-            prompt = next_prompt(protocol, [answer_dict(r) for r in stored], trial_seed=trial.trial_seed)
+            prompt = next_prompt(
+                protocol, [answer_dict(r) for r in stored], trial_seed=trial.trial_seed, stimulus=trial.stimulus
+            )
     return RunnerView(
         session=session,
         experiment_id=experiment.id,

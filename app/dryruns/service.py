@@ -15,6 +15,7 @@ from app.db import Database
 from app.errors import Conflict
 from app.experiments.service import get_experiment
 from app.protocols import Protocol, next_prompt
+from app.responses import adaptive
 from app.responses import service as responses
 from app.sessions import repository as repo
 from app.sessions import rig
@@ -73,7 +74,7 @@ def dry_run_session(database: Database, session_id: int, *, max_reruns: int = 3)
                 continue
             trial_id = trial.id
             if trial.state == "pending":
-                sessions.begin_run(db, trial_id, actor=ACTOR)
+                adaptive.begin_run(db, trial_id, actor=ACTOR)
             state = trial.state
         if state in ("pending", "running"):
             run_trial_now(database, trial_id)

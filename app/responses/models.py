@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import datetime as dt
+from typing import Any
 
 from sqlalchemy import Float, ForeignKey, String, UniqueConstraint
 from sqlalchemy.orm import Mapped, mapped_column
 
 from app.db import Base, UTCDateTime, utcnow
 
-RESPONSE_KINDS = ("maneuverability", "performance", "weight_judgement", "weight_estimate")
+RESPONSE_KINDS = ("maneuverability", "performance", "weight_judgement", "weight_estimate", "interval_judgement")
 
 
 class Response(Base):
@@ -26,7 +27,21 @@ class Response(Base):
     criterion: Mapped[str | None] = mapped_column(String(60))
     value: Mapped[float | None] = mapped_column(Float)
     reference_kg: Mapped[float | None] = mapped_column(Float)
+    # weight_judgement: heavier/same/lighter; interval_judgement: the lift that felt heavier (first/second).
     judgement: Mapped[str | None] = mapped_column(String(20))
     actor: Mapped[str] = mapped_column(String(120))
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow)
     retracted_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+
+
+def answer_dict(r: Response) -> dict[str, Any]:
+    """A stored response back in its API body form."""
+    if r.kind == "maneuverability":
+        return {"kind": r.kind, "value": int(r.value)}
+    if r.kind == "performance":
+        return {"kind": r.kind, "criterion": r.criterion, "value": int(r.value)}
+    if r.kind == "weight_judgement":
+        return {"kind": r.kind, "reference_kg": r.reference_kg, "judgement": r.judgement}
+    if r.kind == "interval_judgement":
+        return {"kind": r.kind, "heavier": r.judgement}
+    return {"kind": r.kind, "value_kg": r.value}

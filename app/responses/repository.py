@@ -21,3 +21,18 @@ def responses_of_trial(db: Session, trial_id: int) -> list[Response]:
 
 def responses_of_session(db: Session, session_id: int) -> list[Response]:
     return list(db.scalars(select(Response).where(Response.session_id == session_id).order_by(Response.id)))
+
+
+def responses_of_trials(db: Session, trial_ids: list[int]) -> dict[int, list[Response]]:
+    """The standing (not retracted) answers of several trials, by trial, in the order given."""
+    out: dict[int, list[Response]] = {t: [] for t in trial_ids}
+    if not trial_ids:
+        return out
+    stmt = (
+        select(Response)
+        .where(Response.trial_id.in_(trial_ids), Response.retracted_at.is_(None))
+        .order_by(Response.trial_id, Response.id)
+    )
+    for response in db.scalars(stmt):
+        out[response.trial_id].append(response)
+    return out

@@ -22,8 +22,9 @@ from app.audit import service as audit
 from app.db import utcnow
 from app.errors import Conflict, Invalid, NotFound
 from app.protocols import AnswerRejected, Protocol, trial_complete, validate_answer
+from app.responses import adaptive
 from app.responses import repository as repo
-from app.responses.models import Response
+from app.responses.models import Response, answer_dict
 from app.sessions import service as sessions
 from app.sessions.models import Trial
 
@@ -38,24 +39,15 @@ def payload_sha256(answer: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(answer, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
-def answer_dict(r: Response) -> dict[str, Any]:
-    """A stored response back in its API body form."""
-    if r.kind == "maneuverability":
-        return {"kind": r.kind, "value": int(r.value)}
-    if r.kind == "performance":
-        return {"kind": r.kind, "criterion": r.criterion, "value": int(r.value)}
-    if r.kind == "weight_judgement":
-        return {"kind": r.kind, "reference_kg": r.reference_kg, "judgement": r.judgement}
-    return {"kind": r.kind, "value_kg": r.value}
-
-
 def open_responses(db: Session, trial_id: int) -> list[Response]:
     """The trial's answers that stand (not retracted), in the order given."""
     return repo.responses_of_trial(db, trial_id)
 
 
 def instruments_done(protocol: Protocol, trial: Trial, responses: list[Response]) -> bool:
-    return trial_complete(protocol, [answer_dict(r) for r in responses], trial_seed=trial.trial_seed)
+    return trial_complete(
+        protocol, [answer_dict(r) for r in responses], trial_seed=trial.trial_seed, stimulus=trial.stimulus
+    )
 
 
 _BY_KEY = select(Response).where(
@@ -87,7 +79,9 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
     protocol = sessions.protocol_of_session(db, session)
     previous = repo.responses_of_trial(db, trial.id)
     try:
-        validate_answer(protocol, [answer_dict(r) for r in previous], answer, trial_seed=trial.trial_seed)
+        validate_answer(
+            protocol, [answer_dict(r) for r in previous], answer, trial_seed=trial.trial_seed, stimulus=trial.stimulus
+        )
     except AnswerRejected as exc:
         raise Invalid(exc.field, exc.rule) from exc
     response = Response(
@@ -99,7 +93,7 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
         criterion=answer.get("criterion"),
         value=answer.get("value", answer.get("value_kg")),
         reference_kg=answer.get("reference_kg"),
-        judgement=answer.get("judgement"),
+        judgement=answer.get("judgement", answer.get("heavier")),
         actor=actor,
     )
     if db.get_bind().dialect.name == "sqlite":
@@ -129,6 +123,7 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
     if instruments_done(protocol, trial, [*previous, response]):
         sessions.complete_trial(db, session, trial)
         db.flush()
+        adaptive.close_finished_run(db, protocol, session, trial, actor=actor)
     return StoredAnswer(response, replayed=False)
 
 

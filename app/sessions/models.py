@@ -11,7 +11,8 @@ from sqlalchemy.orm import Mapped, deferred, mapped_column, relationship
 from app.db import Base, JSONType, UTCDateTime, utcnow
 
 SESSION_STATUSES = ("scheduled", "running", "paused", "complete", "abandoned")
-TRIAL_STATES = ("pending", "running", "awaiting_responses", "complete", "faulted")
+# "skipped": a slot of an adaptive condition whose run finished before it (never run).
+TRIAL_STATES = ("pending", "running", "awaiting_responses", "complete", "faulted", "skipped")
 # The derived metrics kept as columns, in the order sim_backend names them.
 METRIC_COLUMNS = (
     "peak_load_force",
@@ -91,5 +92,8 @@ class Trial(Base):
     signals_encoding: Mapped[str | None] = mapped_column(String(40))
     signals: Mapped[bytes | None] = deferred(mapped_column(LargeBinary))
     provenance: Mapped[dict[str, Any] | None] = mapped_column(JSONType)
+    # Adaptive protocols: what the trial presents (app.protocols.AdaptiveStimulus.to_dict),
+    # fixed when it starts running.
+    stimulus: Mapped[dict[str, Any] | None] = mapped_column(JSONType)
 
     session: Mapped[ExperimentSession] = relationship(back_populates="trials", lazy="raise")

@@ -18,6 +18,7 @@ from app.db import Database, after_commit
 from app.deps import DbSession, EntityId, make_router
 from app.dryruns.service import check_dry_runnable, dry_run_session
 from app.errors import Invalid, NotFound
+from app.responses import adaptive
 from app.sessions import live, rig, service
 from app.sessions.runner import runner_of
 from app.sessions.schemas import SessionAbandon, TrialRerun
@@ -86,7 +87,7 @@ def run_trial(
 ) -> Response:
     runner = runner_of(request.app)
     _trial_of(db, session_id, trial_id)
-    service.begin_run(db, trial_id, actor=principal.actor)
+    adaptive.begin_run(db, trial_id, actor=principal.actor)
     after_commit(db, lambda: runner.submit(trial_id))
     return _live(request, db, session_id)
 

@@ -72,6 +72,40 @@ def latest_attempt(db: Session, session_id: int, slot: int) -> Trial | None:
     ).first()
 
 
+def pending_of_condition(db: Session, session_id: int, condition_key: str, *, after_slot: int) -> list[Trial]:
+    """The condition's pending trials in slots after ``after_slot``, in slot order."""
+    return list(
+        db.scalars(
+            select(Trial)
+            .where(
+                Trial.session_id == session_id,
+                Trial.condition_key == condition_key,
+                Trial.slot > after_slot,
+                Trial.state == "pending",
+            )
+            .order_by(Trial.slot)
+        )
+    )
+
+
+def completed_of_condition(db: Session, session_id: int, condition_key: str, *, before_slot: int) -> list[Trial]:
+    """The condition's completed, not superseded trials in slots before ``before_slot``, in slot order."""
+    return list(
+        db.scalars(
+            select(Trial)
+            .options(defer(Trial.provenance))
+            .where(
+                Trial.session_id == session_id,
+                Trial.condition_key == condition_key,
+                Trial.slot < before_slot,
+                Trial.state == "complete",
+                Trial.superseded.is_(False),
+            )
+            .order_by(Trial.slot)
+        )
+    )
+
+
 def running_trials(db: Session) -> list[Trial]:
     return list(db.scalars(select(Trial).where(Trial.state == "running")))
 
@@ -118,6 +152,7 @@ _SUMMARY_COLUMNS = (
     "ended_at",
     "completed_at",
     "n_samples",
+    "stimulus",
     *METRIC_COLUMNS,
 )
 

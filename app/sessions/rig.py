@@ -17,7 +17,7 @@ import numpy as np
 
 import sim_backend
 from app import __version__
-from app.protocols import Protocol, derive_trial_seed, get_preset
+from app.protocols import AdaptiveStimulus, Protocol, derive_trial_seed, get_preset, rendered_lifts
 from sim_backend import AssistParams, Box, ConstantMass, ExponentialMass, trial_metrics
 from sim_backend.trial_runner import run_trial
 
@@ -190,6 +190,74 @@ def execute(
     provenance["timing"] = recording.timing.to_dict()
     provenance["link"] = recording.link
     return RunOutcome(metrics, encode_signals(result), len(result), provenance, fault)
+
+
+def lift_condition(condition: dict[str, Any], mass: Any) -> dict[str, Any]:
+    """The trial's condition with another mass set (a rendered comparison's lift)."""
+    law = mass.model_dump(mode="json")
+    return {**condition, "mass": law, "m2_kg": float(law["m2"])}
+
+
+def execute_rendered(
+    protocol: Protocol,
+    condition: dict[str, Any],
+    stimulus: dict[str, Any],
+    session_seed: int,
+    *,
+    rig_profile: dict[str, Any] | None = None,
+    config: RigConfig | None = None,
+    on_samples: Callable[[Any], None] | None = None,
+) -> RunOutcome:
+    """A rendered-comparison trial: two lifts of the box, in the order of `rendered_lifts`.
+
+    Each lift is one `execute` run of ``trial_duration_s``. The trial keeps the standard
+    lift's metrics (the condition's masses, comparable with every other trial of the
+    condition); the signal holds both lifts one after the other (the second's time runs
+    on from the first's end); ``provenance["lifts"]`` has each lift's role, mass set,
+    metrics and sample count. A fault in either lift faults the trial (the second lift
+    is not run after a faulted first).
+    """
+    s = AdaptiveStimulus.from_dict(stimulus)
+    masses = rendered_lifts(protocol, s)
+    roles = ("comparison", "standard") if s.interval == 1 else ("standard", "comparison")
+    outcomes: list[RunOutcome] = []
+    for mass in masses:
+        outcome = execute(
+            protocol,
+            lift_condition(condition, mass),
+            session_seed,
+            rig_profile=rig_profile,
+            config=config,
+            on_samples=on_samples,
+        )
+        outcomes.append(outcome)
+        if outcome.fault is not None or outcome.signals is None:
+            break
+    provenance = dict(outcomes[0].provenance)
+    provenance["lifts"] = [
+        {
+            "lift": i + 1,
+            "role": roles[i],
+            "mass": masses[i].model_dump(mode="json"),
+            "metrics": o.metrics,
+            "n_samples": o.n_samples,
+            "fault": o.fault,
+            "model": o.provenance.get("model"),
+        }
+        for i, o in enumerate(outcomes)
+    ]
+    fault = next((f"lift {i + 1}: {o.fault}" for i, o in enumerate(outcomes) if o.fault is not None), None)
+    if fault is not None or len(outcomes) < 2:
+        last = outcomes[-1]
+        return RunOutcome(None, None, last.n_samples, provenance, fault or "the second lift did not run")
+    first, second = (decode_signals(o.signals, SIGNALS_ENCODING) for o in outcomes)  # type: ignore[arg-type]
+    t0 = float(first["t"][-1]) + (float(first["t"][-1] - first["t"][-2]) if len(first["t"]) > 1 else 0.0)
+    joined = np.vstack(
+        [np.concatenate([first[n], second[n] + (t0 if n == "t" else 0.0)]) for n in SIGNAL_NAMES]
+    ).astype(np.float32)
+    standard = outcomes[roles.index("standard")]
+    signals = zlib.compress(np.ascontiguousarray(joined).tobytes(), level=6)
+    return RunOutcome(standard.metrics, signals, joined.shape[1], provenance, None)
 
 
 def warm_up() -> float:

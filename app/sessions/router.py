@@ -15,6 +15,7 @@ from app.auth.access import (
 from app.auth.deps import CurrentPrincipal
 from app.db import after_commit
 from app.deps import DbSession, make_router
+from app.responses import adaptive
 from app.responses import service as responses
 from app.sessions import service
 from app.sessions.runner import runner_of
@@ -74,7 +75,7 @@ def run_trial(grant: TrialExperimenter, request: Request, db: DbSession, princip
     trial_id = grant.trial_id
     assert trial_id is not None
     runner = runner_of(request.app)
-    trial = service.begin_run(db, trial_id, actor=principal.actor)
+    trial = adaptive.begin_run(db, trial_id, actor=principal.actor)
     after_commit(db, lambda: runner.submit(trial_id))
     return service.trial_public(trial)
 

@@ -40,7 +40,7 @@ def run_trial_now(
         experiment = get_experiment(db, session.experiment_id)
         protocol = parsed_protocol(experiment)
         condition, session_seed, rig_profile = dict(trial.condition), session.seed, experiment.rig_profile
-        operator = session.operator
+        operator, stimulus = session.operator, trial.stimulus
     config = config or RigConfig()
     if operator == "virtual":
         config = RigConfig(mode="sim")
@@ -48,9 +48,15 @@ def run_trial_now(
     if config.paced and data_dir is not None:
         writer = live.LiveTraceWriter(live.live_path(data_dir, trial_id))
     try:
-        outcome = rig.execute(
-            protocol, condition, session_seed, rig_profile=rig_profile, config=config, on_samples=writer
-        )
+        if stimulus is not None and stimulus.get("comparison") == "rendered":
+            # Two lifts in the one trial: the standard and the comparison the procedure chose.
+            outcome = rig.execute_rendered(
+                protocol, condition, stimulus, session_seed, rig_profile=rig_profile, config=config, on_samples=writer
+            )
+        else:
+            outcome = rig.execute(
+                protocol, condition, session_seed, rig_profile=rig_profile, config=config, on_samples=writer
+            )
     except Exception as exc:  # a broken rig must fault the trial, not lose it
         log.exception(
             "trial %s: the run failed%s",

@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from app.validation import Text
 
 SessionStatus = Literal["scheduled", "running", "paused", "complete", "abandoned"]
-TrialState = Literal["pending", "running", "awaiting_responses", "complete", "faulted"]
+TrialState = Literal["pending", "running", "awaiting_responses", "complete", "faulted", "skipped"]
 
 
 class SessionCreate(BaseModel):
@@ -77,6 +77,11 @@ class TrialPublic(BaseModel):
     completed_at: dt.datetime | None
     metrics: Metrics | None
     n_samples: int | None
+    stimulus: dict[str, Any] | None = Field(
+        default=None,
+        description="adaptive protocols: what the trial presents (condition_key, method, comparison, index, "
+        "track, level_kg, interval, reference_label, series), fixed when it starts running",
+    )
     provenance: dict[str, Any] | None = None
     responses: list[ResponsePublic] | None = None
 

@@ -3,7 +3,9 @@
 Session states: scheduled → running ↔ paused → complete, or → abandoned from any open state.
 Trial states: pending → running → awaiting_responses → complete, or running → faulted;
 a faulted (or spoiled) trial is re-run as a new attempt and the old one is kept,
-marked superseded. The session's ``current_slot`` points at the slot being worked on.
+marked superseded. An adaptive condition whose run has finished leaves its remaining
+slots pending → skipped (never run). The session's ``current_slot`` points at the slot
+being worked on; it passes over skipped slots.
 """
 
 from __future__ import annotations
@@ -143,6 +145,7 @@ def trial_public(trial: Trial, *, responses=None, provenance: bool = False, cond
         completed_at=trial.completed_at,
         metrics=_metrics(trial),
         n_samples=trial.n_samples,
+        stimulus=trial.stimulus,
         provenance=trial.provenance if provenance else None,
         responses=None if responses is None else [ResponsePublic.model_validate(r) for r in responses],
     )
@@ -195,8 +198,13 @@ def _require_current(db: Session, session: ExperimentSession, trial: Trial) -> N
         raise Conflict(f"trial {trial.id} is not the session's current trial (current: {where})")
 
 
-def begin_run(db: Session, trial_id: int, *, actor: str) -> Trial:
-    """pending → running. The caller starts the rig once this has committed."""
+def begin_run(db: Session, trial_id: int, *, actor: str, stimulus: dict[str, Any] | None = None) -> Trial:
+    """pending → running. The caller starts the rig once this has committed.
+
+    An adaptive protocol's trial needs its ``stimulus`` (what the condition's procedure
+    presents next: `app.responses.adaptive.begin_run` works it out from the stored
+    answers); it is stored on the trial for the trial's life.
+    """
     trial = get_trial(db, trial_id, for_update=True)
     session = get_session(db, trial.session_id, for_update=True)
     _require_open(session)
@@ -206,9 +214,13 @@ def begin_run(db: Session, trial_id: int, *, actor: str) -> Trial:
     if trial.state != "pending":
         raise Conflict(f"trial {trial.id} cannot be run: it is {trial.state}")
     _require_current(db, session, trial)
+    adaptive = protocol_of_session(db, session).instruments.adaptive_method is not None
+    if adaptive != (stimulus is not None):
+        raise ValueError("an adaptive protocol's trial starts with its stimulus, and only such a trial has one")
     now = utcnow()
     trial.state = "running"
     trial.started_at = now
+    trial.stimulus = stimulus
     if session.status == "scheduled":
         session.status = "running"
         session.started_at = now
@@ -220,7 +232,7 @@ def begin_run(db: Session, trial_id: int, *, actor: str) -> Trial:
         entity="trial",
         entity_id=trial.id,
         before={"state": "pending"},
-        after={"state": "running"},
+        after={"state": "running"} if stimulus is None else {"state": "running", "stimulus": stimulus},
     )
     return trial
 
@@ -259,7 +271,7 @@ def record_run_outcome(
     else:
         protocol = protocol_of_session(db, session)
         trial.state = "awaiting_responses"
-        if trial_complete(protocol, [], trial_seed=trial.trial_seed):  # a protocol that asks nothing
+        if trial_complete(protocol, [], trial_seed=trial.trial_seed, stimulus=trial.stimulus):  # asks nothing
             complete_trial(db, session, trial)
     db.flush()
     audit.record(
@@ -278,12 +290,53 @@ def complete_trial(db: Session, session: ExperimentSession, trial: Trial) -> Non
     """Mark the trial complete and move the session to the next slot (or finish it)."""
     trial.state = "complete"
     trial.completed_at = utcnow()
-    n_slots = len(session.schedule["slots"])
     if session.current_slot == trial.slot:
         session.current_slot = trial.slot + 1
-        if session.current_slot >= n_slots:
-            session.status = "complete"
-            session.ended_at = trial.completed_at
+        _pass_skipped(db, session, trial.completed_at)
+
+
+def _pass_skipped(db: Session, session: ExperimentSession, now: dt.datetime) -> None:
+    """Move ``current_slot`` over skipped slots; the session is complete after the last."""
+    n_slots = len(session.schedule["slots"])
+    while session.current_slot < n_slots:
+        latest = repo.latest_attempt(db, session.id, session.current_slot)
+        if latest is None or latest.state != "skipped":
+            break
+        session.current_slot += 1
+    if session.current_slot >= n_slots:
+        session.status = "complete"
+        session.ended_at = now
+
+
+def skip_rest_of_condition(
+    db: Session, session: ExperimentSession, condition_key: str, *, after_slot: int, actor: str
+) -> int:
+    """An adaptive condition's run has finished: its pending slots after ``after_slot`` are
+    skipped (pending → skipped, never run) and the session passes over them; returns how many."""
+    now = utcnow()
+    skipped = repo.pending_of_condition(db, session.id, condition_key, after_slot=after_slot)
+    for trial in skipped:
+        trial.state = "skipped"
+        trial.ended_at = now
+    if skipped:
+        db.flush()
+        audit.record(
+            db,
+            actor=actor,
+            action="trial.skip",
+            entity="session",
+            entity_id=session.id,
+            before={"state": "pending"},
+            after={
+                "state": "skipped",
+                "condition_key": condition_key,
+                "slots": [t.slot for t in skipped],
+                "reason": "the condition's adaptive run has finished",
+            },
+        )
+    _pass_skipped(db, session, now)
+    db.flush()
+    return len(skipped)
 
 
 def rerun_trial(db: Session, trial_id: int, *, actor: str, reason: str = "") -> Trial:
@@ -380,6 +433,8 @@ def _stale_runs(db: Session, session_id: int | None, now: dt.datetime) -> list[T
         if session_id is not None and trial.session_id != session_id:
             continue
         duration = protocol_of_session(db, get_session(db, trial.session_id)).trial_duration_s
+        if (trial.stimulus or {}).get("comparison") == "rendered":
+            duration *= 2  # two lifts
         if trial.started_at is None or (now - trial.started_at).total_seconds() > duration + _stale_run_grace_s():
             stale.append(trial)
     return stale

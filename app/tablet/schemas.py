@@ -34,11 +34,12 @@ class TabletAnswer(BaseModel):
 
     model_config = _STRICT
     trial_id: int = TrialId
-    kind: Literal["maneuverability", "performance", "weight_judgement"]
+    kind: Literal["maneuverability", "performance", "weight_judgement", "interval_judgement"]
     value: int | None = Field(default=None, ge=-3, le=3)
     criterion: str | None = Field(default=None, min_length=1, max_length=40)
     reference_label: str | None = Field(default=None, pattern=r"^[A-Z]$")
     judgement: Literal["heavier", "same", "lighter"] | None = None
+    heavier: Literal["first", "second"] | None = Field(default=None, description="interval_judgement: the heavier lift")
 
 
 class TabletUndo(BaseModel):

@@ -269,20 +269,26 @@ def _placeholder(prompt: Prompt) -> dict[str, Any]:
         return {"kind": "maneuverability", "value": 0}
     if prompt.kind == "performance":
         return {"kind": "performance", "criterion": prompt.criterion, "value": 0}
+    if prompt.kind == "interval_judgement":
+        return {"kind": "interval_judgement", "heavier": "first"}
     judgement = "lighter" if prompt.method == "descending_series" else "heavier"
     return {"kind": "weight_judgement", "reference_kg": prompt.reference_kg, "judgement": judgement}
 
 
-def prompt_plan(protocol: Protocol, answers: list[dict[str, Any]], *, trial_seed: int) -> list[dict[str, Any]]:
+def prompt_plan(
+    protocol: Protocol, answers: list[dict[str, Any]], *, trial_seed: int, stimulus: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
     """Every prompt still to come in a trial, in order, in the subject's form (no masses).
 
     Ratings are fixed; a descending series is listed to its end and carries
     ``continue_on: ["lighter"]``: any other judgement stops it (the stop rule of
     ``app.protocols``), so the tablet can go on through the plan without the server.
+    An adaptive trial's plan ends with its one comparison (``stimulus``, the trial's):
+    the next trial's level needs the server.
     """
     plan: list[dict[str, Any]] = []
     simulated = list(answers)
-    while (prompt := next_prompt(protocol, simulated, trial_seed=trial_seed)) is not None:
+    while (prompt := next_prompt(protocol, simulated, trial_seed=trial_seed, stimulus=stimulus)) is not None:
         shown = prompt.for_subject()
         if prompt.method == "descending_series":
             shown["continue_on"] = ["lighter"]
@@ -303,7 +309,8 @@ def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
     """The tablet's view of its session: which screen, the current trial, its remaining prompts.
 
     ``screen`` is ``waiting`` (between trials), ``prompts``, ``complete`` or
-    ``abandoned``. ``undo`` names the last answer of an open trial (its key) and the plan
+    ``abandoned``. ``adaptive``: each trial's level comes from the server once the
+    previous one is answered (the trial count is an upper bound). ``undo`` names the last answer of an open trial (its key) and the plan
     as it was before it, so the tablet can undo without a round trip.
     """
     session = sessions.get_session(db, session_id)
@@ -315,6 +322,7 @@ def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
         "prompts": [],
         "undo": None,
         "poll_ms": POLL_WAITING_MS,
+        "adaptive": False,
     }
     if session.status in ("complete", "abandoned"):
         state["screen"] = session.status
@@ -323,24 +331,35 @@ def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
     trial = sessions.current_trial(db, session)
     if trial is None:
         return state
+    protocol = sessions.protocol_of_session(db, session)
+    state["adaptive"] = protocol.instruments.adaptive_method is not None
     state["trial"] = {"id": trial.id, "number": trial.slot + 1, "of": n_slots, "state": trial.state}
     if trial.state == "running":
         state["poll_ms"] = POLL_RUNNING_MS
     if trial.state != "awaiting_responses" or trial.superseded:
         return state
-    protocol = sessions.protocol_of_session(db, session)
     stored = responses_repo.responses_of_trial(db, trial.id)
     answers = [responses.answer_dict(r) for r in stored]
-    state["prompts"] = prompt_plan(protocol, answers, trial_seed=trial.trial_seed)
+    state["prompts"] = prompt_plan(protocol, answers, trial_seed=trial.trial_seed, stimulus=trial.stimulus)
     state["screen"] = "prompts" if state["prompts"] else "waiting"
     if state["prompts"]:
         state["poll_ms"] = POLL_PROMPTS_MS
     if stored:
         state["undo"] = {
             "key": stored[-1].idempotency_key,
-            "prompts": prompt_plan(protocol, answers[:-1], trial_seed=trial.trial_seed),
+            "prompts": prompt_plan(protocol, answers[:-1], trial_seed=trial.trial_seed, stimulus=trial.stimulus),
         }
     return state
+
+
+def _reference_labels(protocol: Protocol) -> dict[float, str]:
+    """Reference mass → label: the weight series', or an adaptive instrument's reference weights."""
+    ins = protocol.instruments
+    if ins.weight_estimation is not None:
+        return ins.weight_estimation.labels()
+    if ins.adaptive is not None:
+        return ins.adaptive.comparison.labels()
+    return {}
 
 
 def _api_body(protocol: Protocol, body: dict[str, Any]) -> dict[str, Any]:
@@ -350,9 +369,10 @@ def _api_body(protocol: Protocol, body: dict[str, Any]) -> dict[str, Any]:
         raw = {"kind": kind, "value": body.get("value")}
     elif kind == "performance":
         raw = {"kind": kind, "criterion": body.get("criterion"), "value": body.get("value")}
+    elif kind == "interval_judgement":
+        raw = {"kind": kind, "heavier": body.get("heavier")}
     else:
-        w = protocol.instruments.weight_estimation
-        by_label = {label: kg for kg, label in (w.labels() if w is not None else {}).items()}
+        by_label = {label: kg for kg, label in _reference_labels(protocol).items()}
         label = body.get("reference_label")
         if label not in by_label:
             raise Invalid("reference_label", "must be the label of one of the protocol's references")

@@ -61,7 +61,7 @@
       undo.push({ key: state.undo.key, trial_id: state.trial.id, prompts: state.undo.prompts });
     }
     return { screen: state.screen, session_status: state.session_status, trial: state.trial,
-             prompts: state.prompts || [], undo: undo, thanks: false };
+             prompts: state.prompts || [], undo: undo, thanks: false, adaptive: !!state.adaptive };
   }
 
   // The server's state is the truth once nothing of ours is still on its way to it.
@@ -99,10 +99,19 @@
   }
 
   function trialLine(trial) {
-    return trial ? "Trial " + trial.number + " of " + trial.of : "";
+    return trial ? "Trial " + trial.number + " of " + (view && view.adaptive ? "at most " : "") + trial.of : "";
+  }
+
+  // Two rendered lifts: the screen is the page's <template id="tablet-interval-template">.
+  function intervalNode(trial) {
+    var template = document.getElementById("tablet-interval-template");
+    var box = template.content.firstElementChild.cloneNode(true);
+    box.querySelector(".tablet-progress").textContent = trialLine(trial);
+    return box;
   }
 
   function promptNode(prompt, trial) {
+    if (prompt.kind === "interval_judgement") { return intervalNode(trial); }
     var box = el("div", "tablet-prompt tablet-kind-" + prompt.kind);
     box.appendChild(el("p", "tablet-progress", trialLine(trial)));
     if (prompt.criterion_label) { box.appendChild(el("p", "tablet-criterion", prompt.criterion_label)); }
@@ -140,6 +149,7 @@
     var title = view.trial && view.trial.state === "running" ? "Trial in progress" : "Waiting for the next trial";
     var sub = view.session_status === "paused" ? "The session is paused." : (trialLine(view.trial) || "Please wait.");
     if (view.thanks) { title = "Thank you"; sub = "Waiting for the next trial."; }
+    if (offline && view.adaptive) { sub = "The next trial needs the connection: its level comes from the server."; }
     return calm(title, sub, true);
   }
 
@@ -189,9 +199,11 @@
     button.classList.add("tablet-chosen");
     var prompt = view.prompts[0];
     var raw = button.dataset.value;
-    var value = prompt.kind === "weight_judgement" ? raw : parseInt(raw, 10);
+    var value = prompt.kind === "weight_judgement" || prompt.kind === "interval_judgement" ? raw : parseInt(raw, 10);
     var body = { trial_id: view.trial.id, kind: prompt.kind };
-    if (prompt.kind === "weight_judgement") {
+    if (prompt.kind === "interval_judgement") {
+      body.heavier = value;
+    } else if (prompt.kind === "weight_judgement") {
       body.reference_label = prompt.reference_label;
       body.judgement = value;
     } else {
