@@ -1,4 +1,4 @@
-"""The `assistlab` command: serve, migrate, demo, accounts, members, audit, backup, simulate, analyze, report, export, import."""
+"""The `assistlab` command: serve, migrate, demo, dry-run, accounts, members, audit, backup, simulate, analyze, report, export, import."""
 
 from __future__ import annotations
 
@@ -190,6 +190,27 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_dry_run(args: argparse.Namespace) -> int:
+    from app.dryruns.schemas import MAX_DRY_RUN_SUBJECTS
+    from app.dryruns.service import create_dry_runs, dry_run_progress, dry_run_session
+
+    if not 1 <= args.subjects <= MAX_DRY_RUN_SUBJECTS:
+        print(f"error: --subjects must be from 1 to {MAX_DRY_RUN_SUBJECTS}", file=sys.stderr)
+        return 2
+    database = _database()
+    with database.unit_of_work() as db:
+        experiment = _experiment(db, args.experiment)
+        experiment_id, name = experiment.id, experiment.name
+        ids = [s.id for s in create_dry_runs(db, experiment_id, args.subjects, actor="cli")]
+    for n, session_id in enumerate(ids, 1):
+        dry_run_session(database, session_id)
+        with database.unit_of_work(write=False) as db:
+            row = dry_run_progress(db, experiment_id, [session_id]).sessions[0]
+        print(f"{n}/{len(ids)} {row.subject_code}: session {session_id} {row.status}, {row.slots_complete} trials")
+    print(f"dry run of {name!r} done; `assistlab analyze {experiment_id}` for the analysis")
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -286,6 +307,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="seed the demo experiments (idempotent)")
     p.add_argument("--subjects", type=int, default=6, help="virtual subjects in the dry-run experiment")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("dry-run", help="virtual subjects run an experiment's whole protocol (a session each)")
+    p.add_argument("experiment", help="id or name")
+    p.add_argument("--subjects", type=int, default=1, help="virtual subjects (1 to 50)")
+    p.set_defaults(func=cmd_dry_run)
 
     p = sub.add_parser("create-user", help="create an account")
     p.add_argument("name")

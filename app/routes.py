@@ -10,6 +10,7 @@ from app import meta
 from app.accounts import pages as accounts_pages
 from app.accounts import router as accounts_api
 from app.deps import make_router
+from app.dryruns import router as dryruns_api
 from app.experiments import pages as experiments_pages
 from app.experiments import router as experiments_api
 from app.exports import router as exports_api
@@ -45,6 +46,8 @@ router.include_router(subjects_api.router)
 router.include_router(sessions_api.router)
 # /api/v1/trials/{id}/responses
 router.include_router(responses_api.router)
+# /api/v1/experiments/{id}/dry-runs
+router.include_router(dryruns_api.router)
 # /api/v1/sessions/{id}/pairing, /api/v1/sessions/{id}/tablet
 router.include_router(tablet_api.router)
 # /api/v1/experiments/{id}/export

@@ -6,15 +6,17 @@ can see a protocol's data and analysis before the first participant.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session
 
 from app.db import Database
-from app.errors import Conflict
+from app.dryruns.schemas import DryRunSession, DryRunsPublic
+from app.errors import Conflict, Invalid
 from app.experiments.service import get_experiment
-from app.protocols import Protocol, next_prompt
+from app.protocols import AdaptiveStimulus, Protocol, next_prompt
 from app.responses import adaptive
 from app.responses import service as responses
 from app.sessions import repository as repo
@@ -24,7 +26,8 @@ from app.sessions.runner import run_trial_now
 from app.sessions.schemas import SessionCreate
 from app.subjects import service as subjects
 from app.subjects.schemas import SubjectCreate
-from sim_backend import SimResult, VirtualSubject
+from sim_backend import AssistParams, SimResult, VirtualSubject
+from sim_backend.observer import PsychometricObserver
 
 ACTOR = "virtual-subject"
 
@@ -34,14 +37,34 @@ def _result_of(trial) -> SimResult:
     return SimResult(**{name: signals[name].astype(np.float64) for name in rig.SIGNAL_NAMES})
 
 
+def observer_of(subject: VirtualSubject, params: AssistParams, stimulus: AdaptiveStimulus, *, seed: int):
+    """The virtual subject as a psychometric observer of one adaptive trial.
+
+    Against reference weights the PSE is the subject's perceived weight of the box
+    (`VirtualSubject.pse_kg`) and the JND its `jnd_kg`. Against a rendered comparison
+    the level is the comparison's m2, so the PSE is the m2 whose perceived weight equals
+    the standard's (the subject's perceived weight is proportional to m2), the JND
+    scaled alike. Lapse rate and order bias are the observer's defaults (0.02, 0).
+    """
+    pse, jnd = subject.pse_kg(params), subject.jnd_kg(params)
+    if stimulus.comparison == "rendered":
+        per_kg = subject.pse_kg(AssistParams(m2=1.0))  # perceived kg per kg of m2
+        pse, jnd = pse / per_kg, jnd / per_kg
+    return PsychometricObserver(pse=pse, jnd=jnd, seed=seed)
+
+
 def virtual_answers(db: Session, protocol: Protocol, session, trial) -> list[dict[str, Any]]:
-    """Answer every prompt of a trial as the session's virtual subject would."""
+    """Answer every prompt of a trial as the session's virtual subject would.
+
+    An adaptive trial's comparison is answered by `observer_of` the subject.
+    """
     subject = VirtualSubject(rig.operator_seed(session.seed), box=rig.box(trial.condition))
     params, law = rig.assist_params(protocol, trial.condition), rig.mass_law(trial.condition)
     result = _result_of(trial)
     rng = np.random.default_rng(trial.trial_seed)
     answers: list[dict[str, Any]] = []
-    while (prompt := next_prompt(protocol, answers, trial_seed=trial.trial_seed)) is not None:
+    stimulus = trial.stimulus
+    while (prompt := next_prompt(protocol, answers, trial_seed=trial.trial_seed, stimulus=stimulus)) is not None:
         if prompt.kind == "maneuverability":
             answers.append(
                 {"kind": "maneuverability", "value": int(subject.rate_maneuverability(result, params, law, rng=rng))}
@@ -49,12 +72,26 @@ def virtual_answers(db: Session, protocol: Protocol, session, trial) -> list[dic
         elif prompt.kind == "performance":
             value = subject.rate_performance(result, params, law, prompt.criterion, rng=rng)
             answers.append({"kind": "performance", "criterion": prompt.criterion, "value": int(value)})
+        elif stimulus is not None:
+            shown = AdaptiveStimulus.from_dict(stimulus)
+            observer = observer_of(subject, params, shown, seed=trial.trial_seed)
+            judgement = observer.answer(_Presented(shown.level_kg, shown.interval))
+            if prompt.kind == "interval_judgement":
+                answers.append({"kind": "interval_judgement", "heavier": judgement})
+            else:
+                answers.append({"kind": "weight_judgement", "reference_kg": shown.level_kg, "judgement": judgement})
         else:
             judgement = subject.judge_weight(
                 params, prompt.reference_kg, rng=rng, allow_same=prompt.method != "constant_stimuli"
             )
             answers.append({"kind": "weight_judgement", "reference_kg": prompt.reference_kg, "judgement": judgement})
     return answers
+
+
+@dataclass(frozen=True)
+class _Presented:
+    level: float
+    interval: int | None
 
 
 def dry_run_session(database: Database, session_id: int, *, max_reruns: int = 3) -> None:
@@ -116,3 +153,51 @@ def check_dry_runnable(db: Session, session_id: int):
     if session.status in ("complete", "abandoned", "paused"):
         raise Conflict(f"session {session.id} is {session.status}")
     return session
+
+
+def create_dry_runs(db: Session, experiment_id: int, subjects: int, *, actor: str) -> list:
+    """``subjects`` new virtual subjects, each with a session (`create_dry_run_session`).
+
+    The caller starts each session's dry run (`dry_run_session`) once this has committed.
+    """
+    return [create_dry_run_session(db, experiment_id, actor=actor) for _ in range(subjects)]
+
+
+def poll_url(experiment_id: int, session_ids: list[int]) -> str:
+    return f"/api/v1/experiments/{experiment_id}/dry-runs?sessions={','.join(str(i) for i in session_ids)}"
+
+
+def dry_run_progress(db: Session, experiment_id: int, session_ids: list[int] | None) -> DryRunsPublic:
+    """How far the experiment's virtual sessions are (those of ``session_ids``, or all).
+
+    An id that is not a virtual session of this experiment is a 422 naming it.
+    """
+    get_experiment(db, experiment_id)
+    virtual = [s for s in repo.list_sessions(db, experiment_id) if s.operator == "virtual"]
+    if session_ids is not None:
+        by_id = {s.id: s for s in virtual}
+        unknown = [i for i in session_ids if i not in by_id]
+        if unknown:
+            raise Invalid("sessions", f"must list dry-run sessions of experiment {experiment_id} (not {unknown[0]})")
+        virtual = [by_id[i] for i in session_ids]
+    counts = repo.complete_counts(db, [s.id for s in virtual])
+    codes = {s.id: subjects.get_subject(db, s.subject_id).code for s in virtual}
+    rows = [
+        DryRunSession(
+            id=s.id,
+            subject_code=codes[s.id],
+            status=s.status,
+            slots_complete=counts.get(s.id, 0),
+            n_slots=len(s.schedule["slots"]),
+        )
+        for s in virtual
+    ]
+    done = sum(1 for r in rows if r.status in ("complete", "abandoned"))
+    return DryRunsPublic(
+        experiment_id=experiment_id,
+        sessions=rows,
+        done=done,
+        total=len(rows),
+        complete=done == len(rows),
+        poll=poll_url(experiment_id, [r.id for r in rows]),
+    )

@@ -14,7 +14,7 @@ from app.auth.deps import PageUser
 from app.dashboard import views as dashboard
 from app.db import after_commit
 from app.deps import DbSession, EntityId, make_router
-from app.dryruns.service import create_dry_run_session, dry_run_session
+from app.dryruns.service import create_dry_runs, dry_run_session
 from app.errors import AppError, Invalid
 from app.experiments import members, service
 from app.experiments.schemas import ExperimentCreate
@@ -172,7 +172,7 @@ def start_dry_run(request: Request, grant: PageExperimentExperimenter, db: DbSes
     """A new virtual subject, its session, and the dry run started once that has committed."""
 
     runner = runner_of(request.app)
-    session = create_dry_run_session(db, grant.experiment_id, actor=principal.actor)
+    (session,) = create_dry_runs(db, grant.experiment_id, 1, actor=principal.actor)
     session_id = session.id
     after_commit(db, lambda: runner.start_dry_run(session_id, dry_run_session))
     return RedirectResponse(f"/sessions/{session.id}", status_code=303)

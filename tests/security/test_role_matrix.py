@@ -123,6 +123,8 @@ MATRIX: dict[tuple[str, str], dict[str, object]] = {
     ("PATCH", "/api/v1/subjects/{subject_id}"): WRITE_SUBJECT_A,
     ("GET", "/api/v1/experiments/{experiment_id}/sessions"): READ_A,
     ("POST", "/api/v1/experiments/{experiment_id}/sessions"): RUN_A,
+    ("GET", "/api/v1/experiments/{experiment_id}/dry-runs"): READ_A,
+    ("POST", "/api/v1/experiments/{experiment_id}/dry-runs"): RUN_A,
     ("GET", "/api/v1/sessions/{session_id}"): READ_A,
     ("POST", "/api/v1/sessions/{session_id}/abandon"): RUN_A,
     ("POST", "/api/v1/sessions/{session_id}/pause"): RUN_A,
