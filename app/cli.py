@@ -191,6 +191,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
 
 def cmd_dry_run(args: argparse.Namespace) -> int:
+    import app.models  # noqa: F401  (every table, for the subjects' foreign keys)
     from app.dryruns.schemas import MAX_DRY_RUN_SUBJECTS
     from app.dryruns.service import create_dry_runs, dry_run_progress, dry_run_session
 

@@ -110,3 +110,30 @@ def test_serve_refuses_known_default_secret_in_production(tmp_path):
     )
     r = run_cli(["serve", "--port", "1"], env)
     assert r.returncode == 2 and "known default" in r.stderr
+
+
+def test_dry_run_then_analyze_json_lists_the_psychometric_rows(env, database):
+    import json
+
+    from app.experiments import service as experiments
+    from app.experiments.schemas import ExperimentCreate
+    from tests.sessions.helpers import adaptive_protocol
+
+    with database.unit_of_work() as db:
+        experiments.create_experiment(
+            db, ExperimentCreate(name="jnd", protocol=adaptive_protocol("limits", duration_s=0.2)), actor="test"
+        )
+    r = run_cli(["dry-run", "jnd", "--subjects", "2"], env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count(" complete, ") == 2 and "assistlab analyze" in r.stdout
+    r = run_cli(["analyze", "jnd", "--json"], env)
+    assert r.returncode == 0, r.stderr
+    psy = json.loads(r.stdout)["psychometrics"]
+    assert psy["method"] == "method_of_limits" and psy["comparison"] == "reference"
+    assert len(psy["rows"]) == 2  # 2 subjects × 1 condition
+    row = psy["rows"][0]
+    expected = {"subject", "condition", "method", "pse", "jnd", "weber", "pse_ci", "jnd_ci", "lapse", "status"}
+    assert expected <= set(row) and row["n_trials"] >= 2
+    assert [s["n_subjects"] for s in psy["summary"]] == [2]
+    r = run_cli(["dry-run", "jnd", "--subjects", "0"], env)
+    assert r.returncode == 2 and "--subjects" in r.stderr

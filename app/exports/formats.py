@@ -163,6 +163,8 @@ def measure_columns(protocol: Protocol) -> list[tuple[str, str | None]]:
         out.extend(("performance", c) for c in ins.performance.criteria)
     if ins.weight_estimation is not None:
         out.append(("perceived_weight_kg", None))
+    if ins.adaptive_method is not None:
+        out.extend([("pse_kg", None), ("jnd_kg", None)])
     out.extend((m, None) for m in METRIC_COLUMNS)
     return out
 
@@ -518,6 +520,26 @@ def bids_columns(protocol: Protocol) -> dict[str, dict[str, Any]]:
             "Description": "censored_below / censored_above (outside the references), "
             "pse / pse_extrapolated / pse_not_converged, or n/a"
         }
+    adaptive = ins.adaptive
+    if adaptive is not None:
+        cols["method"] = {"Description": f"adaptive procedure: {ins.adaptive_method}"}
+        cols["track"] = {"Description": "the adaptive track that chose this trial's comparison"}
+        cols["comparison_kg"] = {
+            "Description": "the comparison level: the reference weight handed over, or the m2 of the rendered comparison",
+            "Units": "kg",
+        }
+        if adaptive.comparison.kind == "rendered":
+            cols["comparison_interval"] = {"Description": "the lift (1 or 2) that rendered the comparison"}
+            cols["interval_judgement"] = {
+                "Description": "the lift the subject judged heavier",
+                "Levels": {"first": "the first lift", "second": "the second lift"},
+            }
+        else:
+            cols["weight_judgement"] = {
+                "Description": "the box judged against the reference weight",
+                "Levels": {"heavier": "the box heavier", "same": "the same", "lighter": "the box lighter"},
+            }
+        cols["comparison_heavier"] = {"Description": "1 if the comparison was judged heavier, 0 if not, n/a for 'same'"}
     for m in METRIC_COLUMNS:
         cols[m] = {"Description": METRIC_DESCRIPTIONS[m], "Units": rec.METRIC_UNITS[m]}
     return cols
@@ -572,7 +594,9 @@ def write_bids(db: Session, experiment: Experiment, *, progress=None, **_: Any) 
             seen.add(label)
             s = data.subject
             participants.writer.writerow([f"sub-{label}", _tsv_cell(s.age), _tsv_cell(s.sex), _tsv_cell(s.handedness)])
-            rows = _bids_rows(rec.session_observations(experiment.name, protocol, data), columns)
+            rows = _bids_rows(
+                rec.session_observations(experiment.name, protocol, data), columns, protocol.instruments.adaptive_method
+            )
             table = _CsvChunks(delimiter="\t")
             table.writer.writerow(list(columns))
             table.writer.writerows(rows)
@@ -596,7 +620,9 @@ def write_bids(db: Session, experiment: Experiment, *, progress=None, **_: Any) 
     yield sink.drain()
 
 
-def _bids_rows(observations: list[dict[str, Any]], columns: dict[str, Any]) -> list[list[str]]:
+def _bids_rows(
+    observations: list[dict[str, Any]], columns: dict[str, Any], method: str | None = None
+) -> list[list[str]]:
     trials: dict[tuple[int, int], dict[str, Any]] = {}
     pse: dict[tuple, tuple[float | None, str | None]] = {}
     for o in observations:
@@ -621,7 +647,13 @@ def _bids_rows(observations: list[dict[str, Any]], columns: dict[str, Any]) -> l
             row[f"performance_{o['criterion']}"] = o["value"]
         elif m == "perceived_weight_kg":
             row["perceived_weight_kg"], row["perceived_weight_note"] = o["value"], o["criterion"]
-        elif m != "weight_judgement":
+        elif m == "comparison_kg":
+            row["comparison_kg"], row["track"] = o["value"], o["criterion"]
+            row["method"] = method
+        elif m in ("interval_judgement", "weight_judgement"):
+            if m in columns:  # adaptive trials: the one judgement; the chapter's series has several
+                row[m] = o["criterion"]
+        else:
             row[m] = o["value"]
     out = []
     for row in trials.values():
@@ -631,7 +663,9 @@ def _bids_rows(observations: list[dict[str, Any]], columns: dict[str, Any]) -> l
             [
                 _tsv_cell(
                     row.get(c),
-                    integer=c in ("trial", "attempt") or c == "maneuverability" or c.startswith("performance_"),
+                    integer=c in ("trial", "attempt", "comparison_interval", "comparison_heavier")
+                    or c == "maneuverability"
+                    or c.startswith("performance_"),
                 )
                 for c in columns
             ]

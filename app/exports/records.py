@@ -19,6 +19,7 @@ from app.analysis import fit_psychometric, series_estimate
 from app.errors import NotFound
 from app.experiments import service as experiments
 from app.experiments.models import Experiment
+from app.exports import adaptive
 from app.exports import repository as repo
 from app.protocols import Protocol
 from app.responses.models import Response
@@ -44,6 +45,20 @@ LONG_COLUMNS = (
 #: Measures that are answers, in the order they are written for a trial.
 RESPONSE_MEASURES = ("maneuverability", "performance", "weight_judgement", "perceived_weight_kg")
 RATING_MEASURES = ("maneuverability", "performance")
+#: Adaptive protocols, per trial: the comparison's level (``criterion`` = its track), the
+#: lift that rendered it (1/2), the lift judged heavier (1/2, ``criterion`` first/second),
+#: whether the comparison was judged heavier (1/0; none for "same"); per subject ×
+#: condition (no trial number): the pooled fit's PSE and JND (``criterion`` = its status).
+#: Written by the exports; the importer does not read them back (adaptive runs are not imported).
+ADAPTIVE_MEASURES = (
+    "comparison_kg",
+    "comparison_interval",
+    "interval_judgement",
+    "comparison_heavier",
+    "pse_kg",
+    "jnd_kg",
+)
+INTEGER_MEASURES = (*RATING_MEASURES, "comparison_interval", "interval_judgement", "comparison_heavier")
 METRIC_UNITS = {
     "peak_load_force": "N",
     "peak_velocity": "m/s",
@@ -61,6 +76,12 @@ MEASURE_UNITS = {
     "performance": "score",
     "weight_judgement": "kg",
     "perceived_weight_kg": "kg",
+    "comparison_kg": "kg",
+    "comparison_interval": "lift",
+    "interval_judgement": "lift",
+    "comparison_heavier": "bool",
+    "pse_kg": "kg",
+    "jnd_kg": "kg",
     **METRIC_UNITS,
 }
 MEASURES = (*RESPONSE_MEASURES, *METRIC_COLUMNS)
@@ -222,6 +243,11 @@ def session_trials(
                 items.append(("performance", r.criterion, r.value, None))
             elif kind == "weight_estimate":
                 direct = r.value
+            elif kind == "interval_judgement":
+                items.append(("interval_judgement", r.judgement, 1.0 if r.judgement == "first" else 2.0, None))
+        stimulus = getattr(trial, "stimulus", None)
+        if stimulus is not None:
+            items.extend(_adaptive_items(stimulus, data.responses.get(trial.id, ())))
         if direct is not None:
             items.append(("perceived_weight_kg", None, float(direct), None))
         elif judgements and series:
@@ -234,7 +260,31 @@ def session_trials(
         out.append((_base(experiment_name, code, session_no, trial, data.condition_of(trial)), items))
     for condition, per_ref in counts.values():
         out.append((_base(experiment_name, code, session_no, None, condition), [_pse_item(per_ref)]))
+    if protocol.instruments.adaptive_method is not None:
+        runs, _notes = adaptive.condition_runs(protocol, data)
+        conditions = {c.key: c.to_dict() for c in protocol.conditions()}
+        for key, run in runs:
+            row = adaptive.run_row(protocol, code, key, run)
+            fit = [("pse_kg", row["status"], row["pse"], None), ("jnd_kg", row["status"], row["jnd"], None)]
+            out.append((_base(experiment_name, code, session_no, None, conditions[key]), fit))
     return out
+
+
+def _adaptive_items(stimulus: dict[str, Any], responses: Sequence[Any]) -> list[Item]:
+    """An adaptive trial's level, track and interval, and whether the comparison was judged heavier."""
+    items: list[Item] = [("comparison_kg", str(stimulus["track"]), float(stimulus["level_kg"]), None)]
+    interval = stimulus.get("interval")
+    if interval is not None:
+        items.append(("comparison_interval", None, float(interval), None))
+    for r in responses:
+        heavier = None
+        if r.kind == "interval_judgement" and interval is not None:
+            heavier = (r.judgement == "first") == (interval == 1)
+        elif r.kind == "weight_judgement" and r.judgement in ("heavier", "lighter"):
+            heavier = r.judgement == "lighter"  # the box lighter: the reference, the comparison, heavier
+        if heavier is not None:
+            items.append(("comparison_heavier", None, float(heavier), None))
+    return items
 
 
 @functools.lru_cache(maxsize=4096)
@@ -299,7 +349,7 @@ def long_rows(experiment_name: str, protocol: Protocol, data: SessionData) -> li
             base["size"],
         ]
         for m, c, v, _ in items:
-            text = "" if v is None else str(int(v)) if m in RATING_MEASURES else repr(float(v))
+            text = "" if v is None else str(int(v)) if m in INTEGER_MEASURES else repr(float(v))
             rows.append([*prefix, m, c or "", text, units[m]])
     return rows
 
@@ -345,7 +395,7 @@ class LongFormatter:
         value = obs["value"]
         if value is None:
             text = ""
-        elif obs["measure"] in RATING_MEASURES:
+        elif obs["measure"] in INTEGER_MEASURES:
             text = str(int(value))
         else:
             text = repr(float(value))

@@ -46,7 +46,7 @@ def trials_of_sessions(
 
 
 def analysed_trial_rows(db: Session, session_ids: Sequence[int]):
-    """The analysed attempts as plain rows (id, session_id, slot, attempt, condition_key, metrics).
+    """The analysed attempts as plain rows (id, session_id, slot, attempt, condition_key, stimulus, metrics).
 
     Rows, not ORM objects: the exports read many thousands of them and never change one.
     """
@@ -59,6 +59,7 @@ def analysed_trial_rows(db: Session, session_ids: Sequence[int]):
             Trial.slot,
             Trial.attempt,
             Trial.condition_key,
+            Trial.stimulus,
             *(getattr(Trial, m) for m in METRIC_COLUMNS),
         )
         .where(Trial.session_id.in_(list(session_ids)), Trial.state == "complete", Trial.superseded.is_(False))

@@ -300,6 +300,118 @@ def _df(x: Any) -> str:
     return f"{x:.0f}" if float(x).is_integer() else f"{x:.2f}"
 
 
+def _fig_run(row: dict[str, Any]) -> str:
+    """One subject × condition's adaptive run: each track's level by trial (reversals ringed),
+    and the proportion judged heavier per level with the pooled fit's function."""
+    fig = Figure(figsize=(7.0, 2.6), constrained_layout=True)
+    tracks_ax, fit_ax = fig.subplots(1, 2, gridspec_kw={"width_ratios": [3, 2]})
+    trials = row["trials"]
+    for name in dict.fromkeys(t["track"] for t in trials):
+        mine = [(i, t) for i, t in enumerate(trials, 1) if t["track"] == name]
+        xs = [i for i, _ in mine]
+        tracks_ax.plot(xs, [t["level_kg"] for _, t in mine], marker=".", lw=1, label=name)
+        rev = [(i, t["level_kg"]) for i, t in mine if t["reversal"]]
+        if rev:
+            tracks_ax.scatter(*zip(*rev), s=36, facecolors="none", edgecolors="k", linewidths=0.8)
+    if row["pse"] is not None:
+        tracks_ax.axhline(row["pse"], color="0.4", ls="--", lw=0.8)
+    tracks_ax.set_xlabel("trial of the condition")
+    tracks_ax.set_ylabel("comparison (kg)")
+    tracks_ax.legend(fontsize=7, title="track (○ reversal)", title_fontsize=7)
+    tracks_ax.grid(True, alpha=0.3)
+    tally: dict[float, list[int]] = {}
+    for t in trials:
+        if t["heavier"] is not None:
+            counts = tally.setdefault(t["level_kg"], [0, 0])
+            counts[0] += bool(t["heavier"])
+            counts[1] += 1
+    if tally:
+        levels = sorted(tally)
+        fit_ax.scatter(
+            levels,
+            [tally[x][0] / tally[x][1] for x in levels],
+            s=[8 + 4 * tally[x][1] for x in levels],
+            alpha=0.7,
+            label="observed (size: trials)",
+        )
+        if row["pse"] is not None and row["jnd"]:
+            x = np.linspace(min(levels), max(levels), 200)
+            lapse = row["lapse"] or 0.0
+            # psychometric_row's fit: logistic, guess = lapse, F(pse) = 1/2, F(pse + jnd) = 3/4
+            p = lapse + (1 - 2 * lapse) / (1 + np.exp(-np.log(3.0) * (x - row["pse"]) / row["jnd"]))
+            fit_ax.plot(x, p, color="k", lw=1, label="fit")
+            fit_ax.axvline(row["pse"], color="0.4", ls="--", lw=0.8)
+    fit_ax.set_ylim(-0.03, 1.03)
+    fit_ax.set_xlabel("comparison (kg)")
+    fit_ax.set_ylabel("P(comparison heavier)")
+    fit_ax.legend(fontsize=7)
+    fit_ax.grid(True, alpha=0.3)
+    return _svg(fig)
+
+
+def _psychometric_context(analysis: Analysis, mass_of: dict[str, str]) -> dict[str, Any] | None:
+    psy = analysis.psychometrics
+    if psy is None:
+        return None
+
+    def interval(ci: list[float | None] | None, digits: int = 4) -> str:
+        if not ci:
+            return "–"
+        return "[" + ", ".join("open" if v is None else f"{v:.{digits}g}" for v in ci) + "]"
+
+    rows = []
+    for r in psy["rows"]:
+        bias = r["order_bias"]
+        rows.append(
+            {
+                "subject": r["subject"],
+                "condition": mass_of.get(r["condition"], r["condition"]),
+                "n": r["n_trials"],
+                "pse": "–" if r["pse"] is None else f"{r['pse']:.4g}",
+                "pse_ci": interval(r["pse_ci"]),
+                "jnd": "–" if r["jnd"] is None else f"{r['jnd']:.3g}",
+                "jnd_ci": interval(r["jnd_ci"], 3),
+                "weber": _num(r["weber"], 3),
+                "lapse": _num(r["lapse"], 3),
+                "status": r["status"],
+                "reversal": "–"
+                if r["pse_reversals"] is None
+                else f"{r['pse_reversals']:.4g} ± {r['jnd_reversals']:.3g}",
+                "thresholds": ", ".join(
+                    f"{k} {'–' if v is None else f'{v:.4g}'}" for k, v in r["track_thresholds"].items()
+                ),
+                "bias": None
+                if bias is None
+                else (
+                    f"{bias['bias_kg']:+.3g} kg {interval(bias['bias_ci'], 3)}, P(first) = {bias['p_first']:.2f}"
+                    if bias.get("bias_kg") is not None
+                    else f"n/a ({bias['status']})"
+                ),
+                "svg": _fig_run(r),
+            }
+        )
+    summary = [
+        {
+            "condition": mass_of.get(s["condition"], s["condition"]),
+            "n": s["n_subjects"],
+            "n_ok": s["n_ok"],
+            "pse": format_m_sd(s["pse_mean"], s["pse_sd"] or 0.0, digits=4) if s["pse_mean"] is not None else "–",
+            "jnd": format_m_sd(s["jnd_mean"], s["jnd_sd"] or 0.0, digits=4) if s["jnd_mean"] is not None else "–",
+            "weber": format_m_sd(s["weber_mean"], s["weber_sd"] or 0.0, digits=3)
+            if s["weber_mean"] is not None
+            else "–",
+        }
+        for s in psy["summary"]
+    ]
+    return {
+        "method": psy["method"].replace("_", " "),
+        "comparison": psy["comparison"],
+        "rows": rows,
+        "summary": summary,
+        "notes": psy["notes"],
+    }
+
+
 def build_context(
     db: Session, experiment: Experiment, *, trial_ids: list[int] | None = None, compare_with: Experiment | None = None
 ) -> dict[str, Any]:
@@ -415,6 +527,13 @@ def build_context(
         "excess": excess,
         "anovas": [{**a, "table": _anova_table(a)} for a in analysis.anovas],
         "trajectories": _trajectories(db, experiment, trial_ids),
+        "psychometrics": _psychometric_context(
+            analysis,
+            {
+                c.key: f"{_mass_text({**c.to_dict(), 'mass_law': 'constant' if c.mass_law == 'constant' else c.mass_name})}, {c.size}"
+                for c in protocol.conditions()
+            },
+        ),
         "generated_at": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "mass_text": _mass_text,
     }

@@ -27,6 +27,7 @@ from app.analysis import (
     perceived_weight_table,
 )
 from app.experiments.models import Experiment
+from app.exports import adaptive
 from app.exports import records as rec
 from app.protocols import Protocol
 from app.sessions.models import ExperimentSession, Trial
@@ -61,6 +62,8 @@ class Analysis:
     force_excess: list[dict[str, Any]]
     comparison: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
+    #: Adaptive protocols: ``{"method", "comparison", "rows", "summary", "notes"}`` (see `psychometrics`).
+    psychometrics: dict[str, Any] | None = None
 
     def as_json(self) -> dict[str, Any]:
         return _clean(
@@ -76,6 +79,7 @@ class Analysis:
                 "criterion_scores": self.criterion_scores,
                 "force_excess": self.force_excess,
                 "comparison": self.comparison,
+                "psychometrics": self.psychometrics,
                 "notes": self.notes,
             }
         )
@@ -313,7 +317,7 @@ def experiment_summary(db: Session, experiment: Experiment) -> dict[str, Any]:
         .where(ExperimentSession.experiment_id == experiment.id)
         .group_by(Trial.state, Trial.superseded)
     ).all()
-    attempts = {"analysed": 0, "superseded": 0, "faulted": 0, "incomplete": 0}
+    attempts = {"analysed": 0, "superseded": 0, "faulted": 0, "skipped": 0, "incomplete": 0}
     for state, superseded, n in rows:
         if superseded:
             attempts["superseded"] += n
@@ -321,9 +325,37 @@ def experiment_summary(db: Session, experiment: Experiment) -> dict[str, Any]:
             attempts["analysed"] += n
         elif state == "faulted":
             attempts["faulted"] += n
+        elif state == "skipped":
+            attempts["skipped"] += n
         else:
             attempts["incomplete"] += n
     return {"id": experiment.id, "name": experiment.name, "attempts": attempts}
+
+
+def psychometrics(db: Session, experiment: Experiment, protocol: Protocol) -> dict[str, Any] | None:
+    """An adaptive protocol's psychometric rows: one per subject × condition, and the cohort summary.
+
+    ``rows``: `app.exports.adaptive.run_row` of each subject's run of each condition (the
+    pooled fit's PSE, JND, Weber fraction, their intervals, lapse, status, trial counts,
+    the tracks' thresholds, the 25/75 % reversal estimate, the order bias of rendered
+    comparisons, and the trials the report draws). None without an adaptive instrument.
+    """
+    method = protocol.instruments.adaptive_method
+    if method is None:
+        return None
+    rows: list[dict[str, Any]] = []
+    notes: list[str] = []
+    for data in rec.iter_sessions(db, experiment):
+        runs, problems = adaptive.condition_runs(protocol, data)
+        notes.extend(problems)
+        rows.extend(adaptive.run_row(protocol, data.subject.code, key, run) for key, run in runs)
+    return {
+        "method": method,
+        "comparison": protocol.instruments.adaptive.comparison.kind,  # type: ignore[union-attr]
+        "rows": rows,
+        "summary": adaptive.cohort_summary(rows, protocol),
+        "notes": notes,
+    }
 
 
 def analyze(db: Session, experiment: Experiment, *, compare_with: Experiment | None = None) -> Analysis:
@@ -334,4 +366,6 @@ def analyze(db: Session, experiment: Experiment, *, compare_with: Experiment | N
     if compare_with is not None:
         other_protocol = Protocol.model_validate(compare_with.protocol)
         compare = (experiment_summary(db, compare_with), rec.observations(db, compare_with), protocol, other_protocol)
-    return analyze_records(rec.observations(db, experiment), experiment=summary, compare=compare)
+    analysis = analyze_records(rec.observations(db, experiment), experiment=summary, compare=compare)
+    analysis.psychometrics = psychometrics(db, experiment, protocol)
+    return analysis
