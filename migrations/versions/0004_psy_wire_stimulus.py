@@ -5,7 +5,7 @@ reference of its condition's procedure) when it starts running. Existing trials 
 none: their protocols have no adaptive instrument.
 
 Revision ID: 0004_psy_wire
-Revises: 0003_sec
+Revises: 0004_relb
 Create Date: 2026-12-17 20:10:00
 """
 
@@ -17,7 +17,7 @@ from sqlalchemy import Text
 from sqlalchemy.dialects import postgresql
 
 revision = "0004_psy_wire"
-down_revision = "0003_sec"
+down_revision = "0004_relb"
 branch_labels = None
 depends_on = None
 
