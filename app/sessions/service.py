@@ -396,11 +396,9 @@ def reap_stale_runs(db: Session, *, session_id: int | None = None, now: dt.datet
     stale = _stale_runs(db, session_id, now)
     if not stale:
         return 0
-    # Every row lock first (in id order), only then the audit chain's lock (PostgreSQL):
-    # reaping several runs used to take the chain's lock with the first fault and then
-    # wait for the next trial's row, while a request holding that row waited for the
-    # chain: a deadlock (seen in the crash test). A run that ended while we waited for
-    # its row is left alone.
+    # Every row lock first, in id order, so that two reapers (or a reaper and a request
+    # holding one of the rows) never wait on each other in a cycle. A run that ended
+    # while we waited for its row is left alone.
     reaped = 0
     for trial in repo.lock_trials(db, [t.id for t in stale]):
         if trial.state != "running":
