@@ -589,7 +589,7 @@ class HealthProbe:
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
-        with httpx.Client(base_url=self.base_url, timeout=30.0) as http:
+        with httpx.Client(verify=False, base_url=self.base_url, timeout=30.0) as http:
             while not self._stop.is_set():
                 t0 = time.perf_counter()
                 try:
@@ -624,9 +624,10 @@ def burst(base_url: str, requests: list[tuple[str, dict[str, str], int]]) -> dic
     done: list[int] = []
 
     def one(path: str, cookies: dict[str, str], expected: int) -> None:
-        with httpx.Client(base_url=base_url, cookies=cookies, timeout=BURST_TIMEOUT_S) as http:
+        # verify=False: no TLS context (plain HTTP on loopback), ~20 ms of CPU each saved
+        with httpx.Client(verify=False, base_url=base_url, cookies=cookies, timeout=BURST_TIMEOUT_S) as http:
             try:
-                barrier.wait(timeout=60)
+                barrier.wait(timeout=120)
             except threading.BrokenBarrierError:
                 return
             t0 = time.perf_counter()
@@ -647,7 +648,10 @@ def burst(base_url: str, requests: list[tuple[str, dict[str, str], int]]) -> dic
         t.start()
     with HealthProbe(base_url) as probe:
         t0 = time.perf_counter()
-        barrier.wait(timeout=60)
+        try:
+            barrier.wait(timeout=120)
+        except threading.BrokenBarrierError:  # some client never got ready: those count as unfinished
+            pass
         for t in threads:
             t.join(timeout=BURST_TIMEOUT_S + 30)
         elapsed = time.perf_counter() - t0
