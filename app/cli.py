@@ -1,4 +1,4 @@
-"""The `assistlab` command: serve, migrate, demo, accounts, members, audit, backup, simulate, analyze, report, export, import."""
+"""The `assistlab` command: serve, migrate, demo, accounts, members, audit, backup, simulate, analyze, report, export, import, power."""
 
 from __future__ import annotations
 
@@ -268,6 +268,102 @@ def cmd_import(args: argparse.Namespace) -> int:
     return 0
 
 
+class _CliError(Exception):
+    """A bad argument: exit 2 with ``error: <option> <rule>``."""
+
+
+def _power_request(args: argparse.Namespace):
+    from pydantic import ValidationError
+
+    from app.power.schemas import PowerCreate
+    from app.validation import describe_errors
+
+    try:
+        sizes = [int(part) for part in args.subjects.split(",") if part.strip()]
+    except ValueError:
+        raise _CliError(f"--subjects must be whole numbers separated by commas (got {args.subjects!r})") from None
+    try:
+        return PowerCreate(subjects=sizes, studies=args.studies, alpha=args.alpha, seed=args.seed)
+    except ValidationError as exc:
+        messages = [f"--{e['msg']}" for e in describe_errors(list(exc.errors()))]
+        raise _CliError("; ".join(messages)) from None
+
+
+def _power_protocol(ref: str):
+    """The protocol of an experiment (id or name) or, if none has that name, of a preset."""
+    from sqlalchemy.exc import OperationalError
+
+    from app.errors import NotFound
+    from app.experiments.service import parsed_protocol
+    from app.protocols import PRESETS, get_preset
+
+    try:
+        with _database().unit_of_work(write=False) as db:
+            experiment = _experiment(db, ref)
+            return experiment.name, parsed_protocol(experiment)
+    except (NotFound, OperationalError) as exc:
+        if ref in PRESETS:
+            return f"preset {ref}", get_preset(ref)
+        if isinstance(exc, NotFound):
+            raise NotFound(
+                f"experiment {ref!r} not found (give its id, its exact name or a preset: {', '.join(PRESETS)})"
+            ) from None
+        raise
+
+
+def cmd_power(args: argparse.Namespace) -> int:
+    import json
+
+    from app.exports.progress import Progress
+    from app.power.cluster import dask_client, run_power
+    from app.power.engine import ProtocolSimulator
+
+    try:
+        request = _power_request(args)
+        if args.workers is not None and args.workers < 0:
+            raise _CliError("--workers must be >= 0 (0: in this process)")
+    except _CliError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    name, protocol = _power_protocol(args.experiment)
+    seed = request.seed if request.seed is not None else int(protocol.order.seed)
+    scheduler = args.scheduler or get_settings().dask_scheduler
+    simulator = ProtocolSimulator(protocol)
+    bar = Progress(f"power: {name}")
+    started = [False]
+
+    def progress(done: int, total: int) -> None:
+        if not started[0]:
+            bar.start(total)
+            started[0] = True
+        bar.advance(done - bar.done)
+
+    kwargs = dict(sizes=request.subjects, studies=request.studies, seed=seed, alpha=request.alpha, progress=progress)
+    if args.workers == 0 and not scheduler:
+        result = run_power(simulator, **kwargs)
+    else:
+        with dask_client(scheduler, workers=args.workers) as client:
+            result = run_power(simulator, client=client, **kwargs)
+    bar.finish()
+    out = result.as_json()
+    if args.json:
+        json.dump(out, sys.stdout, indent=2, ensure_ascii=False)
+        sys.stdout.write("\n")
+        return 0
+    print(f"{name}: power at alpha {out['alpha']} over {out['studies']} simulated studies per N (seed {out['seed']})")
+    print("power [95 % Monte Carlo interval], w = expected width of the test's interval")
+    for test in out["tests"]:
+        print(test["name"])
+        cells = []
+        for b in test["by_n"]:
+            width = "—" if b["expected_ci_width"] is None else f"{b['expected_ci_width']:.3g}"
+            cells.append(f"N={b['n']}: {b['power']:.2f} [{b['ci'][0]:.2f}, {b['ci'][1]:.2f}] w {width}")
+        print("    " + "   ".join(cells))
+    for note in out["notes"]:
+        print(f"note: {note}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="assistlab", description="AssistLab experiment server and tools")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -357,6 +453,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="the CSV file")
     p.add_argument("--create", action="store_true", help="create the experiment and its subjects where missing")
     p.set_defaults(func=cmd_import)
+
+    p = sub.add_parser("power", help="power of an experiment's analysis by simulated studies (Dask)")
+    p.add_argument("experiment", help="id or name (or a preset's name)")
+    p.add_argument("--subjects", default="6,10,20,30", help="sample sizes, comma-separated (default 6,10,20,30)")
+    p.add_argument("--studies", type=int, default=1000, help="simulated studies per sample size (default 1000)")
+    p.add_argument("--alpha", type=float, default=0.05, help="significance level (default 0.05)")
+    p.add_argument("--seed", type=int, help="seed of the studies (default: the experiment seed)")
+    p.add_argument(
+        "--scheduler",
+        help="a Dask scheduler, tcp://host:8786 (default: ASSISTLAB_DASK_SCHEDULER, else a local cluster)",
+    )
+    p.add_argument(
+        "--workers", type=int, help="processes of the local cluster (default: one per core; 0: this process)"
+    )
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=cmd_power)
     return parser
 
 

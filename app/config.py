@@ -73,6 +73,10 @@ class Settings(BaseSettings):
     rig: Literal["sim", "sim-paced", "udp"] = "sim"
     rig_host: str = "127.0.0.1"
     rig_port: int = Field(default=5005, ge=1, le=65535)
+    # Power analyses run on this Dask scheduler (tcp://host:8786); unset: an embedded local
+    # cluster of POWER_WORKERS processes (default: one per core; 0: in the server process).
+    dask_scheduler: str | None = None
+    power_workers: int | None = Field(default=None, ge=0, le=256)
 
     def resolved_secret_key(self) -> str:
         """Return the signing key: the configured one, else one generated into DATA_DIR.

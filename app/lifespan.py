@@ -13,6 +13,7 @@ from fastapi import FastAPI
 from app import storage
 from app.config import Settings
 from app.db import Database
+from app.power.jobs import PowerJobs
 from app.sessions.rig import RigConfig, warm_up
 from app.sessions.runner import TrialRunner
 from app.web.templating import environment
@@ -63,11 +64,17 @@ def make_lifespan(
             app.state.runner = runner
             runner.recover()
             runner.start_watchdog(lost_run_check_interval_s(settings))
+            power_jobs = PowerJobs(database, scheduler=settings.dask_scheduler, workers=settings.power_workers)
+            outer_jobs = getattr(app.state, "power_jobs", None)
+            app.state.power_jobs = power_jobs
             if serving:
                 prepare_worker()
             try:
                 yield
             finally:
+                power_jobs.shutdown()
+                if getattr(app.state, "power_jobs", None) is power_jobs:
+                    app.state.power_jobs = outer_jobs
                 runner.shutdown()
                 if getattr(app.state, "runner", None) is runner:
                     # no trial is handed to a runner that has stopped: the app gets back the

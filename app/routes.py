@@ -13,6 +13,8 @@ from app.deps import make_router
 from app.experiments import pages as experiments_pages
 from app.experiments import router as experiments_api
 from app.exports import router as exports_api
+from app.power import pages as power_pages
+from app.power import router as power_api
 from app.reports import pages as reports_pages
 from app.reports import router as reports_api
 from app.responses import router as responses_api
@@ -51,6 +53,8 @@ router.include_router(tablet_api.router)
 router.include_router(exports_api.router)
 # /api/v1/experiments/{id}/analysis
 router.include_router(reports_api.router)
+# /api/v1/experiments/{id}/power[/cancel]
+router.include_router(power_api.router)
 
 # --- the subject tablet ----------------------------------------------------------------
 # /tablet/api/state, /tablet/api/answers, /tablet/api/undo
@@ -70,3 +74,5 @@ router.include_router(subjects_pages.router)
 router.include_router(sessions_pages.router)
 # /experiments/{id}/report
 router.include_router(reports_pages.router)
+# /experiments/{id}/power[/cancel]
+router.include_router(power_pages.router)

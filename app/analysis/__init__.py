@@ -58,6 +58,7 @@ from .tables import (
     maneuverability_table,
     measure_table,
     perceived_weight_table,
+    within_design,
 )
 from .tracks import PSYCHOMETRIC_ROW_KEYS, psychometric_row, track_reversals
 
@@ -104,6 +105,7 @@ __all__ = [
     "maneuverability_table",
     "measure_table",
     "perceived_weight_table",
+    "within_design",
     "format_chi2",
     "format_f",
     "format_m_sd",

@@ -32,6 +32,8 @@ __all__ = [
     "criterion_scores",
     "force_excess",
     "force_excess_summary",
+    "mass_label",
+    "within_design",
 ]
 
 #: Keys that identify a condition: mass law or mass set, and box size.
@@ -500,3 +502,32 @@ def force_excess_summary(rows: Iterable[Mapping[str, Any]], by: Sequence[str] = 
             }
         )
     return out
+
+
+def mass_label(r: Mapping[str, Any]) -> str:
+    """A mass condition as one label: ``m1=…, m2=…`` for a mass set, else the law's name."""
+    if r.get("mass_law") == "constant":
+        return f"m1={r.get('m1_kg')}, m2={r.get('m2_kg')}"
+    return str(r.get("mass_law"))
+
+
+def within_design(records: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str]]:
+    """The within factors of a measure, and the records with a ``mass`` column when needed.
+
+    Mass factors that vary and are fully crossed (Experiment 1's m1 × m2) stay separate
+    factors; otherwise (a mass law that sets m1, or an incomplete grid) the mass condition
+    is one factor, ``mass``.
+    """
+    varying = [k for k in ("mass_law", "m1_kg", "m2_kg") if len({r.get(k) for r in records}) >= 2]
+    within = []
+    if varying:
+        cells = {tuple(r.get(k) for k in varying) for r in records}
+        product = math.prod(len({r.get(k) for r in records}) for k in varying)
+        if len(cells) == product:
+            within = varying
+        else:
+            records = [{**r, "mass": mass_label(r)} for r in records]
+            within = ["mass"]
+    if len({r.get("size") for r in records}) >= 2:
+        within.append("size")
+    return records, within

@@ -25,6 +25,7 @@ from app.analysis import (
     maneuverability_table,
     measure_table,
     perceived_weight_table,
+    within_design,
 )
 from app.experiments.models import Experiment
 from app.exports import records as rec
@@ -94,34 +95,6 @@ def _clean(value: Any) -> Any:
     except (TypeError, ValueError):
         return str(value)
     return x if math.isfinite(x) else None
-
-
-def _mass_label(r: dict[str, Any]) -> str:
-    if r.get("mass_law") == "constant":
-        return f"m1={r.get('m1_kg')}, m2={r.get('m2_kg')}"
-    return str(r.get("mass_law"))
-
-
-def _design(records: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], list[str]]:
-    """The within factors of a measure, and the records with a ``mass`` column when needed.
-
-    Mass factors that vary and are fully crossed (Experiment 1's m1 × m2) stay separate
-    factors; otherwise (a mass law that sets m1, or an incomplete grid) the mass condition
-    is one factor, ``mass``.
-    """
-    varying = [k for k in ("mass_law", "m1_kg", "m2_kg") if len({r.get(k) for r in records}) >= 2]
-    within = []
-    if varying:
-        cells = {tuple(r.get(k) for k in varying) for r in records}
-        product = math.prod(len({r.get(k) for r in records}) for k in varying)
-        if len(cells) == product:
-            within = varying
-        else:
-            records = [{**r, "mass": _mass_label(r)} for r in records]
-            within = ["mass"]
-    if len({r.get("size") for r in records}) >= 2:
-        within.append("size")
-    return records, within
 
 
 def _run_anova(
@@ -230,7 +203,7 @@ def analyze_records(
             )
         )
     for m in MOTION_MEASURES:
-        rows, within = _design([o for o in by_measure.get(m, []) if o["value"] is not None])
+        rows, within = within_design([o for o in by_measure.get(m, []) if o["value"] is not None])
         if rows and within:
             anovas.append(
                 _run_anova(

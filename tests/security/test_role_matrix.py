@@ -145,7 +145,14 @@ MATRIX: dict[tuple[str, str], dict[str, object]] = {
     # exports, analysis, report
     ("GET", "/api/v1/experiments/{experiment_id}/export"): READ_A,
     ("GET", "/api/v1/experiments/{experiment_id}/analysis"): READ_A,
+    # a power analysis: members read it, experimenters start and cancel it
+    ("GET", "/api/v1/experiments/{experiment_id}/power"): READ_A,
+    ("POST", "/api/v1/experiments/{experiment_id}/power"): RUN_A,
+    ("POST", "/api/v1/experiments/{experiment_id}/power/cancel"): RUN_A,
     ("GET", "/experiments/{experiment_id}/report"): READ_A_PAGE_401,
+    ("GET", "/experiments/{experiment_id}/power"): READ_A_PAGE,
+    ("POST", "/experiments/{experiment_id}/power"): RUN_A_PAGE,
+    ("POST", "/experiments/{experiment_id}/power/cancel"): RUN_A_PAGE,
     # the dashboard (pages)
     ("GET", "/"): USER_PAGE,
     ("GET", "/experiments/new"): USER_PAGE,
