@@ -170,6 +170,12 @@ _GROUPS = {
         "tests/sim_backend/test_udp.py",
         "tests/reliability/test_rig_faults.py",
         "tests/procedures/test_convergence.py",
+        "tests/power/test_cluster.py",
+        "tests/power/test_theory.py",
+        "tests/power/test_engine.py::test_power_of_a_large_effect_and_of_no_effect",
+        "tests/power/test_engine.py::test_power_grows_with_n_and_intervals_narrow",
+        "tests/power/test_api.py::test_a_run_goes_from_start_to_its_stored_result",
+        "tests/power/test_cli.py",
     ),
     # Real-time loops that must keep 1 ms deadlines: `make test` runs them after the
     # parallel part, alone, so that another test cannot take their core.

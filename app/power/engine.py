@@ -35,7 +35,7 @@ from sim_backend.batch import simulate_batch
 
 __all__ = [
     "MOTION_MEASURES",
-    "TestSpec",
+    "PowerTest",
     "StudyTally",
     "PowerResult",
     "ProtocolSimulator",
@@ -75,7 +75,7 @@ def study_seed(seed: int, study_index: int) -> int:
 
 
 @dataclass(frozen=True)
-class TestSpec:
+class PowerTest:
     """One test the analysis runs: ``name`` as the report titles it, the ``measure``, the
     ``effect`` (an ANOVA source such as ``"m1_kg × size"`` or a paired comparison), the
     ``kind`` (``"anova"`` or ``"paired"``) and what its interval is (``ci_of``)."""
@@ -125,7 +125,7 @@ class StudySimulator(TypingProtocol):
     """
 
     @property
-    def tests(self) -> list[TestSpec]: ...
+    def tests(self) -> list[PowerTest]: ...
 
     def outcomes(self, seed: int, sizes: Sequence[int], alpha: float) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -154,7 +154,7 @@ def simulate_studies(
 class PowerResult:
     """Power per test and sample size, with Monte Carlo intervals and expected interval widths."""
 
-    tests: list[TestSpec]
+    tests: list[PowerTest]
     sizes: list[int]
     tally: StudyTally
     seed: int
@@ -329,19 +329,19 @@ class ProtocolSimulator:
         return copy
 
     # -- the tests, in a fixed order
-    def _tests(self) -> list[TestSpec]:
-        tests: list[TestSpec] = []
+    def _tests(self) -> list[PowerTest]:
+        tests: list[PowerTest] = []
         sources = self._anova_sources(self.within)
         if self.within:
             for m, title in MOTION_MEASURES.items():
                 design = f"{title}: {' × '.join(self.within)} (repeated measures)"
                 for s in sources:
-                    tests.append(TestSpec(f"{design} — {_effect_label(s)}", m, _effect_label(s), "anova", "np2_90"))
+                    tests.append(PowerTest(f"{design} — {_effect_label(s)}", m, _effect_label(s), "anova", "np2_90"))
         self.size_levels = list(dict.fromkeys(c.columns["size"] for c in self.cells if c.analysed))
         self.has_perceived = bool(self.series_refs) and len(self.size_levels) >= 2
         if self.has_perceived:
             tests.append(
-                TestSpec(
+                PowerTest(
                     f"{PERCEIVED[1]}: size × subject (randomized block) — size",
                     PERCEIVED[0],
                     "size",
@@ -356,7 +356,7 @@ class ProtocolSimulator:
                     f"{law.columns['mass_law']} vs m1={ref.columns['m1_kg']:g}, m2={ref.columns['m2_kg']:g} "
                     f"({law.columns['size']})"
                 )
-                tests.append(TestSpec(f"{title}: paired t — {effect}", m, effect, "paired", "mean_diff_95"))
+                tests.append(PowerTest(f"{title}: paired t — {effect}", m, effect, "paired", "mean_diff_95"))
         return tests
 
     @staticmethod
