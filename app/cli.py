@@ -342,8 +342,12 @@ def cmd_power(args: argparse.Namespace) -> int:
     if args.workers == 0 and not scheduler:
         result = run_power(simulator, **kwargs)
     else:
-        with dask_client(scheduler, workers=args.workers) as client:
-            result = run_power(simulator, client=client, **kwargs)
+        try:
+            with dask_client(scheduler, workers=args.workers) as client:
+                result = run_power(simulator, client=client, **kwargs)
+        except OSError as exc:  # no scheduler at that address (distributed raises OSError on a timeout)
+            print(f"error: --scheduler: cannot reach the Dask scheduler at {scheduler}: {exc}", file=sys.stderr)
+            return 1
     bar.finish()
     out = result.as_json()
     if args.json:
