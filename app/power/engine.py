@@ -190,13 +190,29 @@ class PowerResult:
                     "by_n": by_n,
                 }
             )
+        notes = list(self.notes)
+        for i, spec in enumerate(self.tests):
+            missing = [
+                (n, t.studies - int(t.tested[i, j])) for j, n in enumerate(self.sizes) if t.tested[i, j] < t.studies
+            ]
+            if missing:
+                where = ", ".join(f"{k} of {t.studies} studies at N = {n}" for n, k in missing)
+                notes.append(
+                    f"{spec.name}: not computable in {where} (counted as not significant)"
+                    + (
+                        "; the perceived weights were censored (outside the references)"
+                        if spec.measure == PERCEIVED[0]
+                        else ""
+                    )
+                    + "."
+                )
         return {
             "tests": out,
             "seed": self.seed,
             "studies": t.studies,
             "alpha": self.alpha,
             "subjects": list(self.sizes),
-            "notes": list(self.notes),
+            "notes": notes,
         }
 
 
@@ -483,14 +499,14 @@ class ProtocolSimulator:
 
     @staticmethod
     def _paired(law: np.ndarray, ref: np.ndarray, alpha, significant, width, row: int, j: int) -> None:
-        d = law - ref
-        d = d[~np.isnan(d)]
+        both = ~np.isnan(law - ref)  # subjects with both trials (a faulted run has no metrics)
+        d = law[both] - ref[both]
         if d.size < 2:
             return
         sd = float(np.std(d, ddof=1))
         if not sd > 0:
             return
-        res = stats.ttest_rel(law[~np.isnan(law - ref)], ref[~np.isnan(law - ref)])
+        res = stats.ttest_rel(law[both], ref[both])
         significant[row, j] = float(res.pvalue) < alpha
         half = stats.t.ppf(0.5 + PAIRED_CI_LEVEL / 2, d.size - 1) * sd / math.sqrt(d.size)
         width[row, j] = 2 * half

@@ -29,7 +29,13 @@ def _context(db: DbSession, grant: Grant, *, values: dict | None = None, errors:
     run = service.find_latest(db, grant.experiment_id)
     view = service.public(run) if run is not None else None
     result = view.result if view is not None else None
-    defaults = {"subjects": ", ".join(str(n) for n in DEFAULT_SUBJECTS), "studies": "1000", "alpha": "0.05", "seed": ""}
+    # the form offers the newest run's request again (or the defaults)
+    defaults = {
+        "subjects": ", ".join(str(n) for n in (view.subjects if view else DEFAULT_SUBJECTS)),
+        "studies": str(view.studies if view else 1000),
+        "alpha": str(view.alpha if view else 0.05),
+        "seed": str(view.seed) if view else "",
+    }
     return {
         "experiment": experiment,
         "run": view,

@@ -66,7 +66,7 @@ def test_plan_power_start_progress_result_and_cancel(power_server, new_context, 
     shot(page, "progress")
     page.wait_for_selector("#power-status:text('complete')", timeout=600_000)
     assert page.locator("#power-table tbody tr").count() == len(ProtocolSimulator(law_protocol()).tests)
-    headers = page.locator("#power-table thead th").all_inner_texts()
+    headers = page.locator("#power-table thead th").all_text_contents()
     assert headers == ["Test", "N = 3", "N = 6"]
     # one chart per measure and kind of test, each with the 0.8 line
     charts = page.locator("#power-curves svg.power-chart")
