@@ -15,7 +15,8 @@ def _database():
     from app.storage import ensure_private_database
 
     ensure_private_database(get_settings().database_url)  # a new SQLite file is created 0600
-    return Database(get_settings().database_url)
+    settings = get_settings()
+    return Database(settings.database_url, busy_timeout_s=settings.busy_timeout_s)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:

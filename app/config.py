@@ -64,6 +64,9 @@ class Settings(BaseSettings):
     # none, the connection's own address counts.
     trusted_proxies: str = ""
     max_body_bytes: int = Field(default=5 * 1024 * 1024, ge=1024)
+    # SQLite: how long a write waits for its turn (behind other writers, other processes,
+    # a CLI import) before the request is answered 503 with nothing stored.
+    busy_timeout_s: float = Field(default=10.0, gt=0, le=300)
     # A trial still "running" this long after its planned end was lost (server restart,
     # rig process killed): it is faulted so it can be re-run.
     stale_run_grace_s: float = Field(default=15.0, ge=0)

@@ -6,6 +6,7 @@ import datetime as dt
 import fcntl
 import os
 import threading
+import time
 import weakref
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -27,7 +28,20 @@ NAMING_CONVENTION = {
     "pk": "pk_%(table_name)s",
 }
 
+# How long a writer waits for its turn before it is told busy (503); ASSISTLAB_BUSY_TIMEOUT_S.
 SQLITE_BUSY_TIMEOUT_MS = 10_000
+# A request holds at most one pooled connection at a time, and never while it waits for
+# a thread or another connection (`app.auth.deps._auth_read`). On SQLite, where a
+# connection costs a file descriptor, the pool also has one for every thread of the
+# request thread pool (anyio's default of 40, which `assistlab serve` keeps) and a few
+# for the background threads (trial runs, the lost-run watchdog, dry runs, the outcome
+# spool), so no thread ever waits for a connection.
+REQUEST_THREADS = 40
+BACKGROUND_CONNECTIONS = 10
+# While another process holds the writers' turn, a writer retries its lock every 1 ms at
+# first, then at most every 10 ms, until the busy timeout.
+_FLOCK_FIRST_PAUSE_S = 0.001
+_FLOCK_MAX_PAUSE_S = 0.010
 
 
 class Base(DeclarativeBase):
@@ -71,12 +85,13 @@ class WriterGate:
     SQLite's own busy handler polls: a writer that finds the lock taken sleeps 1, 2, 5,
     … up to 100 ms between tries, and a newcomer can take the lock while it sleeps, so
     under steady writes a request can wait a second or more behind transactions of a few
-    milliseconds. Here a writer blocks instead: on a lock of its process (threads), then
-    on an exclusive ``flock`` of ``<database>-writer.lock`` (processes: uvicorn's
-    workers, the CLI, the rig's jobs), and the kernel wakes it the moment the holder's
-    transaction ends. The busy timeout still bounds the wait inside the process, and
-    SQLite's lock stays the real guarantee for any writer that does not come through
-    here (the sqlite3 shell, an older AssistLab).
+    milliseconds. Here a writer waits its turn in order instead: on a lock of its
+    process (threads; the holder's end wakes the next at once), then on an exclusive
+    ``flock`` of ``<database>-writer.lock`` (processes: uvicorn's workers, the CLI, the
+    rig's jobs), retried every few milliseconds (see `acquire`). The busy timeout bounds
+    the whole wait, then the writer is told busy (503). SQLite's lock stays the real
+    guarantee for any writer that does not come through here (the sqlite3 shell, an
+    older AssistLab).
     """
 
     def __init__(self, path: Path, timeout_s: float):
@@ -95,20 +110,37 @@ class WriterGate:
         return self._fd
 
     def acquire(self) -> None:
+        """Take the write turn, or `ServiceBusy` (503) once the busy timeout has passed.
+
+        The timeout bounds the whole wait, for the other threads of this process and for
+        other processes alike: a write that waited longer would commit after its client
+        had given up, and a retried non-idempotent write would be stored twice.
+        """
+        deadline = time.monotonic() + self.timeout_s
         if not self._threads.acquire(timeout=self.timeout_s):
-            raise ServiceBusy(
-                f"the database is busy: no write turn within {self.timeout_s:g} s; "
-                "nothing was stored, retry the request"
-            )
+            raise self._busy()
         try:
             fd = self._file()
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                fcntl.flock(fd, fcntl.LOCK_EX)  # blocks without the GIL until the holder ends
+            pause = _FLOCK_FIRST_PAUSE_S
+            while True:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    return
+                except BlockingIOError:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise self._busy() from None
+                    # another process holds the turn: poll, as no flock call takes a timeout
+                    time.sleep(min(pause, left))
+                    pause = min(pause * 2, _FLOCK_MAX_PAUSE_S)
         except BaseException:
             self._threads.release()
             raise
+
+    def _busy(self) -> ServiceBusy:
+        return ServiceBusy(
+            f"the database is busy: no write turn within {self.timeout_s:g} s; nothing was stored, retry the request"
+        )
 
     def release(self) -> None:
         try:
@@ -129,7 +161,7 @@ class WriterGate:
             self._threads.release()
 
 
-def _configure_sqlite(engine: Engine, gate: WriterGate | None) -> None:
+def _configure_sqlite(engine: Engine, gate: WriterGate | None, busy_timeout_ms: int) -> None:
     # pysqlite's own transaction handling defers BEGIN and breaks SAVEPOINTs; SQLAlchemy's
     # documented recipe: switch it off and emit BEGIN ourselves. Writers take the lock up
     # front (BEGIN IMMEDIATE) so two writers never deadlock upgrading a read lock; readers
@@ -139,7 +171,7 @@ def _configure_sqlite(engine: Engine, gate: WriterGate | None) -> None:
         dbapi_connection.isolation_level = None
         cursor = dbapi_connection.cursor()
         cursor.execute("PRAGMA foreign_keys=ON")
-        cursor.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+        cursor.execute(f"PRAGMA busy_timeout={busy_timeout_ms}")
         cursor.execute("PRAGMA journal_mode=WAL")
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.close()
@@ -179,17 +211,22 @@ def writer_gate(engine: Engine) -> WriterGate | None:
     return _GATES.get(engine)
 
 
-def make_engine(url: str) -> Engine:
+def make_engine(url: str, *, busy_timeout_s: float = SQLITE_BUSY_TIMEOUT_MS / 1000) -> Engine:
     """Create the engine for ``url``; SQLite files get their directory created."""
     parsed = make_url(url)
     if parsed.get_backend_name() == "sqlite":
         on_disk = bool(parsed.database) and parsed.database != ":memory:"
         if on_disk:
             Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
-        engine = create_engine(url, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000, "check_same_thread": False})
+        engine = create_engine(
+            url,
+            connect_args={"timeout": busy_timeout_s, "check_same_thread": False},
+            pool_size=REQUEST_THREADS,
+            max_overflow=BACKGROUND_CONNECTIONS,
+        )
         plain_path = on_disk and not parsed.database.startswith("file:")  # not a URI filename
-        gate = WriterGate(Path(parsed.database), SQLITE_BUSY_TIMEOUT_MS / 1000) if plain_path else None
-        _configure_sqlite(engine, gate)
+        gate = WriterGate(Path(parsed.database), busy_timeout_s) if plain_path else None
+        _configure_sqlite(engine, gate, round(busy_timeout_s * 1000))
         if gate is not None:
             _GATES[engine] = gate
         return engine
@@ -199,9 +236,9 @@ def make_engine(url: str) -> Engine:
 class Database:
     """The engine plus two session factories: read (deferred) and write (immediate)."""
 
-    def __init__(self, url: str):
+    def __init__(self, url: str, *, busy_timeout_s: float = SQLITE_BUSY_TIMEOUT_MS / 1000):
         self.url = url
-        self.engine = make_engine(url)
+        self.engine = make_engine(url, busy_timeout_s=busy_timeout_s)
         self.is_sqlite = self.engine.dialect.name == "sqlite"
         self._read = sessionmaker(bind=self.engine, expire_on_commit=False)
         self._write = sessionmaker(

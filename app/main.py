@@ -43,7 +43,7 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
     configure_password_hashing(settings)
     configure_session_limits(settings)
     ensure_private_database(settings.database_url)  # a new SQLite file is created 0600
-    database = database or Database(settings.database_url)
+    database = database or Database(settings.database_url, busy_timeout_s=settings.busy_timeout_s)
 
     app = FastAPI(
         title="AssistLab",

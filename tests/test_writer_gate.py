@@ -128,6 +128,61 @@ def test_a_writer_that_cannot_get_a_turn_is_told_busy_and_stores_nothing(db):
         assert s.execute(text("SELECT who FROM t")).scalars().all() == ["holder"]
 
 
+HOLDER = """
+import sys, time
+from sqlalchemy import text
+from app.db import Database
+db = Database(sys.argv[1])
+with db.unit_of_work() as s:
+    s.execute(text("INSERT INTO t VALUES (9, 'other process')"))
+    print("holding", flush=True)
+    sys.stdin.readline()  # hold the turn until told
+db.dispose()
+"""
+
+
+@pytest.mark.nodb
+def test_a_writer_behind_another_process_is_told_busy_after_the_timeout(db):
+    # a CLI import or a stopped process holds the turn: the write must not wait forever
+    # (it would commit after its client gave up), but give up at the busy timeout
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, db.url], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout.readline().strip() == "holding"
+        writer_gate(db.engine).timeout_s = 0.5
+        t0 = time.monotonic()
+        with pytest.raises(ServiceBusy, match="no write turn within 0.5 s; nothing was stored"):
+            with db.unit_of_work() as s:
+                s.execute(text("INSERT INTO t VALUES (1, 'too late')"))
+        waited = time.monotonic() - t0
+        assert waited >= 0.5
+        assert waited < 5.0  # not blocked until the holder ends
+        assert _lock_is_free(db) is False  # still the other process's turn
+        # the gate is usable again at once: the next writer gets its turn when the holder ends
+        done = threading.Event()
+
+        def write() -> None:
+            writer_gate(db.engine).timeout_s = 30
+            with db.unit_of_work() as s:
+                s.execute(text("INSERT INTO t VALUES (2, 'after')"))
+            done.set()
+
+        th = threading.Thread(target=write)
+        th.start()
+        time.sleep(0.2)
+        assert not done.is_set()
+        holder.stdin.write("\n")
+        holder.stdin.flush()
+        th.join(30)
+        assert done.is_set()
+    finally:
+        holder.kill()
+        holder.wait(10)
+    with db.unit_of_work(write=False) as s:
+        assert s.execute(text("SELECT who FROM t ORDER BY rowid")).scalars().all() == ["other process", "after"]
+
+
 def test_busy_database_is_a_503_with_retry_after(api, database):
     gate = writer_gate(database.engine)
     if gate is None:
