@@ -9,19 +9,25 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 from app.db import Database
 from app.errors import Unavailable
 from app.experiments.service import get_experiment, parsed_protocol
-from app.sessions import live, rig
+from app.sessions import live, rig, spool
 from app.sessions import service as sessions
 from app.sessions.rig import RigConfig
 from app.sessions.service import has_stale_runs, reap_stale_runs
 
 log = logging.getLogger("assistlab.runner")
+
+# Pauses after each failed try to store an outcome (None: the last try); each try may
+# itself wait up to the busy timeout for the write turn.
+STORE_BACKOFF_S = (0.5, 2.0, None)
 
 
 def run_trial_now(
@@ -63,20 +69,56 @@ def run_trial_now(
     finally:
         if writer is not None:
             writer.close()
-    with database.unit_of_work(write=True) as db:
-        sessions.record_run_outcome(
-            db,
-            trial_id,
-            metrics=outcome.metrics,
-            signals=outcome.signals,
-            signals_encoding=rig.SIGNALS_ENCODING if outcome.signals is not None else None,
-            n_samples=outcome.n_samples,
-            provenance=outcome.provenance,
-            fault=outcome.fault,
-        )
-    if writer is not None:
+    fields = {
+        "metrics": outcome.metrics,
+        "signals": outcome.signals,
+        "signals_encoding": rig.SIGNALS_ENCODING if outcome.signals is not None else None,
+        "n_samples": outcome.n_samples,
+        "provenance": outcome.provenance,
+        "fault": outcome.fault,
+    }
+    stored = store_outcome(database, trial_id, fields)
+    if writer is not None and stored:
         # Stored now: streams read the signal from the database from here on.
         live.remove(writer.path)
+
+
+def _record(database: Database, trial_id: int, fields: dict[str, Any]) -> None:
+    with database.unit_of_work(write=True) as db:
+        sessions.record_run_outcome(db, trial_id, **fields)
+
+
+def store_outcome(database: Database, trial_id: int, fields: dict[str, Any]) -> bool:
+    """Store a finished run's outcome; True once stored, False if it waits in the spool.
+
+    The outcome goes to the spool (`app.sessions.spool`) first, so a process killed now
+    loses nothing; then up to `STORE_ATTEMPTS` tries with backoff. One that still fails
+    (no write turn within the busy timeout, the database down) is logged and left in the
+    spool, which the lost-run watchdog stores as soon as the database takes writes.
+    """
+    spooled = spool.save(trial_id, fields)
+    if not spooled:
+        log.warning("trial %s: no outcome spool (no data directory): the outcome is kept in memory only", trial_id)
+    for attempt, pause in enumerate(STORE_BACKOFF_S, start=1):
+        try:
+            _record(database, trial_id, fields)
+        except Exception:
+            log.exception("trial %s: storing the run's outcome failed (attempt %d)", trial_id, attempt)
+            if pause is not None:
+                time.sleep(pause)
+            continue
+        spool.remove(trial_id)
+        return True
+    if spooled:
+        log.error("trial %s: the outcome stays in %s until the database accepts writes", trial_id, spool.directory())
+    else:
+        raise RuntimeError(f"trial {trial_id}: the run's outcome could not be stored and there is no spool")
+    return False
+
+
+def store_spooled(database: Database) -> int:
+    """Store every outcome waiting in the spool; returns how many were stored."""
+    return spool.flush(lambda trial_id, fields: _record(database, trial_id, fields))
 
 
 class TrialRunner:
@@ -88,6 +130,7 @@ class TrialRunner:
         self.database = database
         self.config = config or RigConfig()
         self.data_dir = data_dir
+        spool.configure(data_dir)
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="trial-run")
         self._futures: dict[int, Future] = {}
         self._dry_runs: dict[int, threading.Thread] = {}
@@ -98,8 +141,14 @@ class TrialRunner:
     def submit(self, trial_id: int) -> Future:
         future = self._pool.submit(run_trial_now, self.database, trial_id, config=self.config, data_dir=self.data_dir)
         self._futures[trial_id] = future
-        future.add_done_callback(lambda f: self._futures.pop(trial_id, None))
+        future.add_done_callback(lambda f: self._done(trial_id, f))
         return future
+
+    def _done(self, trial_id: int, future: Future) -> None:
+        self._futures.pop(trial_id, None)
+        if not future.cancelled() and (exc := future.exception()) is not None:
+            # nobody else reads this future: the failure must at least be in the log
+            log.error("trial %s: the run job failed", trial_id, exc_info=exc)
 
     def start_dry_run(self, session_id: int, job: Callable[[Database, int], None]) -> bool:
         """Run a virtual session to its end in a background thread, ``job(database, session_id)``
@@ -128,7 +177,8 @@ class TrialRunner:
             return session_id in self._dry_runs
 
     def recover(self) -> None:
-        """At start-up: fault runs left behind by a previous process (`check_lost_runs`)."""
+        """At start-up: store the outcomes a previous process spooled, then fault runs left
+        behind (`check_lost_runs`)."""
         try:
             self.check_lost_runs()
         except Exception:  # a database without tables yet: migrate first; don't crash start-up here
@@ -137,8 +187,11 @@ class TrialRunner:
     def check_lost_runs(self) -> int:
         """Fault runs that can no longer be going (``reap_stale_runs``); returns how many.
 
-        A read first, so the usual answer (nothing is lost) takes no write turn.
+        Outcomes waiting in the spool are stored first: their trials are not lost. A read
+        then, so the usual answer (nothing is lost) takes no write turn.
         """
+        if spool.spooled_trial_ids():
+            store_spooled(self.database)
 
         with self.database.unit_of_work(write=False) as db:
             if not has_stale_runs(db):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy.orm import Session
@@ -21,6 +22,7 @@ from app.errors import Conflict, NotFound
 from app.experiments import service as experiments
 from app.protocols import (
     Protocol,
+    Schedule,
     build_schedule,
     derive_session_seed,
     derive_trial_seed,
@@ -28,6 +30,7 @@ from app.protocols import (
     trial_complete,
 )
 from app.sessions import repository as repo
+from app.sessions import spool
 from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 from app.sessions.schemas import Metrics, ResponsePublic, SessionCreate, SessionPublic, TrialPublic
 from app.subjects import service as subjects
@@ -59,8 +62,52 @@ def get_trial(db: Session, trial_id: int, *, for_update: bool = False) -> Trial:
     return trial
 
 
-def create_session(db: Session, experiment_id: int, data: SessionCreate, *, actor: str) -> ExperimentSession:
-    """Open a session: derive its seed, fix its schedule (hashed) and create its trials."""
+@dataclass(frozen=True)
+class PreparedSchedule:
+    """A new session's schedule computed ahead of its write transaction (`prepare_schedule`)."""
+
+    experiment_id: int
+    subject_id: int
+    protocol: dict[str, Any]
+    subject_index: int
+    seed: int
+    schedule: Schedule
+
+
+def prepare_schedule(db: Session, experiment_id: int, subject_id: int | None) -> PreparedSchedule | None:
+    """Compute the schedule the next session of ``subject_id`` would get, in a read transaction.
+
+    Building a schedule is CPU work (seconds for thousands of trials with a run-length
+    limit): a request does it here, before its write transaction, and `create_session`
+    uses it if nothing it depends on changed meanwhile (else it builds it again). None
+    when there is nothing to prepare (`create_session` then says what is wrong).
+    """
+    if subject_id is None:
+        return None
+    try:
+        experiment = experiments.get_experiment(db, experiment_id)
+        subject = subjects.get_subject(db, subject_id)
+    except NotFound:
+        return None
+    protocol = Protocol.model_validate(experiment.protocol)
+    subject_index = repo.count_sessions(db, experiment.id)
+    seed = derive_session_seed(protocol.order.seed, subject.code, subject_index)
+    schedule = build_schedule(protocol, seed, subject_index=subject_index)
+    return PreparedSchedule(experiment.id, subject.id, dict(experiment.protocol), subject_index, seed, schedule)
+
+
+def create_session(
+    db: Session,
+    experiment_id: int,
+    data: SessionCreate,
+    *,
+    actor: str,
+    prepared: PreparedSchedule | None = None,
+) -> ExperimentSession:
+    """Open a session: derive its seed, fix its schedule (hashed) and create its trials.
+
+    ``prepared``: the schedule computed ahead by `prepare_schedule`, used when it still fits.
+    """
     experiment = experiments.get_experiment(db, experiment_id, for_update=True)
     if experiment.status == "closed":
         raise Conflict(f"experiment {experiment.id} is closed")
@@ -70,7 +117,15 @@ def create_session(db: Session, experiment_id: int, data: SessionCreate, *, acto
     protocol = Protocol.model_validate(experiment.protocol)
     subject_index = repo.count_sessions(db, experiment.id)
     seed = derive_session_seed(protocol.order.seed, subject.code, subject_index)
-    schedule = build_schedule(protocol, seed, subject_index=subject_index)
+    if (
+        prepared is not None
+        and (prepared.experiment_id, prepared.subject_id, prepared.subject_index, prepared.seed)
+        == (experiment.id, subject.id, subject_index, seed)
+        and prepared.protocol == experiment.protocol
+    ):
+        schedule = prepared.schedule
+    else:
+        schedule = build_schedule(protocol, seed, subject_index=subject_index)
     conditions = {c.key: c for c in protocol.conditions()}
     session = ExperimentSession(
         experiment_id=experiment.id,
@@ -376,8 +431,11 @@ def abandon_session(db: Session, session_id: int, *, actor: str, reason: str) ->
 
 def _stale_runs(db: Session, session_id: int | None, now: dt.datetime) -> list[Trial]:
     stale = []
+    spooled = spool.spooled_trial_ids()  # finished: their outcomes wait to be stored
     for trial in repo.running_trials(db):
         if session_id is not None and trial.session_id != session_id:
+            continue
+        if trial.id in spooled:
             continue
         duration = protocol_of_session(db, get_session(db, trial.session_id)).trial_duration_s
         if trial.started_at is None or (now - trial.started_at).total_seconds() > duration + _stale_run_grace_s():
