@@ -60,6 +60,7 @@ from app.protocols.instruments import (
     required_instruments,
     series_outcome,
     trial_complete,
+    upcoming_prompts,
     validate_answer,
     weight_result,
 )
@@ -169,6 +170,7 @@ __all__ = [
     "constant_stimuli_order",
     "required_instruments",
     "next_prompt",
+    "upcoming_prompts",
     "validate_answer",
     "trial_complete",
     "weight_result",

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -28,6 +28,7 @@ __all__ = [
     "constant_stimuli_order",
     "required_instruments",
     "next_prompt",
+    "upcoming_prompts",
     "validate_answer",
     "trial_complete",
     "weight_result",
@@ -580,6 +581,29 @@ def next_prompt(protocol: Protocol, answers: Sequence[Any], *, trial_seed: int, 
         An adaptive protocol without ``stimulus``, or a stimulus that does not fit.
     """
     return _prompt(_replay(protocol, answers, trial_seed, stimulus))
+
+
+def upcoming_prompts(
+    protocol: Protocol,
+    answers: Sequence[Any],
+    *,
+    trial_seed: int,
+    assume: Callable[[Prompt], Any],
+    stimulus: Any = None,
+) -> list[Prompt]:
+    """Every prompt still to come in a trial, in order, were each answered ``assume(prompt)``.
+
+    The answers so far are replayed once and the assumed answers applied one by one, so
+    the cost is linear in the trial's prompts (calling `next_prompt` once per prompt
+    replays the whole trial each time: quadratic, seconds for a long constant-stimuli
+    trial). Raises like `next_prompt`; an assumed answer must be one the prompt accepts.
+    """
+    state = _replay(protocol, answers, trial_seed, stimulus)
+    plan: list[Prompt] = []
+    while (prompt := _prompt(state)) is not None:
+        plan.append(prompt)
+        _apply(state, assume(prompt))
+    return plan
 
 
 def validate_answer(

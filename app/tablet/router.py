@@ -71,11 +71,10 @@ def submit_answer(
         response.status_code = status.HTTP_200_OK
         response.headers["Idempotent-Replayed"] = "true"
     db.flush()
-    return TabletAck(
-        replayed=stored.replayed,
-        retracted=stored.response.retracted_at is not None,
-        state=service.tablet_state(db, subject.subject_session_id),
-    )
+    view = service.tablet_view(db, subject.subject_session_id)
+    retracted = stored.response.retracted_at is not None
+    db.commit()  # the request's one transaction ends here: the plan is computed outside the write turn
+    return TabletAck(replayed=stored.replayed, retracted=retracted, state=service.render_state(view))
 
 
 @tablet_api.post("/undo", response_model=TabletAck)
@@ -83,4 +82,6 @@ def undo(body: TabletUndo, db: DbSession, subject: SubjectPrincipal) -> TabletAc
     """Undo the trial's last answer (named by its key) while the trial is open; retrying is safe."""
     assert subject.subject_session_id is not None
     service.retract_tablet_answer(db, subject.subject_session_id, body.trial_id, key=body.key, actor=subject.actor)
-    return TabletAck(replayed=False, retracted=True, state=service.tablet_state(db, subject.subject_session_id))
+    view = service.tablet_view(db, subject.subject_session_id)
+    db.commit()  # as in submit_answer: the plan is computed after the commit
+    return TabletAck(replayed=False, retracted=True, state=service.render_state(view))

@@ -11,6 +11,7 @@ and never the condition.
 from __future__ import annotations
 
 import datetime as dt
+from dataclasses import dataclass
 from typing import Any
 
 from pydantic import TypeAdapter
@@ -21,7 +22,7 @@ from app.audit import service as audit
 from app.config import Settings, get_settings
 from app.db import utcnow
 from app.errors import Conflict, Invalid, NotFound, TooManyRequests, Unauthorized
-from app.protocols import Prompt, Protocol, next_prompt
+from app.protocols import Prompt, Protocol, upcoming_prompts
 from app.responses import repository as responses_repo
 from app.responses import service as responses
 from app.responses.schemas import Answer
@@ -44,7 +45,10 @@ __all__ = [
     "qr_token_is_live",
     "retract_tablet_answer",
     "submit_tablet_answer",
+    "TabletView",
+    "render_state",
     "tablet_state",
+    "tablet_view",
     "tablet_status",
 ]
 
@@ -281,13 +285,11 @@ def prompt_plan(protocol: Protocol, answers: list[dict[str, Any]], *, trial_seed
     ``app.protocols``), so the tablet can go on through the plan without the server.
     """
     plan: list[dict[str, Any]] = []
-    simulated = list(answers)
-    while (prompt := next_prompt(protocol, simulated, trial_seed=trial_seed)) is not None:
+    for prompt in upcoming_prompts(protocol, answers, trial_seed=trial_seed, assume=_placeholder):
         shown = prompt.for_subject()
         if prompt.method == "descending_series":
             shown["continue_on"] = ["lighter"]
         plan.append(shown)
-        simulated.append(_placeholder(prompt))
     return plan
 
 
@@ -299,48 +301,75 @@ def _own_trial(db: Session, session_id: int, trial_id: int) -> Trial:
     return trial
 
 
-def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
+@dataclass(frozen=True)
+class TabletView:
+    """What the tablet's screen is made of, as read from the database (`tablet_view`)."""
+
+    session_status: str
+    n_slots: int
+    trial: Trial | None
+    protocol: Protocol | None
+    answers: list[dict[str, Any]]
+    last_key: str | None
+
+
+def tablet_view(db: Session, session_id: int) -> TabletView:
+    """The rows the tablet's state is computed from: a few reads, no computing (see `render_state`)."""
+    session = sessions.get_session(db, session_id)
+    n_slots = len(session.schedule["slots"])
+    trial = None if session.status in ("complete", "abandoned") else sessions.current_trial(db, session)
+    if trial is None or trial.state != "awaiting_responses" or trial.superseded:
+        return TabletView(session.status, n_slots, trial, None, [], None)
+    protocol = sessions.protocol_of_session(db, session)
+    stored = responses_repo.responses_of_trial(db, trial.id)
+    answers = [responses.answer_dict(r) for r in stored]
+    return TabletView(session.status, n_slots, trial, protocol, answers, stored[-1].idempotency_key if stored else None)
+
+
+def render_state(view: TabletView) -> dict[str, Any]:
     """The tablet's view of its session: which screen, the current trial, its remaining prompts.
 
     ``screen`` is ``waiting`` (between trials), ``prompts``, ``complete`` or
     ``abandoned``. ``undo`` names the last answer of an open trial (its key) and the plan
-    as it was before it, so the tablet can undo without a round trip.
+    as it was before it, so the tablet can undo without a round trip. The plans are the
+    CPU work of a tablet request (linear in the trial's prompts): an answer's handler
+    computes them after its transaction has committed, outside the write turn.
     """
-    session = sessions.get_session(db, session_id)
-    n_slots = len(session.schedule["slots"])
     state: dict[str, Any] = {
-        "session_status": session.status,
+        "session_status": view.session_status,
         "screen": "waiting",
         "trial": None,
         "prompts": [],
         "undo": None,
         "poll_ms": POLL_WAITING_MS,
     }
-    if session.status in ("complete", "abandoned"):
-        state["screen"] = session.status
+    if view.session_status in ("complete", "abandoned"):
+        state["screen"] = view.session_status
         state["poll_ms"] = POLL_ENDED_MS
         return state
-    trial = sessions.current_trial(db, session)
+    trial = view.trial
     if trial is None:
         return state
-    state["trial"] = {"id": trial.id, "number": trial.slot + 1, "of": n_slots, "state": trial.state}
+    state["trial"] = {"id": trial.id, "number": trial.slot + 1, "of": view.n_slots, "state": trial.state}
     if trial.state == "running":
         state["poll_ms"] = POLL_RUNNING_MS
-    if trial.state != "awaiting_responses" or trial.superseded:
+    if view.protocol is None:
         return state
-    protocol = sessions.protocol_of_session(db, session)
-    stored = responses_repo.responses_of_trial(db, trial.id)
-    answers = [responses.answer_dict(r) for r in stored]
-    state["prompts"] = prompt_plan(protocol, answers, trial_seed=trial.trial_seed)
+    state["prompts"] = prompt_plan(view.protocol, view.answers, trial_seed=trial.trial_seed)
     state["screen"] = "prompts" if state["prompts"] else "waiting"
     if state["prompts"]:
         state["poll_ms"] = POLL_PROMPTS_MS
-    if stored:
+    if view.answers:
         state["undo"] = {
-            "key": stored[-1].idempotency_key,
-            "prompts": prompt_plan(protocol, answers[:-1], trial_seed=trial.trial_seed),
+            "key": view.last_key,
+            "prompts": prompt_plan(view.protocol, view.answers[:-1], trial_seed=trial.trial_seed),
         }
     return state
+
+
+def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
+    """The tablet's state (`render_state` of `tablet_view`)."""
+    return render_state(tablet_view(db, session_id))
 
 
 def _api_body(protocol: Protocol, body: dict[str, Any]) -> dict[str, Any]:
