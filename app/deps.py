@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import inspect
 from collections.abc import AsyncIterator, Callable
+from contextlib import AbstractContextManager
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Path, Request
@@ -20,6 +21,14 @@ SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 def get_database(request: Request) -> Database:
     return request.app.state.database
+
+
+def read_transaction(request: Request) -> AbstractContextManager[Session]:
+    """A short read transaction of its own, beside the request's session: for work that
+    must be done before the request's write transaction begins (on SQLite its first
+    statement takes the writers' turn), e.g. CPU work prepared from what it reads."""
+    database: Database = request.app.state.database
+    return database.unit_of_work(write=False)
 
 
 async def get_db(request: Request) -> AsyncIterator[Session]:

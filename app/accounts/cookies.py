@@ -30,7 +30,11 @@ def sign_in(
     ``Unauthorized`` (wrong credentials) or ``TooManyRequests`` as ``service.authenticate``.
     """
     settings = request.app.state.settings
-    user = service.authenticate(db, username, password, client_ip(request), settings=settings)
+    # The password's argon2 check reads only: in a read transaction of its own, before the
+    # request's write transaction (whose first statement takes SQLite's write turn) begins.
+    with request.app.state.database.unit_of_work(write=False) as read_db:
+        check = service.check_password(read_db, username, password, client_ip(request), settings=settings)
+    user = service.record_sign_in(db, check, client_ip(request), settings=settings)
     service.end_login_session(db, request.cookies.get(security.SESSION_COOKIE))
     login_session, token = service.start_login_session(db, user, request.headers.get("user-agent"), settings=settings)
     csrf_token = security.csrf_token_for(request.app.state.secret_key, token)

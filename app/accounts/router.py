@@ -140,9 +140,8 @@ def reset_password(user_id: EntityId, body: PasswordReset, db: DbSession, princi
 def change_password(body: PasswordChange, db: DbSession, principal: SignedInPrincipal) -> None:
     """Change your own password (the current one first); your other login sessions end."""
     assert principal.user is not None
-    user = service.get_user(db, principal.user.id)
     service.change_password(
-        db, user, body.current_password, body.new_password, keep_login_session_id=principal.login_session_id
+        db, principal.user, body.current_password, body.new_password, keep_login_session_id=principal.login_session_id
     )
 
 

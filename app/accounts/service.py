@@ -10,6 +10,7 @@ import datetime as dt
 import math
 import secrets
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -25,7 +26,10 @@ from app.validation import NAME_RULE, name_problem, printable
 
 __all__ = [
     "Principal",
+    "PasswordCheck",
     "authenticate",
+    "check_password",
+    "record_sign_in",
     "create_api_token",
     "create_user",
     "end_login_session",
@@ -72,11 +76,11 @@ def create_user(db: Session, username: str, password: str, role: str, actor: str
     validate_password(password)
     if role not in ROLES:
         raise Invalid("role", f"must be one of {', '.join(ROLES)}")
+    # argon2 before the first statement: a request's write turn begins with that statement
+    password_hash = security.hash_password(password)
     if repository.get_user_by_username(db, name) is not None:
         raise Conflict("username already exists", field="username")
-    user = User(
-        username=name, password_hash=security.hash_password(password), role=role, active=True, created_at=utcnow()
-    )
+    user = User(username=name, password_hash=password_hash, role=role, active=True, created_at=utcnow())
     try:
         # A savepoint, so losing a race on the unique index leaves the transaction usable.
         with db.begin_nested():
@@ -148,17 +152,27 @@ def _retry_after(db: Session, keys: dict[str, str], settings: Settings, now: dt.
     return max(1, math.ceil(max(waits)))
 
 
-def authenticate(
-    db: Session, username: str, password: str, client_ip: str | None, *, settings: Settings | None = None
-) -> User:
-    """Check a username and password.
+@dataclass(frozen=True)
+class PasswordCheck:
+    """A sign-in's password check (`check_password`), to be recorded by `record_sign_in`."""
 
-    Raises TooManyRequests, without checking the password, while this (username,
-    address) or this address must still wait after its failures (a delay that doubles
-    with each failure, `_retry_after`), or after a minute's worth of successful sign-ins;
-    Unauthorized for any mismatch. Failures and successes are written to
-    ``login_failures``; the caller must commit them even though it answers 401 (see
-    ``deps.get_login_db``).
+    username: str
+    keys: dict[str, str]
+    user_id: int | None
+    ok: bool
+    new_hash: str | None = None  # the password hashed again with today's argon2 parameters
+
+
+def check_password(
+    db: Session, username: str, password: str, client_ip: str | None, *, settings: Settings | None = None
+) -> PasswordCheck:
+    """The first part of a sign-in: the wait after failures, then the password's argon2 check.
+
+    Only reads: call it in a read transaction of its own (``app.accounts.cookies``), so the
+    argon2 work (tens of milliseconds of CPU) never runs inside a write turn. Raises
+    TooManyRequests, without checking the password, while this (username, address) or
+    this address must still wait after its failures (a delay that doubles with each
+    failure, `_retry_after`), or after a minute's worth of successful sign-ins.
     """
     settings = settings or get_settings()
     now = utcnow()
@@ -167,17 +181,31 @@ def authenticate(
     retry_after = _retry_after(db, keys, settings, now)
     if retry_after is not None:
         raise TooManyRequests("too many sign-in attempts; try again later", retry_after=retry_after)
-
     user = repository.get_user_by_username(db, name)
     if user is None:
         # Same argon2 work as for a real account, so response time does not reveal which names exist.
         security.verify_password(security.dummy_hash(), password)
-        ok = False
-    else:
-        ok = security.verify_password(user.password_hash, password) and user.active
+        return PasswordCheck(name, keys, None, False)
+    ok = security.verify_password(user.password_hash, password) and user.active
+    new_hash = security.hash_password(password) if ok and security.needs_rehash(user.password_hash) else None
+    return PasswordCheck(name, keys, user.id, ok, new_hash)
 
+
+def record_sign_in(
+    db: Session, check: PasswordCheck, client_ip: str | None, *, settings: Settings | None = None
+) -> User:
+    """The second part of a sign-in, in the write transaction: record its outcome.
+
+    Raises Unauthorized for any mismatch. Failures and successes are written to
+    ``login_failures``; the caller must commit them even though it answers 401 (see
+    ``deps.get_login_db``).
+    """
+    settings = settings or get_settings()
+    now = utcnow()
+    keys = check.keys
+    user = None if check.user_id is None else db.get(User, check.user_id)
     repository.delete_failures_before(db, now - dt.timedelta(seconds=max(settings.login_window_seconds, 60)))
-    if not ok:
+    if not check.ok or user is None:
         repository.add_failures(db, [keys["pair"], keys["address"]], now)
         db.flush()
         if user is not None:
@@ -190,10 +218,8 @@ def authenticate(
                 after={"client_ip": client_ip},
             )
         raise Unauthorized(INVALID_CREDENTIALS)
-
-    assert user is not None
-    if security.needs_rehash(user.password_hash):
-        user.password_hash = security.hash_password(password)
+    if check.new_hash is not None:
+        user.password_hash = check.new_hash
         record(
             db,
             actor=user.username,
@@ -205,6 +231,18 @@ def authenticate(
     repository.delete_failures_for(db, keys["pair"])
     repository.add_failures(db, [keys["ok_user"], keys["ok_address"]], now)
     return user
+
+
+def authenticate(
+    db: Session, username: str, password: str, client_ip: str | None, *, settings: Settings | None = None
+) -> User:
+    """Check a username and password and record the attempt, in one session (the CLI, tests).
+
+    `check_password` then `record_sign_in`; a server request runs the check in a read
+    transaction of its own first (``app.accounts.cookies.sign_in``).
+    """
+    check = check_password(db, username, password, client_ip, settings=settings)
+    return record_sign_in(db, check, client_ip, settings=settings)
 
 
 def start_login_session(
@@ -421,21 +459,28 @@ def update_user(
 def change_password(
     db: Session, user: User, current_password: str, new_password: str, *, keep_login_session_id: int | None
 ) -> None:
-    """The user's own change: the current password first; their other login sessions end."""
+    """The user's own change: the current password first; their other login sessions end.
+
+    ``user`` may be the caller's account as authenticated (detached): both argon2 steps
+    run before the first statement of ``db``, so never inside a write turn.
+    """
     if not security.verify_password(user.password_hash, current_password):
         raise Invalid("current_password", "is not your current password")
     validate_password(new_password)
-    user.password_hash = security.hash_password(new_password)
-    ended = _end_credentials(db, user, keep_login_session_id=keep_login_session_id, tokens=False)
+    password_hash = security.hash_password(new_password)
+    stored = get_user(db, user.id)
+    stored.password_hash = password_hash
+    ended = _end_credentials(db, stored, keep_login_session_id=keep_login_session_id, tokens=False)
     db.flush()
-    record(db, actor=user.username, action="user.password_change", entity="user", entity_id=user.id, after=ended)
+    record(db, actor=stored.username, action="user.password_change", entity="user", entity_id=stored.id, after=ended)
 
 
 def reset_password(db: Session, user_id: int, new_password: str, *, actor: str) -> User:
     """An admin (or the CLI) sets a new password: every login session of the user ends."""
-    user = get_user(db, user_id)
     validate_password(new_password)
-    user.password_hash = security.hash_password(new_password)
+    password_hash = security.hash_password(new_password)  # before the write turn (see create_user)
+    user = get_user(db, user_id)
+    user.password_hash = password_hash
     ended = _end_credentials(db, user, tokens=False)
     db.flush()
     record(db, actor=actor, action="user.password_reset", entity="user", entity_id=user.id, after=ended)

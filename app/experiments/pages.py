@@ -13,7 +13,7 @@ from app.auth.access import Grant, PageExperimentExperimenter, PageExperimentOwn
 from app.auth.deps import PageUser
 from app.dashboard import views as dashboard
 from app.db import after_commit
-from app.deps import DbSession, EntityId, make_router
+from app.deps import DbSession, EntityId, make_router, read_transaction
 from app.dryruns.service import create_dry_run_session, dry_run_session
 from app.errors import AppError, Invalid
 from app.experiments import members, service
@@ -158,7 +158,9 @@ def start_session(
 
     try:
         data = SessionCreate.model_validate({"subject_id": blank_to_none(subject_id), "operator": operator})
-        session = sessions.create_session(db, grant.experiment_id, data, actor=principal.actor)
+        with read_transaction(request) as read_db:  # the schedule is built outside the write turn
+            prepared = sessions.prepare_schedule(read_db, grant.experiment_id, data.subject_id)
+        session = sessions.create_session(db, grant.experiment_id, data, actor=principal.actor, prepared=prepared)
     except (ValidationError, AppError) as exc:
         if isinstance(exc, AppError) and exc.status_code not in (409, 422):
             raise

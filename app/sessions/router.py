@@ -14,7 +14,7 @@ from app.auth.access import (
 )
 from app.auth.deps import CurrentPrincipal
 from app.db import after_commit
-from app.deps import DbSession, make_router
+from app.deps import DbSession, make_router, read_transaction
 from app.responses import service as responses
 from app.sessions import service
 from app.sessions.runner import runner_of
@@ -30,9 +30,15 @@ def list_sessions(experiment: ExperimentViewer, db: DbSession) -> list[SessionPu
 
 @router.post("/experiments/{experiment_id}/sessions", response_model=SessionPublic, status_code=status.HTTP_201_CREATED)
 def create_session(
-    experiment: ExperimentExperimenter, data: SessionCreate, db: DbSession, principal: CurrentPrincipal
+    request: Request,
+    experiment: ExperimentExperimenter,
+    data: SessionCreate,
+    db: DbSession,
+    principal: CurrentPrincipal,
 ) -> SessionPublic:
-    session = service.create_session(db, experiment.experiment_id, data, actor=principal.actor)
+    with read_transaction(request) as read_db:  # the schedule is built outside the write turn
+        prepared = service.prepare_schedule(read_db, experiment.experiment_id, data.subject_id)
+    session = service.create_session(db, experiment.experiment_id, data, actor=principal.actor, prepared=prepared)
     return service.session_public(db, session)
 
 
