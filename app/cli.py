@@ -232,20 +232,17 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_import(args: argparse.Namespace) -> int:
-    from app.exports.importer import ImportRejected, import_long
+    from app.exports.importer import ImportRejected, prepare_import, store_import
     from app.exports.progress import Progress
 
     try:
-        with _database().unit_of_work() as db, open(args.file, encoding="utf-8-sig", newline="") as lines:
-            result = import_long(
-                db,
-                args.experiment,
-                lines,
-                create=args.create,
-                actor="cli",
-                source=args.file,
-                progress=Progress("import"),
-            )
+        database = _database()
+        # Every row is read and checked in a read transaction: the writers' turn is taken
+        # only for the inserts, and live sessions write meanwhile.
+        with database.unit_of_work(write=False) as db, open(args.file, encoding="utf-8-sig", newline="") as lines:
+            plan = prepare_import(db, args.experiment, lines, create=args.create, source=args.file)
+        with database.unit_of_work() as db:
+            result = store_import(db, plan, actor="cli", progress=Progress("import"))
     except ImportRejected as exc:
         for p in exc.problems:
             print(f"error: {args.file}: {p}", file=sys.stderr)

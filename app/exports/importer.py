@@ -374,18 +374,39 @@ def _int_value(x: float | None) -> Any:
     return int(x) if x is not None and float(x).is_integer() else x
 
 
-def import_long(
-    db: Session,
-    experiment_ref: str,
-    text_lines: Iterable[str],
-    *,
-    create: bool,
-    actor: str,
-    source: str = "file",
-    progress=None,
-) -> ImportResult:
-    """Check every row, then store the file's observations (the caller's transaction commits)."""
-    problems = _Problems()
+@dataclass
+class _File:
+    rows: list[Row]
+    columns: set[str]
+    sha256: str
+
+
+@dataclass
+class ImportPlan:
+    """Everything `store_import` writes, checked against the database as it was read.
+
+    Made by `prepare_import` from reads only (in a read transaction: no write turn while
+    every row is checked against the protocol's rules).
+    """
+
+    experiment_ref: str
+    create: bool
+    experiment_id: int | None  # None: created from ``new_protocol`` (``--create``)
+    experiment_name: str
+    new_protocol: Protocol | None
+    protocol: Protocol
+    by_trial: bool
+    codes: list[str]
+    existing_subjects: dict[str, int]
+    checked: list[tuple[_Trial, list[tuple[Row, dict]], dict[str, float]]]
+    derived: int
+    source: str
+    sha256: str
+    first_line: dict[str, int]
+
+
+def _read_file(text_lines: Iterable[str], problems: _Problems) -> _File:
+    """Parse and check every row on its own, hashing the file as it streams by."""
     digest = hashlib.sha256()
 
     def hashed(lines: Iterable[str]):
@@ -397,28 +418,22 @@ def import_long(
     problems.raise_if_any()
     if not rows:
         raise ImportRejected([RowProblem(2, "-", "the file has no data rows")])
+    return _File(rows, columns, digest.hexdigest())
 
+
+def _find_experiment(db: Session, experiment_ref: str):
     experiment = repo.get_by_name(db, experiment_ref)
     if experiment is None and experiment_ref.isdigit():
         experiment = get(db, int(experiment_ref))
-    created = False
-    if experiment is None:
-        if not create:
-            raise Invalid("EXPERIMENT", f"{experiment_ref!r} does not exist; pass --create to create it from the file")
-        protocol = protocol_for(rows, problems)
-        assert protocol is not None
-        experiment = experiments.create_experiment(
-            db,
-            ExperimentCreate(name=experiment_ref, protocol=protocol, description=f"Imported from {source}."),
-            actor=actor,
-        )
-        created = True
-    if experiment.status == "closed":
-        raise Conflict(f"experiment {experiment.name!r} is closed")
-    protocol = Protocol.model_validate(experiment.protocol)
+    return experiment
 
-    # Trials: by trial number where the file has one, else one per subject × condition.
-    by_trial = "trial" in columns
+
+def _group_trials(
+    protocol: Protocol, experiment_name: str, rows: list[Row], by_trial: bool, problems: _Problems
+) -> tuple[dict[tuple, _Trial], dict[str, int | None], int]:
+    """Rows matched to the protocol's conditions and grouped into trials: by trial number where
+    the file has one, else one per subject × condition. Returns the trials, the subjects in
+    their session order and the derived rows skipped."""
     trials: dict[tuple, _Trial] = {}
     subject_order: dict[str, int | None] = {}
     derived = 0
@@ -428,7 +443,7 @@ def import_long(
             problems.add(
                 r.line,
                 "m1_kg" if r.mass_law == "constant" else "mass_law",
-                f"no condition of {experiment.name!r} has mass {r.mass_law} ({r.m1_kg:g}, {r.m2_kg:g}) "
+                f"no condition of {experiment_name!r} has mass {r.mass_law} ({r.m1_kg:g}, {r.m2_kg:g}) "
                 f"and box {r.size!r}",
             )
             continue
@@ -459,136 +474,251 @@ def import_long(
             continue
         t.rows.append(r)
     problems.raise_if_any()
+    return trials, subject_order, derived
 
-    checked = []
-    for t in trials.values():
-        answers, metrics, skipped = _answers(protocol, t, problems)
-        derived += skipped
-        checked.append((t, answers, metrics))
 
-    # Subjects and sessions.
-    codes = sorted(subject_order, key=lambda c: (subject_order[c] is None, subject_order[c] or 0))
-    subject_ids: dict[str, int] = {}
-    result = ImportResult(experiment.id, experiment.name, created)
-    first_line = {}
-    for t in trials.values():
-        first_line.setdefault(t.subject, t.rows[0].line if t.rows else 2)
+def _check_subjects(
+    db: Session,
+    experiment_id: int | None,
+    experiment_name: str,
+    codes: list[str],
+    first_line: dict[str, int],
+    create: bool,
+    problems: _Problems,
+) -> dict[str, int]:
+    """The file's subjects that exist (code → id); each may not have a session here yet."""
+    existing: dict[str, int] = {}
     for code in codes:
         subject = subjects.get_by_code(db, code)
         if subject is None:
             if not create:
                 problems.add(first_line.get(code, 2), "subject", f"subject {code!r} does not exist (pass --create)")
-                continue
-        elif session_repo.find_session(db, experiment.id, subject.id) is not None:
+            continue
+        if experiment_id is not None and session_repo.find_session(db, experiment_id, subject.id) is not None:
             problems.add(
-                first_line.get(code, 2), "subject", f"subject {code!r} already has a session in {experiment.name!r}"
+                first_line.get(code, 2), "subject", f"subject {code!r} already has a session in {experiment_name!r}"
             )
             continue
-        if subject is not None:
-            subject_ids[code] = subject.id
+        existing[code] = subject.id
     problems.raise_if_any()
-    for code in codes:
-        if code not in subject_ids:
+    return existing
+
+
+def prepare_import(
+    db: Session, experiment_ref: str, text_lines: Iterable[str], *, create: bool, source: str = "file"
+) -> ImportPlan:
+    """Read and check the whole file against the experiment: only reads (`ImportRejected` names each problem)."""
+    problems = _Problems()
+    file = _read_file(text_lines, problems)
+    experiment = _find_experiment(db, experiment_ref)
+    new_protocol = None
+    if experiment is None:
+        if not create:
+            raise Invalid("EXPERIMENT", f"{experiment_ref!r} does not exist; pass --create to create it from the file")
+        new_protocol = protocol_for(file.rows, problems)
+        assert new_protocol is not None
+        protocol, name, experiment_id = new_protocol, experiment_ref, None
+    else:
+        if experiment.status == "closed":
+            raise Conflict(f"experiment {experiment.name!r} is closed")
+        protocol, name, experiment_id = Protocol.model_validate(experiment.protocol), experiment.name, experiment.id
+    by_trial = "trial" in file.columns
+    trials, subject_order, derived = _group_trials(protocol, name, file.rows, by_trial, problems)
+    checked = []
+    for t in trials.values():
+        answers, metrics, skipped = _answers(protocol, t, problems)
+        derived += skipped
+        checked.append((t, answers, metrics))
+    problems.raise_if_any()
+    codes = sorted(subject_order, key=lambda c: (subject_order[c] is None, subject_order[c] or 0))
+    first_line: dict[str, int] = {}
+    for t in trials.values():
+        first_line.setdefault(t.subject, t.rows[0].line if t.rows else 2)
+    existing = _check_subjects(db, experiment_id, name, codes, first_line, create, problems)
+    return ImportPlan(
+        experiment_ref,
+        create,
+        experiment_id,
+        name,
+        new_protocol,
+        protocol,
+        by_trial,
+        codes,
+        existing,
+        checked,
+        derived,
+        source,
+        file.sha256,
+        first_line,
+    )
+
+
+def _slots(numbered: list, by_trial: bool, seed: int) -> list[ScheduleSlot]:
+    """The imported session's schedule: one slot per trial number (or per trial in file order)."""
+    slots, seen_rep, slot_of = [], {}, {}
+    for pos, it in enumerate(numbered):
+        t = it[0]
+        slot = (t.number - 1) if by_trial else pos
+        if slot not in slot_of:
+            slot_of[slot] = True
+            rep = seen_rep.get(t.condition["key"], 0)
+            seen_rep[t.condition["key"]] = rep + 1
+            slots.append(
+                ScheduleSlot(
+                    index=slot,
+                    condition_key=t.condition["key"],
+                    repetition=rep,
+                    trial_seed=derive_trial_seed(seed, slot),
+                )
+            )
+    return slots
+
+
+def _store_session(
+    db: Session,
+    plan: ImportPlan,
+    experiment_id: int,
+    code: str,
+    subject_id: int,
+    index: int,
+    items: list,
+    *,
+    actor: str,
+    now,
+    result: ImportResult,
+    progress=None,
+) -> None:
+    """One subject's imported session, its complete trials and their answers."""
+    protocol, by_trial = plan.protocol, plan.by_trial
+    numbered = sorted(items, key=lambda it: (it[0].number or 0, it[0].attempt)) if by_trial else items
+    seed = derive_session_seed(protocol.order.seed, code, index)
+    slots = _slots(numbered, by_trial, seed)
+    schedule = Schedule(method="import", seed=seed, subject_index=index, slots=tuple(slots))
+    session = ExperimentSession(
+        experiment_id=experiment_id,
+        subject_id=subject_id,
+        subject_index=index,
+        seed=seed,
+        schedule=schedule.model_dump(mode="json"),
+        schedule_sha256=schedule_sha256(schedule),
+        status="complete",
+        current_slot=(max(s.index for s in slots) + 1) if slots else 0,
+        operator="person",
+        created_by=actor,
+        created_at=now,
+        started_at=None,
+        ended_at=now,
+    )
+    db.add(session)
+    db.flush()
+    result.sessions += 1
+    provenance = {"source": "import", "file": plan.source, "file_sha256": plan.sha256, "imported_by": actor}
+    reps = {s.index: s.repetition for s in slots}
+    pending = []
+    for pos, (t, answers, metrics) in enumerate(numbered):
+        slot = (t.number - 1) if by_trial else pos
+        trial_seed = derive_trial_seed(seed, slot)
+        if t.attempt > 1:
+            trial_seed = derive_trial_seed(trial_seed, t.attempt)
+        trial = Trial(
+            session_id=session.id,
+            slot=slot,
+            attempt=t.attempt,
+            condition_key=t.condition["key"],
+            condition=t.condition,
+            repetition=reps.get(slot, 0),
+            trial_seed=trial_seed,
+            state="complete",
+            completed_at=now,
+            provenance={**provenance, "line": t.rows[0].line},
+            **metrics,
+        )
+        db.add(trial)
+        pending.append((trial, answers))
+        result.metrics += len(metrics)
+    db.flush()
+    for trial, answers in pending:
+        for r, answer in answers:
+            db.add(
+                Response(
+                    session_id=session.id,
+                    trial_id=trial.id,
+                    idempotency_key=f"import-{plan.sha256[:16]}-{r.line}",
+                    payload_sha256=payload_sha256(answer),
+                    kind=answer["kind"],
+                    criterion=answer.get("criterion"),
+                    value=answer.get("value", answer.get("value_kg")),
+                    reference_kg=answer.get("reference_kg"),
+                    judgement=answer.get("judgement"),
+                    actor=actor,
+                    created_at=now,
+                )
+            )
+            result.responses += 1
+        result.trials += 1
+        if progress is not None:
+            progress.advance()
+    db.flush()
+
+
+def store_import(db: Session, plan: ImportPlan, *, actor: str, progress=None) -> ImportResult:
+    """Write a checked file (`prepare_import`) in the caller's transaction, all of it or none.
+
+    What the plan was checked against is checked again (the experiment still open, its
+    subjects still without a session here), in case it changed since it was read.
+    """
+    problems = _Problems()
+    created = False
+    if plan.experiment_id is None:
+        assert plan.new_protocol is not None
+        experiment = experiments.create_experiment(
+            db,
+            ExperimentCreate(
+                name=plan.experiment_ref, protocol=plan.new_protocol, description=f"Imported from {plan.source}."
+            ),
+            actor=actor,
+        )
+        created = True
+    else:
+        experiment = get(db, plan.experiment_id)
+        if experiment is None or Protocol.model_validate(experiment.protocol) != plan.protocol:
+            raise Conflict(f"experiment {plan.experiment_name!r} changed during the import; import again")
+        if experiment.status == "closed":
+            raise Conflict(f"experiment {experiment.name!r} is closed")
+    existing = _check_subjects(db, experiment.id, experiment.name, plan.codes, plan.first_line, plan.create, problems)
+    subject_ids: dict[str, int] = {}
+    result = ImportResult(experiment.id, experiment.name, created)
+    for code in plan.codes:
+        if code in existing:
+            subject_ids[code] = existing[code]
+        else:
             subject_ids[code] = subjects.create_subject(db, SubjectCreate(code=code, notes="imported"), actor=actor).id
             result.subjects_created.append(code)
-
-    provenance = {"source": "import", "file": source, "file_sha256": digest.hexdigest(), "imported_by": actor}
     now = utcnow()
     index = session_repo.count_sessions(db, experiment.id)
     by_subject: dict[str, list] = {}
-    for item in checked:
+    for item in plan.checked:
         by_subject.setdefault(item[0].subject, []).append(item)
     if progress is not None:
-        progress.start(len(checked))
-    for code in codes:
-        items = by_subject.get(code, [])
-        numbered = sorted(items, key=lambda it: (it[0].number or 0, it[0].attempt)) if by_trial else items
-        seed = derive_session_seed(protocol.order.seed, code, index)
-        slots, seen_rep, slot_of = [], {}, {}
-        for pos, it in enumerate(numbered):
-            t = it[0]
-            slot = (t.number - 1) if by_trial else pos
-            if slot not in slot_of:
-                slot_of[slot] = True
-                rep = seen_rep.get(t.condition["key"], 0)
-                seen_rep[t.condition["key"]] = rep + 1
-                slots.append(
-                    ScheduleSlot(
-                        index=slot,
-                        condition_key=t.condition["key"],
-                        repetition=rep,
-                        trial_seed=derive_trial_seed(seed, slot),
-                    )
-                )
-        schedule = Schedule(method="import", seed=seed, subject_index=index, slots=tuple(slots))
-        session = ExperimentSession(
-            experiment_id=experiment.id,
-            subject_id=subject_ids[code],
-            subject_index=index,
-            seed=seed,
-            schedule=schedule.model_dump(mode="json"),
-            schedule_sha256=schedule_sha256(schedule),
-            status="complete",
-            current_slot=(max(s.index for s in slots) + 1) if slots else 0,
-            operator="person",
-            created_by=actor,
-            created_at=now,
-            started_at=None,
-            ended_at=now,
+        progress.start(len(plan.checked))
+    for code in plan.codes:
+        _store_session(
+            db,
+            plan,
+            experiment.id,
+            code,
+            subject_ids[code],
+            index,
+            by_subject.get(code, []),
+            actor=actor,
+            now=now,
+            result=result,
+            progress=progress,
         )
-        db.add(session)
-        db.flush()
-        result.sessions += 1
-        reps = {s.index: s.repetition for s in slots}
-        pending = []
-        for pos, (t, answers, metrics) in enumerate(numbered):
-            slot = (t.number - 1) if by_trial else pos
-            trial_seed = derive_trial_seed(seed, slot)
-            if t.attempt > 1:
-                trial_seed = derive_trial_seed(trial_seed, t.attempt)
-            trial = Trial(
-                session_id=session.id,
-                slot=slot,
-                attempt=t.attempt,
-                condition_key=t.condition["key"],
-                condition=t.condition,
-                repetition=reps.get(slot, 0),
-                trial_seed=trial_seed,
-                state="complete",
-                completed_at=now,
-                provenance={**provenance, "line": t.rows[0].line},
-                **metrics,
-            )
-            db.add(trial)
-            pending.append((trial, answers))
-            result.metrics += len(metrics)
-        db.flush()
-        for trial, answers in pending:
-            for r, answer in answers:
-                db.add(
-                    Response(
-                        session_id=session.id,
-                        trial_id=trial.id,
-                        idempotency_key=f"import-{digest.hexdigest()[:16]}-{r.line}",
-                        payload_sha256=payload_sha256(answer),
-                        kind=answer["kind"],
-                        criterion=answer.get("criterion"),
-                        value=answer.get("value", answer.get("value_kg")),
-                        reference_kg=answer.get("reference_kg"),
-                        judgement=answer.get("judgement"),
-                        actor=actor,
-                        created_at=now,
-                    )
-                )
-                result.responses += 1
-            result.trials += 1
-            if progress is not None:
-                progress.advance()
-        db.flush()
         index += 1
     if experiment.status == "draft":
         experiment.status = "active"
-    result.derived_skipped = derived
+    result.derived_skipped = plan.derived
     db.flush()
     audit.record(
         db,
@@ -597,8 +727,8 @@ def import_long(
         entity="experiment",
         entity_id=experiment.id,
         after={
-            "file": source,
-            "file_sha256": digest.hexdigest(),
+            "file": plan.source,
+            "file_sha256": plan.sha256,
             "created": created,
             "subjects_created": result.subjects_created,
             "sessions": result.sessions,
@@ -609,6 +739,21 @@ def import_long(
     if progress is not None:
         progress.finish()
     return result
+
+
+def import_long(
+    db: Session,
+    experiment_ref: str,
+    text_lines: Iterable[str],
+    *,
+    create: bool,
+    actor: str,
+    source: str = "file",
+    progress=None,
+) -> ImportResult:
+    """Check every row, then store the file's observations, in one session (the caller's transaction commits)."""
+    plan = prepare_import(db, experiment_ref, text_lines, create=create, source=source)
+    return store_import(db, plan, actor=actor, progress=progress)
 
 
 def import_text(db: Session, experiment_ref: str, text: str, **kwargs) -> ImportResult:
