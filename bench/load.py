@@ -222,7 +222,7 @@ class Server:
             stderr=subprocess.STDOUT,
             start_new_session=True,
         )
-        deadline = time.monotonic() + 300  # 4 workers each load the kernels: slow on a busy machine
+        deadline = time.monotonic() + 600  # 4 workers each load the kernels: minutes on a busy machine
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"server exited: {(data_dir / 'server.log').read_text()[-2000:]}")
