@@ -235,6 +235,7 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
     attempts = repo.attempts_of(db, session.id)
     n_slots = len(session.schedule["slots"])
     done = sum(1 for t in attempts if t.state == "complete" and not t.superseded)
+    skipped = sum(1 for t in attempts if t.state == "skipped")
     trial = sessions.current_trial(db, session)
     if session.operator == "virtual" and session.status == "running" and not dry_run_active:
         # Another worker process may be dry-running it: recent activity says so.
@@ -256,7 +257,8 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
         protocol=protocol,
         n_slots=n_slots,
         slots_complete=done,
-        eta_s=_eta(db, session, n_slots - done, protocol.trial_duration_s),
+        # An adaptive session's remaining slots are an upper bound (its runs may stop earlier).
+        eta_s=_eta(db, session, n_slots - done - skipped, protocol.trial_duration_s),
         trial=trial,
         responses=responses,
         prompt=prompt,

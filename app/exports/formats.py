@@ -301,6 +301,7 @@ def _trial_json(t, responses) -> dict[str, Any]:
         "n_samples": t.n_samples,
         "signals_encoding": t.signals_encoding,
         "provenance": t.provenance,
+        "stimulus": t.stimulus,
         "responses": [
             {
                 "id": r.id,

@@ -390,16 +390,21 @@ def _psychometric_context(analysis: Analysis, mass_of: dict[str, str]) -> dict[s
                 "svg": _fig_run(r),
             }
         )
+
+    def m_sd(s: dict[str, Any], key: str, digits: int) -> str:
+        mean, sd = s[f"{key}_mean"], s[f"{key}_sd"]
+        if mean is None:
+            return "–"
+        return format_m_sd(mean, sd, digits=digits) if sd is not None else f"{mean:.{digits}f} (one fit)"
+
     summary = [
         {
             "condition": mass_of.get(s["condition"], s["condition"]),
             "n": s["n_subjects"],
             "n_ok": s["n_ok"],
-            "pse": format_m_sd(s["pse_mean"], s["pse_sd"] or 0.0, digits=4) if s["pse_mean"] is not None else "–",
-            "jnd": format_m_sd(s["jnd_mean"], s["jnd_sd"] or 0.0, digits=4) if s["jnd_mean"] is not None else "–",
-            "weber": format_m_sd(s["weber_mean"], s["weber_sd"] or 0.0, digits=3)
-            if s["weber_mean"] is not None
-            else "–",
+            "pse": m_sd(s, "pse", 4),
+            "jnd": m_sd(s, "jnd", 4),
+            "weber": m_sd(s, "weber", 3),
         }
         for s in psy["summary"]
     ]
