@@ -34,8 +34,11 @@ test: $(VENV)/.test-installed chromium
 	$(PY) -m pytest -q -m "serial $(and $(MARKS),and ($(MARKS)))" $(PYTEST_ARGS) || [ $$? = 5 ]  # 5: none selected
 
 # The quick loop: pure packages and unit tests, no browser, crash, fuzz, load or slow tests.
+# Bytecode is cached even where PYTHONDONTWRITEBYTECODE is set: without .pyc files each of
+# the three processes compiles numpy, scipy, pandas, FastAPI and the tests from source,
+# some 16 CPU-seconds apiece, on every run.
 test-fast: $(VENV)/.test-installed
-	$(PY) -m pytest -q -n auto -m "not (browser or crash or fuzz or load or slow)" $(PYTEST_ARGS)
+	env -u PYTHONDONTWRITEBYTECODE $(PY) -m pytest -q -n auto -m "not (browser or crash or fuzz or load or slow)" $(PYTEST_ARGS)
 
 # Lint, format and the import-layer contracts of pyproject.toml.
 check: $(VENV)/.test-installed

@@ -23,6 +23,23 @@ def pytest_report_header(config):
 
 
 @pytest.fixture(scope="session")
+def _test_settings():
+    from app.config import Settings
+
+    return Settings(environment="test")
+
+
+@pytest.fixture(autouse=True)
+def _cheap_password_hashing(_test_settings):
+    """Every test hashes with the test parameters (``environment="test"``), not only those
+    that build an app: a test that hashes first would otherwise pick the production ones
+    (64 MiB, t=3) for its process."""
+    from app.accounts.security import configure_password_hashing
+
+    configure_password_hashing(_test_settings)
+
+
+@pytest.fixture(scope="session")
 def _template(tmp_path_factory):
     """A migrated template database, built once per test run."""
     from app.migrate import upgrade
@@ -153,13 +170,24 @@ _PURE = ("sim_backend", "analysis", "protocols", "procedures")
 _GROUPS = {
     "browser": ("tests/browser/",),
     "crash": ("tests/reliability/test_crash_consistency.py",),
-    "fuzz": ("tests/reliability/test_openapi_fuzz.py", "tests/reliability/test_trial_lifecycle_machine.py"),
+    "fuzz": (
+        "tests/reliability/test_openapi_fuzz.py",
+        "tests/reliability/test_trial_lifecycle_machine.py",
+        "tests/responses/test_idempotency.py::test_random_submits_retries_and_duplicates",
+    ),
     "load": ("tests/reliability/test_tablet_concurrency.py",),
-    # Each of these takes several seconds alone: whole-program subprocesses, long
-    # simulations, simulated cohorts of studies.
+    # Each of these takes several CPU-seconds alone: whole-program subprocesses, long
+    # simulations, simulated cohorts of studies, statistical checks over many datasets.
     "slow": (
         "tests/test_cli.py",
         "tests/exports/test_cli.py",
+        "tests/security/test_served.py",
+        "tests/protocols/test_schedule.py::test_seed_and_hash_stable_across_processes",
+        "tests/protocols/test_schedule.py::test_random_position_uniform_exp1",
+        "tests/analysis/test_docs.py::test_no_pandas_or_web_imports_at_runtime",
+        "tests/analysis/test_interval_bias.py::test_recovers_the_observers_order_bias",
+        "tests/analysis/test_interval_bias.py::test_recovers_the_bias_from_interleaved_staircases",
+        "tests/analysis/test_psychometric.py::test_profile_intervals_cover_93_to_97_percent",
         "tests/test_writer_gate.py::test_a_served_worker",
         "tests/test_writer_gate.py::test_another_process",
         "tests/security/test_role_matrix.py::test_role_matrix",

@@ -66,16 +66,10 @@ def test_backup_under_load_restores_consistent(database, database_url, make_data
 def test_restore_rejects_a_file_that_is_not_a_backup(database_url, tmp_path):
     bogus = tmp_path / "not-a-backup.bak"
     bogus.write_bytes(b"hello")
-    try:
+    with pytest.raises(BackupError, match="backup|pg_restore"):
         restore(database_url, bogus)
-    except BackupError as exc:
-        assert "backup" in str(exc) or "pg_restore" in str(exc)
-    else:
-        raise AssertionError("a bogus file was restored")
-    try:
+    with pytest.raises(BackupError, match="no backup"):
         restore(database_url, tmp_path / "missing.bak")
-    except BackupError as exc:
-        assert "no backup" in str(exc)
 
 
 # -- restore checks the backup first, keeps a safety copy, refuses while a server runs -------------

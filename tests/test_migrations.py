@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import create_engine, inspect
@@ -42,7 +43,7 @@ def test_upgrade_on_an_empty_database(tmp_path):
 
 def test_sqlite_connections_are_configured(database):
     if not database.is_sqlite:
-        return
+        pytest.skip("SQLite's connection pragmas")
     with database.engine.connect() as conn:
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
         assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 10_000
@@ -52,7 +53,7 @@ def test_writers_take_the_lock_at_begin(database):
     """Two write sessions on SQLite: the second BEGIN IMMEDIATE waits (busy), it does not
     start a deferred transaction that would fail later on upgrade."""
     if not database.is_sqlite:
-        return
+        pytest.skip("SQLite's write lock; PostgreSQL has row locks")
     import sqlite3
 
     from sqlalchemy import text

@@ -10,6 +10,7 @@ from sqlalchemy import select
 
 from app.accounts import security, service
 from app.audit.models import AuditEvent
+from app.config import Settings
 from app.errors import Conflict, Invalid
 from tests.accounts.conftest import PASSWORD
 
@@ -125,6 +126,17 @@ def test_production_hasher_is_argon2id_with_asvs_parameters():
     hasher = security.PRODUCTION_HASHER
     assert hasher.type.name == "ID"
     assert hasher.memory_cost >= 19 * 1024 and hasher.time_cost >= 2
+
+
+@pytest.mark.parametrize("environment", ["development", "production"])
+def test_only_the_test_environment_hashes_with_cheap_parameters(environment, monkeypatch, tmp_path):
+    monkeypatch.setattr(security, "_hasher", None)
+    security.configure_password_hashing(Settings(environment="test", data_dir=tmp_path))
+    assert security.password_hasher() is security.TEST_HASHER
+    cheap = security.hash_password(PASSWORD)
+    security.configure_password_hashing(Settings(environment=environment, data_dir=tmp_path))
+    assert "$m=65536,t=3,p=4$" in security.hash_password(PASSWORD)
+    assert security.needs_rehash(cheap)  # a cheap hash is upgraded at its next sign-in
 
 
 def test_losing_a_create_race_is_a_conflict_not_a_crash(database, monkeypatch):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pingouin as pg
 import pytest
 
 #: Relative tolerance when comparing with statsmodels, pingouin and scipy.
@@ -18,7 +19,6 @@ def close(actual, expected, rtol: float = RTOL, atol: float = 0.0) -> None:
 @pytest.fixture(scope="session")
 def pg_dataset():
     """Load one of pingouin's bundled datasets (offline CSV files inside the package)."""
-    pg = pytest.importorskip("pingouin")
     cache: dict[str, pd.DataFrame] = {}
 
     def load(name: str) -> pd.DataFrame:

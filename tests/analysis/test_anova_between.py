@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+import pingouin as pg
 import pytest
+import statsmodels.formula.api as smf
+from statsmodels.stats.anova import anova_lm
 
 from app.analysis import anova
 
 from .conftest import close
-
-smf = pytest.importorskip("statsmodels.formula.api")
-from statsmodels.stats.anova import anova_lm  # noqa: E402
 
 # (dataset, dv, factors); one-way, two-way balanced, two-way unbalanced, three-way both.
 DESIGNS = [
@@ -51,7 +51,6 @@ def test_matches_statsmodels(pg_dataset, name, dv, factors, typ):
 
 
 def test_source_names_and_pingouin_effect_sizes(pg_dataset):
-    pg = pytest.importorskip("pingouin")
     df = pg_dataset("anova3_unbalanced")
     res = anova(df, dv="Cholesterol", between=["Sex", "Risk", "Drug"])
     assert res.sources == [

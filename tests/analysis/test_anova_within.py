@@ -11,16 +11,15 @@ import itertools
 
 import numpy as np
 import pandas as pd
+import pingouin as pg
 import pytest
+import statsmodels.formula.api as smf
 from scipy import stats
+from statsmodels.stats.anova import AnovaRM, anova_lm
 
 from app.analysis import anova
 
 from .conftest import close, rm_data
-
-pg = pytest.importorskip("pingouin")
-smf = pytest.importorskip("statsmodels.formula.api")
-from statsmodels.stats.anova import AnovaRM, anova_lm  # noqa: E402
 
 
 def _close_or_missing(ours, theirs):

@@ -23,11 +23,15 @@ MODULES = [
 ]
 
 
-@pytest.mark.parametrize("name", analysis.__all__)
+# The public functions and classes (the constants of __all__ have no docstring of their own).
+DOCUMENTED = [
+    n for n in analysis.__all__ if inspect.isfunction(getattr(analysis, n)) or inspect.isclass(getattr(analysis, n))
+]
+
+
+@pytest.mark.parametrize("name", DOCUMENTED)
 def test_public_names_have_numpydoc_docstrings(name):
     obj = getattr(analysis, name)
-    if not (inspect.isfunction(obj) or inspect.isclass(obj)):
-        return
     doc = inspect.getdoc(obj)
     assert doc, f"{name} has no docstring"
     if inspect.isfunction(obj):

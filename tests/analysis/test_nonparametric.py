@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pingouin as pg
 import pytest
 from scipy import stats
+from statsmodels.stats.multitest import multipletests
 
 from app.analysis import adjust_pvalues, friedman, pairwise_wilcoxon, signed_rank_test
 
 from .conftest import close
-
-pg = pytest.importorskip("pingouin")
 
 
 def _ratings(n=10, k=4, seed=0):
@@ -86,7 +86,6 @@ def test_signed_rank_exact_with_ties_matches_scipy_permutation(seed):
 
 
 def test_holm_matches_statsmodels():
-    multipletests = pytest.importorskip("statsmodels.stats.multitest").multipletests
     p = [0.01, 0.04, 0.03, 0.2, 0.0001, 0.04]
     close(adjust_pvalues(p, "holm"), multipletests(p, method="holm")[1])
     close(adjust_pvalues(p, "bonferroni"), multipletests(p, method="bonferroni")[1])

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pingouin as pg
 import pytest
 from scipy import stats
+from statsmodels.stats import oneway
 
 from app.analysis import (
     NP2_CI_LEVEL,
@@ -36,7 +38,6 @@ def sizes_data(seed: int = 1, n: int = 10) -> pd.DataFrame:
 
 @pytest.mark.parametrize(("ours", "theirs"), [("holm", "holm"), ("bh", "fdr_bh")])
 def test_pairwise_ttests_match_pingouin(ours, theirs):
-    pg = pytest.importorskip("pingouin")
     df = sizes_data()
     res = pairwise_ttests(df, "kg", "size", "subject", p_adjust=ours)
     ref = pg.pairwise_tests(data=df, dv="kg", within="size", subject="subject", padjust=theirs)
@@ -93,7 +94,6 @@ def test_dz_interval_covers():
 
 
 def test_partial_eta_squared_interval_matches_statsmodels():
-    oneway = pytest.importorskip("statsmodels.stats.oneway")
     for F, df1, df2, ci in [(4.0, 2, 18, 0.90), (12.5, 1, 9, 0.95), (3.1, 9, 18, 0.90), (25.0, 3, 60, 0.99)]:
         lam = oneway.confint_noncentrality(F, (df1, df2), alpha=1 - ci)
         n = df1 + df2 + 1

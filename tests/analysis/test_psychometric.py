@@ -7,6 +7,7 @@ import warnings
 
 import numpy as np
 import pytest
+import statsmodels.api as sm
 from scipy import optimize, special, stats
 
 from app.analysis import fit_psychometric, pool_trials
@@ -61,7 +62,6 @@ def test_equal_lapse_matches_direct_scipy_ml_fit():
 
 @pytest.mark.parametrize("model,link", [("logistic", "Logit"), ("cumnormal", "Probit")])
 def test_zero_lapse_is_the_binomial_glm_of_statsmodels(model, link):
-    sm = pytest.importorskip("statsmodels.api")
     fam = sm.families.Binomial(link=getattr(sm.families.links, link)())
     glm = sm.GLM(np.column_stack([HEAVIER, TOTAL - HEAVIER]), sm.add_constant(LEVELS), family=fam).fit(tol=1e-14)
     fit = fit_psychometric(LEVELS, HEAVIER, TOTAL, model=model, n_boot=0, lapse=0.0)
@@ -243,7 +243,8 @@ def test_agrees_with_psignifit4(name, model, sigmoid):
     psignifit 4 (equal asymptotes, no overdispersion) reports the MAP under its default
     priors; its width spans F = 0.05 to 0.95, so JND = width (q75 - q50) / (q95 - q05).
     """
-    psignifit = pytest.importorskip("psignifit")
+    import psignifit  # here, not at the top: only this test needs it, a second of import a process
+
     x, k, n = SHARED[name]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -169,18 +169,6 @@ MATRIX: dict[tuple[str, str], dict[str, object]] = {
     ("GET", "/sessions/{session_id}/trials/{trial_id}/trace"): READ_A_PAGE,
 }
 
-# Page routes whose error path is a 500 today (see test_a_page_error_renders_its_error_page):
-# authorisation is still checked (a 500 counts as "let in"), the 500 itself is that bug.
-KNOWN_PAGE_500 = {
-    ("POST", "/sessions/{session_id}/abandon"),
-    ("POST", "/sessions/{session_id}/dry-run"),
-    ("GET", "/sessions/{session_id}/pairing/{pairing_id}"),
-    ("POST", "/sessions/{session_id}/pause"),
-    ("POST", "/sessions/{session_id}/resume"),
-    ("POST", "/sessions/{session_id}/trials/{trial_id}/rerun"),
-    ("POST", "/sessions/{session_id}/trials/{trial_id}/run"),
-}
-
 # Routes that end the caller's own credentials: the caller is signed in again afterwards.
 ENDS_CREDENTIALS = {
     ("POST", "/api/v1/auth/logout"),
@@ -350,7 +338,7 @@ def test_role_matrix(world):
             continue  # test_every_route_has_an_entry names it
         for caller in CALLERS:
             r = call(world, caller, method, path)
-            if r.status_code >= 500 and (method, path) not in KNOWN_PAGE_500:
+            if r.status_code >= 500:
                 errors.append(f"{method} {path} as {caller}: {r.status_code}")
             if expected[caller] == ANY and r.status_code < 500:
                 got = ANY

@@ -4,14 +4,12 @@ import sys
 import uuid
 
 import numpy as np
+import pylsl
 import pytest
 
 from sim_backend import AssistParams, ConstantMass
+from sim_backend.lsl import LslOutlets, LslUnavailable, import_pylsl
 from sim_backend.trial_runner import run_trial
-
-pylsl = pytest.importorskip("pylsl")
-
-from sim_backend.lsl import LslOutlets, LslUnavailable, import_pylsl  # noqa: E402
 
 PARAMS = AssistParams()
 
