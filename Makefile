@@ -34,9 +34,9 @@ test: $(VENV)/.test-installed chromium
 	$(PY) -m pytest -q -m "serial $(and $(MARKS),and ($(MARKS)))" $(PYTEST_ARGS) || [ $$? = 5 ]  # 5: none selected
 
 # The quick loop: pure packages and unit tests, no browser, crash, fuzz, load or slow tests.
-# Bytecode is cached even where PYTHONDONTWRITEBYTECODE is set: without .pyc files each of
-# the three processes compiles numpy, scipy, pandas, FastAPI and the tests from source,
-# some 16 CPU-seconds apiece, on every run.
+# Bytecode is cached even where PYTHONDONTWRITEBYTECODE is set: without .pyc files each
+# worker compiles numpy, scipy, pandas, FastAPI and the tests from source on every run,
+# about 20 CPU-seconds apiece.
 test-fast: $(VENV)/.test-installed
 	env -u PYTHONDONTWRITEBYTECODE $(PY) -m pytest -q -n auto -m "not (browser or crash or fuzz or load or slow)" $(PYTEST_ARGS)
 
