@@ -68,10 +68,11 @@ def test_plan_power_start_progress_result_and_cancel(power_server, new_context, 
     assert page.locator("#power-table tbody tr").count() == len(ProtocolSimulator(law_protocol()).tests)
     headers = page.locator("#power-table thead th").all_text_contents()
     assert headers == ["Test", "N = 3", "N = 6"]
-    # one chart per measure and kind of test, each with the 0.8 line
+    # one chart per measure and kind of test, each with the 0.8 line: the ANOVAs of the three
+    # motion measures, the perceived weight's, and the paired comparisons of the three measures
     charts = page.locator("#power-curves svg.power-chart")
-    assert charts.count() == 6
-    assert page.locator("#power-curves line.target").count() == 6
+    assert charts.count() == 7
+    assert page.locator("#power-curves line.target").count() == 7
     assert "power 0.8" in page.locator("#power-curves").inner_text()
     shot(page, "result")
 
