@@ -329,9 +329,10 @@ class ProtocolSimulator:
             )
         if protocol.instruments.adaptive is not None:
             self.notes.append(
-                f"The {protocol.instruments.adaptive_method} tracks (PSE/JND) are not simulated: the virtual "
-                "subjects do not yet answer adaptive trials. The motion measures are: a virtual operator "
-                "pushes a condition the same way on every trial, so one trial per condition gives its cell."
+                f"The {protocol.instruments.adaptive_method} tracks (PSE/JND) are not simulated: the report "
+                "summarises them per condition (mean and SD over subjects) without a test, so they have no "
+                "power to estimate. The motion measures are: a virtual operator pushes a condition the same "
+                "way on every trial, so one trial per condition gives its cell."
             )
         if protocol.instruments.maneuverability or protocol.instruments.performance:
             self.notes.append("The ratings (maneuverability, performance) get no test in the report, so no power here.")

@@ -108,4 +108,4 @@ def test_the_staircase_preset_gets_its_motion_measures_and_says_what_is_left():
     sim = ProtocolSimulator(get_preset("weight-jnd-staircase"))
     assert sim.within == ["m1_kg", "size"]
     assert {t.measure for t in sim.tests} == {"peak_load_force", "peak_velocity", "peak_acceleration"}
-    assert any("staircase tracks (PSE/JND) are not simulated" in n for n in sim.notes)
+    assert any("staircase tracks (PSE/JND) are not simulated: the report summarises them" in n for n in sim.notes)
