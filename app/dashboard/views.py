@@ -23,6 +23,7 @@ from app.sessions import service as sessions
 from app.sessions.models import ExperimentSession, Trial
 from app.subjects import service as subjects
 from app.tablet import service as tablet_service
+from app.web.formatting import kg, scale_value, weight
 
 OPEN_STATUSES = ("scheduled", "running", "paused")
 # A virtual session with no trial started or completed for this long is not being dry-run.
@@ -99,22 +100,24 @@ def _response_lines(protocol: Protocol, responses: list[Any]) -> list[ResponseLi
         if r.kind == "maneuverability":
             value = int(r.value)
             lines.append(
-                ResponseLine("Maneuverability", f"{value:+d} {_RATING_WORDS.get(value, '')}".strip(), r.created_at)
+                ResponseLine(
+                    "Maneuverability", f"{scale_value(value)} {_RATING_WORDS.get(value, '')}".strip(), r.created_at
+                )
             )
         elif r.kind == "performance":
             value = int(r.value)
             lines.append(
                 ResponseLine(
                     f"Performance · {r.criterion.replace('_', ' ')}",
-                    f"{value:+d} {_PERFORMANCE_WORDS.get(value, '')}".strip(),
+                    f"{scale_value(value)} {_PERFORMANCE_WORDS.get(value, '')}".strip(),
                     r.created_at,
                 )
             )
         elif r.kind == "weight_judgement":
             label = labels.get(r.reference_kg, "?")
-            lines.append(ResponseLine(f"Reference {label} ({r.reference_kg:g} kg)", r.judgement, r.created_at))
+            lines.append(ResponseLine(f"Reference {label} ({weight(r.reference_kg)})", r.judgement, r.created_at))
         else:
-            lines.append(ResponseLine("Weight estimate", f"{r.value:g} kg", r.created_at))
+            lines.append(ResponseLine("Weight estimate", weight(r.value), r.created_at))
     return lines
 
 
@@ -168,9 +171,12 @@ class RunnerView:
         c = self.trial.condition
         if c["mass_law"] == "exponential":
             m = c["mass"]
-            mass = f"law {c['mass_name']}: m1 = {m['amplitude']:g}·e^(−{m['rate']:g}t) + {m['final']:g} kg, m2 = {c['m2_kg']:g} kg"
+            mass = (
+                f"law {c['mass_name']}: m1 = {kg(m['amplitude'])}·e^(−{m['rate']:g}t) + {weight(m['final'])}, "
+                f"m2 = {weight(c['m2_kg'])}"
+            )
         else:
-            mass = f"m1 = {c['m1_kg']:g} kg, m2 = {c['m2_kg']:g} kg"
+            mass = f"m1 = {weight(c['m1_kg'])}, m2 = {weight(c['m2_kg'])}"
         return f"{mass} · {c['size']} box"
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as dt
 import io
+import math
 import platform
 import re
 from pathlib import Path
@@ -32,6 +33,7 @@ from app.exports import repository as repo
 from app.protocols import CRITERION_LABELS, Protocol
 from app.reports.service import MEASURE_TITLES, MOTION_MEASURES, Analysis, analyze
 from app.sessions.rig import SIGNAL_NAMES, decode_signals
+from app.web.formatting import FILTERS, kg, significant
 from sim_backend import SimResult
 from sim_backend.plotting import trial_svg
 
@@ -54,6 +56,23 @@ _env = Environment(
     trim_blocks=True,
     lstrip_blocks=True,
 )
+_env.filters.update(FILTERS)
+
+# The analysis names its factors by column; the report by what they are.
+FACTOR_WORDS = {
+    "m1_kg": "mass m1",
+    "m2_kg": "mass m2",
+    "mass_law": "mass law",
+    "mass": "mass condition",
+    "size": "box size",
+    "subject": "subject",
+}
+_FACTOR_RE = re.compile(r"\b(" + "|".join(sorted(FACTOR_WORDS, key=len, reverse=True)) + r")\b")
+
+
+def factor_words(text: str) -> str:
+    """``"m1_kg * m2_kg * size"`` → ``"mass m1 × mass m2 × box size"``."""
+    return _FACTOR_RE.sub(lambda m: FACTOR_WORDS[m.group(1)], text).replace(" * ", " × ")
 
 
 def _svg(fig) -> str:
@@ -77,7 +96,7 @@ def _num(x: Any, digits: int = 2) -> str:
 
 def _mass_text(r: dict[str, Any]) -> str:
     if r.get("mass_law") in (None, "constant"):
-        return f"({r['m1_kg']:g}, {r['m2_kg']:g})"
+        return f"({kg(r['m1_kg'])}, {kg(r['m2_kg'])})"
     return str(r["mass_law"])
 
 
@@ -148,6 +167,13 @@ def _fig_perceived(perceived: list[dict[str, Any]], sizes: list[str]) -> str | N
     return _svg(fig)
 
 
+def _not_drawn(perceived: list[dict[str, Any]]) -> list[str]:
+    """The cells Figure 8 leaves out: every perceived weight in them censored."""
+    return [
+        f"{_mass_text(r)} {r['size']}" for r in perceived if r["mean_kg"] is None and (r["n_below"] or r["n_above"])
+    ]
+
+
 def _fig_criteria(scores: list[dict[str, Any]]) -> str | None:
     if not scores:
         return None
@@ -172,7 +198,10 @@ def _fig_criteria(scores: list[dict[str, Any]]) -> str | None:
     ax.set_ylim(-3, 3)
     ax.axhline(0, color="black", lw=0.8)
     ax.set_ylabel("mean score (−3 … +3)")
-    ax.legend(fontsize=6, ncol=3)
+    # Below the axes, at the size of the tick labels: one entry per condition, up to 36.
+    ncol = min(len(conds), 4)
+    fig.set_size_inches(7.0, 3.2 + 0.24 * math.ceil(len(conds) / ncol))
+    ax.legend(fontsize=8, ncol=ncol, loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
     return _svg(fig)
 
 
@@ -198,9 +227,7 @@ def _trajectories(db: Session, experiment: Experiment, trial_ids: list[int] | No
         blob, encoding = repo.signal_blob(db, t.id)
         code, session_no = code_of[t.session_id]
         c = t.condition
-        caption = (
-            f"Trial {t.id}: subject {code}, trial {t.slot + 1} (attempt {t.attempt}), {_mass_text(c)}, {c['size']} box"
-        )
+        caption = f"Subject {code}, trial {t.slot + 1} (attempt {t.attempt}), {_mass_text(c)}, {c['size']} box"
         if blob is None or encoding is None:
             out.append({"caption": caption, "svg": None})
             continue
@@ -226,7 +253,7 @@ def _methods(experiment: Experiment, protocol: Protocol, db: Session, analysis: 
         )
     if ins.weight_estimation is not None:
         w = ins.weight_estimation
-        refs = ", ".join(f"{r:g}" for r in sorted(w.references_kg, reverse=True))
+        refs = ", ".join(kg(r) for r in sorted(w.references_kg, reverse=True))
         if w.method == "descending_series":
             instruments.append(
                 f"perceived weight against reference weights ({refs} kg) presented in descending "
@@ -271,10 +298,10 @@ def _anova_table(a: dict[str, Any]) -> list[dict[str, Any]]:
     for row in a["rows"]:
         out.append(
             {
-                "source": row["source"],
-                "ss": _num(row["ss"], 3),
+                "source": factor_words(row["source"]),
+                "ss": significant(row["ss"], 3),
                 "df": _df(row["df"]),
-                "ms": _num(row["ms"], 3),
+                "ms": significant(row["ms"], 3),
                 "F": _num(row["F"]),
                 "p": _p_cell(row["p"]),
                 "np2": no_leading_zero(row["np2"], 2) if row["np2"] is not None else "–",
@@ -346,7 +373,7 @@ def build_context(
                     "title": MEASURE_TITLES[m],
                     "rows": [
                         {
-                            "pair": f"({r['m1_kg']:g}, {r['m2_kg']:g}) → {r['mass_law']}",
+                            "pair": f"({kg(r['m1_kg'])}, {kg(r['m2_kg'])}) → {r['mass_law']}",
                             "size": r["size"],
                             "m1": format_m_sd(r["mean1"], r["sd1"]) if r["mean1"] is not None else "–",
                             "n1": r["n1"],
@@ -408,12 +435,22 @@ def build_context(
         "negative": man["negative"] if man else {},
         "perceived": perceived,
         "fig_perceived": _fig_perceived(analysis.perceived_weight, sizes),
+        "fig_perceived_not_drawn": _not_drawn(analysis.perceived_weight),
         "tables": tables,
         "comparison": comparison,
         "scores": scores,
         "fig_criteria": _fig_criteria(analysis.criterion_scores),
         "excess": excess,
-        "anovas": [{**a, "table": _anova_table(a)} for a in analysis.anovas],
+        "anovas": [
+            {
+                **a,
+                "name": factor_words(a["name"]),
+                "apa": {factor_words(source): text for source, text in a["apa"].items()},
+                "notes": [factor_words(note) for note in a["notes"]],
+                "table": _anova_table(a),
+            }
+            for a in analysis.anovas
+        ],
         "trajectories": _trajectories(db, experiment, trial_ids),
         "generated_at": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "mass_text": _mass_text,

@@ -13,6 +13,7 @@ from jinja2 import Environment, FileSystemLoader, StrictUndefined, select_autoes
 
 import app as _app_package
 from app.accounts.cookies import csrf_token_for_request
+from app.web.formatting import FILTERS
 
 
 def _project_dir(name: str) -> Path:
@@ -58,7 +59,7 @@ environment = Environment(
     trim_blocks=True,
     lstrip_blocks=True,
 )
-environment.filters.update(number=_number, when=_when, duration=_duration)
+environment.filters.update(number=_number, when=_when, duration=_duration, **FILTERS)
 
 
 def is_htmx(request: Request) -> bool:

@@ -77,7 +77,7 @@ def test_report_page_is_self_contained_with_its_own_csp(api, study):
 def test_report_trials_param_and_analysis_json_agree(api, study):
     t = api.get("/api/v1/sessions/1").json()["trials"][2]["id"]
     r = api.get(f"/experiments/{study}/report?trials={t}")
-    assert r.status_code == 200 and r.text.count("Figure 9.") == 1 and f"Trial {t}:" in r.text
+    assert r.status_code == 200 and r.text.count("Figure 9.") == 1 and "Subject S01, trial 3 (attempt 1)" in r.text
     body = api.get(f"/api/v1/experiments/{study}/analysis").json()
     assert {"summaries", "anovas"} <= set(body)
     plf = [
