@@ -3,7 +3,10 @@
 `run_trial` builds the rig (from a spec, with `make_rig`), opens it, runs a
 `RealtimeLoop` and returns its `TrialRecording`. With ``in_process=False`` the loop runs
 in a spawned process of its own (`TrialProcess`), so web traffic cannot delay a step,
-and its `SampleChunk`s are streamed back over a queue.
+and its `SampleChunk`s are streamed back over a queue. A spawned process spends a second
+or more importing numpy and loading the compiled kernel before its first step;
+`StandbyTrialProcess` keeps one such process started and warmed before its trial is
+known, so a trial handed to it steps within tens of milliseconds.
 """
 
 from __future__ import annotations
@@ -21,12 +24,12 @@ from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 from .lsl import LslOutlets
-from .params import AssistParams, MassLaw
+from .params import AssistParams, ConstantMass, ExponentialMass, MassLaw
 from .realtime_loop import RealtimeLoop, SampleChunk, TrialRecording
 from .rig import Rig, RigError
 from .rig_factory import make_rig
 
-__all__ = ["TrialProcess", "run_trial"]
+__all__ = ["StandbyPool", "StandbyTrialProcess", "TrialProcess", "run_trial"]
 
 
 def _build_rig(rig: Any, params: AssistParams, law: MassLaw) -> tuple[Rig, bool]:
@@ -152,11 +155,14 @@ def _child_main(
     lsl: Any,
     trial_info: Any,
     loop_options: dict[str, Any],
+    guard: _OrphanStop | None = None,
 ) -> None:
     # The step must not wait for the GIL behind the queue's feeder thread for long.
     sys.setswitchinterval(0.0002)
-    parent = mp.parent_process()
-    stop_event = _arm_parent_watchdog(stop_event, parent.pid if parent is not None else None)
+    if guard is None:
+        parent = mp.parent_process()
+        guard = _arm_parent_watchdog(stop_event, parent.pid if parent is not None else None)
+    stop_event = guard
     try:
         rec = _run_here(
             rig,
@@ -180,6 +186,46 @@ def _child_main(
             q.cancel_join_thread()
             return
         q.put(("error", f"{type(exc).__name__}: {exc}", traceback.format_exc()))
+
+
+# What a standby process runs before its trial: both mass laws' kernels, unpaced, briefly.
+_WARM_SPEC = {"kind": "sim", "subject_seed": 1, "box": "medium"}
+_WARM_LAWS = (ConstantMass(0.5), ExponentialMass(0.5, 6.0, 6.0))
+
+
+def _standby_main(jobs: Any, q: Any, stop_event: Any) -> None:
+    """A trial process started before its trial: warm up, say so, then run the trial it is given."""
+    parent = mp.parent_process()
+    guard = _arm_parent_watchdog(stop_event, parent.pid if parent is not None else None)
+    try:
+        for law in _WARM_LAWS:
+            _run_here(
+                _WARM_SPEC,
+                AssistParams(),
+                law,
+                0.05,
+                paced=False,
+                on_samples=None,
+                stop_event=None,
+                lsl=None,
+                trial_info=None,
+            )
+    except BaseException as exc:  # the trial would fail the same way: report it then
+        q.put(("warm-failed", f"{type(exc).__name__}: {exc}"))
+    else:
+        q.put(("ready",))
+    while True:
+        if guard.is_set():
+            q.cancel_join_thread()
+            return
+        try:
+            job = jobs.get(timeout=0.1)
+        except queue_mod.Empty:
+            continue
+        if job is None:  # released unused
+            return
+        _child_main(q, stop_event, *job, guard=guard)
+        return
 
 
 class TrialProcess:
@@ -212,6 +258,7 @@ class TrialProcess:
         self._queue = ctx.Queue()
         self._stop = ctx.Event()
         self.duration = float(duration)
+        self._jobs = None
         self._proc = ctx.Process(
             target=_child_main,
             name="assistlab-trial",
@@ -286,6 +333,8 @@ class TrialProcess:
                     raise RigError(f"trial process gave no result within {limit:.0f} s") from None
                 continue
             kind = msg[0]
+            if kind in ("ready", "warm-failed"):  # a standby's word on its warm-up
+                continue
             if kind == "samples":
                 yield msg[1]
             elif kind == "done":
@@ -342,6 +391,120 @@ class TrialProcess:
             self._proc.join(timeout=2.0)
 
 
+class StandbyTrialProcess(TrialProcess):
+    """A `TrialProcess` spawned and warmed up before its trial is known.
+
+    Start it ahead of time (`start`); `ready` turns true once it has imported numpy,
+    loaded both mass laws' kernels and waits. `assign` hands it its trial (then use it as
+    a `TrialProcess`); `release` lets an unused one go. Each runs one trial: take a new
+    one for the next.
+    """
+
+    def __init__(self) -> None:
+        ctx = mp.get_context("spawn")
+        self._queue = ctx.Queue()
+        self._stop = ctx.Event()
+        self._jobs = ctx.Queue()
+        self._ready = False
+        self.duration = 0.0
+        self.recording = None
+        self._proc = ctx.Process(
+            target=_standby_main,
+            name="assistlab-trial-standby",
+            daemon=True,
+            args=(self._jobs, self._queue, self._stop),
+        )
+
+    @property
+    def ready(self) -> bool:
+        """True once the process has warmed up and waits for its trial (never blocks)."""
+        if not self._ready:
+            try:
+                # Only its word on the warm-up comes before a trial is assigned.
+                self._ready = self._queue.get_nowait()[0] == "ready"
+            except queue_mod.Empty:
+                pass
+        return self._ready and self._proc.is_alive()
+
+    def assign(
+        self,
+        rig: Any,
+        params: AssistParams,
+        law: MassLaw,
+        duration: float,
+        *,
+        paced: bool = True,
+        lsl: Any = None,
+        trial_info: Mapping[str, Any] | None = None,
+        **loop_options: Any,
+    ) -> StandbyTrialProcess:
+        """Give the process its trial (arguments as for `TrialProcess`); it starts at once if warm.
+
+        Returns
+        -------
+        StandbyTrialProcess
+            self.
+        """
+        self.duration = float(duration)
+        self._jobs.put((rig, params, law, duration, paced, lsl, dict(trial_info or {}), loop_options))
+        return self
+
+    def release(self) -> None:
+        """Let an unused standby process end.
+
+        Returns
+        -------
+        None
+        """
+        if self._proc.is_alive():
+            self._jobs.put(None)
+        self.close()
+
+
+class StandbyPool:
+    """One `StandbyTrialProcess` kept started for the next trial of a server process.
+
+    `take` hands over the standby (warm, or still warming: either beats a cold spawn) or
+    None once closed; `refill` starts the next one. The server refills after a trial has
+    ended, so the warm-up never competes with a running trial for the CPU.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._next: StandbyTrialProcess | None = None
+        self._closed = False
+
+    def refill(self) -> None:
+        """Start a standby process unless one is waiting (or the pool is closed)."""
+        with self._lock:
+            if self._closed or (self._next is not None and self._next._proc.is_alive()):
+                return
+            self._next = StandbyTrialProcess().start()
+
+    def take(self) -> StandbyTrialProcess | None:
+        """The waiting standby process, now the caller's (None if there is none)."""
+        with self._lock:
+            proc, self._next = self._next, None
+        if proc is not None and not proc._proc.is_alive():
+            proc.close()
+            return None
+        return proc
+
+    @property
+    def ready(self) -> bool:
+        """True while a warmed-up process waits."""
+        with self._lock:
+            return self._next is not None and self._next.ready
+
+    def close(self) -> None:
+        """Let the waiting process go; `refill` does nothing from now on."""
+        with self._lock:
+            self._closed = True
+            proc, self._next = self._next, None
+        if proc is not None:
+            proc.release()
+
+
 def run_trial(
     rig: Any,
     params: AssistParams,
@@ -354,6 +517,7 @@ def run_trial(
     stop_event: Any = None,
     lsl: Any = None,
     trial_info: Mapping[str, Any] | None = None,
+    standby: StandbyTrialProcess | None = None,
     **loop_options: Any,
 ) -> TrialRecording:
     """Run one trial on a rig; what the server calls.
@@ -382,6 +546,9 @@ def run_trial(
         trial (in the loop's process).
     trial_info : dict, optional
         Passed to ``rig.start_trial`` and into the LSL start marker.
+    standby : StandbyTrialProcess, optional
+        With ``in_process=False``: run the trial in this process, started (and warmed up)
+        beforehand, instead of spawning one now.
     **loop_options
         `RealtimeLoop` keywords: ``max_consecutive_misses``, ``spin_us``,
         ``chunk_size``, ``realtime_priority``.
@@ -405,7 +572,14 @@ def run_trial(
         )
     if not (isinstance(rig, Mapping) or callable(rig)) or isinstance(rig, Rig):
         raise ValueError("rig: a spec dict (or a module-level factory) is needed to run the trial in its own process")
-    proc = TrialProcess(rig, params, law, duration, paced=paced, lsl=lsl, trial_info=trial_info, **loop_options).start()
+    if standby is not None:
+        proc: TrialProcess = standby.assign(
+            rig, params, law, duration, paced=paced, lsl=lsl, trial_info=trial_info, **loop_options
+        )
+    else:
+        proc = TrialProcess(
+            rig, params, law, duration, paced=paced, lsl=lsl, trial_info=trial_info, **loop_options
+        ).start()
     rec = proc.wait(on_samples=on_samples, stop_event=stop_event)
     if isinstance(rig, Mapping):
         rec.provenance.setdefault("rig_spec", dict(rig))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as dt
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy.orm import Session
@@ -18,6 +19,7 @@ from app.experiments import service as experiments
 from app.protocols import MANEUVERABILITY_SCALE, PERFORMANCE_SCALE, Prompt, Protocol, next_prompt
 from app.responses import service as answers
 from app.responses.service import answer_dict
+from app.sessions import live
 from app.sessions import repository as repo
 from app.sessions import service as sessions
 from app.sessions.models import ExperimentSession, Trial
@@ -139,6 +141,7 @@ class RunnerView:
     attempts: list[Trial]
     tablet: TabletStatus
     dry_run_active: bool
+    rig_live: bool = False
     now: dt.datetime = field(default_factory=utcnow)
 
     @property
@@ -194,7 +197,10 @@ def _eta(db: Session, session: ExperimentSession, remaining: int, duration_s: fl
     return remaining * max(per_slot, duration_s)
 
 
-def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -> RunnerView:
+def runner_view(
+    db: Session, session_id: int, *, dry_run_active: bool = False, data_dir: Path | None = None
+) -> RunnerView:
+    """The runner page's view; ``data_dir`` holds the live traces that say the rig is live."""
 
     session = sessions.get_session(db, session_id)
     experiment = experiments.get_experiment(db, session.experiment_id)
@@ -228,4 +234,5 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
         attempts=attempts,
         tablet=tablet_status(db, session.id),
         dry_run_active=dry_run_active,
+        rig_live=trial is not None and trial.state == "running" and live.is_live(data_dir, trial.id),
     )

@@ -57,6 +57,16 @@ class LiveTraceWriter:
         self._file.close()
 
 
+def is_live(data_dir: Path | None, trial_id: int) -> bool:
+    """Whether the rig of a running trial has sent its first samples (its live trace has a line)."""
+    if data_dir is None:
+        return False
+    try:
+        return live_path(data_dir, trial_id).stat().st_size > 0
+    except FileNotFoundError:
+        return False
+
+
 def read_from(path: Path, offset: int) -> tuple[list[str], int]:
     """Complete lines written since ``offset`` and the offset after them (a missing file: none)."""
     try:

@@ -32,7 +32,9 @@ TRACE_POLL_S = 0.2
 
 def _view(request: Request, db: DbSession, session_id: int) -> dashboard.RunnerView:
     runner = runner_of(request.app)
-    return dashboard.runner_view(db, session_id, dry_run_active=runner.dry_run_active(session_id))
+    return dashboard.runner_view(
+        db, session_id, dry_run_active=runner.dry_run_active(session_id), data_dir=request.app.state.settings.data_dir
+    )
 
 
 def _live(request: Request, db: DbSession, session_id: int, *, status_code: int = 200) -> Response:

@@ -19,7 +19,7 @@ import sim_backend
 from app import __version__
 from app.protocols import Protocol, derive_trial_seed, get_preset
 from sim_backend import AssistParams, Box, ConstantMass, ExponentialMass, trial_metrics
-from sim_backend.trial_runner import run_trial
+from sim_backend.trial_runner import StandbyTrialProcess, run_trial
 
 SIGNAL_NAMES = ("t", "force", "xd", "vd", "x", "v", "vc", "m1", "a")
 # zlib over the float32 samples, signal-major: 9 rows of n values in SIGNAL_NAMES order.
@@ -132,13 +132,15 @@ def execute(
     rig_profile: dict[str, Any] | None = None,
     config: RigConfig | None = None,
     on_samples: Callable[[Any], None] | None = None,
+    standby: StandbyTrialProcess | None = None,
 ) -> RunOutcome:
     """Run one trial on the rig and summarise it. Never raises for a rig fault.
 
     ``rig_profile`` (the experiment's calibration) is recorded in the provenance and
     calibrates a real rig; the simulated rig works in SI units and does not apply it.
     A paced run (``sim-paced``, ``udp``) runs in a process of its own, so web traffic in
-    this one cannot delay a step; ``on_samples`` then receives its `SampleChunk` s here.
+    this one cannot delay a step; ``on_samples`` then receives its `SampleChunk` s here,
+    and ``standby`` (a process started and warmed before Run) saves that process's start.
     """
 
     config = config or RigConfig()
@@ -159,6 +161,11 @@ def execute(
     }
     provenance["rig_mode"] = config.mode
     if config.paced:
+        provenance["trial_process"] = "warm standby" if standby is not None else "spawned at run"
+    if not config.paced and standby is not None:
+        standby.release()  # only a paced run uses a process of its own
+        standby = None
+    if config.paced:
         # A real rig faults after the loop's default run of missed deadlines (safety); the
         # simulation loses nothing by a late step, so a busy PC only slows its trace down.
         misses = {} if config.mode == "udp" else {"max_consecutive_misses": SIM_PACED_MAX_MISSES}
@@ -171,6 +178,7 @@ def execute(
             in_process=False,
             on_samples=on_samples,
             chunk_size=100,
+            standby=standby,
             **misses,
         )
     else:

@@ -20,18 +20,25 @@ from app.sessions import live, rig
 from app.sessions import service as sessions
 from app.sessions.rig import RigConfig
 from app.sessions.service import has_stale_runs, reap_stale_runs
+from sim_backend.trial_runner import StandbyPool
 
 log = logging.getLogger("assistlab.runner")
 
 
 def run_trial_now(
-    database: Database, trial_id: int, *, config: RigConfig | None = None, data_dir: Path | None = None
+    database: Database,
+    trial_id: int,
+    *,
+    config: RigConfig | None = None,
+    data_dir: Path | None = None,
+    standbys: StandbyPool | None = None,
 ) -> None:
     """Run one trial (already marked running) and store its outcome; the job body.
 
     A session with a virtual operator always runs on the instant simulation (a dry run
     should take seconds). On a paced rig, with ``data_dir``, the decimated samples go to
-    the trial's live-trace file while it runs (see `app.sessions.live`).
+    the trial's live-trace file while it runs (see `app.sessions.live`), and the run takes
+    the warm process of ``standbys``, refilled once the trial has ended.
     """
 
     with database.unit_of_work(write=False) as db:
@@ -47,9 +54,16 @@ def run_trial_now(
     writer = None
     if config.paced and data_dir is not None:
         writer = live.LiveTraceWriter(live.live_path(data_dir, trial_id))
+    standby = standbys.take() if standbys is not None and config.paced else None
     try:
         outcome = rig.execute(
-            protocol, condition, session_seed, rig_profile=rig_profile, config=config, on_samples=writer
+            protocol,
+            condition,
+            session_seed,
+            rig_profile=rig_profile,
+            config=config,
+            on_samples=writer,
+            standby=standby,
         )
     except Exception as exc:  # a broken rig must fault the trial, not lose it
         log.exception(
@@ -63,6 +77,8 @@ def run_trial_now(
     finally:
         if writer is not None:
             writer.close()
+        if standby is not None and standbys is not None:
+            standbys.refill()  # the next trial's process, started now the rig is idle
     with database.unit_of_work(write=True) as db:
         sessions.record_run_outcome(
             db,
@@ -88,6 +104,11 @@ class TrialRunner:
         self.database = database
         self.config = config or RigConfig()
         self.data_dir = data_dir
+        # A paced rig's trials start in a process warmed before Run (the first sample then
+        # arrives within tens of milliseconds, not after a second or more of start-up).
+        self.standbys = StandbyPool() if self.config.paced else None
+        if self.standbys is not None:
+            self.standbys.refill()
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="trial-run")
         self._futures: dict[int, Future] = {}
         self._dry_runs: dict[int, threading.Thread] = {}
@@ -96,7 +117,14 @@ class TrialRunner:
         self._watchdog: threading.Thread | None = None
 
     def submit(self, trial_id: int) -> Future:
-        future = self._pool.submit(run_trial_now, self.database, trial_id, config=self.config, data_dir=self.data_dir)
+        future = self._pool.submit(
+            run_trial_now,
+            self.database,
+            trial_id,
+            config=self.config,
+            data_dir=self.data_dir,
+            standbys=self.standbys,
+        )
         self._futures[trial_id] = future
         future.add_done_callback(lambda f: self._futures.pop(trial_id, None))
         return future
@@ -177,6 +205,8 @@ class TrialRunner:
 
     def shutdown(self) -> None:
         self._stop.set()
+        if self.standbys is not None:
+            self.standbys.close()
         if self._watchdog is not None:
             self._watchdog.join(timeout=5)
         self._pool.shutdown(wait=True, cancel_futures=False)

@@ -87,15 +87,15 @@ def pair(
 
 @router.get("/tablet")
 def tablet_page(request: Request, db: DbSession) -> Response:
-    """The subject's screen; its fragment (``screen`` block) for htmx requests."""
+    """The subject's screen: its templates and state, which static/js/tablet.js renders."""
     device_token = request.cookies.get(security.DEVICE_COOKIE)
     subject = resolve_subject_principal(db, device_token) if device_token else None
     if subject is None or device_token is None:
         return RedirectResponse("/pair", status_code=status.HTTP_303_SEE_OTHER)
     assert subject.subject_session_id is not None
-    state = service.tablet_state(db, subject.subject_session_id)
+    state = service.tablet_state(db, subject.subject_session_id, data_dir=request.app.state.settings.data_dir)
     csrf = security.device_csrf_token(request.app.state.secret_key, device_token)
-    return render(request, "tablet/tablet.html", {"state": state, "tablet_csrf": csrf}, fragment="screen")
+    return render(request, "tablet/tablet.html", {"state": state, "tablet_csrf": csrf})
 
 
 @router.post("/sessions/{session_id}/pairing")

@@ -48,10 +48,10 @@ def tablet_status(session: SessionViewer, db: DbSession) -> TabletStatus:
 
 
 @tablet_api.get("/state")
-def tablet_state(db: DbSession, subject: SubjectPrincipal) -> dict:
-    """The paired tablet's screen: waiting, the remaining prompts of the current trial, or the end."""
+def tablet_state(request: Request, db: DbSession, subject: SubjectPrincipal) -> dict:
+    """The paired tablet's screen: waiting, the rig live ("Go"), the remaining prompts of the current trial, or the end."""
     assert subject.subject_session_id is not None
-    return service.tablet_state(db, subject.subject_session_id)
+    return service.tablet_state(db, subject.subject_session_id, data_dir=request.app.state.settings.data_dir)
 
 
 @tablet_api.post("/answers", response_model=TabletAck, status_code=status.HTTP_201_CREATED)

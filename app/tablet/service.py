@@ -11,6 +11,7 @@ and never the condition.
 from __future__ import annotations
 
 import datetime as dt
+from pathlib import Path
 from typing import Any
 
 from pydantic import TypeAdapter
@@ -25,6 +26,7 @@ from app.protocols import Prompt, Protocol, next_prompt
 from app.responses import repository as responses_repo
 from app.responses import service as responses
 from app.responses.schemas import Answer
+from app.sessions import live
 from app.sessions import repository as session_repo
 from app.sessions import service as sessions
 from app.sessions.models import ExperimentSession, Trial
@@ -55,7 +57,7 @@ ONLINE_WINDOW = dt.timedelta(seconds=15)
 # How often the tablet asks for its state: often while a trial is about to end (its prompts
 # should appear at once), less while it shows prompts (each answer's reply carries the state).
 POLL_WAITING_MS = 1000
-POLL_RUNNING_MS = 500
+POLL_RUNNING_MS = 250  # the tablet's "Go" follows the rig's first samples this closely
 POLL_PROMPTS_MS = 2500
 POLL_ENDED_MS = 10000
 USER_AGENT_MAX = 300
@@ -299,12 +301,14 @@ def _own_trial(db: Session, session_id: int, trial_id: int) -> Trial:
     return trial
 
 
-def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
+def tablet_state(db: Session, session_id: int, *, data_dir: Path | None = None) -> dict[str, Any]:
     """The tablet's view of its session: which screen, the current trial, its remaining prompts.
 
     ``screen`` is ``waiting`` (between trials), ``prompts``, ``complete`` or
     ``abandoned``. ``undo`` names the last answer of an open trial (its key) and the plan
-    as it was before it, so the tablet can undo without a round trip.
+    as it was before it, so the tablet can undo without a round trip. A running trial's
+    ``rig_live`` says whether its rig has sent samples (its live trace in ``data_dir``): the
+    tablet's "Go".
     """
     session = sessions.get_session(db, session_id)
     n_slots = len(session.schedule["slots"])
@@ -326,6 +330,7 @@ def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
     state["trial"] = {"id": trial.id, "number": trial.slot + 1, "of": n_slots, "state": trial.state}
     if trial.state == "running":
         state["poll_ms"] = POLL_RUNNING_MS
+        state["trial"]["rig_live"] = live.is_live(data_dir, trial.id)
     if trial.state != "awaiting_responses" or trial.superseded:
         return state
     protocol = sessions.protocol_of_session(db, session)

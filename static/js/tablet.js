@@ -77,70 +77,79 @@
     render();
   }
 
-  // --- rendering ---------------------------------------------------------------------
+  // --- rendering: every screen is a <template> of the page (templates/tablet/tablet.html) ----
 
-  function el(tag, className, text) {
-    var node = document.createElement(tag);
-    if (className) { node.className = className; }
-    if (text !== undefined && text !== null) { node.textContent = text; }
-    return node;
+  var format = window.AssistLabFormat;
+
+  function clone(id) {
+    return document.getElementById(id).content.firstElementChild.cloneNode(true);
   }
 
-  function calm(title, sub, waiting) {
-    var box = el("div", "tablet-calm");
-    if (waiting) {
-      var mark = el("div", "tablet-calm-mark");
-      mark.setAttribute("aria-hidden", "true");
-      box.appendChild(mark);
+  function slot(node, name) {
+    return node.querySelector('[data-slot="' + name + '"]');
+  }
+
+  // Text into a slot; a slot left without text is removed (no empty line on the screen).
+  function fill(node, name, text) {
+    var target = slot(node, name);
+    if (!target) { return; }
+    if (text === undefined || text === null || text === "") { target.remove(); } else { target.textContent = text; }
+  }
+
+  function fillTrial(node, trial) {
+    if (trial) {
+      fill(node, "number", String(trial.number));
+      fill(node, "of", String(trial.of));
+      fill(node, "no-trial", null);
+    } else {
+      fill(node, "progress", null);
     }
-    box.appendChild(el("h1", "tablet-calm-title", title));
-    if (sub) { box.appendChild(el("p", "tablet-sub", sub)); }
-    return box;
   }
 
-  function trialLine(trial) {
-    return trial ? "Trial " + trial.number + " of " + trial.of : "";
+  function choiceNode(prompt, choice) {
+    var id = document.getElementById("choice-" + prompt.kind) ? "choice-" + prompt.kind : "choice";
+    var button = clone(id);
+    button.dataset.value = String(choice.value);
+    var space = choice.label.indexOf(" ");
+    if (slot(button, "value")) {
+      // The label is "<value> <words>": the value is written by the one rule (format.js).
+      fill(button, "value", format.scaleValue(choice.value));
+      fill(button, "label", space < 0 ? choice.label : choice.label.slice(space + 1));
+    } else {
+      fill(button, "label", choice.label);
+    }
+    return button;
   }
 
   function promptNode(prompt, trial) {
-    var box = el("div", "tablet-prompt tablet-kind-" + prompt.kind);
-    box.appendChild(el("p", "tablet-progress", trialLine(trial)));
-    if (prompt.criterion_label) { box.appendChild(el("p", "tablet-criterion", prompt.criterion_label)); }
-    box.appendChild(el("h1", "tablet-question", prompt.question));
-    if (prompt.reference_label) {
-      var ref = el("p", "tablet-reference", "Reference ");
-      ref.appendChild(el("span", "tablet-reference-label", prompt.reference_label));
-      box.appendChild(ref);
-    }
-    var choices = el("div", "tablet-choices tablet-choices-" + prompt.choices.length);
-    prompt.choices.forEach(function (choice) {
-      var button = el("button", "tablet-choice");
-      button.type = "button";
-      button.dataset.value = String(choice.value);
-      if (prompt.kind === "weight_judgement") {
-        button.appendChild(el("span", "tablet-choice-label", choice.label));
-      } else {
-        var space = choice.label.indexOf(" ");
-        button.appendChild(el("span", "tablet-choice-value", choice.label.slice(0, space).replace("-", "\u2212")));
-        button.appendChild(el("span", "tablet-choice-label", choice.label.slice(space + 1)));
-      }
-      choices.appendChild(button);
-    });
-    box.appendChild(choices);
+    var box = clone("screen-prompt");
+    box.classList.add("tablet-kind-" + prompt.kind);
+    fillTrial(box, trial);
+    fill(box, "criterion", prompt.criterion_label);
+    fill(box, "question", prompt.question);
+    if (prompt.reference_label) { fill(box, "reference-label", prompt.reference_label); } else { fill(box, "reference", null); }
+    var choices = slot(box, "choices");
+    choices.classList.add("tablet-choices-" + prompt.choices.length);
+    prompt.choices.forEach(function (choice) { choices.appendChild(choiceNode(prompt, choice)); });
     return box;
   }
 
-  function screenNode() {
-    if (unpaired) {
-      return calm("This tablet is not paired", "Please ask the experimenter to pair it again.");
-    }
-    if (view.screen === "prompts" && view.prompts.length) { return promptNode(view.prompts[0], view.trial); }
-    if (view.screen === "complete") { return calm("The session is complete", "Thank you for taking part."); }
-    if (view.screen === "abandoned") { return calm("The session has ended", "Thank you. Please hand the tablet back."); }
-    var title = view.trial && view.trial.state === "running" ? "Trial in progress" : "Waiting for the next trial";
-    var sub = view.session_status === "paused" ? "The session is paused." : (trialLine(view.trial) || "Please wait.");
-    if (view.thanks) { title = "Thank you"; sub = "Waiting for the next trial."; }
-    return calm(title, sub, true);
+  // Which screen the state shows: a name of a #screen-<name> template, or "prompt".
+  function screenName() {
+    if (unpaired) { return "unpaired"; }
+    if (view.screen === "prompts" && view.prompts.length) { return "prompt"; }
+    if (view.screen === "complete" || view.screen === "abandoned") { return view.screen; }
+    if (view.session_status === "paused") { return "paused"; }
+    if (view.thanks) { return "thanks"; }
+    if (view.trial && view.trial.state === "running") { return view.trial.rig_live ? "go" : "ready"; }
+    return "waiting";
+  }
+
+  function screenNode(name) {
+    if (name === "prompt") { return promptNode(view.prompts[0], view.trial); }
+    var node = clone("screen-" + name);
+    fillTrial(node, view.trial);
+    return node;
   }
 
   // New buttons ignore taps for a moment: the second tap of a double tap must not answer
@@ -164,18 +173,24 @@
   }
 
   function render() {
-    var signature = canonical([unpaired, view.screen, view.session_status, view.trial, view.prompts[0] || null, view.thanks]);
+    var name = screenName();
+    var signature = canonical([name, view.session_status, view.trial, view.prompts[0] || null]);
     if (signature !== rendered) {
       rendered = signature;
-      screenEl.replaceChildren(screenNode());
+      var hadFocus = root.contains(document.activeElement) && document.activeElement !== document.body;
+      screenEl.replaceChildren(screenNode(name));
       guard();
+      // The new screen's heading takes the focus the answered button had (it is gone now),
+      // so a keyboard or switch user goes on from the question, and a screen reader reads it.
+      if (hadFocus || name === "prompt") {
+        var heading = screenEl.querySelector("[tabindex='-1']");
+        if (heading) { heading.focus({ preventScroll: true }); }
+      }
     }
     undoEl.hidden = unpaired || !(view.screen === "prompts" && view.undo.length);
     var n = store.queue.filter(function (op) { return op.op === "answer"; }).length;
     pendingEl.textContent = n ? (n === 1 ? "1 answer waiting to be sent" : n + " answers waiting to be sent") : "";
     bannerEl.hidden = !offline;
-    bannerEl.textContent = offline
-      ? "No connection. Your answers are kept on this tablet and will be sent when it is back." : "";
     root.classList.toggle("tablet-offline", offline);
   }
 

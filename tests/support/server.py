@@ -80,6 +80,7 @@ class LiveServer:
                         return
             except OSError:
                 time.sleep(0.1)
+        self.kill()  # not left running behind the failed test
         raise RuntimeError("server did not start in time")
 
     def kill(self) -> None:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+from pathlib import Path
 
 from fastapi.routing import APIRoute
 
@@ -125,7 +127,7 @@ def test_tablet_writes_need_the_tablet_csrf_token(app, api):
     assert tablet.answer({"trial_id": t["id"], "kind": "maneuverability", "value": 2}).status_code == 403
 
 
-def test_tablet_page_and_fragment(app, api):
+def test_tablet_page_is_its_templates_and_state(app, api):
     s, _t = started_session(api)
     tablet = paired_tablet(app, api, s["id"])
     page = tablet.client.get("/tablet")
@@ -135,9 +137,14 @@ def test_tablet_page_and_fragment(app, api):
     # No inline script: the only <script> without src is the JSON data block.
     assert page.text.count("<script") == page.text.count("<script src=") + 1
     assert '<script type="application/json" id="tablet-state">' in page.text
-    fragment = tablet.client.get("/tablet", headers={"HX-Request": "true"})
-    assert "<html" not in fragment.text and 'class="tablet-choice"' in fragment.text
-    assert fragment.text.count('class="tablet-choice"') == 5
+    # One source of the tablet's markup: the screens are <template>s, filled by tablet.js.
+    body = page.text[page.text.index('<div id="tablet"') :]
+    outside = re.sub(r"<template id=.*?</template>", "", body, flags=re.S)
+    assert "tablet-choice" not in outside and "tablet-question" not in outside
+    for template in ("screen-prompt", "choice", "choice-weight_judgement", "screen-waiting", "screen-go"):
+        assert f'<template id="{template}">' in body, template
+    js = (Path(__file__).resolve().parents[2] / "static" / "js" / "tablet.js").read_text()
+    assert "createElement" not in js and "innerHTML" not in js
     offer(api, s["id"])  # an experimenter's fresh offer does not disturb the paired tablet
     assert tablet.state()["screen"] == "prompts"
     assert Tablet(app).client.get("/tablet", follow_redirects=False).status_code == 303
