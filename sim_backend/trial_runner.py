@@ -438,7 +438,12 @@ class StandbyTrialProcess(TrialProcess):
         trial_info: Mapping[str, Any] | None = None,
         **loop_options: Any,
     ) -> StandbyTrialProcess:
-        """Give the process its trial (arguments as for `TrialProcess`); it starts at once if warm.
+        """Give the process its trial; it starts at once if warm.
+
+        Parameters
+        ----------
+        rig, params, law, duration, paced, lsl, trial_info, **loop_options
+            As for `TrialProcess`.
 
         Returns
         -------
@@ -475,14 +480,25 @@ class StandbyPool:
         self._closed = False
 
     def refill(self) -> None:
-        """Start a standby process unless one is waiting (or the pool is closed)."""
+        """Start a standby process unless one is waiting (or the pool is closed).
+
+        Returns
+        -------
+        None
+        """
         with self._lock:
             if self._closed or (self._next is not None and self._next._proc.is_alive()):
                 return
             self._next = StandbyTrialProcess().start()
 
     def take(self) -> StandbyTrialProcess | None:
-        """The waiting standby process, now the caller's (None if there is none)."""
+        """The waiting standby process, now the caller's.
+
+        Returns
+        -------
+        StandbyTrialProcess or None
+            None if none waits (or it died).
+        """
         with self._lock:
             proc, self._next = self._next, None
         if proc is not None and not proc._proc.is_alive():
@@ -497,7 +513,12 @@ class StandbyPool:
             return self._next is not None and self._next.ready
 
     def close(self) -> None:
-        """Let the waiting process go; `refill` does nothing from now on."""
+        """Let the waiting process go; `refill` does nothing from now on.
+
+        Returns
+        -------
+        None
+        """
         with self._lock:
             self._closed = True
             proc, self._next = self._next, None

@@ -162,7 +162,7 @@ def _fig_perceived(perceived: list[dict[str, Any]], sizes: list[str]) -> str | N
     ax.set_xticks(range(len(masses)), masses, rotation=45, ha="right", fontsize=7)
     ax.set_ylabel("perceived weight (N)")
     ax.set_xlabel("mass set (m1, m2) kg or law")
-    ax.legend(fontsize=7, title="box", title_fontsize=7)
+    ax.legend(fontsize=9, title="box", title_fontsize=9)
     ax.grid(True, axis="y", alpha=0.3)
     return _svg(fig)
 
@@ -198,10 +198,10 @@ def _fig_criteria(scores: list[dict[str, Any]]) -> str | None:
     ax.set_ylim(-3, 3)
     ax.axhline(0, color="black", lw=0.8)
     ax.set_ylabel("mean score (−3 … +3)")
-    # Below the axes, at the size of the tick labels: one entry per condition, up to 36.
+    # Below the axes, a size larger than the tick labels: one entry per condition, up to 36.
     ncol = min(len(conds), 4)
     fig.set_size_inches(7.0, 3.2 + 0.24 * math.ceil(len(conds) / ncol))
-    ax.legend(fontsize=8, ncol=ncol, loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
+    ax.legend(fontsize=9, ncol=ncol, loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
     return _svg(fig)
 
 

@@ -115,16 +115,22 @@ def pairing_panel(
 
 @router.get("/sessions/{session_id}/pairing/{pairing_id}")
 def pairing_settled(
-    session_id: EntityId, pairing_id: EntityId, grant: PageSessionExperimenter, request: Request, db: DbSession
+    session_id: EntityId,
+    pairing_id: EntityId,
+    grant: PageSessionExperimenter,
+    request: Request,
+    db: DbSession,
+    shown: bool = False,
 ) -> Response:
-    """The panel's poll: 204 while the offer is open; then "paired" or "expired" with a button for a new one."""
+    """The panel's poll: 204 while the offer is open; then "paired" or "expired" with a button
+    for a new one; with ``shown`` (the panel's word that "Tablet paired." has been read), the button alone."""
     settled = service.pairing_settlement(db, session_id, pairing_id)
     if settled == "open":
         return Response(status_code=status.HTTP_204_NO_CONTENT, headers={"Cache-Control": "no-store"})
     return render(
         request,
         "tablet/pairing.html",
-        {"settled": settled, "session_id": session_id},
-        fragment="settled",
+        {"settled": settled, "session_id": session_id, "pairing_id": pairing_id},
+        fragment="again" if shown else "settled",
         force_fragment=True,
     )

@@ -80,6 +80,12 @@
     return new uPlot(opts, [[], [], [], []], el);
   }
 
+  // Why a finished trial has no trace; the page may learn that it faulted a poll later.
+  function nothingToDraw() {
+    var el = box(), state = document.getElementById("trial-state");
+    if (el) el.dataset.state = state && state.dataset.trialState === "faulted" ? "faulted" : "none";
+  }
+
   function markLive() {
     var cue = document.getElementById("rig-live");
     if (cue) cue.dataset.live = "true";
@@ -135,8 +141,7 @@
       // Nothing to draw: no empty axes, and the reason instead of the placeholder.
       current.plot.destroy();
       current.plot = null;
-      var state = document.getElementById("trial-state");
-      el.dataset.state = state && state.dataset.trialState === "faulted" ? "faulted" : "none";
+      nothingToDraw();
     });
     source.addEventListener("end", function () { source.close(); if (current && current.source === source) current.source = null; });
   }
@@ -148,6 +153,7 @@
     if (st === "pending") { if (current) close(); return; }
     if (current && current.trialId === id) { // already following (or drawn)
       if (current.data[0].length) markLive(); // the swap brought the server's cue back
+      if (!current.plot) nothingToDraw();
       return;
     }
     open(state);

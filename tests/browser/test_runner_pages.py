@@ -77,6 +77,7 @@ def test_the_experimenter_pages(live_server, new_context, shot):
     page.wait_for_selector("#responses li[data-kind]")
     assert page.locator("#responses li").first.inner_text().split("\n")[-1].startswith("\u22121")
     shot(page, "answers")
+    assert not low_contrast(page), low_contrast(page)  # the awaiting badge, the handover
     api.http.headers["Idempotency-Key"] = "k-series"
     api.post(
         f"/api/v1/trials/{trial_id}/responses", {"kind": "weight_judgement", "reference_kg": 0.1, "judgement": "same"}
@@ -84,22 +85,21 @@ def test_the_experimenter_pages(live_server, new_context, shot):
     page.wait_for_selector('#trial-state[data-slot="2"][data-trial-state="pending"]', timeout=10_000)
     time.sleep(1.5)  # a poll or two
     assert page.locator("#responses li").count() == 0
+    assert page.locator("#pairing-settled").count() == 0  # still gone after the page's swaps
     shot(page, "next-trial")
 
     # The report link says it is working while the report is built.
     page.goto(experiment_url)
 
-    held = []  # the report's request, held back while we look at the link
-    page.route("**/report", held.append)
-    page.click("#report-link", no_wait_after=True)
-    # (read with evaluate: Playwright's locators wait for the navigation we hold back)
-    link = page.evaluate(
-        "() => { const a = document.getElementById('report-link');"
-        " return {busy: a.getAttribute('aria-busy'), text: a.innerText}; }"
+    # (the navigation itself is stopped here, after busy.js has seen the click)
+    page.evaluate(
+        "() => document.addEventListener('click', (e) => { if (e.target.closest('#report-link')) e.preventDefault(); })"
     )
-    assert link == {"busy": "true", "text": "Preparing the report…"}, link
+    page.click("#report-link")
+    link = page.locator("#report-link")
+    assert link.get_attribute("aria-busy") == "true" and link.inner_text() == "Preparing the report…"
     shot(page, "report-busy")
-    held[0].continue_()
+    page.goto(experiment_url + "/report")
     page.wait_for_url(re.compile(r"/report$"))
 
     # Abandon: the panel goes with the session (no second, silent submit).

@@ -218,4 +218,9 @@ def test_pairing_panel_for_the_session_runner(client, database):
     assert Tablet(client.app).pair_with_url(url).status_code == 303
     settled = client.get(poll, headers={"HX-Request": "true"})
     assert settled.status_code == 200 and "Tablet paired." in settled.text and "Pair another tablet" in settled.text
+    # "Tablet paired." asks to go after a few seconds, leaving the button alone.
+    again = settled.text.split('hx-get="', 1)[1].split('"', 1)[0]
+    assert 'hx-trigger="load delay:4s"' in settled.text and again == poll + "?shown=1"
+    cleared = client.get(again, headers={"HX-Request": "true"})
+    assert cleared.status_code == 200 and "Tablet paired." not in cleared.text and "Pair another tablet" in cleared.text
     assert client.get(f"/sessions/{s['id']}/pairing/999", headers={"HX-Request": "true"}).status_code == 404
