@@ -29,6 +29,7 @@
   var guardTimer = null;
   var undoGuardUntil = 0;
   var rendered = "";
+  var answered = false;    // an answer or an undo since the last screen: its heading takes the focus
 
   function load() {
     try {
@@ -177,7 +178,8 @@
     var signature = canonical([name, view.session_status, view.trial, view.prompts[0] || null]);
     if (signature !== rendered) {
       rendered = signature;
-      var hadFocus = root.contains(document.activeElement) && document.activeElement !== document.body;
+      var hadFocus = answered || (root.contains(document.activeElement) && document.activeElement !== document.body);
+      answered = false;
       screenEl.replaceChildren(screenNode(name));
       guard();
       // The new screen's heading takes the focus the answered button had (it is gone now),
@@ -230,6 +232,7 @@
       view.thanks = true;
     }
     save();
+    answered = true;
     window.setTimeout(function () { render(); flush(); }, 120);  // let the tap show
   }
 
@@ -249,6 +252,7 @@
     view.screen = "prompts";
     view.thanks = false;
     save();
+    answered = true;
     render();
     flush();
   }

@@ -114,16 +114,6 @@ def test_the_experimenter_pages(live_server, new_context, shot):
     watch.check(csrf_cookie(context))
 
 
-def _fault_at_once() -> dict:
-    from app.protocols import get_preset
-
-    doc = get_preset("rahman2011-exp1").model_dump(mode="json")
-    doc["mass_conditions"] = doc["mass_conditions"][:2]
-    doc["box_sizes"] = doc["box_sizes"][:1]
-    doc["rig"]["stroke"] = 0.01  # the simulated push goes past 1 cm: "stroke exceeded"
-    return doc
-
-
 def test_a_faulted_trial_says_so_on_its_trace(live_server, new_context, shot, monkeypatch):
     # A rig bridge nobody listens to: the trial faults before its first sample.
     monkeypatch.setenv("ASSISTLAB_RIG", "udp")
