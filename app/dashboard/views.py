@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as dt
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy.orm import Session
@@ -18,11 +19,13 @@ from app.experiments import service as experiments
 from app.protocols import MANEUVERABILITY_SCALE, PERFORMANCE_SCALE, Prompt, Protocol, next_prompt
 from app.responses import service as answers
 from app.responses.service import answer_dict
+from app.sessions import live
 from app.sessions import repository as repo
 from app.sessions import service as sessions
 from app.sessions.models import ExperimentSession, Trial
 from app.subjects import service as subjects
 from app.tablet import service as tablet_service
+from app.web.formatting import kg, scale_value, weight
 
 OPEN_STATUSES = ("scheduled", "running", "paused")
 # A virtual session with no trial started or completed for this long is not being dry-run.
@@ -102,24 +105,26 @@ def _response_lines(protocol: Protocol, responses: list[Any]) -> list[ResponseLi
         if r.kind == "maneuverability":
             value = int(r.value)
             lines.append(
-                ResponseLine("Maneuverability", f"{value:+d} {_RATING_WORDS.get(value, '')}".strip(), r.created_at)
+                ResponseLine(
+                    "Maneuverability", f"{scale_value(value)} {_RATING_WORDS.get(value, '')}".strip(), r.created_at
+                )
             )
         elif r.kind == "performance":
             value = int(r.value)
             lines.append(
                 ResponseLine(
                     f"Performance · {r.criterion.replace('_', ' ')}",
-                    f"{value:+d} {_PERFORMANCE_WORDS.get(value, '')}".strip(),
+                    f"{scale_value(value)} {_PERFORMANCE_WORDS.get(value, '')}".strip(),
                     r.created_at,
                 )
             )
         elif r.kind == "weight_judgement":
             label = labels.get(r.reference_kg, "?")
-            lines.append(ResponseLine(f"Reference {label} ({r.reference_kg:g} kg)", r.judgement, r.created_at))
+            lines.append(ResponseLine(f"Reference {label} ({weight(r.reference_kg)})", r.judgement, r.created_at))
         elif r.kind == "interval_judgement":
             lines.append(ResponseLine("Heavier lift", r.judgement, r.created_at))
         else:
-            lines.append(ResponseLine("Weight estimate", f"{r.value:g} kg", r.created_at))
+            lines.append(ResponseLine("Weight estimate", weight(r.value), r.created_at))
     return lines
 
 
@@ -141,6 +146,7 @@ class RunnerView:
     attempts: list[Trial]
     tablet: TabletStatus
     dry_run_active: bool
+    rig_live: bool = False
     now: dt.datetime = field(default_factory=utcnow)
 
     @property
@@ -207,9 +213,12 @@ class RunnerView:
         c = self.trial.condition
         if c["mass_law"] == "exponential":
             m = c["mass"]
-            mass = f"law {c['mass_name']}: m1 = {m['amplitude']:g}·e^(−{m['rate']:g}t) + {m['final']:g} kg, m2 = {c['m2_kg']:g} kg"
+            mass = (
+                f"law {c['mass_name']}: m1 = {kg(m['amplitude'])}·e^(−{m['rate']:g}t) + {weight(m['final'])}, "
+                f"m2 = {weight(c['m2_kg'])}"
+            )
         else:
-            mass = f"m1 = {c['m1_kg']:g} kg, m2 = {c['m2_kg']:g} kg"
+            mass = f"m1 = {weight(c['m1_kg'])}, m2 = {weight(c['m2_kg'])}"
         return f"{mass} · {c['size']} box"
 
 
@@ -227,7 +236,10 @@ def _eta(db: Session, session: ExperimentSession, remaining: int, duration_s: fl
     return remaining * max(per_slot, duration_s)
 
 
-def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -> RunnerView:
+def runner_view(
+    db: Session, session_id: int, *, dry_run_active: bool = False, data_dir: Path | None = None
+) -> RunnerView:
+    """The runner page's view; ``data_dir`` holds the live traces that say the rig is live."""
 
     session = sessions.get_session(db, session_id)
     experiment = experiments.get_experiment(db, session.experiment_id)
@@ -265,4 +277,5 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
         attempts=attempts,
         tablet=tablet_status(db, session.id),
         dry_run_active=dry_run_active,
+        rig_live=trial is not None and trial.state == "running" and live.is_live(data_dir, trial.id),
     )

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import datetime as dt
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from pydantic import TypeAdapter
@@ -26,6 +27,7 @@ from app.protocols import Prompt, Protocol, upcoming_prompts
 from app.responses import repository as responses_repo
 from app.responses import service as responses
 from app.responses.schemas import Answer
+from app.sessions import live
 from app.sessions import repository as session_repo
 from app.sessions import service as sessions
 from app.sessions.models import ExperimentSession, Trial
@@ -59,7 +61,7 @@ ONLINE_WINDOW = dt.timedelta(seconds=15)
 # How often the tablet asks for its state: often while a trial is about to end (its prompts
 # should appear at once), less while it shows prompts (each answer's reply carries the state).
 POLL_WAITING_MS = 1000
-POLL_RUNNING_MS = 500
+POLL_RUNNING_MS = 250  # the tablet's "Go" follows the rig's first samples this closely
 POLL_PROMPTS_MS = 2500
 POLL_ENDED_MS = 10000
 USER_AGENT_MAX = 300
@@ -318,10 +320,15 @@ class TabletView:
     answers: list[dict[str, Any]]
     last_key: str | None
     adaptive: bool = False
+    rig_live: bool = False
 
 
-def tablet_view(db: Session, session_id: int) -> TabletView:
-    """The rows the tablet's state is computed from: a few reads, no computing (see `render_state`)."""
+def tablet_view(db: Session, session_id: int, *, data_dir: Path | None = None) -> TabletView:
+    """The rows the tablet's state is computed from: a few reads, no computing (see `render_state`).
+
+    A running trial's ``rig_live`` says whether its rig has sent samples (its live trace in
+    ``data_dir``): the tablet's "Go".
+    """
     session = sessions.get_session(db, session_id)
     n_slots = len(session.schedule["slots"])
     trial = None if session.status in ("complete", "abandoned") else sessions.current_trial(db, session)
@@ -330,7 +337,8 @@ def tablet_view(db: Session, session_id: int) -> TabletView:
     protocol = sessions.protocol_of_session(db, session)
     adaptive = protocol.instruments.adaptive_method is not None
     if trial.state != "awaiting_responses" or trial.superseded:
-        return TabletView(session.status, n_slots, trial, None, [], None, adaptive)
+        rig_live = trial.state == "running" and live.is_live(data_dir, trial.id)
+        return TabletView(session.status, n_slots, trial, None, [], None, adaptive, rig_live)
     stored = responses_repo.responses_of_trial(db, trial.id)
     answers = [responses.answer_dict(r) for r in stored]
     last_key = stored[-1].idempotency_key if stored else None
@@ -368,6 +376,7 @@ def render_state(view: TabletView) -> dict[str, Any]:
     state["trial"] = {"id": trial.id, "number": trial.slot + 1, "of": view.n_slots, "state": trial.state}
     if trial.state == "running":
         state["poll_ms"] = POLL_RUNNING_MS
+        state["trial"]["rig_live"] = view.rig_live
     if view.protocol is None:
         return state
     state["prompts"] = prompt_plan(view.protocol, view.answers, trial_seed=trial.trial_seed, stimulus=trial.stimulus)
@@ -394,9 +403,9 @@ def _reference_labels(protocol: Protocol) -> dict[float, str]:
     return {}
 
 
-def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
+def tablet_state(db: Session, session_id: int, *, data_dir: Path | None = None) -> dict[str, Any]:
     """The tablet's state (`render_state` of `tablet_view`)."""
-    return render_state(tablet_view(db, session_id))
+    return render_state(tablet_view(db, session_id, data_dir=data_dir))
 
 
 def _api_body(protocol: Protocol, body: dict[str, Any]) -> dict[str, Any]:

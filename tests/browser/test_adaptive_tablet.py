@@ -49,7 +49,7 @@ def test_adaptive_trials_answered_on_the_tablet(live_server, new_context, shot, 
         said = dashboard.locator("#trial-stimulus").inner_text()
         if rendered:
             assert "two lifts" in said and f"{stimulus['level_kg']:.4g} kg" in said
-            assert question(tablet) == "Which was heavier?"
+            assert question(tablet) == "Which lift felt heavier, the first or the second?"
             assert tablet.locator(".tablet-choice").all_inner_texts() == ["First", "Second"]
             answer = "first" if i % 2 else "second"
             if i == 0:
