@@ -170,6 +170,7 @@ _GROUPS = {
         "tests/sim_backend/test_udp.py",
         "tests/reliability/test_rig_faults.py",
         "tests/procedures/test_convergence.py",
+        "tests/exports/test_adaptive.py",
     ),
     # Real-time loops that must keep 1 ms deadlines: `make test` runs them after the
     # parallel part, alone, so that another test cannot take their core.

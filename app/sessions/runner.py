@@ -8,6 +8,7 @@ works, then stores its outcome in one transaction of its own.
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -96,7 +97,9 @@ class TrialRunner:
         self.data_dir = data_dir
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="trial-run")
         self._futures: dict[int, Future] = {}
-        self._dry_runs: dict[int, threading.Thread] = {}
+        self._dry_runs: dict[int, Callable[[Database, int], None]] = {}  # queued or running
+        self._dry_queue: queue.Queue[tuple[int, Callable[[Database, int], None]]] = queue.Queue()
+        self._dry_worker: threading.Thread | None = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._watchdog: threading.Thread | None = None
@@ -108,10 +111,29 @@ class TrialRunner:
         return future
 
     def start_dry_run(self, session_id: int, job: Callable[[Database, int], None]) -> bool:
-        """Run a virtual session to its end in a background thread, ``job(database, session_id)``
-        (`app.dryruns.service.dry_run_session`); False if one already runs here."""
+        """Queue a virtual session's run to its end, ``job(database, session_id)``
+        (`app.dryruns.service.dry_run_session`); False if it is already queued or running here.
 
-        def body() -> None:
+        One background thread runs the queued dry runs one after another: each takes a
+        write turn per trial and per answer, and several at once (a batch of virtual
+        subjects) would keep a person's requests waiting for the database.
+        """
+        with self._lock:
+            if session_id in self._dry_runs:
+                return False
+            self._dry_runs[session_id] = job
+            if self._dry_worker is None or not self._dry_worker.is_alive():
+                self._dry_worker = threading.Thread(target=self._dry_loop, name="dry-runs", daemon=True)
+                self._dry_worker.start()
+        self._dry_queue.put((session_id, job))
+        return True
+
+    def _dry_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                session_id, job = self._dry_queue.get(timeout=0.5)
+            except queue.Empty:
+                continue
             try:
                 job(self.database, session_id)
             except Exception:
@@ -120,16 +142,8 @@ class TrialRunner:
                 with self._lock:
                     self._dry_runs.pop(session_id, None)
 
-        with self._lock:
-            if session_id in self._dry_runs:
-                return False
-            thread = threading.Thread(target=body, name=f"dry-run-{session_id}", daemon=True)
-            self._dry_runs[session_id] = thread
-        thread.start()
-        return True
-
     def dry_run_active(self, session_id: int) -> bool:
-        """True while this process is dry-running the session."""
+        """True while this process has the session's dry run queued or running."""
         with self._lock:
             return session_id in self._dry_runs
 
