@@ -62,7 +62,9 @@ def test_adaptive_trials_answered_on_the_tablet(live_server, new_context, shot, 
             label = tablet.locator(".tablet-reference-label").inner_text()
             assert label == stimulus["reference_label"]
             dashboard.wait_for_selector(f"#handover[data-reference-label='{label}']")
-            answer = "heavier" if i % 2 == 0 else "lighter"
+            # The method of limits' first series descends while the box feels lighter than the
+            # reference; the staircase turns at every answer.
+            answer = ("lighter", "lighter", "heavier")[i] if procedure == "limits" else ("heavier", "lighter")[i % 2]
             if i == 0:
                 shot(tablet, f"{procedure}-reference")
                 shot(dashboard, f"{procedure}-handover")
