@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import sys
 from collections.abc import AsyncIterator, Callable
 from contextlib import AbstractAsyncContextManager, asynccontextmanager
 
@@ -19,6 +20,8 @@ from app.web.templating import environment
 
 log = logging.getLogger("assistlab")
 
+SWITCH_INTERVAL_S = 0.001
+
 
 def prepare_worker() -> None:
     """Warm this worker up before its first request.
@@ -29,7 +32,14 @@ def prepare_worker() -> None:
     worker's requests, and a write among them would hold the SQLite lock meanwhile.
     ``gc.freeze`` moves what exists after start-up into the permanent generation, so a
     full collection walks only what requests create.
+
+    The interpreter's switch interval is 1 ms (Python's default is 5 ms): the event loop
+    thread, which answers every connection, waits that long for the GIL each time it
+    asks while request threads hold it, and during a burst of requests it asks often.
+    Under a 400-request burst on the 2-core machine the slowest ``/healthz`` went from
+    about 1.0-1.5 s to 0.7 s (one run each, a busy machine: an indication, not a bench).
     """
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     seconds = warm_up()
     for name in environment.list_templates(extensions=("html",)):
         environment.get_template(name)

@@ -9,5 +9,7 @@ router = make_router(tags=["meta"])
 
 
 @router.get("/healthz")
-def healthz() -> dict:
+async def healthz() -> dict:
+    # async: it does no I/O, so it answers from the event loop and never queues for a
+    # thread-pool slot behind a burst of requests (a health check must stay quick then)
     return {"status": "ok", "version": __version__}
