@@ -92,13 +92,17 @@ def store_outcome(database: Database, trial_id: int, fields: dict[str, Any]) -> 
     """Store a finished run's outcome; True once stored, False if it waits in the spool.
 
     The outcome goes to the spool (`app.sessions.spool`) first, so a process killed now
-    loses nothing; then up to `STORE_ATTEMPTS` tries with backoff. One that still fails
+    loses nothing; then a try per pause of `STORE_BACKOFF_S`. One that still fails
     (no write turn within the busy timeout, the database down) is logged and left in the
     spool, which the lost-run watchdog stores as soon as the database takes writes.
     """
-    spooled = spool.save(trial_id, fields)
+    try:
+        spooled = spool.save(trial_id, fields)
+    except OSError:  # a full or read-only disk: still try the database
+        log.exception("trial %s: the outcome could not be spooled to %s", trial_id, spool.directory())
+        spooled = False
     if not spooled:
-        log.warning("trial %s: no outcome spool (no data directory): the outcome is kept in memory only", trial_id)
+        log.warning("trial %s: the outcome is not spooled (no spool here): it must be stored now", trial_id)
     for attempt, pause in enumerate(STORE_BACKOFF_S, start=1):
         try:
             _record(database, trial_id, fields)
