@@ -1,10 +1,11 @@
-"""The `assistlab` command: serve, migrate, demo, accounts, members, audit, backup, simulate, analyze, report, export, import."""
+"""The `assistlab` command: serve, migrate, demo, dry-run, accounts, members, audit, backup, simulate, analyze, report, export, import, power."""
 
 from __future__ import annotations
 
 import argparse
 import os
 import sys
+import time
 from pathlib import Path
 
 from app.config import InsecureSettings, get_settings
@@ -123,20 +124,60 @@ def cmd_member(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_audit_verify(args: argparse.Namespace) -> int:
-    from app.audit.service import verify
+def _seal_all(database) -> None:
+    """Seal every pending event (PostgreSQL: waits its turn if a server's sealer is sealing)."""
+    from app.audit.service import has_pending, seal_pending
 
+    deadline = time.monotonic() + 30
+    while True:
+        with database.unit_of_work(write=True) as db:
+            seal_pending(db)
+        with database.unit_of_work(write=False) as db:
+            if not has_pending(db) or time.monotonic() > deadline:
+                return
+        time.sleep(0.1)
+
+
+def cmd_audit_verify(args: argparse.Namespace) -> int:
+    from app.audit.service import BadCheckpoint, chain_key, parse_checkpoint, verify
+
+    against = None
+    if args.against is not None:
+        text = Path(args.against).read_text() if Path(args.against).is_file() else args.against
+        try:
+            against = parse_checkpoint(text, chain_key())
+        except BadCheckpoint as exc:
+            print(f"--against: {exc}", file=sys.stderr)
+            return 2
     with _database().unit_of_work(write=False) as db:
-        report = verify(db)
+        report = verify(db, against=against)
     if report.ok:
-        print(f"audit chain ok: {report.checked} events verified")
+        pending = f" ({report.pending} written, not yet sealed)" if report.pending else ""
+        since = f"; the checkpoint's head (event {against.seq}) is intact" if against is not None else ""
+        print(f"audit chain ok: {report.checked} events verified{pending}{since}")
         return 0
+    where = f"event {report.broken_seq}" if report.broken_seq is not None else "an unsealed event"
     print(
-        f"audit chain BROKEN at event {report.broken_seq}: {report.reason} "
-        f"({report.checked} events before it verified)",
+        f"audit chain BROKEN at {where}: {report.reason} ({report.checked} events before it verified)",
         file=sys.stderr,
     )
     return 1
+
+
+def cmd_audit_checkpoint(args: argparse.Namespace) -> int:
+    from app.audit.service import chain_key, checkpoint
+
+    database = _database()
+    _seal_all(database)
+    with database.unit_of_work(write=False) as db:
+        head = checkpoint(db)
+    print(head.token(chain_key()))
+    print(
+        f"checkpoint of event {head.seq}: keep this line outside the server; "
+        "`assistlab audit verify --against LINE` finds events removed or rewritten since",
+        file=sys.stderr,
+    )
+    return 0
 
 
 def cmd_backup(args: argparse.Namespace) -> int:
@@ -188,6 +229,28 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     )
     for a in result["anovas"]:
         print(f"{a['name']}: " + (a["error"] or "; ".join(f"{k}: {v}" for k, v in a["apa"].items())))
+    return 0
+
+
+def cmd_dry_run(args: argparse.Namespace) -> int:
+    import app.models  # noqa: F401  (every table, for the subjects' foreign keys)
+    from app.dryruns.schemas import MAX_DRY_RUN_SUBJECTS
+    from app.dryruns.service import create_dry_runs, dry_run_progress, dry_run_session
+
+    if not 1 <= args.subjects <= MAX_DRY_RUN_SUBJECTS:
+        print(f"error: --subjects must be from 1 to {MAX_DRY_RUN_SUBJECTS}", file=sys.stderr)
+        return 2
+    database = _database()
+    with database.unit_of_work() as db:
+        experiment = _experiment(db, args.experiment)
+        experiment_id, name = experiment.id, experiment.name
+        ids = [s.id for s in create_dry_runs(db, experiment_id, args.subjects, actor="cli")]
+    for n, session_id in enumerate(ids, 1):
+        dry_run_session(database, session_id)
+        with database.unit_of_work(write=False) as db:
+            row = dry_run_progress(db, experiment_id, [session_id]).sessions[0]
+        print(f"{n}/{len(ids)} {row.subject_code}: session {session_id} {row.status}, {row.slots_complete} trials")
+    print(f"dry run of {name!r} done; `assistlab analyze {experiment_id}` for the analysis")
     return 0
 
 
@@ -266,6 +329,106 @@ def cmd_import(args: argparse.Namespace) -> int:
     return 0
 
 
+class _CliError(Exception):
+    """A bad argument: exit 2 with ``error: <option> <rule>``."""
+
+
+def _power_request(args: argparse.Namespace):
+    from pydantic import ValidationError
+
+    from app.power.schemas import PowerCreate
+    from app.validation import describe_errors
+
+    try:
+        sizes = [int(part) for part in args.subjects.split(",") if part.strip()]
+    except ValueError:
+        raise _CliError(f"--subjects must be whole numbers separated by commas (got {args.subjects!r})") from None
+    try:
+        return PowerCreate(subjects=sizes, studies=args.studies, alpha=args.alpha, seed=args.seed)
+    except ValidationError as exc:
+        messages = [f"--{e['msg']}" for e in describe_errors(list(exc.errors()))]
+        raise _CliError("; ".join(messages)) from None
+
+
+def _power_protocol(ref: str):
+    """The protocol of an experiment (id or name) or, if none has that name, of a preset."""
+    from sqlalchemy.exc import OperationalError
+
+    from app.errors import NotFound
+    from app.experiments.service import parsed_protocol
+    from app.protocols import PRESETS, get_preset
+
+    try:
+        with _database().unit_of_work(write=False) as db:
+            experiment = _experiment(db, ref)
+            return experiment.name, parsed_protocol(experiment)
+    except (NotFound, OperationalError) as exc:
+        if ref in PRESETS:
+            return f"preset {ref}", get_preset(ref)
+        if isinstance(exc, NotFound):
+            raise NotFound(
+                f"experiment {ref!r} not found (give its id, its exact name or a preset: {', '.join(PRESETS)})"
+            ) from None
+        raise
+
+
+def cmd_power(args: argparse.Namespace) -> int:
+    import json
+
+    from app.exports.progress import Progress
+    from app.power.cluster import dask_client, run_power
+    from app.power.engine import ProtocolSimulator
+
+    try:
+        request = _power_request(args)
+        if args.workers is not None and args.workers < 0:
+            raise _CliError("--workers must be >= 0 (0: in this process)")
+    except _CliError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    name, protocol = _power_protocol(args.experiment)
+    seed = request.seed if request.seed is not None else int(protocol.order.seed)
+    scheduler = args.scheduler or get_settings().dask_scheduler
+    simulator = ProtocolSimulator(protocol)
+    bar = Progress(f"power: {name}")
+    started = [False]
+
+    def progress(done: int, total: int) -> None:
+        if not started[0]:
+            bar.start(total)
+            started[0] = True
+        bar.advance(done - bar.done)
+
+    kwargs = dict(sizes=request.subjects, studies=request.studies, seed=seed, alpha=request.alpha, progress=progress)
+    if args.workers == 0 and not scheduler:
+        result = run_power(simulator, **kwargs)
+    else:
+        try:
+            with dask_client(scheduler, workers=args.workers) as client:
+                result = run_power(simulator, client=client, **kwargs)
+        except OSError as exc:  # no scheduler at that address (distributed raises OSError on a timeout)
+            print(f"error: --scheduler: cannot reach the Dask scheduler at {scheduler}: {exc}", file=sys.stderr)
+            return 1
+    bar.finish()
+    out = result.as_json()
+    if args.json:
+        json.dump(out, sys.stdout, indent=2, ensure_ascii=False)
+        sys.stdout.write("\n")
+        return 0
+    print(f"{name}: power at alpha {out['alpha']} over {out['studies']} simulated studies per N (seed {out['seed']})")
+    print("power [95 % Monte Carlo interval], w = expected width of the test's interval")
+    for test in out["tests"]:
+        print(test["name"])
+        cells = []
+        for b in test["by_n"]:
+            width = "—" if b["expected_ci_width"] is None else f"{b['expected_ci_width']:.3g}"
+            cells.append(f"N={b['n']}: {b['power']:.2f} [{b['ci'][0]:.2f}, {b['ci'][1]:.2f}] w {width}")
+        print("    " + "   ".join(cells))
+    for note in out["notes"]:
+        print(f"note: {note}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="assistlab", description="AssistLab experiment server and tools")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -284,6 +447,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="seed the demo experiments (idempotent)")
     p.add_argument("--subjects", type=int, default=6, help="virtual subjects in the dry-run experiment")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("dry-run", help="virtual subjects run an experiment's whole protocol (a session each)")
+    p.add_argument("experiment", help="id or name")
+    p.add_argument("--subjects", type=int, default=1, help="virtual subjects (1 to 50)")
+    p.set_defaults(func=cmd_dry_run)
 
     p = sub.add_parser("create-user", help="create an account")
     p.add_argument("name")
@@ -315,8 +483,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("audit", help="audit log tools")
     audit_sub = p.add_subparsers(dest="audit_command", required=True)
-    v = audit_sub.add_parser("verify", help="verify the hash chain; report the first broken link")
+    v = audit_sub.add_parser("verify", help="verify the keyed chain; report the first broken link")
+    v.add_argument(
+        "--against", metavar="CHECKPOINT", help="a line printed by `audit checkpoint` (or a file holding it)"
+    )
     v.set_defaults(func=cmd_audit_verify)
+    c = audit_sub.add_parser("checkpoint", help="print the chain's signed head, for `verify --against`")
+    c.set_defaults(func=cmd_audit_checkpoint)
 
     p = sub.add_parser("backup", help="write a consistent copy of the database while it is in use")
     p.add_argument("path", type=Path)
@@ -355,6 +528,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="the CSV file")
     p.add_argument("--create", action="store_true", help="create the experiment and its subjects where missing")
     p.set_defaults(func=cmd_import)
+
+    p = sub.add_parser("power", help="power of an experiment's analysis by simulated studies (Dask)")
+    p.add_argument("experiment", help="id or name (or a preset's name)")
+    p.add_argument("--subjects", default="6,10,20,30", help="sample sizes, comma-separated (default 6,10,20,30)")
+    p.add_argument("--studies", type=int, default=1000, help="simulated studies per sample size (default 1000)")
+    p.add_argument("--alpha", type=float, default=0.05, help="significance level (default 0.05)")
+    p.add_argument("--seed", type=int, help="seed of the studies (default: the experiment seed)")
+    p.add_argument(
+        "--scheduler",
+        help="a Dask scheduler, tcp://host:8786 (default: ASSISTLAB_DASK_SCHEDULER, else a local cluster)",
+    )
+    p.add_argument(
+        "--workers", type=int, help="processes of the local cluster (default: one per core; 0: this process)"
+    )
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=cmd_power)
     return parser
 
 

@@ -15,11 +15,30 @@ from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
 
 PG_URL = os.environ.get("ASSISTLAB_TEST_DATABASE_URL")
+# One audit key for the test run: the CLI's subprocesses and this process sign the same chain.
+os.environ.setdefault("ASSISTLAB_AUDIT_KEY", "test-audit-key-" + "k" * 40)
 _counter = itertools.count()
 
 
 def pytest_report_header(config):
     return f"database backend: {'postgresql' if PG_URL else 'sqlite'}"
+
+
+@pytest.fixture(scope="session")
+def _test_settings():
+    from app.config import Settings
+
+    return Settings(environment="test")
+
+
+@pytest.fixture(autouse=True)
+def _cheap_password_hashing(_test_settings):
+    """Every test hashes with the test parameters (``environment="test"``), not only those
+    that build an app: a test that hashes first would otherwise pick the production ones
+    (64 MiB, t=3) for its process."""
+    from app.accounts.security import configure_password_hashing
+
+    configure_password_hashing(_test_settings)
 
 
 @pytest.fixture(scope="session")
@@ -153,13 +172,26 @@ _PURE = ("sim_backend", "analysis", "protocols", "procedures")
 _GROUPS = {
     "browser": ("tests/browser/",),
     "crash": ("tests/reliability/test_crash_consistency.py",),
-    "fuzz": ("tests/reliability/test_openapi_fuzz.py", "tests/reliability/test_trial_lifecycle_machine.py"),
+    "fuzz": (
+        "tests/reliability/test_openapi_fuzz.py",
+        "tests/reliability/test_trial_lifecycle_machine.py",
+        "tests/responses/test_idempotency.py::test_random_submits_retries_and_duplicates",
+    ),
     "load": ("tests/reliability/test_tablet_concurrency.py",),
-    # Each of these takes several seconds alone: whole-program subprocesses, long
-    # simulations, simulated cohorts of studies.
+    # Each of these takes several CPU-seconds alone: whole-program subprocesses, long
+    # simulations, simulated cohorts of studies, statistical checks over many datasets.
     "slow": (
         "tests/test_cli.py",
         "tests/exports/test_cli.py",
+        "tests/security/test_served.py",
+        "tests/protocols/test_schedule.py::test_seed_and_hash_stable_across_processes",
+        "tests/protocols/test_schedule.py::test_random_permutations_uniform_small_n",
+        "tests/protocols/test_schedule.py::test_random_position_uniform_exp1",
+        "tests/analysis/test_docs.py::test_no_pandas_or_web_imports_at_runtime",
+        "tests/analysis/test_interval_bias.py::test_recovers_the_observers_order_bias",
+        "tests/analysis/test_interval_bias.py::test_recovers_the_bias_from_interleaved_staircases",
+        "tests/analysis/test_psychometric.py::test_profile_intervals_cover_93_to_97_percent",
+        "tests/analysis/test_tracks.py::test_both_estimates_recover_the_virtual_observer",
         "tests/test_writer_gate.py::test_a_served_worker",
         "tests/test_writer_gate.py::test_another_process",
         "tests/security/test_role_matrix.py::test_role_matrix",
@@ -170,6 +202,12 @@ _GROUPS = {
         "tests/sim_backend/test_udp.py",
         "tests/reliability/test_rig_faults.py",
         "tests/procedures/test_convergence.py",
+        "tests/power/test_cluster.py",
+        "tests/power/test_theory.py",
+        "tests/power/test_engine.py::test_power_of_a_large_effect_and_of_no_effect",
+        "tests/power/test_engine.py::test_power_grows_with_n_and_intervals_narrow",
+        "tests/power/test_api.py::test_a_run_goes_from_start_to_its_stored_result",
+        "tests/power/test_cli.py",
     ),
     # Real-time loops that must keep 1 ms deadlines: `make test` runs them after the
     # parallel part, alone, so that another test cannot take their core.

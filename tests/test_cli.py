@@ -58,9 +58,10 @@ def test_audit_verify_reports_tampering(env, database):
     r = run_cli(["audit", "verify"], env)
     assert r.returncode == 0 and "audit chain ok: 2 events" in r.stdout
     with database.engine.begin() as conn:
-        conn.execute(text("UPDATE audit_events SET action = 'forged' WHERE seq = 1"))
+        conn.execute(text("UPDATE audit_events SET action = 'forged' WHERE id = 1"))
     r = run_cli(["audit", "verify"], env)
-    assert r.returncode == 1 and "BROKEN at event 1" in r.stderr
+    # SQLite seals at once (event 1); PostgreSQL's events wait for a server's sealer
+    assert r.returncode == 1 and ("BROKEN at event 1" in r.stderr or "unsealed event id 1" in r.stderr), r.stderr
 
 
 def test_migrate_on_a_new_database(tmp_path):
@@ -110,3 +111,30 @@ def test_serve_refuses_known_default_secret_in_production(tmp_path):
     )
     r = run_cli(["serve", "--port", "1"], env)
     assert r.returncode == 2 and "known default" in r.stderr
+
+
+def test_dry_run_then_analyze_json_lists_the_psychometric_rows(env, database):
+    import json
+
+    from app.experiments import service as experiments
+    from app.experiments.schemas import ExperimentCreate
+    from tests.sessions.helpers import adaptive_protocol
+
+    with database.unit_of_work() as db:
+        experiments.create_experiment(
+            db, ExperimentCreate(name="jnd", protocol=adaptive_protocol("limits", duration_s=0.2)), actor="test"
+        )
+    r = run_cli(["dry-run", "jnd", "--subjects", "2"], env)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.count(" complete, ") == 2 and "assistlab analyze" in r.stdout
+    r = run_cli(["analyze", "jnd", "--json"], env)
+    assert r.returncode == 0, r.stderr
+    psy = json.loads(r.stdout)["psychometrics"]
+    assert psy["method"] == "method_of_limits" and psy["comparison"] == "reference"
+    assert len(psy["rows"]) == 2  # 2 subjects × 1 condition
+    row = psy["rows"][0]
+    expected = {"subject", "condition", "method", "pse", "jnd", "weber", "pse_ci", "jnd_ci", "lapse", "status"}
+    assert expected <= set(row) and row["n_trials"] >= 2
+    assert [s["n_subjects"] for s in psy["summary"]] == [2]
+    r = run_cli(["dry-run", "jnd", "--subjects", "0"], env)
+    assert r.returncode == 2 and "--subjects" in r.stderr

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as dt
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy.orm import Session
@@ -18,11 +19,13 @@ from app.experiments import service as experiments
 from app.protocols import MANEUVERABILITY_SCALE, PERFORMANCE_SCALE, Prompt, Protocol, next_prompt
 from app.responses import service as answers
 from app.responses.service import answer_dict
+from app.sessions import live
 from app.sessions import repository as repo
 from app.sessions import service as sessions
 from app.sessions.models import ExperimentSession, Trial
 from app.subjects import service as subjects
 from app.tablet import service as tablet_service
+from app.web.formatting import kg, scale_value, weight
 
 OPEN_STATUSES = ("scheduled", "running", "paused")
 # A virtual session with no trial started or completed for this long is not being dry-run.
@@ -92,29 +95,36 @@ class ResponseLine:
 
 
 def _response_lines(protocol: Protocol, responses: list[Any]) -> list[ResponseLine]:
-    w = protocol.instruments.weight_estimation
-    labels = w.labels() if w is not None else {}
+    ins = protocol.instruments
+    if ins.weight_estimation is not None:
+        labels = ins.weight_estimation.labels()
+    else:
+        labels = ins.adaptive.comparison.labels() if ins.adaptive is not None else {}
     lines = []
     for r in responses:
         if r.kind == "maneuverability":
             value = int(r.value)
             lines.append(
-                ResponseLine("Maneuverability", f"{value:+d} {_RATING_WORDS.get(value, '')}".strip(), r.created_at)
+                ResponseLine(
+                    "Maneuverability", f"{scale_value(value)} {_RATING_WORDS.get(value, '')}".strip(), r.created_at
+                )
             )
         elif r.kind == "performance":
             value = int(r.value)
             lines.append(
                 ResponseLine(
                     f"Performance · {r.criterion.replace('_', ' ')}",
-                    f"{value:+d} {_PERFORMANCE_WORDS.get(value, '')}".strip(),
+                    f"{scale_value(value)} {_PERFORMANCE_WORDS.get(value, '')}".strip(),
                     r.created_at,
                 )
             )
         elif r.kind == "weight_judgement":
             label = labels.get(r.reference_kg, "?")
-            lines.append(ResponseLine(f"Reference {label} ({r.reference_kg:g} kg)", r.judgement, r.created_at))
+            lines.append(ResponseLine(f"Reference {label} ({weight(r.reference_kg)})", r.judgement, r.created_at))
+        elif r.kind == "interval_judgement":
+            lines.append(ResponseLine("Heavier lift", r.judgement, r.created_at))
         else:
-            lines.append(ResponseLine("Weight estimate", f"{r.value:g} kg", r.created_at))
+            lines.append(ResponseLine("Weight estimate", weight(r.value), r.created_at))
     return lines
 
 
@@ -136,6 +146,7 @@ class RunnerView:
     attempts: list[Trial]
     tablet: TabletStatus
     dry_run_active: bool
+    rig_live: bool = False
     now: dt.datetime = field(default_factory=utcnow)
 
     @property
@@ -162,15 +173,52 @@ class RunnerView:
         return self.is_open
 
     @property
+    def adaptive(self) -> bool:
+        """An adaptive protocol: a condition's run may finish before its last slot."""
+        return self.protocol.instruments.adaptive_method is not None
+
+    @property
+    def of_slots(self) -> str:
+        """ "of N" after "Trial k": an adaptive session's N is an upper bound."""
+        return f"of at most {self.n_slots}" if self.adaptive else f"of {self.n_slots}"
+
+    @property
+    def slots_skipped(self) -> int:
+        return sum(1 for t in self.attempts if t.state == "skipped")
+
+    @property
+    def stimulus_text(self) -> str:
+        """What the rig or the experimenter presents in an adaptive trial (the subject never sees it)."""
+        if self.trial is None or not self.adaptive:
+            return ""
+        comparison = self.protocol.instruments.adaptive.comparison  # type: ignore[union-attr]
+        per = self.protocol.slots_per_condition
+        s = self.trial.stimulus
+        if s is None:
+            if comparison.kind == "rendered":
+                return (
+                    "The rig renders two lifts: the standard and a comparison; its level is chosen when the trial runs."
+                )
+            return "The reference weight to hand over is chosen when the trial runs."
+        where = f"{s['method'].replace('_', ' ')} · track {s['track']} · trial {s['index'] + 1} of at most {per} of this condition"
+        if s["comparison"] == "rendered":
+            order = "comparison, then standard" if s["interval"] == 1 else "standard, then comparison"
+            return f"The rig renders two lifts ({order}); comparison m2 = {s['level_kg']:.4g} kg. {where}"
+        return f"After the run, hand over reference {s['reference_label']} ({s['level_kg']:.4g} kg). {where}"
+
+    @property
     def condition_text(self) -> str:
         if self.trial is None:
             return ""
         c = self.trial.condition
         if c["mass_law"] == "exponential":
             m = c["mass"]
-            mass = f"law {c['mass_name']}: m1 = {m['amplitude']:g}·e^(−{m['rate']:g}t) + {m['final']:g} kg, m2 = {c['m2_kg']:g} kg"
+            mass = (
+                f"law {c['mass_name']}: m1 = {kg(m['amplitude'])}·e^(−{m['rate']:g}t) + {weight(m['final'])}, "
+                f"m2 = {weight(c['m2_kg'])}"
+            )
         else:
-            mass = f"m1 = {c['m1_kg']:g} kg, m2 = {c['m2_kg']:g} kg"
+            mass = f"m1 = {weight(c['m1_kg'])}, m2 = {weight(c['m2_kg'])}"
         return f"{mass} · {c['size']} box"
 
 
@@ -188,7 +236,10 @@ def _eta(db: Session, session: ExperimentSession, remaining: int, duration_s: fl
     return remaining * max(per_slot, duration_s)
 
 
-def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -> RunnerView:
+def runner_view(
+    db: Session, session_id: int, *, dry_run_active: bool = False, data_dir: Path | None = None
+) -> RunnerView:
+    """The runner page's view; ``data_dir`` holds the live traces that say the rig is live."""
 
     session = sessions.get_session(db, session_id)
     experiment = experiments.get_experiment(db, session.experiment_id)
@@ -196,6 +247,7 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
     attempts = repo.attempts_of(db, session.id)
     n_slots = len(session.schedule["slots"])
     done = sum(1 for t in attempts if t.state == "complete" and not t.superseded)
+    skipped = sum(1 for t in attempts if t.state == "skipped")
     trial = sessions.current_trial(db, session)
     if session.operator == "virtual" and session.status == "running" and not dry_run_active:
         # Another worker process may be dry-running it: recent activity says so.
@@ -206,7 +258,9 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
         stored = answers.open_responses(db, trial.id)
         responses = _response_lines(protocol, stored)
         if trial.state == "awaiting_responses":
-            prompt = next_prompt(protocol, [answer_dict(r) for r in stored], trial_seed=trial.trial_seed)
+            prompt = next_prompt(
+                protocol, [answer_dict(r) for r in stored], trial_seed=trial.trial_seed, stimulus=trial.stimulus
+            )
     return RunnerView(
         session=session,
         experiment_id=experiment.id,
@@ -215,11 +269,13 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
         protocol=protocol,
         n_slots=n_slots,
         slots_complete=done,
-        eta_s=_eta(db, session, n_slots - done, protocol.trial_duration_s),
+        # An adaptive session's remaining slots are an upper bound (its runs may stop earlier).
+        eta_s=_eta(db, session, n_slots - done - skipped, protocol.trial_duration_s),
         trial=trial,
         responses=responses,
         prompt=prompt,
         attempts=attempts,
         tablet=tablet_status(db, session.id),
         dry_run_active=dry_run_active,
+        rig_live=trial is not None and trial.state == "running" and live.is_live(data_dir, trial.id),
     )

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as dt
 import io
+import math
 import platform
 import re
 from pathlib import Path
@@ -32,6 +33,7 @@ from app.exports import repository as repo
 from app.protocols import CRITERION_LABELS, Protocol
 from app.reports.service import MEASURE_TITLES, MOTION_MEASURES, Analysis, analyze
 from app.sessions.rig import SIGNAL_NAMES, decode_signals
+from app.web.formatting import FILTERS, kg, significant
 from sim_backend import SimResult
 from sim_backend.plotting import trial_svg
 
@@ -54,6 +56,23 @@ _env = Environment(
     trim_blocks=True,
     lstrip_blocks=True,
 )
+_env.filters.update(FILTERS)
+
+# The analysis names its factors by column; the report by what they are.
+FACTOR_WORDS = {
+    "m1_kg": "mass m1",
+    "m2_kg": "mass m2",
+    "mass_law": "mass law",
+    "mass": "mass condition",
+    "size": "box size",
+    "subject": "subject",
+}
+_FACTOR_RE = re.compile(r"\b(" + "|".join(sorted(FACTOR_WORDS, key=len, reverse=True)) + r")\b")
+
+
+def factor_words(text: str) -> str:
+    """``"m1_kg * m2_kg * size"`` → ``"mass m1 × mass m2 × box size"``."""
+    return _FACTOR_RE.sub(lambda m: FACTOR_WORDS[m.group(1)], text).replace(" * ", " × ")
 
 
 def _svg(fig) -> str:
@@ -77,7 +96,7 @@ def _num(x: Any, digits: int = 2) -> str:
 
 def _mass_text(r: dict[str, Any]) -> str:
     if r.get("mass_law") in (None, "constant"):
-        return f"({r['m1_kg']:g}, {r['m2_kg']:g})"
+        return f"({kg(r['m1_kg'])}, {kg(r['m2_kg'])})"
     return str(r["mass_law"])
 
 
@@ -143,9 +162,16 @@ def _fig_perceived(perceived: list[dict[str, Any]], sizes: list[str]) -> str | N
     ax.set_xticks(range(len(masses)), masses, rotation=45, ha="right", fontsize=7)
     ax.set_ylabel("perceived weight (N)")
     ax.set_xlabel("mass set (m1, m2) kg or law")
-    ax.legend(fontsize=7, title="box", title_fontsize=7)
+    ax.legend(fontsize=9, title="box", title_fontsize=9)
     ax.grid(True, axis="y", alpha=0.3)
     return _svg(fig)
+
+
+def _not_drawn(perceived: list[dict[str, Any]]) -> list[str]:
+    """The cells Figure 8 leaves out: every perceived weight in them censored."""
+    return [
+        f"{_mass_text(r)} {r['size']}" for r in perceived if r["mean_kg"] is None and (r["n_below"] or r["n_above"])
+    ]
 
 
 def _fig_criteria(scores: list[dict[str, Any]]) -> str | None:
@@ -172,7 +198,10 @@ def _fig_criteria(scores: list[dict[str, Any]]) -> str | None:
     ax.set_ylim(-3, 3)
     ax.axhline(0, color="black", lw=0.8)
     ax.set_ylabel("mean score (−3 … +3)")
-    ax.legend(fontsize=6, ncol=3)
+    # Below the axes, a size larger than the tick labels: one entry per condition, up to 36.
+    ncol = min(len(conds), 4)
+    fig.set_size_inches(7.0, 3.2 + 0.24 * math.ceil(len(conds) / ncol))
+    ax.legend(fontsize=9, ncol=ncol, loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
     return _svg(fig)
 
 
@@ -198,9 +227,7 @@ def _trajectories(db: Session, experiment: Experiment, trial_ids: list[int] | No
         blob, encoding = repo.signal_blob(db, t.id)
         code, session_no = code_of[t.session_id]
         c = t.condition
-        caption = (
-            f"Trial {t.id}: subject {code}, trial {t.slot + 1} (attempt {t.attempt}), {_mass_text(c)}, {c['size']} box"
-        )
+        caption = f"Subject {code}, trial {t.slot + 1} (attempt {t.attempt}), {_mass_text(c)}, {c['size']} box"
         if blob is None or encoding is None:
             out.append({"caption": caption, "svg": None})
             continue
@@ -226,7 +253,7 @@ def _methods(experiment: Experiment, protocol: Protocol, db: Session, analysis: 
         )
     if ins.weight_estimation is not None:
         w = ins.weight_estimation
-        refs = ", ".join(f"{r:g}" for r in sorted(w.references_kg, reverse=True))
+        refs = ", ".join(kg(r) for r in sorted(w.references_kg, reverse=True))
         if w.method == "descending_series":
             instruments.append(
                 f"perceived weight against reference weights ({refs} kg) presented in descending "
@@ -271,10 +298,10 @@ def _anova_table(a: dict[str, Any]) -> list[dict[str, Any]]:
     for row in a["rows"]:
         out.append(
             {
-                "source": row["source"],
-                "ss": _num(row["ss"], 3),
+                "source": factor_words(row["source"]),
+                "ss": significant(row["ss"], 3),
                 "df": _df(row["df"]),
-                "ms": _num(row["ms"], 3),
+                "ms": significant(row["ms"], 3),
                 "F": _num(row["F"]),
                 "p": _p_cell(row["p"]),
                 "np2": no_leading_zero(row["np2"], 2) if row["np2"] is not None else "–",
@@ -298,6 +325,123 @@ def _df(x: Any) -> str:
     if x is None:
         return "–"
     return f"{x:.0f}" if float(x).is_integer() else f"{x:.2f}"
+
+
+def _fig_run(row: dict[str, Any]) -> str:
+    """One subject × condition's adaptive run: each track's level by trial (reversals ringed),
+    and the proportion judged heavier per level with the pooled fit's function."""
+    fig = Figure(figsize=(7.0, 2.6), constrained_layout=True)
+    tracks_ax, fit_ax = fig.subplots(1, 2, gridspec_kw={"width_ratios": [3, 2]})
+    trials = row["trials"]
+    for name in dict.fromkeys(t["track"] for t in trials):
+        mine = [(i, t) for i, t in enumerate(trials, 1) if t["track"] == name]
+        xs = [i for i, _ in mine]
+        tracks_ax.plot(xs, [t["level_kg"] for _, t in mine], marker=".", lw=1, label=name)
+        rev = [(i, t["level_kg"]) for i, t in mine if t["reversal"]]
+        if rev:
+            tracks_ax.scatter(*zip(*rev), s=36, facecolors="none", edgecolors="k", linewidths=0.8)
+    if row["pse"] is not None:
+        tracks_ax.axhline(row["pse"], color="0.4", ls="--", lw=0.8)
+    tracks_ax.set_xlabel("trial of the condition")
+    tracks_ax.set_ylabel("comparison (kg)")
+    tracks_ax.legend(fontsize=7, title="track (○ reversal)", title_fontsize=7)
+    tracks_ax.grid(True, alpha=0.3)
+    tally: dict[float, list[int]] = {}
+    for t in trials:
+        if t["heavier"] is not None:
+            counts = tally.setdefault(t["level_kg"], [0, 0])
+            counts[0] += bool(t["heavier"])
+            counts[1] += 1
+    if tally:
+        levels = sorted(tally)
+        fit_ax.scatter(
+            levels,
+            [tally[x][0] / tally[x][1] for x in levels],
+            s=[8 + 4 * tally[x][1] for x in levels],
+            alpha=0.7,
+            label="observed (size: trials)",
+        )
+        if row["pse"] is not None and row["jnd"]:
+            x = np.linspace(min(levels), max(levels), 200)
+            lapse = row["lapse"] or 0.0
+            # psychometric_row's fit: logistic, guess = lapse, F(pse) = 1/2, F(pse + jnd) = 3/4
+            p = lapse + (1 - 2 * lapse) / (1 + np.exp(-np.log(3.0) * (x - row["pse"]) / row["jnd"]))
+            fit_ax.plot(x, p, color="k", lw=1, label="fit")
+            fit_ax.axvline(row["pse"], color="0.4", ls="--", lw=0.8)
+    fit_ax.set_ylim(-0.03, 1.03)
+    fit_ax.set_xlabel("comparison (kg)")
+    fit_ax.set_ylabel("P(comparison heavier)")
+    fit_ax.legend(fontsize=7)
+    fit_ax.grid(True, alpha=0.3)
+    return _svg(fig)
+
+
+def _psychometric_context(analysis: Analysis, mass_of: dict[str, str]) -> dict[str, Any] | None:
+    psy = analysis.psychometrics
+    if psy is None:
+        return None
+
+    def interval(ci: list[float | None] | None, digits: int = 4) -> str:
+        if not ci:
+            return "–"
+        return "[" + ", ".join("open" if v is None else f"{v:.{digits}g}" for v in ci) + "]"
+
+    rows = []
+    for r in psy["rows"]:
+        bias = r["order_bias"]
+        rows.append(
+            {
+                "subject": r["subject"],
+                "condition": mass_of.get(r["condition"], r["condition"]),
+                "n": r["n_trials"],
+                "pse": "–" if r["pse"] is None else f"{r['pse']:.4g}",
+                "pse_ci": interval(r["pse_ci"]),
+                "jnd": "–" if r["jnd"] is None else f"{r['jnd']:.3g}",
+                "jnd_ci": interval(r["jnd_ci"], 3),
+                "weber": _num(r["weber"], 3),
+                "lapse": _num(r["lapse"], 3),
+                "status": r["status"],
+                "reversal": "–"
+                if r["pse_reversals"] is None
+                else f"{r['pse_reversals']:.4g} ± {r['jnd_reversals']:.3g}",
+                "thresholds": ", ".join(
+                    f"{k} {'–' if v is None else f'{v:.4g}'}" for k, v in r["track_thresholds"].items()
+                ),
+                "bias": None
+                if bias is None
+                else (
+                    f"{bias['bias_kg']:+.3g} kg {interval(bias['bias_ci'], 3)}, P(first) = {bias['p_first']:.2f}"
+                    if bias.get("bias_kg") is not None
+                    else f"n/a ({bias['status']})"
+                ),
+                "svg": _fig_run(r),
+            }
+        )
+
+    def m_sd(s: dict[str, Any], key: str, digits: int) -> str:
+        mean, sd = s[f"{key}_mean"], s[f"{key}_sd"]
+        if mean is None:
+            return "–"
+        return format_m_sd(mean, sd, digits=digits) if sd is not None else f"{mean:.{digits}f} (one fit)"
+
+    summary = [
+        {
+            "condition": mass_of.get(s["condition"], s["condition"]),
+            "n": s["n_subjects"],
+            "n_ok": s["n_ok"],
+            "pse": m_sd(s, "pse", 4),
+            "jnd": m_sd(s, "jnd", 4),
+            "weber": m_sd(s, "weber", 3),
+        }
+        for s in psy["summary"]
+    ]
+    return {
+        "method": psy["method"].replace("_", " "),
+        "comparison": psy["comparison"],
+        "rows": rows,
+        "summary": summary,
+        "notes": psy["notes"],
+    }
 
 
 def build_context(
@@ -346,7 +490,7 @@ def build_context(
                     "title": MEASURE_TITLES[m],
                     "rows": [
                         {
-                            "pair": f"({r['m1_kg']:g}, {r['m2_kg']:g}) → {r['mass_law']}",
+                            "pair": f"({kg(r['m1_kg'])}, {kg(r['m2_kg'])}) → {r['mass_law']}",
                             "size": r["size"],
                             "m1": format_m_sd(r["mean1"], r["sd1"]) if r["mean1"] is not None else "–",
                             "n1": r["n1"],
@@ -408,13 +552,30 @@ def build_context(
         "negative": man["negative"] if man else {},
         "perceived": perceived,
         "fig_perceived": _fig_perceived(analysis.perceived_weight, sizes),
+        "fig_perceived_not_drawn": _not_drawn(analysis.perceived_weight),
         "tables": tables,
         "comparison": comparison,
         "scores": scores,
         "fig_criteria": _fig_criteria(analysis.criterion_scores),
         "excess": excess,
-        "anovas": [{**a, "table": _anova_table(a)} for a in analysis.anovas],
+        "anovas": [
+            {
+                **a,
+                "name": factor_words(a["name"]),
+                "apa": {factor_words(source): text for source, text in a["apa"].items()},
+                "notes": [factor_words(note) for note in a["notes"]],
+                "table": _anova_table(a),
+            }
+            for a in analysis.anovas
+        ],
         "trajectories": _trajectories(db, experiment, trial_ids),
+        "psychometrics": _psychometric_context(
+            analysis,
+            {
+                c.key: f"{_mass_text({**c.to_dict(), 'mass_law': 'constant' if c.mass_law == 'constant' else c.mass_name})}, {c.size}"
+                for c in protocol.conditions()
+            },
+        ),
         "generated_at": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "mass_text": _mass_text,
     }

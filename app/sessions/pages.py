@@ -18,6 +18,7 @@ from app.db import Database, after_commit
 from app.deps import DbSession, EntityId, make_router
 from app.dryruns.service import check_dry_runnable, dry_run_session
 from app.errors import Invalid, NotFound
+from app.responses import adaptive
 from app.sessions import live, rig, service
 from app.sessions.runner import runner_of
 from app.sessions.schemas import SessionAbandon, TrialRerun
@@ -32,7 +33,9 @@ TRACE_POLL_S = 0.2
 
 def _view(request: Request, db: DbSession, session_id: int) -> dashboard.RunnerView:
     runner = runner_of(request.app)
-    return dashboard.runner_view(db, session_id, dry_run_active=runner.dry_run_active(session_id))
+    return dashboard.runner_view(
+        db, session_id, dry_run_active=runner.dry_run_active(session_id), data_dir=request.app.state.settings.data_dir
+    )
 
 
 def _live(request: Request, db: DbSession, session_id: int, *, status_code: int = 200) -> Response:
@@ -86,7 +89,7 @@ def run_trial(
 ) -> Response:
     runner = runner_of(request.app)
     _trial_of(db, session_id, trial_id)
-    service.begin_run(db, trial_id, actor=principal.actor)
+    adaptive.begin_run(db, trial_id, actor=principal.actor)
     after_commit(db, lambda: runner.submit(trial_id))
     return _live(request, db, session_id)
 

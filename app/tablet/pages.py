@@ -87,15 +87,15 @@ def pair(
 
 @router.get("/tablet")
 def tablet_page(request: Request, db: DbSession) -> Response:
-    """The subject's screen; its fragment (``screen`` block) for htmx requests."""
+    """The subject's screen: its templates and state, which static/js/tablet.js renders."""
     device_token = request.cookies.get(security.DEVICE_COOKIE)
     subject = resolve_subject_principal(db, device_token) if device_token else None
     if subject is None or device_token is None:
         return RedirectResponse("/pair", status_code=status.HTTP_303_SEE_OTHER)
     assert subject.subject_session_id is not None
-    state = service.tablet_state(db, subject.subject_session_id)
+    state = service.tablet_state(db, subject.subject_session_id, data_dir=request.app.state.settings.data_dir)
     csrf = security.device_csrf_token(request.app.state.secret_key, device_token)
-    return render(request, "tablet/tablet.html", {"state": state, "tablet_csrf": csrf}, fragment="screen")
+    return render(request, "tablet/tablet.html", {"state": state, "tablet_csrf": csrf})
 
 
 @router.post("/sessions/{session_id}/pairing")
@@ -115,16 +115,22 @@ def pairing_panel(
 
 @router.get("/sessions/{session_id}/pairing/{pairing_id}")
 def pairing_settled(
-    session_id: EntityId, pairing_id: EntityId, grant: PageSessionExperimenter, request: Request, db: DbSession
+    session_id: EntityId,
+    pairing_id: EntityId,
+    grant: PageSessionExperimenter,
+    request: Request,
+    db: DbSession,
+    shown: bool = False,
 ) -> Response:
-    """The panel's poll: 204 while the offer is open; then "paired" or "expired" with a button for a new one."""
+    """The panel's poll: 204 while the offer is open; then "paired" or "expired" with a button
+    for a new one; with ``shown`` (the panel's word that "Tablet paired." has been read), the button alone."""
     settled = service.pairing_settlement(db, session_id, pairing_id)
     if settled == "open":
         return Response(status_code=status.HTTP_204_NO_CONTENT, headers={"Cache-Control": "no-store"})
     return render(
         request,
         "tablet/pairing.html",
-        {"settled": settled, "session_id": session_id},
-        fragment="settled",
+        {"settled": settled, "session_id": session_id, "pairing_id": pairing_id},
+        fragment="again" if shown else "settled",
         force_fragment=True,
     )

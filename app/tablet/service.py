@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import datetime as dt
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from pydantic import TypeAdapter
@@ -26,6 +27,7 @@ from app.protocols import Prompt, Protocol, upcoming_prompts
 from app.responses import repository as responses_repo
 from app.responses import service as responses
 from app.responses.schemas import Answer
+from app.sessions import live
 from app.sessions import repository as session_repo
 from app.sessions import service as sessions
 from app.sessions.models import ExperimentSession, Trial
@@ -59,7 +61,7 @@ ONLINE_WINDOW = dt.timedelta(seconds=15)
 # How often the tablet asks for its state: often while a trial is about to end (its prompts
 # should appear at once), less while it shows prompts (each answer's reply carries the state).
 POLL_WAITING_MS = 1000
-POLL_RUNNING_MS = 500
+POLL_RUNNING_MS = 250  # the tablet's "Go" follows the rig's first samples this closely
 POLL_PROMPTS_MS = 2500
 POLL_ENDED_MS = 10000
 USER_AGENT_MAX = 300
@@ -273,19 +275,25 @@ def _placeholder(prompt: Prompt) -> dict[str, Any]:
         return {"kind": "maneuverability", "value": 0}
     if prompt.kind == "performance":
         return {"kind": "performance", "criterion": prompt.criterion, "value": 0}
+    if prompt.kind == "interval_judgement":
+        return {"kind": "interval_judgement", "heavier": "first"}
     judgement = "lighter" if prompt.method == "descending_series" else "heavier"
     return {"kind": "weight_judgement", "reference_kg": prompt.reference_kg, "judgement": judgement}
 
 
-def prompt_plan(protocol: Protocol, answers: list[dict[str, Any]], *, trial_seed: int) -> list[dict[str, Any]]:
+def prompt_plan(
+    protocol: Protocol, answers: list[dict[str, Any]], *, trial_seed: int, stimulus: dict[str, Any] | None = None
+) -> list[dict[str, Any]]:
     """Every prompt still to come in a trial, in order, in the subject's form (no masses).
 
     Ratings are fixed; a descending series is listed to its end and carries
     ``continue_on: ["lighter"]``: any other judgement stops it (the stop rule of
     ``app.protocols``), so the tablet can go on through the plan without the server.
+    An adaptive trial's plan ends with its one comparison (``stimulus``, the trial's):
+    the next trial's level needs the server.
     """
     plan: list[dict[str, Any]] = []
-    for prompt in upcoming_prompts(protocol, answers, trial_seed=trial_seed, assume=_placeholder):
+    for prompt in upcoming_prompts(protocol, answers, trial_seed=trial_seed, assume=_placeholder, stimulus=stimulus):
         shown = prompt.for_subject()
         if prompt.method == "descending_series":
             shown["continue_on"] = ["lighter"]
@@ -311,29 +319,42 @@ class TabletView:
     protocol: Protocol | None
     answers: list[dict[str, Any]]
     last_key: str | None
+    adaptive: bool = False
+    rig_live: bool = False
 
 
-def tablet_view(db: Session, session_id: int) -> TabletView:
-    """The rows the tablet's state is computed from: a few reads, no computing (see `render_state`)."""
+def tablet_view(db: Session, session_id: int, *, data_dir: Path | None = None) -> TabletView:
+    """The rows the tablet's state is computed from: a few reads, no computing (see `render_state`).
+
+    A running trial's ``rig_live`` says whether its rig has sent samples (its live trace in
+    ``data_dir``): the tablet's "Go".
+    """
     session = sessions.get_session(db, session_id)
     n_slots = len(session.schedule["slots"])
     trial = None if session.status in ("complete", "abandoned") else sessions.current_trial(db, session)
-    if trial is None or trial.state != "awaiting_responses" or trial.superseded:
-        return TabletView(session.status, n_slots, trial, None, [], None)
+    if trial is None:
+        return TabletView(session.status, n_slots, None, None, [], None)
     protocol = sessions.protocol_of_session(db, session)
+    adaptive = protocol.instruments.adaptive_method is not None
+    if trial.state != "awaiting_responses" or trial.superseded:
+        rig_live = trial.state == "running" and live.is_live(data_dir, trial.id)
+        return TabletView(session.status, n_slots, trial, None, [], None, adaptive, rig_live)
     stored = responses_repo.responses_of_trial(db, trial.id)
     answers = [responses.answer_dict(r) for r in stored]
-    return TabletView(session.status, n_slots, trial, protocol, answers, stored[-1].idempotency_key if stored else None)
+    last_key = stored[-1].idempotency_key if stored else None
+    return TabletView(session.status, n_slots, trial, protocol, answers, last_key, adaptive)
 
 
 def render_state(view: TabletView) -> dict[str, Any]:
     """The tablet's view of its session: which screen, the current trial, its remaining prompts.
 
     ``screen`` is ``waiting`` (between trials), ``prompts``, ``complete`` or
-    ``abandoned``. ``undo`` names the last answer of an open trial (its key) and the plan
-    as it was before it, so the tablet can undo without a round trip. The plans are the
-    CPU work of a tablet request (linear in the trial's prompts): an answer's handler
-    computes them after its transaction has committed, outside the write turn.
+    ``abandoned``. ``adaptive``: each trial's level comes from the server once the
+    previous one is answered (the trial count is an upper bound). ``undo`` names the last
+    answer of an open trial (its key) and the plan as it was before it, so the tablet can
+    undo without a round trip. The plans are the CPU work of a tablet request (linear in
+    the trial's prompts): an answer's handler computes them after its transaction has
+    committed, outside the write turn.
     """
     state: dict[str, Any] = {
         "session_status": view.session_status,
@@ -342,6 +363,7 @@ def render_state(view: TabletView) -> dict[str, Any]:
         "prompts": [],
         "undo": None,
         "poll_ms": POLL_WAITING_MS,
+        "adaptive": False,
     }
     if view.session_status in ("complete", "abandoned"):
         state["screen"] = view.session_status
@@ -350,26 +372,40 @@ def render_state(view: TabletView) -> dict[str, Any]:
     trial = view.trial
     if trial is None:
         return state
+    state["adaptive"] = view.adaptive
     state["trial"] = {"id": trial.id, "number": trial.slot + 1, "of": view.n_slots, "state": trial.state}
     if trial.state == "running":
         state["poll_ms"] = POLL_RUNNING_MS
+        state["trial"]["rig_live"] = view.rig_live
     if view.protocol is None:
         return state
-    state["prompts"] = prompt_plan(view.protocol, view.answers, trial_seed=trial.trial_seed)
+    state["prompts"] = prompt_plan(view.protocol, view.answers, trial_seed=trial.trial_seed, stimulus=trial.stimulus)
     state["screen"] = "prompts" if state["prompts"] else "waiting"
     if state["prompts"]:
         state["poll_ms"] = POLL_PROMPTS_MS
     if view.answers:
         state["undo"] = {
             "key": view.last_key,
-            "prompts": prompt_plan(view.protocol, view.answers[:-1], trial_seed=trial.trial_seed),
+            "prompts": prompt_plan(
+                view.protocol, view.answers[:-1], trial_seed=trial.trial_seed, stimulus=trial.stimulus
+            ),
         }
     return state
 
 
-def tablet_state(db: Session, session_id: int) -> dict[str, Any]:
+def _reference_labels(protocol: Protocol) -> dict[float, str]:
+    """Reference mass → label: the weight series', or an adaptive instrument's reference weights."""
+    ins = protocol.instruments
+    if ins.weight_estimation is not None:
+        return ins.weight_estimation.labels()
+    if ins.adaptive is not None:
+        return ins.adaptive.comparison.labels()
+    return {}
+
+
+def tablet_state(db: Session, session_id: int, *, data_dir: Path | None = None) -> dict[str, Any]:
     """The tablet's state (`render_state` of `tablet_view`)."""
-    return render_state(tablet_view(db, session_id))
+    return render_state(tablet_view(db, session_id, data_dir=data_dir))
 
 
 def _api_body(protocol: Protocol, body: dict[str, Any]) -> dict[str, Any]:
@@ -379,9 +415,10 @@ def _api_body(protocol: Protocol, body: dict[str, Any]) -> dict[str, Any]:
         raw = {"kind": kind, "value": body.get("value")}
     elif kind == "performance":
         raw = {"kind": kind, "criterion": body.get("criterion"), "value": body.get("value")}
+    elif kind == "interval_judgement":
+        raw = {"kind": kind, "heavier": body.get("heavier")}
     else:
-        w = protocol.instruments.weight_estimation
-        by_label = {label: kg for kg, label in (w.labels() if w is not None else {}).items()}
+        by_label = {label: kg for kg, label in _reference_labels(protocol).items()}
         label = body.get("reference_label")
         if label not in by_label:
             raise Invalid("reference_label", "must be the label of one of the protocol's references")

@@ -123,6 +123,8 @@ MATRIX: dict[tuple[str, str], dict[str, object]] = {
     ("PATCH", "/api/v1/subjects/{subject_id}"): WRITE_SUBJECT_A,
     ("GET", "/api/v1/experiments/{experiment_id}/sessions"): READ_A,
     ("POST", "/api/v1/experiments/{experiment_id}/sessions"): RUN_A,
+    ("GET", "/api/v1/experiments/{experiment_id}/dry-runs"): READ_A,
+    ("POST", "/api/v1/experiments/{experiment_id}/dry-runs"): RUN_A,
     ("GET", "/api/v1/sessions/{session_id}"): READ_A,
     ("POST", "/api/v1/sessions/{session_id}/abandon"): RUN_A,
     ("POST", "/api/v1/sessions/{session_id}/pause"): RUN_A,
@@ -145,7 +147,14 @@ MATRIX: dict[tuple[str, str], dict[str, object]] = {
     # exports, analysis, report
     ("GET", "/api/v1/experiments/{experiment_id}/export"): READ_A,
     ("GET", "/api/v1/experiments/{experiment_id}/analysis"): READ_A,
+    # a power analysis: members read it, experimenters start and cancel it
+    ("GET", "/api/v1/experiments/{experiment_id}/power"): READ_A,
+    ("POST", "/api/v1/experiments/{experiment_id}/power"): RUN_A,
+    ("POST", "/api/v1/experiments/{experiment_id}/power/cancel"): RUN_A,
     ("GET", "/experiments/{experiment_id}/report"): READ_A_PAGE_401,
+    ("GET", "/experiments/{experiment_id}/power"): READ_A_PAGE,
+    ("POST", "/experiments/{experiment_id}/power"): RUN_A_PAGE,
+    ("POST", "/experiments/{experiment_id}/power/cancel"): RUN_A_PAGE,
     # the dashboard (pages)
     ("GET", "/"): USER_PAGE,
     ("GET", "/experiments/new"): USER_PAGE,
@@ -167,18 +176,6 @@ MATRIX: dict[tuple[str, str], dict[str, object]] = {
     ("POST", "/sessions/{session_id}/abandon"): RUN_A_PAGE,
     ("POST", "/sessions/{session_id}/dry-run"): RUN_A_PAGE,
     ("GET", "/sessions/{session_id}/trials/{trial_id}/trace"): READ_A_PAGE,
-}
-
-# Page routes whose error path is a 500 today (see test_a_page_error_renders_its_error_page):
-# authorisation is still checked (a 500 counts as "let in"), the 500 itself is that bug.
-KNOWN_PAGE_500 = {
-    ("POST", "/sessions/{session_id}/abandon"),
-    ("POST", "/sessions/{session_id}/dry-run"),
-    ("GET", "/sessions/{session_id}/pairing/{pairing_id}"),
-    ("POST", "/sessions/{session_id}/pause"),
-    ("POST", "/sessions/{session_id}/resume"),
-    ("POST", "/sessions/{session_id}/trials/{trial_id}/rerun"),
-    ("POST", "/sessions/{session_id}/trials/{trial_id}/run"),
 }
 
 # Routes that end the caller's own credentials: the caller is signed in again afterwards.
@@ -350,7 +347,7 @@ def test_role_matrix(world):
             continue  # test_every_route_has_an_entry names it
         for caller in CALLERS:
             r = call(world, caller, method, path)
-            if r.status_code >= 500 and (method, path) not in KNOWN_PAGE_500:
+            if r.status_code >= 500:
                 errors.append(f"{method} {path} as {caller}: {r.status_code}")
             if expected[caller] == ANY and r.status_code < 500:
                 got = ANY
