@@ -177,7 +177,7 @@ _GROUPS = {
         "tests/reliability/test_trial_lifecycle_machine.py",
         "tests/responses/test_idempotency.py::test_random_submits_retries_and_duplicates",
     ),
-    "load": ("tests/reliability/test_tablet_concurrency.py",),
+    "load": ("tests/reliability/test_tablet_concurrency.py", "tests/reliability/test_burst.py"),
     # Each of these takes several CPU-seconds alone: whole-program subprocesses, long
     # simulations, simulated cohorts of studies, statistical checks over many datasets.
     "slow": (
@@ -194,6 +194,8 @@ _GROUPS = {
         "tests/analysis/test_tracks.py::test_both_estimates_recover_the_virtual_observer",
         "tests/test_writer_gate.py::test_a_served_worker",
         "tests/test_writer_gate.py::test_another_process",
+        "tests/test_writer_gate.py::test_a_writer_behind_another_process",
+        "tests/reliability/test_lost_outcome.py",
         "tests/security/test_role_matrix.py::test_role_matrix",
         "tests/sim_backend/test_simulate.py::test_batch_metrics_equal_single_runs",
         "tests/sim_backend/test_batch_perf_equivalence.py",
@@ -216,6 +218,7 @@ _GROUPS = {
         "tests/sim_backend/test_udp.py",
         "tests/reliability/test_rig_faults.py",
         "tests/browser/test_dashboard.py::test_live_trace",
+        "tests/reliability/test_burst.py",  # /healthz within 1 s: no other test on the cores
     ),
 }
 
