@@ -8,6 +8,7 @@ from collections.abc import Iterator
 from typing import Annotated
 
 from fastapi import Depends, Request
+from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session
 
 from app.accounts import security
@@ -100,6 +101,10 @@ def _touch(request: Request, principal: Principal | None) -> None:
             service.touch_principal(write_db, principal)
     except ServiceBusy:
         log.info("last-seen stamp skipped: the database is busy")
+    except OperationalError as exc:
+        if "database is locked" not in str(exc.orig):  # SQLite locked by a writer outside the gate
+            raise
+        log.info("last-seen stamp skipped: the database is locked")
 
 
 async def _submitted_csrf_token(request: Request) -> str | None:
