@@ -36,8 +36,10 @@ test: $(VENV)/.test-installed chromium
 # The quick loop: pure packages and unit tests, no browser, crash, fuzz, load or slow tests.
 # Bytecode is cached even where PYTHONDONTWRITEBYTECODE is set: without .pyc files each
 # worker compiles numpy, scipy, pandas, FastAPI and the tests from source on every run,
-# about 20 CPU-seconds apiece.
+# about 20 CPU-seconds apiece. The numba kernels are compiled once before the workers start
+# (two CPU-seconds when cached; on a new checkout it spares each worker the same 60).
 test-fast: $(VENV)/.test-installed
+	env -u PYTHONDONTWRITEBYTECODE $(PY) -m tests.support.warm_kernels
 	env -u PYTHONDONTWRITEBYTECODE $(PY) -m pytest -q -n auto -m "not (browser or crash or fuzz or load or slow)" $(PYTEST_ARGS)
 
 # Lint, format and the import-layer contracts of pyproject.toml.

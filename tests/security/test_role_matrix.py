@@ -553,4 +553,5 @@ def test_no_password_or_token_in_any_log_line(world, caplog):
         secrets_.append(session_cookie)
     lines = [record.getMessage() + " " + str(record.args) + " " + (record.exc_text or "") for record in caplog.records]
     leaks = [(s, line) for s in secrets_ for line in lines if s in line]
+    assert any("/api/v1/auth/login" in line for line in lines)  # the requests' log lines were captured
     assert not leaks, leaks
