@@ -28,10 +28,11 @@ run: $(VENV)/.run-installed
 
 # The whole suite: two workers (pytest-xdist), then the real-time tests alone. The browser
 # tests need Debian's Chromium: installed here when we may (root with apt-get), else make
-# says how and stops.
+# says how and stops. Bytecode and the numba kernels are cached first, as for test-fast.
 test: $(VENV)/.test-installed chromium
-	$(PY) -m pytest -q -n 2 -m "not serial $(and $(MARKS),and ($(MARKS)))" $(PYTEST_ARGS)
-	$(PY) -m pytest -q -m "serial $(and $(MARKS),and ($(MARKS)))" $(PYTEST_ARGS) || [ $$? = 5 ]  # 5: none selected
+	env -u PYTHONDONTWRITEBYTECODE $(PY) -m tests.support.warm_kernels
+	env -u PYTHONDONTWRITEBYTECODE $(PY) -m pytest -q -n 2 -m "not serial $(and $(MARKS),and ($(MARKS)))" $(PYTEST_ARGS)
+	env -u PYTHONDONTWRITEBYTECODE $(PY) -m pytest -q -m "serial $(and $(MARKS),and ($(MARKS)))" $(PYTEST_ARGS) || [ $$? = 5 ]  # 5: none selected
 
 # The quick loop: pure packages and unit tests, no browser, crash, fuzz, load or slow tests.
 # Bytecode is cached even where PYTHONDONTWRITEBYTECODE is set: without .pyc files each
