@@ -38,6 +38,11 @@ class LiveServer:
 
     def env(self) -> dict[str, str]:
         env = dict(os.environ)
+        # Each start imports the whole app (numpy, scipy, dask, FastAPI): compiled from
+        # source every time where PYTHONDONTWRITEBYTECODE is set, 14 CPU-seconds on the CI
+        # machine, 5.6 with cached bytecode. A test that restarts the server (the crash
+        # test: five times within its deadline) must not spend its time there.
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
         env.update(
             ASSISTLAB_DATABASE_URL=self.database_url,
             ASSISTLAB_DATA_DIR=str(self.data_dir),
