@@ -176,7 +176,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     with _database().unit_of_work(write=False) as db:
         experiment = _experiment(db, args.experiment)
         other = _experiment(db, args.compare) if args.compare else None
-        result = analyze(db, experiment, compare_with=other).as_json()
+        result = analyze(db, experiment, compare_with=other, include_pilots=args.include_pilots).as_json()
     if args.json:
         json.dump(result, sys.stdout, indent=2, ensure_ascii=False)
         sys.stdout.write("\n")
@@ -198,7 +198,13 @@ def cmd_report(args: argparse.Namespace) -> int:
     with _database().unit_of_work(write=False) as db:
         experiment = _experiment(db, args.experiment)
         other = _experiment(db, args.compare) if args.compare else None
-        html = render_report(db, experiment, trial_ids=parse_trial_ids(args.trials), compare_with=other)
+        html = render_report(
+            db,
+            experiment,
+            trial_ids=parse_trial_ids(args.trials),
+            compare_with=other,
+            include_pilots=args.include_pilots,
+        )
     Path(args.out).write_text(html, encoding="utf-8")
     print(f"report of {experiment.name!r} written to {args.out}", file=sys.stderr)
     return 0
@@ -336,6 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("experiment", help="id or name")
     p.add_argument("--json", action="store_true", help="print every summary and ANOVA as JSON")
     p.add_argument("--compare", help="another experiment (id or name): Tables 6-7, Experiment 1 → 2")
+    p.add_argument("--include-pilots", action="store_true", help="analyse the pilot sessions too")
     p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("report", help="write the self-contained HTML report")
@@ -343,6 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="the HTML file to write")
     p.add_argument("--trials", help="trial ids for the trajectories, e.g. 1,2 (default: first of each box)")
     p.add_argument("--compare", help="another experiment (id or name): Tables 6-7")
+    p.add_argument("--include-pilots", action="store_true", help="analyse the pilot sessions too")
     p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("export", help="export an experiment's data (streamed)")

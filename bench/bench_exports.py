@@ -44,7 +44,7 @@ def _insert_study(database, name: str, n_subjects: int, *, signals: bool = False
     from app.sessions.rig import SIGNALS_ENCODING
     from app.sessions.schemas import SessionCreate
     from app.subjects import service as subjects
-    from app.subjects.schemas import SubjectCreate
+    from app.subjects.schemas import Consent, SubjectCreate
 
     rng = np.random.default_rng(seed)
     refs = [round(0.01 * k, 2) for k in range(10, 0, -1)]
@@ -57,7 +57,7 @@ def _insert_study(database, name: str, n_subjects: int, *, signals: bool = False
         Protocol.model_validate(exp.protocol)
         for i in range(n_subjects):
             code = f"{name[:3]}{i:03d}"
-            subj = subjects.create_subject(db, SubjectCreate(code=code), actor="bench")
+            subj = subjects.create_subject(db, SubjectCreate(code=code, consent=Consent(by="test")), actor="bench")
             sess = sessions.create_session(db, exp.id, SessionCreate(subject_id=subj.id), actor="bench")
             for trial in srepo.trials_of(db, sess.id):
                 trial.state = "complete"

@@ -34,7 +34,7 @@ def _study(database, n_subjects: int) -> tuple[int, list[int], int, int]:
     from app.sessions.runner import run_trial_now
     from app.sessions.schemas import SessionCreate
     from app.subjects import service as subjects
-    from app.subjects.schemas import SubjectCreate
+    from app.subjects.schemas import Consent, SubjectCreate
 
     with database.unit_of_work() as db:
         accounts.create_user(db, "bench", PASSWORD, "experimenter", actor="bench")
@@ -48,7 +48,7 @@ def _study(database, n_subjects: int) -> tuple[int, list[int], int, int]:
             session_ids.append(create_dry_run_session(db, experiment_id, actor="bench").id)
         dry_run_session(database, session_ids[-1])
     with database.unit_of_work() as db:
-        subject = subjects.create_subject(db, SubjectCreate(code="P01"), actor="bench")
+        subject = subjects.create_subject(db, SubjectCreate(code="P01", consent=Consent(by="test")), actor="bench")
         live = sessions.create_session(db, experiment_id, SessionCreate(subject_id=subject.id), actor="bench")
         trial = sessions.current_trial(db, live)
         sessions.begin_run(db, trial.id, actor="bench")

@@ -78,7 +78,7 @@ def seed_study(url: str) -> tuple[str, list[int]]:
     from app.sessions import service as sessions
     from app.sessions.schemas import SessionCreate
     from app.subjects import service as subjects
-    from app.subjects.schemas import SubjectCreate
+    from app.subjects.schemas import Consent, SubjectCreate
 
     upgrade(url)
     db = Database(url)
@@ -91,7 +91,9 @@ def seed_study(url: str) -> tuple[str, list[int]]:
             )
             ids = []
             for i in range(N_SUBJECTS):
-                subject = subjects.create_subject(s, SubjectCreate(code=f"L{i + 1:02d}"), actor="bench")
+                subject = subjects.create_subject(
+                    s, SubjectCreate(code=f"L{i + 1:02d}", consent=Consent(by="test")), actor="bench"
+                )
                 ids.append(sessions.create_session(s, e.id, SessionCreate(subject_id=subject.id), actor="bench").id)
     finally:
         db.dispose()

@@ -19,7 +19,7 @@ from app.db import Database
 from app.storage import sqlite_file
 from app.subjects import service as subjects
 from app.subjects.models import Subject
-from app.subjects.schemas import SubjectCreate
+from app.subjects.schemas import Consent, SubjectCreate
 
 
 def test_backup_under_load_restores_consistent(database, database_url, make_database_url, tmp_path):
@@ -30,7 +30,7 @@ def test_backup_under_load_restores_consistent(database, database_url, make_data
         n = 0
         while not stop.is_set() and n < 2000:
             with database.unit_of_work() as db:
-                subjects.create_subject(db, SubjectCreate(code=f"L{n}"), actor="load")
+                subjects.create_subject(db, SubjectCreate(code=f"L{n}", consent=Consent(by="test")), actor="load")
             written.append(n)
             n += 1
 
@@ -89,7 +89,7 @@ def _subject_codes(database) -> list[str]:
 def _with_subjects(database, *codes):
     with database.unit_of_work() as db:
         for code in codes:
-            subjects.create_subject(db, SubjectCreate(code=code), actor="test")
+            subjects.create_subject(db, SubjectCreate(code=code, consent=Consent(by="test")), actor="test")
 
 
 sqlite_only = pytest.mark.skipif(
@@ -188,7 +188,7 @@ def test_the_database_its_wal_and_backups_are_created_owner_only(settings, tmp_p
             r = c.get("/healthz")
             assert r.status_code == 200
             with app.state.database.unit_of_work() as db:  # a write: the WAL exists now
-                subjects.create_subject(db, SubjectCreate(code="W1"), actor="test")
+                subjects.create_subject(db, SubjectCreate(code="W1", consent=Consent(by="test")), actor="test")
             db_path = sqlite_file(fresh.database_url)
             for name in (db_path, db_path.with_name("lab.db-wal"), db_path.with_name("lab.db-shm")):
                 assert name.exists() and _mode(name) == 0o600, (name, oct(_mode(name)))

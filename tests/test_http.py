@@ -65,7 +65,7 @@ def test_a_failed_commit_is_never_acknowledged(app, token, monkeypatch):
     with TestClient(app, raise_server_exceptions=False) as c:
         c.headers["Authorization"] = f"Bearer {token}"
         monkeypatch.setattr(Session, "commit", failing_commit)
-        r = c.post("/api/v1/subjects", json={"code": "S1"})
+        r = c.post("/api/v1/subjects", json={"code": "S1", "consent": {"by": "test"}})
         monkeypatch.setattr(Session, "commit", real_commit)
         assert r.status_code == 500 and "internal error" in r.json()["detail"]
         assert c.get("/api/v1/subjects").json() == []

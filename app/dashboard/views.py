@@ -40,6 +40,7 @@ class SessionRow:
     n_slots: int
     started_at: dt.datetime | None
     ended_at: dt.datetime | None
+    pilot: bool = False
 
     @property
     def percent(self) -> int:
@@ -62,6 +63,7 @@ def session_rows(db: Session, experiment_id: int) -> list[SessionRow]:
             len(s.schedule["slots"]),
             s.started_at,
             s.ended_at,
+            s.pilot,
         )
         for s in sessions
     ]
@@ -136,6 +138,8 @@ class RunnerView:
     attempts: list[Trial]
     tablet: TabletStatus
     dry_run_active: bool
+    # The latest completed trial, while it may still be re-run (nothing after it has run).
+    rerunnable_complete: Trial | None = None
     now: dt.datetime = field(default_factory=utcnow)
 
     @property
@@ -222,4 +226,5 @@ def runner_view(db: Session, session_id: int, *, dry_run_active: bool = False) -
         attempts=attempts,
         tablet=tablet_status(db, session.id),
         dry_run_active=dry_run_active,
+        rerunnable_complete=sessions.rerunnable_complete(db, session),
     )

@@ -64,6 +64,23 @@ def _protocol_field(path: str) -> str:
     return "protocol" if path.startswith("protocol") else ("source" if path == "body" else path.split(".")[0])
 
 
+def _chosen_source(source: str, upload: UploadFile | None, text: str) -> str:
+    """The protocol source the form means: the selected one, or the file or JSON given
+    without selecting it (never a silent fall back to the preset)."""
+    has_file, has_text = upload is not None and bool(upload.filename), bool(text.strip())
+    if source == "file" and (has_file or not has_text):
+        return "file"
+    if source == "json" and (has_text or not has_file):
+        return "json"
+    if has_file and has_text:
+        raise Invalid("source", "has both a protocol file and pasted JSON: select the one to use")
+    if has_file:
+        return "file"
+    if has_text:
+        return "json"
+    return "preset" if source == "preset" else source
+
+
 def _read_protocol(source: str, upload: UploadFile | None, text: str) -> object:
     if source == "file":
         if upload is None or not upload.filename:
@@ -106,6 +123,8 @@ def create_experiment(
         "seed": seed,
     }
     try:
+        source = _chosen_source(source, protocol_file, protocol_json)
+        values["source"] = source
         body: dict = {"name": name.strip(), "description": description, "seed": blank_to_none(seed)}
         if source == "preset":
             body["preset"] = preset
@@ -120,18 +139,27 @@ def create_experiment(
     return RedirectResponse(f"/experiments/{experiment.id}", status_code=303)
 
 
-def _experiment_context(db: DbSession, grant: Grant) -> dict:
+def _experiment_context(db: DbSession, grant: Grant, principal: PageUser) -> dict:
     experiment_id = grant.experiment_id
+    assert principal.user is not None
+    user_id, admin = principal.user.id, principal.is_admin
     experiment = service.public(db, service.get_experiment(db, experiment_id), grant.role)
     protocol = Protocol.model_validate(experiment.protocol)
-    sessions = dashboard.session_rows(db, experiment_id)
-    taken = {s.subject_id for s in sessions}
+    session_rows = dashboard.session_rows(db, experiment_id)
+    taken = {s.subject_id for s in session_rows}
+    virtual = sessions.virtual_subject_ids(db)
+    free = [s for s in subjects.list_subjects(db) if s.id not in taken]
     return {
         "experiment": experiment,
         "protocol": protocol,
-        "sessions": sessions,
-        "free_subjects": [s for s in subjects.list_subjects(db) if s.id not in taken],
-        "polling": any(s.status == "running" for s in sessions),
+        "sessions": session_rows,
+        "allocation": sessions.experiment_allocation(db, experiment_id),
+        "free_subjects": [s for s in free if s.id not in virtual],
+        "free_virtual_subjects": [s for s in free if s.id in virtual],
+        "other_experiments": [
+            e for e in service.list_experiments(db, user_id=user_id, admin=admin) if e.id != experiment_id
+        ],
+        "polling": any(s.status == "running" for s in session_rows),
         "members": members.list_members(db, experiment_id),
         "can_run": grant.can_run,
         "is_owner": grant.is_owner,
@@ -140,9 +168,9 @@ def _experiment_context(db: DbSession, grant: Grant) -> dict:
 
 
 @router.get("/experiments/{experiment_id}")
-def experiment_page(request: Request, grant: PageExperimentViewer, db: DbSession) -> Response:
+def experiment_page(request: Request, grant: PageExperimentViewer, db: DbSession, principal: PageUser) -> Response:
     """The protocol, the sessions with their progress (the ``sessions`` block polls while one runs), the members."""
-    context = _experiment_context(db, grant)
+    context = _experiment_context(db, grant, principal)
     return render(request, "experiments/detail.html", {**context, "errors": {}}, fragment="sessions")
 
 
@@ -154,15 +182,18 @@ def start_session(
     principal: PageUser,
     subject_id: Annotated[str, Form()] = "",
     operator: Annotated[str, Form()] = "person",
+    pilot: Annotated[str, Form(max_length=10)] = "",
 ) -> Response:
 
     try:
-        data = SessionCreate.model_validate({"subject_id": blank_to_none(subject_id), "operator": operator})
+        data = SessionCreate.model_validate(
+            {"subject_id": blank_to_none(subject_id), "operator": operator, "pilot": pilot == "on"}
+        )
         session = sessions.create_session(db, grant.experiment_id, data, actor=principal.actor)
     except (ValidationError, AppError) as exc:
         if isinstance(exc, AppError) and exc.status_code not in (409, 422):
             raise
-        context = _experiment_context(db, grant)
+        context = _experiment_context(db, grant, principal)
         return render(request, "experiments/detail.html", {**context, "errors": field_errors(exc)}, status_code=422)
     return RedirectResponse(f"/sessions/{session.id}", status_code=303)
 
@@ -193,7 +224,7 @@ def add_member(
     except AppError as exc:
         if exc.status_code not in (404, 409, 422):
             raise
-        context = _experiment_context(db, grant)
+        context = _experiment_context(db, grant, principal)
         context["member_errors"] = {"username": [exc.message]}
         return render(request, "experiments/detail.html", {**context, "errors": {}}, status_code=exc.status_code)
     return RedirectResponse(f"/experiments/{grant.experiment_id}#members", status_code=303)

@@ -68,13 +68,22 @@ def filename(experiment: Experiment, fmt: str) -> str:
 
 
 def stream(
-    database: Database, experiment_id: int, fmt: str, *, include_notes: bool = False, progress=None
+    database: Database,
+    experiment_id: int,
+    fmt: str,
+    *,
+    include_notes: bool = False,
+    include_pilots: bool = False,
+    progress=None,
 ) -> Iterator[bytes]:
-    """The export ``fmt`` of an experiment as chunks of bytes, in a read transaction of its own."""
+    """The export ``fmt`` of an experiment as chunks of bytes, in a read transaction of its own.
+
+    ``include_pilots``: the pilot sessions too in `long`, `wide` and `bids` (`json` and
+    `signals` always have them)."""
     writer = _WRITERS[fmt]
     with database.unit_of_work(write=False) as db:
         experiment = rec.resolve_experiment(db, experiment_id)
-        yield from writer(db, experiment, include_notes=include_notes, progress=progress)
+        yield from writer(db, experiment, include_notes=include_notes, include_pilots=include_pilots, progress=progress)
 
 
 # --- long -------------------------------------------------------------------------------
@@ -129,13 +138,15 @@ class _CsvChunks:
         return data
 
 
-def write_long(db: Session, experiment: Experiment, *, progress=None, **_: Any) -> Iterator[bytes]:
+def write_long(
+    db: Session, experiment: Experiment, *, include_pilots: bool = False, progress=None, **_: Any
+) -> Iterator[bytes]:
     """`long`: one CSV row per observation (see :data:`records.LONG_COLUMNS`)."""
     out = _CsvChunks()
     out.writer.writerow(rec.LONG_COLUMNS)
     yield out.take()
     protocol = Protocol.model_validate(experiment.protocol)
-    for data in rec.iter_sessions(db, experiment, progress=progress):
+    for data in rec.iter_sessions(db, experiment, include_pilots=include_pilots, progress=progress):
         out.writer.writerows(rec.long_rows(experiment.name, protocol, data))
         yield out.take()
 
@@ -171,7 +182,9 @@ def _measure_name(measure: str, criterion: str | None) -> str:
     return measure if criterion is None else f"{measure}_{criterion}"
 
 
-def write_wide(db: Session, experiment: Experiment, *, progress=None, **_: Any) -> Iterator[bytes]:
+def write_wide(
+    db: Session, experiment: Experiment, *, include_pilots: bool = False, progress=None, **_: Any
+) -> Iterator[bytes]:
     """`wide`: one row per subject, one column per condition × measure (mean over its trials)."""
     protocol = Protocol.model_validate(experiment.protocol)
     conditions = [c.to_dict() for c in protocol.conditions()]
@@ -187,7 +200,7 @@ def write_wide(db: Session, experiment: Experiment, *, progress=None, **_: Any) 
     )
     yield out.take()
     key_of = {(rec.mass_law_name(c), c["m1_kg"], c["m2_kg"], c["size"]): c["key"] for c in conditions}
-    for data in rec.iter_sessions(db, experiment, progress=progress):
+    for data in rec.iter_sessions(db, experiment, include_pilots=include_pilots, progress=progress):
         sums: dict[tuple, list[float]] = {}
         for o in rec.session_observations(experiment.name, protocol, data):
             if o["value"] is None or o["measure"] == "weight_judgement":
@@ -264,6 +277,9 @@ def write_json(
             "seed": s.seed,
             "status": s.status,
             "operator": s.operator,
+            "pilot": s.pilot,
+            "allocation_row": s.allocation_row,
+            "consent_waived": s.consent_waived,
             "current_slot": s.current_slot,
             "schedule": s.schedule,
             "schedule_sha256": s.schedule_sha256,
@@ -309,6 +325,7 @@ def _trial_json(t, responses) -> dict[str, Any]:
                 "judgement": r.judgement,
                 "idempotency_key": r.idempotency_key,
                 "actor": r.actor,
+                "answered_at": r.answered_at,
                 "created_at": r.created_at,
                 "retracted_at": r.retracted_at,
             }
@@ -531,7 +548,9 @@ def _tsv_cell(value: Any, *, integer: bool = False) -> str:
     return rec.format_number(value, integer=integer)
 
 
-def write_bids(db: Session, experiment: Experiment, *, progress=None, **_: Any) -> Iterator[bytes]:
+def write_bids(
+    db: Session, experiment: Experiment, *, include_pilots: bool = False, progress=None, **_: Any
+) -> Iterator[bytes]:
     """`bids`: ``sub-<code>/beh/sub-<code>_task-<experiment>_beh.tsv`` with JSON sidecars."""
     protocol = Protocol.model_validate(experiment.protocol)
     task = _label(experiment.name)
@@ -565,7 +584,7 @@ def write_bids(db: Session, experiment: Experiment, *, progress=None, **_: Any) 
         participants = _CsvChunks(delimiter="\t")
         participants.writer.writerow(["participant_id", "age", "sex", "handedness"])
         seen: set[str] = set()
-        for data in rec.iter_sessions(db, experiment, progress=progress):
+        for data in rec.iter_sessions(db, experiment, include_pilots=include_pilots, progress=progress):
             label = _label(data.subject.code)
             while label in seen:
                 label += "x"

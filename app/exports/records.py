@@ -3,7 +3,8 @@
 One observation is one measured or answered value of one trial attempt. Only the
 attempts the analysis uses are turned into observations: ``state == "complete"`` and not
 superseded. Pending, running, faulted and superseded attempts, and trials still awaiting
-responses, are left out (the `json` export keeps them all, with their state).
+responses, are left out, and so are pilot sessions unless asked for (the `json` export
+keeps them all, with their state, and the retracted answers with their ``retracted_at``).
 """
 
 from __future__ import annotations
@@ -106,15 +107,24 @@ class SessionData:
 
 
 def iter_sessions(
-    db: Session, experiment: Experiment, *, analysed_only: bool = True, batch: int = 10, progress=None
+    db: Session,
+    experiment: Experiment,
+    *,
+    analysed_only: bool = True,
+    include_pilots: bool | None = None,
+    batch: int = 10,
+    progress=None,
 ) -> Iterator[SessionData]:
     """Sessions in enrolment order with their trials and responses, loaded ``batch`` at a time.
 
     ``analysed_only`` gives the analysed attempts as plain rows (fast, read-only);
-    otherwise every attempt as an ORM object. The ORM session is emptied between
+    otherwise every attempt as an ORM object, and every response, retracted ones
+    included. Pilot sessions come only with ``include_pilots`` (default: not for the
+    analysed attempts, yes for every attempt). The ORM session is emptied between
     batches, so memory stays flat however many subjects there are.
     """
-    pairs = repo.sessions_with_subjects(db, experiment.id)
+    pilots = (not analysed_only) if include_pilots is None else include_pilots
+    pairs = repo.sessions_with_subjects(db, experiment.id, include_pilots=pilots)
     # The protocol is frozen once a session exists, so a trial's stored condition is the
     # protocol's; reading it from there spares decoding one JSON document per trial.
     conditions = {c.key: c.to_dict() for c in Protocol.model_validate(experiment.protocol).conditions()}
@@ -131,7 +141,7 @@ def iter_sessions(
                     conditions[t.condition_key] = repo.trial_condition(db, t.id)
         else:
             trials = repo.trials_of_sessions(db, ids, analysed_only=False)
-            responses = repo.responses_of_trials(db, [t.id for t in trials])
+            responses = repo.responses_of_trials(db, [t.id for t in trials], include_retracted=True)
         by_trial: dict[int, list[Response]] = {}
         for r in responses:
             by_trial.setdefault(r.trial_id, []).append(r)
@@ -258,17 +268,19 @@ def _pse_item(per_ref: dict[float, list[int]]) -> Item:
     return ("perceived_weight_kg", "pse_extrapolated" if fit.extrapolated else "pse", float(fit.pse), None)
 
 
-def iter_observations(db: Session, experiment: Experiment, *, progress=None) -> Iterator[list[dict[str, Any]]]:
-    """The experiment's observations, one list per session."""
+def iter_observations(
+    db: Session, experiment: Experiment, *, include_pilots: bool = False, progress=None
+) -> Iterator[list[dict[str, Any]]]:
+    """The experiment's observations, one list per session (pilot sessions only if asked)."""
     protocol = Protocol.model_validate(experiment.protocol)
     name = experiment.name
-    for data in iter_sessions(db, experiment, progress=progress):
+    for data in iter_sessions(db, experiment, include_pilots=include_pilots, progress=progress):
         yield session_observations(name, protocol, data)
 
 
-def observations(db: Session, experiment: Experiment) -> list[dict[str, Any]]:
+def observations(db: Session, experiment: Experiment, *, include_pilots: bool = False) -> list[dict[str, Any]]:
     """All observations of an experiment (for the analysis, which needs them all at once)."""
-    return [o for chunk in iter_observations(db, experiment) for o in chunk]
+    return [o for chunk in iter_observations(db, experiment, include_pilots=include_pilots) for o in chunk]
 
 
 def format_number(value: Any, *, integer: bool = False) -> str:

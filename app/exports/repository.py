@@ -17,14 +17,18 @@ def get_by_name(db: Session, name: str) -> Experiment | None:
     return db.scalars(select(Experiment).where(Experiment.name == name)).first()
 
 
-def sessions_with_subjects(db: Session, experiment_id: int) -> list[tuple[ExperimentSession, Subject]]:
-    """The experiment's sessions in enrolment order, each with its subject."""
-    rows = db.execute(
+def sessions_with_subjects(
+    db: Session, experiment_id: int, *, include_pilots: bool = True
+) -> list[tuple[ExperimentSession, Subject]]:
+    """The experiment's sessions in enrolment order, each with its subject (pilots too, unless not asked)."""
+    stmt = (
         select(ExperimentSession, Subject)
         .join(Subject, Subject.id == ExperimentSession.subject_id)
         .where(ExperimentSession.experiment_id == experiment_id)
-        .order_by(ExperimentSession.subject_index, ExperimentSession.id)
-    ).all()
+    )
+    if not include_pilots:
+        stmt = stmt.where(ExperimentSession.pilot.is_(False))
+    rows = db.execute(stmt.order_by(ExperimentSession.subject_index, ExperimentSession.id)).all()
     return [(s, subj) for s, subj in rows]
 
 

@@ -26,11 +26,14 @@ def export_experiment(
     db: DbSession,
     format: formats.ExportFormat = Query(description="long, wide, json, signals or bids"),
     include_notes: bool = Query(False, description="json only: include the subjects' notes"),
+    include_pilots: bool = Query(False, description="long, wide and bids: the pilot sessions too"),
 ) -> StreamingResponse:
     """Stream one export format of an experiment (see the README for the columns)."""
     experiment = experiments.get_experiment(db, grant.experiment_id)
     name = formats.filename(experiment, format)
-    body = formats.stream(get_database(request), experiment.id, format, include_notes=include_notes)
+    body = formats.stream(
+        get_database(request), experiment.id, format, include_notes=include_notes, include_pilots=include_pilots
+    )
     return StreamingResponse(
         body, media_type=formats.MEDIA_TYPES[format], headers={"Content-Disposition": f'attachment; filename="{name}"'}
     )

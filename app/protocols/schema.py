@@ -1052,6 +1052,18 @@ class Protocol(BaseModel):
     )
     rig: RigParameters = RigParameters()
     order: Order = Order()
+    consent_required: bool = Field(
+        default=True,
+        description="false: a person session may start without recorded consent (recorded as waived)",
+    )
+
+    @model_serializer(mode="wrap")
+    def _leave_out_default_consent(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        # Left out while true, so every protocol written before the field keeps its hash.
+        data = handler(self)
+        if data.get("consent_required") is True:
+            data.pop("consent_required")
+        return data
 
     @field_validator("mass_conditions")
     @classmethod

@@ -176,9 +176,11 @@ def _fig_criteria(scores: list[dict[str, Any]]) -> str | None:
     return _svg(fig)
 
 
-def _trajectories(db: Session, experiment: Experiment, trial_ids: list[int] | None) -> list[dict[str, Any]]:
+def _trajectories(
+    db: Session, experiment: Experiment, trial_ids: list[int] | None, *, include_pilots: bool = False
+) -> list[dict[str, Any]]:
 
-    pairs = repo.sessions_with_subjects(db, experiment.id)
+    pairs = repo.sessions_with_subjects(db, experiment.id, include_pilots=include_pilots)
     code_of = {s.id: (subj.code, s.subject_index + 1) for s, subj in pairs}
     trials = repo.trials_of_sessions(db, list(code_of), analysed_only=trial_ids is None)
     if trial_ids is None:
@@ -212,7 +214,8 @@ def _trajectories(db: Session, experiment: Experiment, trial_ids: list[int] | No
 
 def _methods(experiment: Experiment, protocol: Protocol, db: Session, analysis: Analysis) -> dict[str, Any]:
 
-    pairs = repo.sessions_with_subjects(db, experiment.id)
+    pilots = bool(analysis.experiment.get("pilots_included"))
+    pairs = repo.sessions_with_subjects(db, experiment.id, include_pilots=pilots)
     ins = protocol.instruments
     instruments = []
     if ins.maneuverability:
@@ -263,6 +266,8 @@ def _methods(experiment: Experiment, protocol: Protocol, db: Session, analysis: 
             f"SciPy {scipy.__version__}, Matplotlib {matplotlib.__version__})"
         ),
         "attempts": analysis.experiment["attempts"],
+        "pilot_sessions": analysis.experiment.get("pilot_sessions", 0),
+        "pilots_included": pilots,
     }
 
 
@@ -301,11 +306,16 @@ def _df(x: Any) -> str:
 
 
 def build_context(
-    db: Session, experiment: Experiment, *, trial_ids: list[int] | None = None, compare_with: Experiment | None = None
+    db: Session,
+    experiment: Experiment,
+    *,
+    trial_ids: list[int] | None = None,
+    compare_with: Experiment | None = None,
+    include_pilots: bool = False,
 ) -> dict[str, Any]:
     """Everything the report template needs."""
     protocol = Protocol.model_validate(experiment.protocol)
-    analysis = analyze(db, experiment, compare_with=compare_with)
+    analysis = analyze(db, experiment, compare_with=compare_with, include_pilots=include_pilots)
     sizes = [b.name for b in protocol.box_sizes]
     masses = [(("constant" if m.kind == "constant" else m.name), m.m1_kg, m.m2) for m in protocol.mass_conditions]
     man = analysis.maneuverability
@@ -414,17 +424,23 @@ def build_context(
         "fig_criteria": _fig_criteria(analysis.criterion_scores),
         "excess": excess,
         "anovas": [{**a, "table": _anova_table(a)} for a in analysis.anovas],
-        "trajectories": _trajectories(db, experiment, trial_ids),
+        "trajectories": _trajectories(db, experiment, trial_ids, include_pilots=include_pilots),
         "generated_at": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "mass_text": _mass_text,
     }
 
 
 def render_report(
-    db: Session, experiment: Experiment, *, trial_ids: list[int] | None = None, compare_with: Experiment | None = None
+    db: Session,
+    experiment: Experiment,
+    *,
+    trial_ids: list[int] | None = None,
+    compare_with: Experiment | None = None,
+    include_pilots: bool = False,
 ) -> str:
-    """The report as one HTML document."""
-    html = _env.get_template("reports/report.html").render(
-        **build_context(db, experiment, trial_ids=trial_ids, compare_with=compare_with)
+    """The report as one HTML document (pilot sessions counted, and analysed only if asked)."""
+    context = build_context(
+        db, experiment, trial_ids=trial_ids, compare_with=compare_with, include_pilots=include_pilots
     )
+    html = _env.get_template("reports/report.html").render(**context)
     return re.sub(r"\n\s*\n+", "\n", html)

@@ -305,14 +305,20 @@ def _comparison(
     }
 
 
-def experiment_summary(db: Session, experiment: Experiment) -> dict[str, Any]:
-    """Id, name, and the attempts by state (what the analysis used and what it left out)."""
-    rows = db.execute(
+def experiment_summary(db: Session, experiment: Experiment, *, include_pilots: bool = False) -> dict[str, Any]:
+    """Id, name, the attempts by state (what the analysis used and what it left out), and
+    the pilot sessions (left out unless ``include_pilots``)."""
+    stmt = (
         select(Trial.state, Trial.superseded, func.count())
         .join(ExperimentSession, ExperimentSession.id == Trial.session_id)
         .where(ExperimentSession.experiment_id == experiment.id)
-        .group_by(Trial.state, Trial.superseded)
-    ).all()
+    )
+    if not include_pilots:
+        stmt = stmt.where(ExperimentSession.pilot.is_(False))
+    rows = db.execute(stmt.group_by(Trial.state, Trial.superseded)).all()
+    pilots = db.scalar(
+        select(func.count()).where(ExperimentSession.experiment_id == experiment.id, ExperimentSession.pilot.is_(True))
+    )
     attempts = {"analysed": 0, "superseded": 0, "faulted": 0, "incomplete": 0}
     for state, superseded, n in rows:
         if superseded:
@@ -323,15 +329,32 @@ def experiment_summary(db: Session, experiment: Experiment) -> dict[str, Any]:
             attempts["faulted"] += n
         else:
             attempts["incomplete"] += n
-    return {"id": experiment.id, "name": experiment.name, "attempts": attempts}
+    return {
+        "id": experiment.id,
+        "name": experiment.name,
+        "attempts": attempts,
+        "pilot_sessions": pilots or 0,
+        "pilots_included": include_pilots,
+    }
 
 
-def analyze(db: Session, experiment: Experiment, *, compare_with: Experiment | None = None) -> Analysis:
-    """Load an experiment's observations and analyse them (optionally against another experiment)."""
-    summary = experiment_summary(db, experiment)
+def analyze(
+    db: Session, experiment: Experiment, *, compare_with: Experiment | None = None, include_pilots: bool = False
+) -> Analysis:
+    """Load an experiment's observations and analyse them (optionally against another experiment).
+
+    Pilot sessions are left out (and counted) unless ``include_pilots``.
+    """
+    summary = experiment_summary(db, experiment, include_pilots=include_pilots)
     protocol = Protocol.model_validate(experiment.protocol)
     compare = None
     if compare_with is not None:
         other_protocol = Protocol.model_validate(compare_with.protocol)
-        compare = (experiment_summary(db, compare_with), rec.observations(db, compare_with), protocol, other_protocol)
-    return analyze_records(rec.observations(db, experiment), experiment=summary, compare=compare)
+        compare = (
+            experiment_summary(db, compare_with, include_pilots=include_pilots),
+            rec.observations(db, compare_with, include_pilots=include_pilots),
+            protocol,
+            other_protocol,
+        )
+    observations = rec.observations(db, experiment, include_pilots=include_pilots)
+    return analyze_records(observations, experiment=summary, compare=compare)

@@ -29,4 +29,7 @@ class Response(Base):
     judgement: Mapped[str | None] = mapped_column(String(20))
     actor: Mapped[str] = mapped_column(String(120))
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    # When the subject tapped it (an offline tablet sends it later: created_at is the upload).
+    # Set on every new answer; nullable only because SQLite cannot add a NOT NULL column in place.
+    answered_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime(), default=utcnow)
     retracted_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())

@@ -9,6 +9,7 @@ tablet's undo) marks the latest answer of an open trial retracted; its key stays
 
 from __future__ import annotations
 
+import datetime as dt
 import hashlib
 import json
 from dataclasses import dataclass
@@ -73,8 +74,28 @@ def _replay(existing: Response, trial: Trial, digest: str) -> StoredAnswer:
     return StoredAnswer(existing, replayed=True)
 
 
-def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: str, actor: str) -> StoredAnswer:
-    """Store one answer for a trial, or return the first result for a repeated key."""
+def tap_time(trial: Trial, answered_at: dt.datetime | None, now: dt.datetime) -> dt.datetime:
+    """When the answer was given: the tablet's tap time, kept between the end of the
+    trial's run and now (a tablet's clock may be off); now when none was sent."""
+    if answered_at is None:
+        return now
+    earliest = trial.ended_at or trial.started_at or now
+    return min(max(answered_at.astimezone(dt.UTC), earliest), now)
+
+
+def submit_answer(
+    db: Session,
+    trial_id: int,
+    answer: dict[str, Any],
+    *,
+    key: str,
+    actor: str,
+    answered_at: dt.datetime | None = None,
+) -> StoredAnswer:
+    """Store one answer for a trial, or return the first result for a repeated key.
+
+    ``answered_at``: when the subject gave it (an offline tablet uploads later), see `tap_time`.
+    """
     trial = sessions.get_trial(db, trial_id, for_update=True)
     digest = payload_sha256(answer)
     existing = _find_by_key(db, trial.session_id, key)
@@ -102,6 +123,9 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
         judgement=answer.get("judgement"),
         actor=actor,
     )
+    now = utcnow()
+    response.created_at = now
+    response.answered_at = tap_time(trial, answered_at, now)
     if db.get_bind().dialect.name == "sqlite":
         # SQLite writers take turns from BEGIN IMMEDIATE on (app.db.WriterGate), so no
         # other transaction can have stored this key since _find_by_key looked: insert
@@ -124,7 +148,7 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
         action="response.create",
         entity="response",
         entity_id=response.id,
-        after={"trial_id": trial.id, "key": key, **answer},
+        after={"trial_id": trial.id, "key": key, **answer, "answered_at": response.answered_at},
     )
     if instruments_done(protocol, trial, [*previous, response]):
         sessions.complete_trial(db, session, trial)

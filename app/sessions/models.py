@@ -5,13 +5,14 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from sqlalchemy import BigInteger, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, UniqueConstraint
+from sqlalchemy import BigInteger, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, UniqueConstraint, false
 from sqlalchemy.orm import Mapped, deferred, mapped_column, relationship
 
 from app.db import Base, JSONType, UTCDateTime, utcnow
 
 SESSION_STATUSES = ("scheduled", "running", "paused", "complete", "abandoned")
-TRIAL_STATES = ("pending", "running", "awaiting_responses", "complete", "faulted")
+# "superseded": an attempt re-run while it was awaiting responses (it no longer awaits any).
+TRIAL_STATES = ("pending", "running", "awaiting_responses", "complete", "faulted", "superseded")
 # The derived metrics kept as columns, in the order sim_backend names them.
 METRIC_COLUMNS = (
     "peak_load_force",
@@ -42,6 +43,13 @@ class ExperimentSession(Base):
     status: Mapped[str] = mapped_column(String(20), default="scheduled")
     current_slot: Mapped[int] = mapped_column(Integer, default=0)
     operator: Mapped[str] = mapped_column(String(20), default="person")  # person | virtual
+    # A pilot session takes no counterbalancing row and is left out of the analysis by default.
+    pilot: Mapped[bool] = mapped_column(default=False, server_default=false())
+    # The Latin / Williams row this session holds (app/sessions/allocation.py); None for
+    # virtual and pilot sessions and for designs without rows.
+    allocation_row: Mapped[int | None] = mapped_column(Integer)
+    # Started without recorded consent because the protocol waives it (also in the audit).
+    consent_waived: Mapped[bool] = mapped_column(default=False, server_default=false())
     created_by: Mapped[str] = mapped_column(String(120))
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow)
     started_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())

@@ -33,6 +33,29 @@ def count_sessions(db: Session, experiment_id: int) -> int:
     return db.scalar(select(func.count()).where(ExperimentSession.experiment_id == experiment_id)) or 0
 
 
+def held_rows(db: Session, experiment_id: int) -> list[tuple[int, str]]:
+    """(row, status) of the experiment's sessions that hold a counterbalancing row."""
+    rows = db.execute(
+        select(ExperimentSession.allocation_row, ExperimentSession.status).where(
+            ExperimentSession.experiment_id == experiment_id, ExperimentSession.allocation_row.is_not(None)
+        )
+    )
+    return [(row, status) for row, status in rows]
+
+
+def is_virtual_subject(db: Session, subject_id: int) -> bool:
+    """Whether the subject has run as a virtual operator (a dry run's subject)."""
+    stmt = select(ExperimentSession.id).where(
+        ExperimentSession.subject_id == subject_id, ExperimentSession.operator == "virtual"
+    )
+    return db.scalar(stmt.limit(1)) is not None
+
+
+def virtual_subject_ids(db: Session) -> set[int]:
+    """Subjects who have run as a virtual operator."""
+    return set(db.scalars(select(ExperimentSession.subject_id).where(ExperimentSession.operator == "virtual")))
+
+
 def list_sessions(db: Session, experiment_id: int) -> list[ExperimentSession]:
     return list(
         db.scalars(
@@ -70,6 +93,12 @@ def latest_attempt(db: Session, session_id: int, slot: int) -> Trial | None:
     return db.scalars(
         select(Trial).where(Trial.session_id == session_id, Trial.slot == slot).order_by(Trial.attempt.desc()).limit(1)
     ).first()
+
+
+def run_after(db: Session, session_id: int, slot: int) -> bool:
+    """Whether some attempt of a slot after ``slot`` has left ``pending`` (has been run)."""
+    stmt = select(Trial.id).where(Trial.session_id == session_id, Trial.slot > slot, Trial.state != "pending")
+    return db.scalar(stmt.limit(1)) is not None
 
 
 def running_trials(db: Session) -> list[Trial]:

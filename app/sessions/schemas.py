@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from app.validation import Text
 
 SessionStatus = Literal["scheduled", "running", "paused", "complete", "abandoned"]
-TrialState = Literal["pending", "running", "awaiting_responses", "complete", "faulted"]
+TrialState = Literal["pending", "running", "awaiting_responses", "complete", "faulted", "superseded"]
 
 
 class SessionCreate(BaseModel):
@@ -19,6 +19,10 @@ class SessionCreate(BaseModel):
     subject_id: int = Field(gt=0, le=2**31 - 1)
     operator: Literal["person", "virtual"] = Field(
         default="person", description="'virtual': a sim_backend VirtualSubject also answers the instruments"
+    )
+    pilot: bool = Field(
+        default=False,
+        description="a pilot session: takes no counterbalancing row and is left out of the analysis by default",
     )
 
 
@@ -59,6 +63,7 @@ class ResponsePublic(BaseModel):
     judgement: str | None
     idempotency_key: str
     created_at: dt.datetime
+    answered_at: dt.datetime | None = Field(description="when the subject answered (the tablet's tap, offline too)")
 
 
 class TrialPublic(BaseModel):
@@ -88,6 +93,9 @@ class SessionPublic(BaseModel):
     subject_code: str
     subject_index: int
     operator: str
+    pilot: bool
+    allocation_row: int | None = Field(description="the Latin / Williams row this session holds (None: holds none)")
+    consent_waived: bool
     seed: int
     status: SessionStatus
     current_slot: int

@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 from app.audit import service as audit
 from app.config import get_settings
 from app.db import utcnow
-from app.errors import Conflict, NotFound
+from app.errors import Conflict, Invalid, NotFound
 from app.experiments import service as experiments
 from app.protocols import (
     Protocol,
@@ -27,6 +27,7 @@ from app.protocols import (
     schedule_sha256,
     trial_complete,
 )
+from app.sessions import allocation
 from app.sessions import repository as repo
 from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 from app.sessions.schemas import Metrics, ResponsePublic, SessionCreate, SessionPublic, TrialPublic
@@ -68,9 +69,19 @@ def create_session(db: Session, experiment_id: int, data: SessionCreate, *, acto
     if repo.find_session(db, experiment.id, subject.id) is not None:
         raise Conflict(f"subject {subject.code} already has a session in this experiment", field="subject_id")
     protocol = Protocol.model_validate(experiment.protocol)
+    consent_waived = _check_consent(db, protocol, subject, data)
     subject_index = repo.count_sessions(db, experiment.id)
     seed = derive_session_seed(protocol.order.seed, subject.code, subject_index)
-    schedule = build_schedule(protocol, seed, subject_index=subject_index)
+    # The square's row comes from the allocation over real subjects; a dry run or a
+    # pilot rehearses the row the next real subject will get without taking it.
+    rows = allocation.n_rows(protocol)
+    square_index = subject_index
+    allocation_row = None
+    if rows is not None:
+        square_index = allocation.next_row(rows, repo.held_rows(db, experiment.id))
+        if allocation.holds_row(data.operator, data.pilot):
+            allocation_row = square_index
+    schedule = build_schedule(protocol, seed, subject_index=square_index)
     conditions = {c.key: c for c in protocol.conditions()}
     session = ExperimentSession(
         experiment_id=experiment.id,
@@ -82,6 +93,9 @@ def create_session(db: Session, experiment_id: int, data: SessionCreate, *, acto
         status="scheduled",
         current_slot=0,
         operator=data.operator,
+        pilot=data.pilot,
+        allocation_row=allocation_row,
+        consent_waived=consent_waived,
         created_by=actor,
     )
     db.add(session)
@@ -114,9 +128,34 @@ def create_session(db: Session, experiment_id: int, data: SessionCreate, *, acto
             "seed": seed,
             "schedule_sha256": session.schedule_sha256,
             "operator": data.operator,
+            "pilot": data.pilot,
+            "allocation_row": allocation_row,
+            "consent_at": subject.consent_at,
+            "consent_waived": consent_waived,
         },
     )
     return session
+
+
+def _check_consent(db: Session, protocol: Protocol, subject, data: SessionCreate) -> bool:
+    """A person session needs the subject's recorded consent, unless the protocol waives it
+    (returns whether it was waived); and a dry run's virtual subject never runs as a person."""
+    if data.operator != "person":
+        return False
+    if repo.is_virtual_subject(db, subject.id):
+        raise Conflict(
+            f"subject {subject.code} is a virtual subject (it ran a dry run): choose a real subject for a person session",
+            field="subject_id",
+        )
+    if subject.consent_at is not None:
+        return False
+    if protocol.consent_required:
+        raise Conflict(
+            f"subject {subject.code} has no recorded consent: record it on the subject's page first "
+            "(or use a protocol with consent_required: false)",
+            field="subject_id",
+        )
+    return True
 
 
 def _metrics(trial: Trial) -> Metrics | None:
@@ -161,6 +200,9 @@ def session_public(db: Session, session: ExperimentSession) -> SessionPublic:
         subject_code=subject.code,
         subject_index=session.subject_index,
         operator=session.operator,
+        pilot=session.pilot,
+        allocation_row=session.allocation_row,
+        consent_waived=session.consent_waived,
         seed=session.seed,
         status=session.status,
         current_slot=session.current_slot,
@@ -286,16 +328,62 @@ def complete_trial(db: Session, session: ExperimentSession, trial: Trial) -> Non
             session.ended_at = trial.completed_at
 
 
+def rerunnable_complete(db: Session, session: ExperimentSession) -> Trial | None:
+    """The completed trial that may be re-run now: the latest one, while nothing after it
+    has been run (a re-run must not change the order the later trials were run in)."""
+    if session.status == "abandoned":
+        return None
+    if session.status != "complete":
+        current = repo.latest_attempt(db, session.id, session.current_slot)
+        if current is None or current.state != "pending" or session.current_slot == 0:
+            return None
+    if session.current_slot == 0:
+        return None
+    previous = repo.latest_attempt(db, session.id, session.current_slot - 1)
+    if previous is None or previous.state != "complete" or previous.superseded:
+        return None
+    return None if repo.run_after(db, session.id, previous.slot) else previous
+
+
 def rerun_trial(db: Session, trial_id: int, *, actor: str, reason: str = "") -> Trial:
-    """A faulted or spoiled trial gets a new attempt; the old one is kept, superseded."""
+    """A new attempt of a trial; the old one is kept in the record, superseded, with its answers.
+
+    A faulted or spoiled (awaiting responses) current trial can be re-run; so can the
+    latest completed trial while no later one has been run (a mis-tap on its last
+    answer), with a reason: the session goes back to its slot and, if it had ended,
+    is running again.
+    """
     trial = get_trial(db, trial_id, for_update=True)
     session = get_session(db, trial.session_id, for_update=True)
-    _require_open(session)
     reap_stale_runs(db, session_id=session.id)
-    if trial.state not in ("faulted", "awaiting_responses"):
-        raise Conflict(f"trial {trial.id} cannot be re-run: it is {trial.state} (faulted or awaiting_responses only)")
-    _require_current(db, session, trial)
+    before = {"state": trial.state, "attempt": trial.attempt, "session_status": session.status}
+    if trial.superseded:
+        raise Conflict(f"trial {trial.id} is already superseded: re-run its latest attempt")
+    if trial.state == "complete":
+        if session.status == "abandoned":
+            raise Conflict(f"session {session.id} is abandoned")
+        if not reason.strip():
+            raise Invalid("reason", "is required to re-run a completed trial: say what spoiled it")
+        allowed = rerunnable_complete(db, session)
+        if allowed is None or allowed.id != trial.id:
+            raise Conflict(
+                f"trial {trial.id} cannot be re-run: only the latest completed trial can, "
+                "before the next one is run (finish or re-run the current trial first)"
+            )
+        session.current_slot = trial.slot
+        if session.status == "complete":
+            session.status = "running"
+            session.ended_at = None
+    else:
+        _require_open(session)
+        if trial.state not in ("faulted", "awaiting_responses"):
+            raise Conflict(
+                f"trial {trial.id} cannot be re-run: it is {trial.state} (faulted, awaiting_responses or complete only)"
+            )
+        _require_current(db, session, trial)
     trial.superseded = True
+    if trial.state == "awaiting_responses":
+        trial.state = "superseded"  # it no longer awaits anything
     new = Trial(
         session_id=session.id,
         slot=trial.slot,
@@ -314,8 +402,16 @@ def rerun_trial(db: Session, trial_id: int, *, actor: str, reason: str = "") -> 
         action="trial.rerun",
         entity="trial",
         entity_id=trial.id,
-        before={"state": trial.state, "attempt": trial.attempt},
-        after={"new_trial_id": new.id, "attempt": new.attempt, "reason": reason},
+        before=before,
+        after={
+            # "state" only when it moved (awaiting_responses → superseded): a transition
+            **({"state": trial.state} if trial.state != before["state"] else {}),
+            "superseded": True,
+            "new_trial_id": new.id,
+            "attempt": new.attempt,
+            "reason": reason,
+            "session_status": session.status,
+        },
     )
     return new
 
@@ -421,6 +517,24 @@ def reap_stale_runs(db: Session, *, session_id: int | None = None, now: dt.datet
     if reaped:
         db.flush()
     return reaped
+
+
+def experiment_allocation(db: Session, experiment_id: int) -> allocation.Allocation | None:
+    """Who holds each Latin / Williams row of the experiment (None for a design without rows)."""
+    rows = allocation.n_rows(experiments.protocol_of(db, experiment_id))
+    if rows is None:
+        return None
+    codes = {s.id: s.code for s in subjects.list_subjects(db)}
+    held = [
+        (s.id, codes.get(s.subject_id, "?"), s.operator, s.pilot, s.allocation_row, s.status)
+        for s in repo.list_sessions(db, experiment_id)
+    ]
+    return allocation.allocation(rows, held)
+
+
+def virtual_subject_ids(db: Session) -> set[int]:
+    """Subjects who ran a dry run: never offered for a person session."""
+    return repo.virtual_subject_ids(db)
 
 
 def list_sessions(db: Session, experiment_id: int) -> list[ExperimentSession]:

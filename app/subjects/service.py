@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.audit import service as audit
@@ -32,13 +32,15 @@ def get_subject(db: Session, subject_id: int) -> Subject:
 
 
 def get_by_code(db: Session, code: str) -> Subject | None:
-    return db.scalars(select(Subject).where(Subject.code == code)).first()
+    """The subject with this code, ignoring case (``s01`` finds ``S01``)."""
+    return db.scalars(select(Subject).where(func.lower(Subject.code) == code.lower())).first()
 
 
 def _check_code_free(db: Session, code: str, *, except_id: int | None = None) -> None:
     existing = get_by_code(db, code)
     if existing is not None and existing.id != except_id:
-        raise Conflict(f"a subject with code {code!r} already exists", field="code")
+        same = "" if existing.code == code else f" (codes are unique ignoring case: {existing.code!r} exists)"
+        raise Conflict(f"a subject with code {code!r} already exists{same}", field="code")
 
 
 def _apply_consent(subject: Subject, consent: Consent) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
 
 _STRICT = ConfigDict(extra="forbid")
 TrialId = Field(ge=1, le=2**31 - 1)
@@ -39,6 +39,11 @@ class TabletAnswer(BaseModel):
     criterion: str | None = Field(default=None, min_length=1, max_length=40)
     reference_label: str | None = Field(default=None, pattern=r"^[A-Z]$")
     judgement: Literal["heavier", "same", "lighter"] | None = None
+    answered_at: AwareDatetime | None = Field(
+        default=None,
+        description="when the subject tapped (the tablet's clock, with its offset); kept within the trial's "
+        "times: not before its run ended, not after the upload",
+    )
 
 
 class TabletUndo(BaseModel):

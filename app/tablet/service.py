@@ -368,7 +368,7 @@ def submit_tablet_answer(
     trial = _own_trial(db, session_id, body["trial_id"])
     protocol = sessions.protocol_of_session(db, sessions.get_session(db, session_id))
     answer = _api_body(protocol, body)
-    return responses.submit_answer(db, trial.id, answer, key=key, actor=actor)
+    return responses.submit_answer(db, trial.id, answer, key=key, actor=actor, answered_at=body.get("answered_at"))
 
 
 def retract_tablet_answer(db: Session, session_id: int, trial_id: int, *, key: str, actor: str) -> None:

@@ -190,7 +190,8 @@
     var prompt = view.prompts[0];
     var raw = button.dataset.value;
     var value = prompt.kind === "weight_judgement" ? raw : parseInt(raw, 10);
-    var body = { trial_id: view.trial.id, kind: prompt.kind };
+    // The tap time goes with the answer: an offline tablet uploads it later (the server bounds it).
+    var body = { trial_id: view.trial.id, kind: prompt.kind, answered_at: new Date().toISOString() };
     if (prompt.kind === "weight_judgement") {
       body.reference_label = prompt.reference_label;
       body.judgement = value;

@@ -93,7 +93,7 @@ def test_unknown_ids_are_404(api):
 
 
 def _subject(api, code="S01"):
-    r = api.post("/api/v1/subjects", json={"code": code})
+    r = api.post("/api/v1/subjects", json={"code": code, "consent": {"by": "test"}})
     assert r.status_code == 201, r.text
     return r.json()["id"]
 

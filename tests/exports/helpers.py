@@ -94,7 +94,7 @@ def fabricate_study(
     from app.sessions import service as sessions
     from app.sessions.schemas import SessionCreate
     from app.subjects import service as subjects
-    from app.subjects.schemas import SubjectCreate
+    from app.subjects.schemas import Consent, SubjectCreate
 
     doc = protocol or tiny_protocol()
     with database.unit_of_work() as db:
@@ -108,7 +108,9 @@ def fabricate_study(
         exp_id = exp.id
         for i in range(n_subjects):
             code = f"{code_prefix}{i + 1:02d}"
-            subj = subjects.get_by_code(db, code) or subjects.create_subject(db, SubjectCreate(code=code), actor="test")
+            subj = subjects.get_by_code(db, code) or subjects.create_subject(
+                db, SubjectCreate(code=code, consent=Consent(by="test")), actor="test"
+            )
             sess = sessions.create_session(db, exp_id, SessionCreate(subject_id=subj.id), actor="test")
             for trial in srepo.trials_of(db, sess.id):
                 trial.state = "awaiting_responses"

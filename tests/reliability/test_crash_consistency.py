@@ -24,7 +24,7 @@ from app.sessions import service as sessions
 from app.sessions.models import ExperimentSession, Trial
 from app.sessions.schemas import SessionCreate
 from app.subjects import service as subjects
-from app.subjects.schemas import SubjectCreate
+from app.subjects.schemas import Consent, SubjectCreate
 from tests.sessions.helpers import small_protocol
 from tests.support.server import LiveServer
 
@@ -61,7 +61,7 @@ def _seed(database_url: str) -> tuple[str, list[int]]:
             s, ExperimentCreate(name="crash", protocol=Protocol.model_validate(doc)), actor="crash", owner_id=user.id
         )
         for i in range(N_CLIENTS):
-            subj = subjects.create_subject(s, SubjectCreate(code=f"C{i:02d}"), actor="test")
+            subj = subjects.create_subject(s, SubjectCreate(code=f"C{i:02d}", consent=Consent(by="test")), actor="test")
             session_ids.append(sessions.create_session(s, e.id, SessionCreate(subject_id=subj.id), actor="test").id)
     db.dispose()
     return token, session_ids

@@ -95,7 +95,7 @@ def test_rig_faults_fault_the_trial_keep_its_samples_and_the_server_carries_on(u
     http, port, server = udp_server
     e = http.post("/api/v1/experiments", json={"name": "udp", "protocol": small_protocol(trial_duration_s=DURATION_S)})
     assert e.status_code == 201, e.text
-    subject = http.post("/api/v1/subjects", json={"code": "U01"}).json()
+    subject = http.post("/api/v1/subjects", json={"code": "U01", "consent": {"by": "test"}}).json()
     s = http.post(
         f"/api/v1/experiments/{e.json()['id']}/sessions", json={"subject_id": subject["id"], "operator": "person"}
     )

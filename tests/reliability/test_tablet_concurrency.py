@@ -37,7 +37,7 @@ def test_tablet_answers_beside_experimenter_writes_never_stall(database, databas
         api = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {token}"}, timeout=30)
         doc = small_protocol(instruments={"maneuverability": True, "performance": {"criteria": CRITERIA}})
         e = api.post("/api/v1/experiments", json={"name": "conc", "protocol": doc}).json()
-        subject = api.post("/api/v1/subjects", json={"code": "T01"}).json()
+        subject = api.post("/api/v1/subjects", json={"code": "T01", "consent": {"by": "test"}}).json()
         s = api.post(f"/api/v1/experiments/{e['id']}/sessions", json={"subject_id": subject["id"]}).json()
         trial_id = s["trials"][0]["id"]
         assert api.post(f"/api/v1/trials/{trial_id}/run").status_code == 202

@@ -35,7 +35,7 @@ from app.sessions.models import ExperimentSession, Trial
 from app.sessions.runner import run_trial_now
 from app.sessions.schemas import SessionCreate
 from app.subjects import service as subjects
-from app.subjects.schemas import SubjectCreate
+from app.subjects.schemas import Consent, SubjectCreate
 from tests.sessions.helpers import small_protocol
 
 ANSWERS = {
@@ -45,14 +45,16 @@ ANSWERS = {
 }
 OTHER_BODY = {"kind": "maneuverability", "value": 3}
 # One step: state → the states a trial may move to. A trial never leaves "complete" or
-# "faulted" (a re-run supersedes it and keeps its state). Each audited transition must be
-# one step; states observed between rules (a rule may take several steps) must be reachable.
+# "faulted" (a re-run supersedes it and keeps its state); one re-run while awaiting
+# responses becomes "superseded". Each audited transition must be one step; states
+# observed between rules (a rule may take several steps) must be reachable.
 STEP = {
     "pending": {"running"},
     "running": {"awaiting_responses", "faulted", "complete"},
-    "awaiting_responses": {"complete"},
+    "awaiting_responses": {"complete", "superseded"},
     "faulted": set(),
     "complete": set(),
+    "superseded": set(),
 }
 
 
@@ -81,7 +83,7 @@ def _seed(db: Database) -> int:
         e = experiments.create_experiment(
             s, ExperimentCreate(name="machine", protocol=Protocol.model_validate(doc)), actor="test"
         )
-        subject = subjects.create_subject(s, SubjectCreate(code="M01"), actor="test")
+        subject = subjects.create_subject(s, SubjectCreate(code="M01", consent=Consent(by="test")), actor="test")
         return sessions.create_session(s, e.id, SessionCreate(subject_id=subject.id), actor="test").id
 
 
@@ -198,6 +200,23 @@ class TrialLifecycle(RuleBasedStateMachine):
             new_id = new.id
         _session, after = self.current()
         assert after.id == new_id and after.state == "pending" and after.attempt == trial.attempt + 1
+
+    def rerunnable_complete(self) -> int | None:
+        with self.db.unit_of_work(write=False) as s:
+            trial = sessions.rerunnable_complete(s, sessions.get_session(s, self.session_id))
+            return None if trial is None else trial.id
+
+    @precondition(lambda self: self.rerunnable_complete() is not None)
+    @rule()
+    def rerun_completed(self):
+        """A mis-tap on the last answer: the latest completed trial is run again."""
+        trial_id = self.rerunnable_complete()
+        with self.db.unit_of_work() as s:
+            new = sessions.rerun_trial(s, trial_id, actor=ACTOR, reason="mis-tap")
+            new_id, slot = new.id, new.slot
+        session, after = self.current()
+        assert after.id == new_id and after.state == "pending" and session.current_slot == slot
+        assert session.status == "running"
 
     @precondition(lambda self: self.current_state() == "awaiting_responses")
     @rule(name=st.sampled_from(sorted(ANSWERS)))

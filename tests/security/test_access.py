@@ -116,7 +116,7 @@ def test_subjects_are_a_lab_register_with_their_records_restricted(lab, app):
     assert c["vera"].patch(f"/api/v1/subjects/{sid}", json={"age": 30}).status_code == 403
     assert c["root"].get(f"/api/v1/subjects/{sid}").json()["notes"] == "left knee surgery"
     # a subject bob registers is his to read and change
-    mine = c["bob"].post("/api/v1/subjects", json={"code": "B01", "notes": "bob's"}).json()
+    mine = c["bob"].post("/api/v1/subjects", json={"code": "B01", "notes": "bob's", "consent": {"by": "test"}}).json()
     assert mine["notes"] == "bob's" and c["alice"].get(f"/api/v1/subjects/{mine['id']}").json()["notes"] is None
 
 

@@ -246,12 +246,12 @@ def world(settings, database):
         a = make_session(api, protocol=small_protocol(), code="A01", name="A")
         _, ta = current(api, a["id"])
         run(api, ta["id"])
-        b_subject = api.post("/api/v1/subjects", json={"code": "B01"}).json()
+        b_subject = api.post("/api/v1/subjects", json={"code": "B01", "consent": {"by": "test"}}).json()
         b = api.post(f"/api/v1/experiments/{a['experiment_id']}/sessions", json={"subject_id": b_subject["id"]}).json()
         _, tb = current(api, b["id"])
         run(api, tb["id"])
         # C: the session the matrix acts on (abandon, pause, ...), so A and B stay open for their tablets
-        c_subject = api.post("/api/v1/subjects", json={"code": "C01"}).json()
+        c_subject = api.post("/api/v1/subjects", json={"code": "C01", "consent": {"by": "test"}}).json()
         c = api.post(f"/api/v1/experiments/{a['experiment_id']}/sessions", json={"subject_id": c_subject["id"]}).json()
         spare_experiment = api.post("/api/v1/experiments", json={"name": "spare", "preset": "rahman2011-exp1"}).json()
         for username in ("view", "spare"):

@@ -19,7 +19,7 @@ def make_session(api, *, protocol=None, preset=None, code="S01", name="E"):
     body = {"name": name, "preset": preset} if preset else {"name": name, "protocol": protocol or small_protocol()}
     e = api.post("/api/v1/experiments", json=body)
     assert e.status_code == 201, e.text
-    s = api.post("/api/v1/subjects", json={"code": code})
+    s = api.post("/api/v1/subjects", json={"code": code, "consent": {"by": "test"}})
     assert s.status_code == 201, s.text
     r = api.post(f"/api/v1/experiments/{e.json()['id']}/sessions", json={"subject_id": s.json()["id"]})
     assert r.status_code == 201, r.text

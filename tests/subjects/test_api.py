@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import pytest
+from sqlalchemy.exc import IntegrityError
+
+from app.subjects.models import Subject
 
 
 def test_register_list_edit_consent(api):
@@ -47,3 +50,26 @@ def test_duplicate_code_and_unknown_ids(api):
     assert api.get(f"/api/v1/subjects/{a['id']}").json()["code"] == "S01"
     assert api.get("/api/v1/subjects/4242").status_code == 404
     assert api.patch("/api/v1/subjects/4242", json={"age": 3}).status_code == 404
+
+
+def test_codes_are_unique_ignoring_case(api, database):
+    first = api.post("/api/v1/subjects", json={"code": "S01"}).json()
+    r = api.post("/api/v1/subjects", json={"code": "s01"})
+    assert r.status_code == 409 and "'S01' exists" in r.json()["detail"]
+    other = api.post("/api/v1/subjects", json={"code": "S02"}).json()
+    assert api.patch(f"/api/v1/subjects/{other['id']}", json={"code": "s01"}).status_code == 409
+    # a subject may change the case of its own code
+    assert api.patch(f"/api/v1/subjects/{first['id']}", json={"code": "s01"}).status_code == 200
+    # the database refuses it too, whatever writes (the index on lower(code), both backends)
+    db = database.session(write=True)
+    try:
+        db.add(Subject(code="s02", notes=""))
+        try:
+            db.flush()
+            raised = False
+        except IntegrityError:
+            raised = True
+        assert raised
+    finally:
+        db.rollback()
+        db.close()
