@@ -80,7 +80,9 @@ def tap_time(trial: Trial, answered_at: dt.datetime | None, now: dt.datetime) ->
     if answered_at is None:
         return now
     earliest = trial.ended_at or trial.started_at or now
-    return min(max(answered_at.astimezone(dt.UTC), earliest), now)
+    # Compared as they come (aware datetimes compare across offsets); converted once in
+    # range, so "0001-01-01T00:00+01:00" cannot overflow on the way.
+    return min(max(answered_at, earliest), now).astimezone(dt.UTC)
 
 
 def submit_answer(

@@ -46,7 +46,7 @@ class Api:
             else {"name": "Exp 1", "preset": "rahman2011-exp1"}
         )
         e = self.post("/api/v1/experiments", body)
-        subjects = [self.post("/api/v1/subjects", {"code": code}) for code in codes]
+        subjects = [self.post("/api/v1/subjects", {"code": code, "consent": {"by": "test"}}) for code in codes]
         return self.post(f"/api/v1/experiments/{e['id']}/sessions", {"subject_id": subjects[0]["id"]})
 
     def current(self, session_id: int) -> tuple[dict, dict | None]:

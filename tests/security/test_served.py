@@ -100,7 +100,7 @@ def test_no_pairing_token_reaches_the_access_log(database_url, tmp_path):
         auth = {"Authorization": f"Bearer {token}"}
         status, experiment = _post(server.url + "/api/v1/experiments", {"name": "E", "preset": "rahman2011-exp1"}, auth)
         assert status == 201, experiment
-        status, subject = _post(server.url + "/api/v1/subjects", {"code": "S01"}, auth)
+        status, subject = _post(server.url + "/api/v1/subjects", {"code": "S01", "consent": {"by": "test"}}, auth)
         status, session = _post(
             server.url + f"/api/v1/experiments/{experiment['id']}/sessions", {"subject_id": subject["id"]}, auth
         )

@@ -17,7 +17,7 @@ def test_an_offline_answer_keeps_the_tap_time_and_the_export_carries_it(app, api
     s, t = started_session(api)
     trial = api.get(f"/api/v1/trials/{t['id']}").json()
     ended = _at(trial["ended_at"])
-    tapped = ended + dt.timedelta(milliseconds=1500)  # tapped offline, uploaded later
+    tapped = ended + dt.timedelta(milliseconds=1)  # tapped offline, uploaded later
     tablet = paired_tablet(app, api, s["id"])
     body = {"trial_id": t["id"], "kind": "maneuverability", "value": 1, "answered_at": tapped.isoformat()}
     assert tablet.answer(body, key="offline-1").status_code == 201
@@ -34,14 +34,14 @@ def test_a_tap_time_outside_the_trial_is_kept_within_it(app, api):
     s, t = started_session(api)
     ended = _at(api.get(f"/api/v1/trials/{t['id']}").json()["ended_at"])
     tablet = paired_tablet(app, api, s["id"])
-    early = {"trial_id": t["id"], "kind": "maneuverability", "value": 1, "answered_at": "2000-01-01T00:00:00Z"}
+    early = {"trial_id": t["id"], "kind": "maneuverability", "value": 1, "answered_at": "0001-01-01T00:00:00+01:00"}
     assert tablet.answer(early, key="skewed-clock").status_code == 201
     late = {
         "trial_id": t["id"],
         "kind": "weight_judgement",
         "reference_label": "A",
         "judgement": "lighter",
-        "answered_at": "2999-01-01T00:00:00+00:00",
+        "answered_at": "9999-12-31T23:59:59-01:00",
     }
     assert tablet.answer(late, key="future-clock").status_code == 201
     first, second = api.get(f"/api/v1/trials/{t['id']}").json()["responses"]
