@@ -2,8 +2,10 @@
 
 Session states: scheduled → running ↔ paused → complete, or → abandoned from any open state.
 Trial states: pending → running → awaiting_responses → complete, or running → faulted;
-a faulted (or spoiled) trial is re-run as a new attempt and the old one is kept,
-marked superseded. The session's ``current_slot`` points at the slot being worked on.
+a faulted or spoiled trial (or the latest completed one, with a reason) is re-run as a
+new attempt and the old one is kept, marked superseded (its state ``superseded`` if it
+was still awaiting responses). The session's ``current_slot`` points at the slot being
+worked on. Sessions hold a counterbalancing row as ``app.sessions.allocation`` says.
 """
 
 from __future__ import annotations
@@ -331,14 +333,12 @@ def complete_trial(db: Session, session: ExperimentSession, trial: Trial) -> Non
 def rerunnable_complete(db: Session, session: ExperimentSession) -> Trial | None:
     """The completed trial that may be re-run now: the latest one, while nothing after it
     has been run (a re-run must not change the order the later trials were run in)."""
-    if session.status == "abandoned":
+    if session.status == "abandoned" or session.current_slot == 0:
         return None
     if session.status != "complete":
         current = repo.latest_attempt(db, session.id, session.current_slot)
-        if current is None or current.state != "pending" or session.current_slot == 0:
+        if current is None or current.state != "pending":
             return None
-    if session.current_slot == 0:
-        return None
     previous = repo.latest_attempt(db, session.id, session.current_slot - 1)
     if previous is None or previous.state != "complete" or previous.superseded:
         return None
