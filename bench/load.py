@@ -98,7 +98,7 @@ def seed_study(url: str, data_dir: Path) -> tuple[str, list[int], list[str]]:
     from app.sessions import service as sessions
     from app.sessions.schemas import SessionCreate
     from app.subjects import service as subjects
-    from app.subjects.schemas import SubjectCreate
+    from app.subjects.schemas import Consent, SubjectCreate
     from app.tablet import service as tablets
 
     upgrade(url)
@@ -114,14 +114,18 @@ def seed_study(url: str, data_dir: Path) -> tuple[str, list[int], list[str]]:
             )
             ids = []
             for i in range(N_SUBJECTS):
-                subject = subjects.create_subject(s, SubjectCreate(code=f"L{i + 1:02d}"), actor="bench")
+                subject = subjects.create_subject(
+                    s, SubjectCreate(code=f"L{i + 1:02d}", consent=Consent(by="test")), actor="bench"
+                )
                 ids.append(sessions.create_session(s, e.id, SessionCreate(subject_id=subject.id), actor="bench").id)
             burst = experiments.create_experiment(
                 s, ExperimentCreate(name="Burst study", protocol=protocol), actor="bench", owner_id=user.id
             )
             devices = []
             for i in range(N_BURST_TABLETS):
-                subject = subjects.create_subject(s, SubjectCreate(code=f"B{i + 1:03d}"), actor="bench")
+                subject = subjects.create_subject(
+                    s, SubjectCreate(code=f"B{i + 1:03d}", consent=Consent(by="test")), actor="bench"
+                )
                 sid = sessions.create_session(s, burst.id, SessionCreate(subject_id=subject.id), actor="bench").id
                 _p, pairing_token, _code = tablets.create_pairing(s, sid, actor="bench")
                 _d, device_token = tablets.exchange_token(s, pairing_token, "bench", "127.0.0.1", settings=settings)

@@ -43,6 +43,7 @@ class SessionRow:
     n_slots: int
     started_at: dt.datetime | None
     ended_at: dt.datetime | None
+    pilot: bool = False
 
     @property
     def percent(self) -> int:
@@ -65,6 +66,7 @@ def session_rows(db: Session, experiment_id: int) -> list[SessionRow]:
             len(s.schedule["slots"]),
             s.started_at,
             s.ended_at,
+            s.pilot,
         )
         for s in sessions
     ]
@@ -147,6 +149,8 @@ class RunnerView:
     tablet: TabletStatus
     dry_run_active: bool
     rig_live: bool = False
+    # The latest completed trial, while it may still be re-run (nothing after it has run).
+    rerunnable_complete: Trial | None = None
     now: dt.datetime = field(default_factory=utcnow)
 
     @property
@@ -278,4 +282,5 @@ def runner_view(
         tablet=tablet_status(db, session.id),
         dry_run_active=dry_run_active,
         rig_live=trial is not None and trial.state == "running" and live.is_live(data_dir, trial.id),
+        rerunnable_complete=sessions.rerunnable_complete(db, session),
     )

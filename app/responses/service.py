@@ -9,6 +9,7 @@ tablet's undo) marks the latest answer of an open trial retracted; its key stays
 
 from __future__ import annotations
 
+import datetime as dt
 import hashlib
 import json
 from dataclasses import dataclass
@@ -65,8 +66,30 @@ def _replay(existing: Response, trial: Trial, digest: str) -> StoredAnswer:
     return StoredAnswer(existing, replayed=True)
 
 
-def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: str, actor: str) -> StoredAnswer:
-    """Store one answer for a trial, or return the first result for a repeated key."""
+def tap_time(trial: Trial, answered_at: dt.datetime | None, now: dt.datetime) -> dt.datetime:
+    """When the answer was given: the tablet's tap time, kept between the end of the
+    trial's run and now (a tablet's clock may be off); now when none was sent."""
+    if answered_at is None:
+        return now
+    earliest = trial.ended_at or trial.started_at or now
+    # Compared as they come (aware datetimes compare across offsets); converted once in
+    # range, so "0001-01-01T00:00+01:00" cannot overflow on the way.
+    return min(max(answered_at, earliest), now).astimezone(dt.UTC)
+
+
+def submit_answer(
+    db: Session,
+    trial_id: int,
+    answer: dict[str, Any],
+    *,
+    key: str,
+    actor: str,
+    answered_at: dt.datetime | None = None,
+) -> StoredAnswer:
+    """Store one answer for a trial, or return the first result for a repeated key.
+
+    ``answered_at``: when the subject gave it (an offline tablet uploads later), see `tap_time`.
+    """
     trial = sessions.get_trial(db, trial_id, for_update=True)
     digest = payload_sha256(answer)
     existing = _find_by_key(db, trial.session_id, key)
@@ -96,6 +119,9 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
         judgement=answer.get("judgement", answer.get("heavier")),
         actor=actor,
     )
+    now = utcnow()
+    response.created_at = now
+    response.answered_at = tap_time(trial, answered_at, now)
     if db.get_bind().dialect.name == "sqlite":
         # SQLite writers take turns from BEGIN IMMEDIATE on (app.db.WriterGate), so no
         # other transaction can have stored this key since _find_by_key looked: insert
@@ -118,7 +144,7 @@ def submit_answer(db: Session, trial_id: int, answer: dict[str, Any], *, key: st
         action="response.create",
         entity="response",
         entity_id=response.id,
-        after={"trial_id": trial.id, "key": key, **answer},
+        after={"trial_id": trial.id, "key": key, **answer, "answered_at": response.answered_at},
     )
     if instruments_done(protocol, trial, [*previous, response]):
         sessions.complete_trial(db, session, trial)

@@ -2,10 +2,12 @@
 
 Session states: scheduled → running ↔ paused → complete, or → abandoned from any open state.
 Trial states: pending → running → awaiting_responses → complete, or running → faulted;
-a faulted (or spoiled) trial is re-run as a new attempt and the old one is kept,
-marked superseded. An adaptive condition whose run has finished leaves its remaining
-slots pending → skipped (never run). The session's ``current_slot`` points at the slot
-being worked on; it passes over skipped slots.
+a faulted or spoiled trial (or the latest completed one, with a reason) is re-run as a
+new attempt and the old one is kept, marked superseded (its state ``superseded`` if it
+was still awaiting responses). An adaptive condition whose run has finished leaves its
+remaining slots pending → skipped (never run). The session's ``current_slot`` points at
+the slot being worked on; it passes over skipped slots. Sessions hold a counterbalancing
+row as ``app.sessions.allocation`` says.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from sqlalchemy.orm import Session
 from app.audit import service as audit
 from app.config import get_settings
 from app.db import utcnow
-from app.errors import Conflict, NotFound
+from app.errors import Conflict, Invalid, NotFound
 from app.experiments import service as experiments
 from app.protocols import (
     Protocol,
@@ -31,8 +33,8 @@ from app.protocols import (
     schedule_sha256,
     trial_complete,
 )
+from app.sessions import allocation, spool
 from app.sessions import repository as repo
-from app.sessions import spool
 from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 from app.sessions.schemas import Metrics, ResponsePublic, SessionCreate, SessionPublic, TrialPublic
 from app.subjects import service as subjects
@@ -72,6 +74,7 @@ class PreparedSchedule:
     subject_id: int
     protocol: dict[str, Any]
     subject_index: int
+    square_index: int
     seed: int
     schedule: Schedule
 
@@ -93,9 +96,21 @@ def prepare_schedule(db: Session, experiment_id: int, subject_id: int | None) ->
         return None
     protocol = Protocol.model_validate(experiment.protocol)
     subject_index = repo.count_sessions(db, experiment.id)
+    square_index = _square_index(db, experiment.id, protocol, subject_index)
     seed = derive_session_seed(protocol.order.seed, subject.code, subject_index)
-    schedule = build_schedule(protocol, seed, subject_index=subject_index)
-    return PreparedSchedule(experiment.id, subject.id, dict(experiment.protocol), subject_index, seed, schedule)
+    schedule = build_schedule(protocol, seed, subject_index=square_index)
+    return PreparedSchedule(
+        experiment.id, subject.id, dict(experiment.protocol), subject_index, square_index, seed, schedule
+    )
+
+
+def _square_index(db: Session, experiment_id: int, protocol: Protocol, subject_index: int) -> int:
+    """The Latin / Williams row the next session's schedule uses (`app.sessions.allocation`);
+    without a square, the subject index."""
+    rows = allocation.n_rows(protocol)
+    if rows is None:
+        return subject_index
+    return allocation.next_row(rows, repo.held_rows(db, experiment_id))
 
 
 def create_session(
@@ -117,17 +132,24 @@ def create_session(
     if repo.find_session(db, experiment.id, subject.id) is not None:
         raise Conflict(f"subject {subject.code} already has a session in this experiment", field="subject_id")
     protocol = Protocol.model_validate(experiment.protocol)
+    consent_waived = _check_consent(db, protocol, subject, data)
     subject_index = repo.count_sessions(db, experiment.id)
     seed = derive_session_seed(protocol.order.seed, subject.code, subject_index)
+    # The square's row comes from the allocation over real subjects; a dry run or a
+    # pilot rehearses the row the next real subject will get without taking it.
+    square_index = _square_index(db, experiment.id, protocol, subject_index)
+    allocation_row = None
+    if allocation.n_rows(protocol) is not None and allocation.holds_row(data.operator, data.pilot):
+        allocation_row = square_index
     if (
         prepared is not None
-        and (prepared.experiment_id, prepared.subject_id, prepared.subject_index, prepared.seed)
-        == (experiment.id, subject.id, subject_index, seed)
+        and (prepared.experiment_id, prepared.subject_id, prepared.subject_index, prepared.square_index, prepared.seed)
+        == (experiment.id, subject.id, subject_index, square_index, seed)
         and prepared.protocol == experiment.protocol
     ):
         schedule = prepared.schedule
     else:
-        schedule = build_schedule(protocol, seed, subject_index=subject_index)
+        schedule = build_schedule(protocol, seed, subject_index=square_index)
     conditions = {c.key: c for c in protocol.conditions()}
     session = ExperimentSession(
         experiment_id=experiment.id,
@@ -139,6 +161,9 @@ def create_session(
         status="scheduled",
         current_slot=0,
         operator=data.operator,
+        pilot=data.pilot,
+        allocation_row=allocation_row,
+        consent_waived=consent_waived,
         created_by=actor,
     )
     db.add(session)
@@ -171,9 +196,34 @@ def create_session(
             "seed": seed,
             "schedule_sha256": session.schedule_sha256,
             "operator": data.operator,
+            "pilot": data.pilot,
+            "allocation_row": allocation_row,
+            "consent_at": subject.consent_at,
+            "consent_waived": consent_waived,
         },
     )
     return session
+
+
+def _check_consent(db: Session, protocol: Protocol, subject, data: SessionCreate) -> bool:
+    """A person session needs the subject's recorded consent, unless the protocol waives it
+    (returns whether it was waived); and a dry run's virtual subject never runs as a person."""
+    if data.operator != "person":
+        return False
+    if repo.is_virtual_subject(db, subject.id):
+        raise Conflict(
+            f"subject {subject.code} is a virtual subject (it ran a dry run): choose a real subject for a person session",
+            field="subject_id",
+        )
+    if subject.consent_at is not None:
+        return False
+    if protocol.consent_required:
+        raise Conflict(
+            f"subject {subject.code} has no recorded consent: record it on the subject's page first "
+            "(or use a protocol with consent_required: false)",
+            field="subject_id",
+        )
+    return True
 
 
 def _metrics(trial: Trial) -> Metrics | None:
@@ -219,6 +269,9 @@ def session_public(db: Session, session: ExperimentSession) -> SessionPublic:
         subject_code=subject.code,
         subject_index=session.subject_index,
         operator=session.operator,
+        pilot=session.pilot,
+        allocation_row=session.allocation_row,
+        consent_waived=session.consent_waived,
         seed=session.seed,
         status=session.status,
         current_slot=session.current_slot,
@@ -394,16 +447,60 @@ def skip_rest_of_condition(
     return len(skipped)
 
 
+def rerunnable_complete(db: Session, session: ExperimentSession) -> Trial | None:
+    """The completed trial that may be re-run now: the latest one, while nothing after it
+    has been run (a re-run must not change the order the later trials were run in)."""
+    if session.status == "abandoned" or session.current_slot == 0:
+        return None
+    if session.status != "complete":
+        current = repo.latest_attempt(db, session.id, session.current_slot)
+        if current is None or current.state != "pending":
+            return None
+    previous = repo.latest_attempt(db, session.id, session.current_slot - 1)
+    if previous is None or previous.state != "complete" or previous.superseded:
+        return None
+    return None if repo.run_after(db, session.id, previous.slot) else previous
+
+
 def rerun_trial(db: Session, trial_id: int, *, actor: str, reason: str = "") -> Trial:
-    """A faulted or spoiled trial gets a new attempt; the old one is kept, superseded."""
+    """A new attempt of a trial; the old one is kept in the record, superseded, with its answers.
+
+    A faulted or spoiled (awaiting responses) current trial can be re-run; so can the
+    latest completed trial while no later one has been run (a mis-tap on its last
+    answer), with a reason: the session goes back to its slot and, if it had ended,
+    is running again.
+    """
     trial = get_trial(db, trial_id, for_update=True)
     session = get_session(db, trial.session_id, for_update=True)
-    _require_open(session)
     reap_stale_runs(db, session_id=session.id)
-    if trial.state not in ("faulted", "awaiting_responses"):
-        raise Conflict(f"trial {trial.id} cannot be re-run: it is {trial.state} (faulted or awaiting_responses only)")
-    _require_current(db, session, trial)
+    before = {"state": trial.state, "attempt": trial.attempt, "session_status": session.status}
+    if trial.superseded:
+        raise Conflict(f"trial {trial.id} is already superseded: re-run its latest attempt")
+    if trial.state == "complete":
+        if session.status == "abandoned":
+            raise Conflict(f"session {session.id} is abandoned")
+        if not reason.strip():
+            raise Invalid("reason", "is required to re-run a completed trial: say what spoiled it")
+        allowed = rerunnable_complete(db, session)
+        if allowed is None or allowed.id != trial.id:
+            raise Conflict(
+                f"trial {trial.id} cannot be re-run: only the latest completed trial can, "
+                "before the next one is run (finish or re-run the current trial first)"
+            )
+        session.current_slot = trial.slot
+        if session.status == "complete":
+            session.status = "running"
+            session.ended_at = None
+    else:
+        _require_open(session)
+        if trial.state not in ("faulted", "awaiting_responses"):
+            raise Conflict(
+                f"trial {trial.id} cannot be re-run: it is {trial.state} (faulted, awaiting_responses or complete only)"
+            )
+        _require_current(db, session, trial)
     trial.superseded = True
+    if trial.state == "awaiting_responses":
+        trial.state = "superseded"  # it no longer awaits anything
     new = Trial(
         session_id=session.id,
         slot=trial.slot,
@@ -422,8 +519,16 @@ def rerun_trial(db: Session, trial_id: int, *, actor: str, reason: str = "") -> 
         action="trial.rerun",
         entity="trial",
         entity_id=trial.id,
-        before={"state": trial.state, "attempt": trial.attempt},
-        after={"new_trial_id": new.id, "attempt": new.attempt, "reason": reason},
+        before=before,
+        after={
+            # "state" only when it moved (awaiting_responses → superseded): a transition
+            **({"state": trial.state} if trial.state != before["state"] else {}),
+            "superseded": True,
+            "new_trial_id": new.id,
+            "attempt": new.attempt,
+            "reason": reason,
+            "session_status": session.status,
+        },
     )
     return new
 
@@ -532,6 +637,24 @@ def reap_stale_runs(db: Session, *, session_id: int | None = None, now: dt.datet
     if reaped:
         db.flush()
     return reaped
+
+
+def experiment_allocation(db: Session, experiment_id: int) -> allocation.Allocation | None:
+    """Who holds each Latin / Williams row of the experiment (None for a design without rows)."""
+    rows = allocation.n_rows(experiments.protocol_of(db, experiment_id))
+    if rows is None:
+        return None
+    codes = {s.id: s.code for s in subjects.list_subjects(db)}
+    held = [
+        (s.id, codes.get(s.subject_id, "?"), s.operator, s.pilot, s.allocation_row, s.status)
+        for s in repo.list_sessions(db, experiment_id)
+    ]
+    return allocation.allocation(rows, held)
+
+
+def virtual_subject_ids(db: Session) -> set[int]:
+    """Subjects who ran a dry run: never offered for a person session."""
+    return repo.virtual_subject_ids(db)
 
 
 def list_sessions(db: Session, experiment_id: int) -> list[ExperimentSession]:

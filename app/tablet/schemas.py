@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AwareDatetime, BaseModel, ConfigDict, Field
 
 _STRICT = ConfigDict(extra="forbid")
 TrialId = Field(ge=1, le=2**31 - 1)
@@ -40,6 +40,11 @@ class TabletAnswer(BaseModel):
     reference_label: str | None = Field(default=None, pattern=r"^[A-Z]$")
     judgement: Literal["heavier", "same", "lighter"] | None = None
     heavier: Literal["first", "second"] | None = Field(default=None, description="interval_judgement: the heavier lift")
+    answered_at: AwareDatetime | None = Field(
+        default=None,
+        description="when the subject tapped (the tablet's clock, with its offset); kept within the trial's "
+        "times: not before its run ended, not after the upload",
+    )
 
 
 class TabletUndo(BaseModel):

@@ -1,7 +1,7 @@
 """power runs: the power analyses of an experiment, their progress and results
 
-Revision ID: 0004_power
-Revises: 0004_psy_wire
+Revision ID: 0006_power
+Revises: 0005_stimulus
 Create Date: 2026-12-17 20:09:44.369294
 """
 
@@ -14,8 +14,8 @@ from sqlalchemy.dialects import postgresql  # noqa: F401
 
 import app.db
 
-revision = "0004_power"
-down_revision = "0004_psy_wire"
+revision = "0006_power"
+down_revision = "0005_stimulus"
 branch_labels = None
 depends_on = None
 

@@ -4,8 +4,8 @@ An adaptive protocol's trial stores what it presents (the level, track, interval
 reference of its condition's procedure) when it starts running. Existing trials get
 none: their protocols have no adaptive instrument.
 
-Revision ID: 0004_psy_wire
-Revises: 0004_relb
+Revision ID: 0005_stimulus
+Revises: 0004_audit
 Create Date: 2026-12-17 20:10:00
 """
 
@@ -16,8 +16,8 @@ from alembic import op
 from sqlalchemy import Text
 from sqlalchemy.dialects import postgresql
 
-revision = "0004_psy_wire"
-down_revision = "0004_relb"
+revision = "0005_stimulus"
+down_revision = "0004_audit"
 branch_labels = None
 depends_on = None
 

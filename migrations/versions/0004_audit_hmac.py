@@ -6,7 +6,7 @@ and the outcome is kept in the chain itself: one `audit.rekey` event after the m
 ones says whether the old chain was whole, or where it was broken (a broken chain is
 carried over as it was, never repaired, so that nothing is hidden by the migration).
 
-Revision ID: 0004_relb
+Revision ID: 0004_audit
 Revises: 0003_sec
 """
 
@@ -27,7 +27,7 @@ from sqlalchemy.dialects import postgresql
 import app.db
 from app.config import get_settings
 
-revision = "0004_relb"
+revision = "0004_audit"
 down_revision = "0003_sec"
 branch_labels = None
 depends_on = None
