@@ -88,7 +88,7 @@ def test_a_bad_request_names_the_field_and_the_rule_and_starts_nothing(api, body
 
 def test_only_a_draft_experiment_is_planned(api):
     eid = _experiment(api)
-    subject = api.post("/api/v1/subjects", json={"code": "S01"}).json()
+    subject = api.post("/api/v1/subjects", json={"code": "S01", "consent": {"by": "test"}}).json()
     assert api.post(f"/api/v1/experiments/{eid}/sessions", json={"subject_id": subject["id"]}).status_code == 201
     r = api.post(f"/api/v1/experiments/{eid}/power", json={})
     assert r.status_code == 409

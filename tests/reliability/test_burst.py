@@ -29,7 +29,7 @@ from app.protocols import Protocol
 from app.sessions import service as sessions
 from app.sessions.schemas import SessionCreate
 from app.subjects import service as subjects
-from app.subjects.schemas import SubjectCreate
+from app.subjects.schemas import Consent, SubjectCreate
 from app.tablet import service as tablets
 from app.tablet.models import TabletDevice
 from app.tablet.security import DEVICE_COOKIE
@@ -56,7 +56,9 @@ def _seed_tablets(database_url: str, n: int) -> list[str]:
                 owner_id=user.id,
             )
             for i in range(n):
-                subject = subjects.create_subject(s, SubjectCreate(code=f"B{i:03d}"), actor="test")
+                subject = subjects.create_subject(
+                    s, SubjectCreate(code=f"B{i:03d}", consent=Consent(by="test")), actor="test"
+                )
                 session = sessions.create_session(s, e.id, SessionCreate(subject_id=subject.id), actor="test")
                 _p, url_token, _code = tablets.create_pairing(s, session.id, actor="burst")
                 _device, device_token = tablets.exchange_token(s, url_token, "burst-test", f"10.0.{i // 250}.{i % 250}")

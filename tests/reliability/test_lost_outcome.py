@@ -50,7 +50,7 @@ conn.execute("ROLLBACK")
 def _setup(api: httpx.Client) -> int:
     doc = small_protocol(trial_duration_s=DURATION, instruments={"maneuverability": True})
     e = api.post("/api/v1/experiments", json={"name": "spool", "protocol": doc}).json()
-    subject = api.post("/api/v1/subjects", json={"code": "S01"}).json()
+    subject = api.post("/api/v1/subjects", json={"code": "S01", "consent": {"by": "test"}}).json()
     s = api.post(f"/api/v1/experiments/{e['id']}/sessions", json={"subject_id": subject["id"]}).json()
     return s["trials"][0]["id"]
 

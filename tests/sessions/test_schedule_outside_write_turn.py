@@ -10,7 +10,7 @@ from tests.support.writes import watching_writes
 
 def test_the_schedule_is_built_outside_the_write_transaction(api, database, monkeypatch):
     e = api.post("/api/v1/experiments", json={"name": "sched", "protocol": small_protocol(repetitions=3)}).json()
-    subject = api.post("/api/v1/subjects", json={"code": "SCH1"}).json()
+    subject = api.post("/api/v1/subjects", json={"code": "SCH1", "consent": {"by": "test"}}).json()
     calls: list[int] = []
     real = service.build_schedule
 
