@@ -233,9 +233,9 @@ def test_existing_sessions_keep_their_rows_and_answers_their_times(empty_databas
 
 
 def test_codes_that_differ_only_in_case_stop_the_upgrade(empty_database_url):
-    """0004 makes codes unique ignoring case; existing s01 / S01 are named, and nothing changes."""
+    """0007 makes codes unique ignoring case; existing s01 / S01 are named, and nothing changes."""
     url = empty_database_url
-    upgrade(url, "0003_sec")
+    upgrade(url, "0006_power")
     engine = create_engine(url)
     with engine.begin() as conn:
         for n, code in enumerate(("S01", "s01", "S02", "P7", "p7"), 1):
@@ -250,7 +250,7 @@ def test_codes_that_differ_only_in_case_stop_the_upgrade(empty_database_url):
     with engine.connect() as conn:
         revision = MigrationContext.configure(conn).get_current_revision()
     engine.dispose()
-    assert revision == "0003_sec"
+    assert revision == "0006_power"
 
 
 def test_upgrades_keep_sessions_trials_and_answers(empty_database_url):

@@ -517,6 +517,17 @@ def within_design(records: list[dict[str, Any]]) -> tuple[list[dict[str, Any]], 
     Mass factors that vary and are fully crossed (Experiment 1's m1 × m2) stay separate
     factors; otherwise (a mass law that sets m1, or an incomplete grid) the mass condition
     is one factor, ``mass``.
+
+    Parameters
+    ----------
+    records : list of dict
+        Observations of one measure (``mass_law``, ``m1_kg``, ``m2_kg``, ``size``, …).
+
+    Returns
+    -------
+    (records, within) : tuple of (list of dict, list of str)
+        The records (with a ``mass`` column when the masses form one factor) and the
+        names of the within factors.
     """
     varying = [k for k in ("mass_law", "m1_kg", "m2_kg") if len({r.get(k) for r in records}) >= 2]
     within = []

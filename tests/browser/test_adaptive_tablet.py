@@ -50,7 +50,7 @@ def test_adaptive_trials_answered_on_the_tablet(live_server, new_context, shot, 
         if rendered:
             assert "two lifts" in said and f"{stimulus['level_kg']:.4g} kg" in said
             assert question(tablet) == "Which lift felt heavier, the first or the second?"
-            assert tablet.locator(".tablet-choice").all_inner_texts() == ["First", "Second"]
+            assert tablet.locator(".tablet-choice").all_inner_texts() == ["The first", "The second"]
             answer = "first" if i % 2 else "second"
             if i == 0:
                 shot(tablet, f"{procedure}-interval")

@@ -201,9 +201,11 @@ def test_fault_rerun_and_dry_run(live_server, new_context, shot):
     experiment_url = page.url
     page.goto(live_server.url + "/subjects")
     page.fill("#code", "S01")
+    page.check("#consent")
     page.click("#register-subject")
     page.wait_for_selector("#subjects >> text=S01")
     page.goto(experiment_url)
+    page.select_option("#subject_id", label="S01")
     page.click("#start-session")
     page.wait_for_url(re.compile(r"/sessions/\d+$"))
     page.click("#run-button")
@@ -251,9 +253,11 @@ def test_live_trace_on_the_paced_simulation(live_server, new_context, shot, monk
     experiment_url = page.url
     page.goto(live_server.url + "/subjects")
     page.fill("#code", "S01")
+    page.check("#consent")
     page.click("#register-subject")
     page.wait_for_selector("#subjects >> text=S01")
     page.goto(experiment_url)
+    page.select_option("#subject_id", label="S01")
     page.click("#start-session")
     page.wait_for_url(re.compile(r"/sessions/\d+$"))
     page.click("#run-button")

@@ -25,6 +25,7 @@ def start_session(page, server, name: str, code: str = "S01") -> str:
     page.click("#register-subject")
     page.wait_for_selector(f"#subjects >> text={code}")
     page.goto(experiment_url)
+    page.select_option("#subject_id", label=code)
     page.click("#start-session")
     page.wait_for_url(re.compile(r"/sessions/\d+$"))
     return experiment_url

@@ -4,8 +4,6 @@ after each answer and its ring, and on a paced rig "Get ready" then "Go" beside 
 
 from __future__ import annotations
 
-import re
-
 from tests.browser.a11y import focus_ring, low_contrast, tab_to
 from tests.browser.test_dashboard import VIEWPORT, login, trial_state
 from tests.browser.test_tablet import LANDSCAPE, PORTRAIT, Api, _pair, _protocol, question, tap
@@ -28,6 +26,7 @@ def test_values_contrast_and_focus(live_server, new_context, shot):
     # A keyboard answer: the ring shows on the choice, then the next question has the focus.
     ring = tab_to(tablet, ".tablet-choice")
     assert ring["style"] != "none" and ring["width"] >= 2 and ring["ratio"] >= 3, ring
+    tablet.wait_for_selector("#tablet:not(.tablet-guard)")  # a new prompt's buttons ignore the first 300 ms
     tablet.keyboard.press("Enter")
     tablet.wait_for_selector(".tablet-criterion:text-is('Motion')")
     focused = focus_ring(tablet)
@@ -85,5 +84,6 @@ def test_go_and_rig_live_on_a_paced_rig(live_server, new_context, shot, monkeypa
     assert float(trace.get_attribute("data-x-max")) >= 3.9
     assert abs(float(trace.get_attribute("data-zero-force")) - float(trace.get_attribute("data-zero-motion"))) < 1
     assert question(tablet) == "How easy and comfortable was it to manipulate the box?"
-    assert re.search(r"awaiting", trial_state(dashboard)["state"])
+    # the runner polls once a second: it says so within a poll of the tablet's question
+    dashboard.wait_for_selector('#trial-state[data-trial-state="awaiting_responses"]', timeout=10_000)
     shot(dashboard, "trace-drawn")
