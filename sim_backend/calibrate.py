@@ -104,7 +104,7 @@ CHAPTER: dict[str, Any] = {
     "perceived_weight_n": 0.052,
 }
 
-# the targets' tolerances (issue 12); the test holds the same bounds
+# the calibration targets' tolerances (docs/sim_backend.md); the test holds the same bounds
 ACCEL_RATIO_TOLERANCE = 0.25
 PLF_RATIO_MAX = 1.0
 SPEARMAN_MIN = 0.8

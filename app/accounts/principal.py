@@ -1,4 +1,4 @@
-"""Who is making a request: a signed-in user, a user's API token, or (issue 4) a paired subject tablet."""
+"""Who is making a request: a signed-in user, a user's API token, or a paired subject tablet."""
 
 from __future__ import annotations
 
@@ -20,8 +20,8 @@ USER_KINDS = frozenset({"user", "token"})
 class Principal:
     """The authenticated caller.
 
-    ``user`` is set for the ``user`` and ``token`` kinds; a ``subject`` principal (added
-    by issue 4, with its own pairing table) carries ``subject_session_id`` instead.
+    ``user`` is set for the ``user`` and ``token`` kinds; a ``subject`` principal (a paired
+    tablet, with its own pairing table) carries ``subject_session_id`` instead.
     """
 
     kind: PrincipalKind
