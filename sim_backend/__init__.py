@@ -8,7 +8,7 @@ Layout (each module imports only those above it):
 - the model: ``params`` (rig parameters, mass laws, stable region), ``kernel`` (the
   compiled step loop), ``controller`` (one step at a time);
 - runs: ``results`` (result objects), ``sources`` (force traces), ``simulate`` (one
-  trial), ``batch`` (many), ``metrics``;
+  trial), ``batch`` (many), ``metrics``, ``fidelity`` (what a trial rendered);
 - virtual subjects: ``boxes``, ``cohort``, ``subjects``;
 - the rig path: ``rig`` (the interface), ``simulated_rig`` and ``udp_rig`` (its
   implementations, ``wire`` the UDP format, ``rig_calibration`` the units),
@@ -21,6 +21,7 @@ from .batch import simulate_batch
 from .boxes import BOXES, Box
 from .cohort import DEFAULT_COHORT, PERFORMANCE_CRITERIA, Cohort
 from .controller import Controller, ServoPlant
+from .fidelity import NOT_ENOUGH_MOTION, Fidelity, FidelityThresholds, estimate_fidelity
 from .metrics import TrialMetrics, trial_metrics
 from .params import (
     AssistParams,
@@ -57,6 +58,10 @@ __all__ = [
     "simulate_batch",
     "TrialMetrics",
     "trial_metrics",
+    "Fidelity",
+    "FidelityThresholds",
+    "NOT_ENOUGH_MOTION",
+    "estimate_fidelity",
     "Controller",
     "ServoPlant",
     "Box",

@@ -1,0 +1,462 @@
+"""Stimulus fidelity of one trial: the dynamics the rig rendered, identified from its stored samples.
+
+The controller commands an object of inertia m1 resisted by μ·m2·g (docs/model.md); what
+the subject feels is the measured force against the measured motion. This module
+identifies that rendered dynamics by least squares, the latency of the slider behind the
+servo model, the velocity tracking error and the loop's late samples, compares them with
+what the protocol commanded and says which figures pass their thresholds
+(docs/rig.md, "Stimulus fidelity"). Pure numpy; nothing here touches a database or a rig.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .params import AssistParams, ConstantMass, ExponentialMass, MassLaw
+from .results import SimResult
+
+__all__ = ["FidelityThresholds", "Fidelity", "estimate_fidelity", "NOT_ENOUGH_MOTION"]
+
+#: The reason given when a trial has too little movement to identify its dynamics
+#: (a motionless or very short trial): the figures are None and the trial is not flagged.
+NOT_ENOUGH_MOTION = "not enough motion to identify"
+
+# Samples enter the fit when the slider moves faster than this many v_eps: there the
+# tanh resistance is saturated (tanh(5) = 0.9999), so it acts as a constant force.
+_MOVING_V_EPS = 5.0
+# Fewer moving samples than this (0.1 s at 1 kHz), or a peak speed below this, and
+# the inertia cannot be told from the resistance.
+_MIN_ROWS = 100
+_MIN_PEAK_SPEED = 0.01  # m/s
+# The latency is searched over this range of lags, s (negative: the slider leads the
+# servo model, which only a mis-set servo_tau or a wrong sign can do).
+_LAG_MIN_S = -0.02
+_LAG_MAX_S = 0.2
+# The exponential's apparent rate is searched within this factor of the commanded rate.
+_RATE_SPAN = 8.0
+_RATE_TOL = 5e-3  # in log(rate): the rate to 0.5 %
+# Width of the moving average (applied twice) that limits the fit to the band of the
+# voluntary movement, s.
+_BAND_S = 0.121
+
+
+@dataclass(frozen=True)
+class FidelityThresholds:
+    """Limits past which a trial's rendered stimulus is flagged (docs/rig.md, "Stimulus fidelity").
+
+    Parameters
+    ----------
+    m1_rel : float, default 0.10
+        Largest relative error of the apparent inertia (and of an exponential law's
+        apparent amplitude), |apparent − commanded| / commanded: the Weber fraction
+        of lifted weight.
+    friction_rel : float, default 0.20
+        Largest relative error of the apparent resistance.
+    latency_ms : float, default 20.0
+        Largest latency of the slider behind the servo model, ms (below the ~25 ms
+        that raise perceived mass by one JND).
+    tracking_rms : float, default 0.01
+        Largest RMS of commanded − measured velocity over the trial, m/s.
+    late_samples : int, default 20
+        Most late or missed samples in a trial.
+    """
+
+    m1_rel: float = 0.10
+    friction_rel: float = 0.20
+    latency_ms: float = 20.0
+    tracking_rms: float = 0.01
+    late_samples: int = 20
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None) -> FidelityThresholds:
+        """Build thresholds from a mapping (a protocol's ``fidelity_thresholds``); missing keys keep their defaults.
+
+        Parameters
+        ----------
+        data : mapping or None
+            Field name to value.
+
+        Returns
+        -------
+        FidelityThresholds
+            The thresholds.
+
+        Raises
+        ------
+        ValueError
+            For an unknown key or a value that is not a positive number, naming the field.
+        """
+        out: dict[str, Any] = {}
+        for key, value in (data or {}).items():
+            if key not in cls.__dataclass_fields__:
+                raise ValueError(f"{key}: not a fidelity threshold")
+            if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+                raise ValueError(f"{key}: must be a number > 0")
+            out[key] = int(value) if key == "late_samples" else float(value)
+        return cls(**out)
+
+    def to_dict(self) -> dict[str, float]:
+        """Return the thresholds as a JSON-friendly dict.
+
+        Returns
+        -------
+        dict
+            Field name to value.
+        """
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+@dataclass(frozen=True)
+class Fidelity:
+    """What the rig rendered in one trial, against what the protocol commanded.
+
+    Parameters
+    ----------
+    apparent_m1_kg : float or None
+        Identified inertia (for an exponential law: its final value), kg.
+    apparent_friction_n : float or None
+        Identified resistance while the slider moves, N.
+    apparent_amplitude_kg, apparent_rate_per_s : float or None
+        Identified amplitude (kg) and rate (1/s) of an exponential law's decay; None for
+        a constant law or an exponential one that never triggered.
+    commanded_m1_kg, commanded_friction_n : float or None
+        What the controller was told to render: m1 (an exponential law's final value,
+        or final + amplitude if it never triggered) and μ·m2·g.
+    latency_ms : float or None
+        How much later the measured velocity follows the commanded one than the servo
+        model (first order, servo_tau) says it should, ms.
+    tracking_rms : float or None
+        RMS of commanded − measured velocity over the trial, m/s.
+    late_samples : int or None
+        Late or missed samples counted by the loop (None: no counts given).
+    flagged : bool
+        Whether a figure passed its threshold.
+    reasons : tuple of str
+        One sentence per figure past its threshold, or `NOT_ENOUGH_MOTION` (which does
+        not flag).
+    """
+
+    apparent_m1_kg: float | None
+    apparent_friction_n: float | None
+    apparent_amplitude_kg: float | None
+    apparent_rate_per_s: float | None
+    commanded_m1_kg: float | None
+    commanded_friction_n: float | None
+    latency_ms: float | None
+    tracking_rms: float | None
+    late_samples: int | None
+    flagged: bool
+    reasons: tuple[str, ...]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the figures as a JSON-safe dict (no NaN or inf: those become None).
+
+        Returns
+        -------
+        dict
+            ``apparent_m1_kg, apparent_friction_n, apparent_amplitude_kg,
+            apparent_rate_per_s, commanded_m1_kg, commanded_friction_n, latency_ms,
+            tracking_rms, late_samples, flagged, reasons`` (reasons a list).
+        """
+        out: dict[str, Any] = {}
+        for key in self.__dataclass_fields__:
+            value = getattr(self, key)
+            if key == "reasons":
+                out[key] = list(value)
+            elif key == "flagged":
+                out[key] = bool(value)
+            elif key == "late_samples":
+                out[key] = None if value is None else int(value)
+            else:
+                out[key] = _finite(value)
+        return out
+
+
+def _finite(value: float | None) -> float | None:
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _lowpass(X: np.ndarray, W: int) -> np.ndarray:
+    """Centred moving average of W samples, applied twice, along axis 0 (valid part only).
+
+    A triangular window of 2·W − 1 samples: −3 dB at about 3.6 Hz for 121 ms.
+    The same linear filter on the force and on every regressor column keeps the
+    model's linear relation exact, so it only chooses the band the fit listens to.
+    """
+    for _ in range(2):
+        c = np.cumsum(X, axis=0)
+        X = np.concatenate([c[W - 1 : W], c[W:] - c[:-W]], axis=0) / W
+    return X
+
+
+def _solve(G: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Normal equations G·x = b, scaled to unit diagonal; None if (nearly) singular."""
+    d = np.diag(G)
+    if not np.all(d > 0):
+        return None
+    s = np.sqrt(d)
+    Gs = G / np.outer(s, s)
+    if np.linalg.cond(Gs) > 1e8:
+        return None
+    return np.linalg.solve(Gs, b / s) / s
+
+
+def _band_samples(params: AssistParams) -> int:
+    return max(1, int(round(_BAND_S / params.dt)))
+
+
+def _min_samples(params: AssistParams) -> int:
+    """Shortest trial with figures: the low-pass's two edges plus `_MIN_ROWS`."""
+    return 2 * (_band_samples(params) - 1) + _MIN_ROWS
+
+
+def _trigger_time(result: SimResult, law: ExponentialMass) -> float | None:
+    """The exponential law's t_on: the first sample whose |vc| exceeds the threshold (docs/model.md)."""
+    vc = result.vc
+    if np.all(np.isfinite(vc)):
+        hit = np.flatnonzero(np.abs(vc) > law.threshold)
+        return float(result.t[hit[0]]) if hit.size else None
+    return result.t_on
+
+
+def _identify(
+    result: SimResult, params: AssistParams, law: MassLaw
+) -> tuple[float, float, float | None, float | None] | None:
+    """(m1 or final, resistance, amplitude, rate) fitted to force = m1(t)·a + c·tanh(v/v_eps).
+
+    a is the central difference of the measured velocity; force and regressors are
+    low-passed alike (`_lowpass`, the band of a voluntary push) and the fit uses the samples where the slider moves.
+    """
+    f, v = result.force, result.v
+    W = _band_samples(params)
+    trim = 2 * (W - 1)
+    if f.size < _min_samples(params) or not (np.all(np.isfinite(f)) and np.all(np.isfinite(v))):
+        return None
+    if not np.max(np.abs(v)) >= _MIN_PEAK_SPEED:
+        return None
+    half = trim // 2
+    rows = np.abs(v[half : v.size - half]) > _MOVING_V_EPS * params.v_eps
+    if np.count_nonzero(rows) < _MIN_ROWS:
+        return None
+    a = np.gradient(v, params.dt)
+    base = _lowpass(np.column_stack([a, np.tanh(v / params.v_eps), f]), W)[rows]
+    G2 = base.T @ base  # [a, r, f] x [a, r, f]
+    t_on = _trigger_time(result, law) if isinstance(law, ExponentialMass) else None
+    if t_on is None or law.amplitude == 0.0 or law.rate == 0.0:
+        sol = _solve(G2[:2, :2], G2[:2, 2])
+        if sol is None:
+            return None
+        return float(sol[0]), float(sol[1]), None, None
+    since = np.maximum(result.t - t_on, 0.0)
+
+    def fit_at(log_rate: float) -> tuple[np.ndarray, float] | None:
+        # variable projection: at a given rate the model is linear in (final,
+        # amplitude, resistance); only the decay column changes with the rate
+        col = _lowpass((a * np.exp(-math.exp(log_rate) * since))[:, None], W)[rows, 0]
+        cb = col @ base
+        G = np.array([[G2[0, 0], cb[0], G2[0, 1]], [cb[0], col @ col, cb[1]], [G2[0, 1], cb[1], G2[1, 1]]])
+        b = np.array([G2[0, 2], cb[2], G2[1, 2]])
+        sol = _solve(G, b)
+        if sol is None:
+            return None
+        return sol, float(G2[2, 2] - 2.0 * sol @ b + sol @ G @ sol)
+
+    def cost(log_rate: float) -> float:
+        fit = fit_at(log_rate)
+        return math.inf if fit is None else fit[1]
+
+    # golden-section search of the rate on a log scale
+    lo, hi = math.log(law.rate / _RATE_SPAN), math.log(law.rate * _RATE_SPAN)
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+    c1, c2 = cost(x1), cost(x2)
+    while hi - lo > _RATE_TOL:
+        if c1 <= c2:
+            hi, x2, c2 = x2, x1, c1
+            x1 = hi - g * (hi - lo)
+            c1 = cost(x1)
+        else:
+            lo, x1, c1 = x1, x2, c2
+            x2 = lo + g * (hi - lo)
+            c2 = cost(x2)
+    best = 0.5 * (lo + hi)
+    fit = fit_at(best)
+    if fit is None:
+        return None
+    final, amplitude, c = fit[0]
+    return float(final), float(c), float(amplitude), math.exp(best)
+
+
+def _servo_kernel_spectrum(params: AssistParams, nfft: int, n: int) -> np.ndarray:
+    """Spectrum of the servo model's response to a held command (docs/model.md, step 5).
+
+    The model's RK4 step of dv/dt = (vc − v)/servo_tau is exactly
+    v_{k+1} = P·v_k + (1 − P)·vc_k with P the degree-4 Taylor polynomial of e^{−dt/τ}.
+    """
+    h = params.dt / params.servo_tau
+    P = 1.0 - h + h * h / 2.0 - h**3 / 6.0 + h**4 / 24.0
+    m = np.arange(n, dtype=np.float64)
+    kernel = np.zeros(n)
+    if 0.0 <= P < 1.0:
+        kernel[1:] = (1.0 - P) * P ** (m[1:] - 1.0)
+    else:  # outside the stable region: fall back to a pure one-sample delay
+        kernel[1] = 1.0 if n > 1 else 0.0
+    return np.fft.rfft(kernel, nfft)
+
+
+def _latency_s(result: SimResult, params: AssistParams) -> float | None:
+    """Delay of the measured velocity behind the servo model's response to the commands, s.
+
+    Cross-correlation (by FFT) of the servo model's velocity with the measured one; the
+    peak is refined between samples by a parabola through it and its neighbours.
+    """
+    vc, v = result.vc, result.v
+    n = vc.size
+    if n < _MIN_ROWS or not (np.all(np.isfinite(vc)) and np.all(np.isfinite(v))):
+        return None
+    if not np.max(np.abs(v)) >= _MIN_PEAK_SPEED:
+        return None
+    nfft = 1 << int(2 * n - 1).bit_length()
+    # the model's response is cut at the last sample, as the measured one is
+    model = np.fft.irfft(np.fft.rfft(vc, nfft) * _servo_kernel_spectrum(params, nfft, n), nfft)[:n]
+    xc = np.fft.irfft(np.conj(np.fft.rfft(model, nfft)) * np.fft.rfft(v, nfft), nfft)
+    dt = params.dt
+    lo = max(int(math.floor(_LAG_MIN_S / dt)), -(n - 1))
+    hi = min(int(math.ceil(_LAG_MAX_S / dt)), n - 1)
+    lags = np.arange(lo, hi + 1)
+    vals = xc[lags % nfft]
+    i = int(np.argmax(vals))
+    if not vals[i] > 0:
+        return None
+    shift = 0.0
+    if 0 < i < lags.size - 1:
+        y0, y1, y2 = vals[i - 1], vals[i], vals[i + 1]
+        den = y0 - 2.0 * y1 + y2
+        if den < 0:
+            shift = 0.5 * (y0 - y2) / den
+    return float((lags[i] + shift) * dt)
+
+
+def _late_samples(loop_counts: Mapping[str, Any] | None) -> int | None:
+    """Deadline misses of the loop (a sample that did not arrive, or a command sent after the next tick)."""
+    if not loop_counts:
+        return None
+    for key in ("misses", "sample_timeouts", "timeouts"):
+        value = loop_counts.get(key)
+        if isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value):
+            return int(value)
+    return None
+
+
+def _commanded_m1(law: MassLaw, triggered: bool) -> float:
+    if isinstance(law, ConstantMass):
+        return float(law.m1)
+    return float(law.final if triggered else law.final + law.amplitude)
+
+
+def _rel_reason(name: str, apparent: float, commanded: float, unit: str, limit: float) -> str | None:
+    if not commanded > 0:
+        return None
+    rel = (apparent - commanded) / commanded
+    if abs(rel) <= limit:
+        return None
+    side = "above" if rel > 0 else "below"
+    return (
+        f"{name} {apparent:.2f} {unit} is {abs(rel) * 100:.0f} % {side} the commanded "
+        f"{commanded:.2f} {unit} (limit {limit * 100:.0f} %)"
+    )
+
+
+def estimate_fidelity(
+    result: SimResult,
+    params: AssistParams,
+    law: MassLaw,
+    *,
+    loop_counts: Mapping[str, int] | None = None,
+    thresholds: FidelityThresholds = FidelityThresholds(),
+) -> Fidelity:
+    """Identify what the rig rendered in one trial and compare it with what was commanded.
+
+    Parameters
+    ----------
+    result : SimResult
+        The trial's samples (a simulation or a rig recording; a faulted trial's samples
+        up to its fault).
+    params : AssistParams
+        The trial's parameters (m2, μ, g, v_eps, servo_tau, dt).
+    law : ConstantMass or ExponentialMass
+        The trial's mass law.
+    loop_counts : mapping, optional
+        The loop's own counts (``TimingStats.to_dict()``, optionally merged with the
+        link counters): ``misses`` is taken as the late samples (else
+        ``sample_timeouts`` or ``timeouts``). None: late_samples is None.
+    thresholds : FidelityThresholds, optional
+        Limits past which the trial is flagged.
+
+    Returns
+    -------
+    Fidelity
+        The figures, whether the trial is flagged and why. A trial with too little
+        movement gets None figures and the reason `NOT_ENOUGH_MOTION`, unflagged.
+        Never raises for a stored trial's samples.
+    """
+    fit = latency = tracking = None
+    if len(result) >= _min_samples(params):  # a shorter trial is all start-up transient
+        with np.errstate(all="ignore"):
+            fit = _identify(result, params, law)
+            latency = _latency_s(result, params)
+            diff = result.vc - result.v
+            diff = diff[np.isfinite(diff)]
+            tracking = float(np.sqrt(np.mean(diff * diff))) if diff.size else None
+    late = _late_samples(loop_counts)
+    triggered = isinstance(law, ExponentialMass) and _trigger_time(result, law) is not None
+    commanded_m1 = _commanded_m1(law, triggered)
+    commanded_c = float(params.resistance)
+    reasons: list[str] = []
+    m1 = c = amplitude = rate = None
+    if fit is None:
+        reasons.append(NOT_ENOUGH_MOTION)
+    else:
+        m1, c, amplitude, rate = (_finite(x) for x in fit)
+        for name, apparent, commanded, unit, limit in (
+            ("apparent m1", m1, commanded_m1, "kg", thresholds.m1_rel),
+            ("apparent amplitude", amplitude, float(getattr(law, "amplitude", 0.0)), "kg", thresholds.m1_rel),
+            ("apparent resistance", c, commanded_c, "N", thresholds.friction_rel),
+        ):
+            if apparent is not None:
+                why = _rel_reason(name, apparent, commanded, unit, limit)
+                if why:
+                    reasons.append(why)
+    latency_ms = None if latency is None else _finite(latency * 1e3)
+    if latency_ms is not None and latency_ms > thresholds.latency_ms:
+        reasons.append(f"latency {latency_ms:.1f} ms is over the limit of {thresholds.latency_ms:g} ms")
+    tracking = _finite(tracking)
+    if tracking is not None and tracking > thresholds.tracking_rms:
+        reasons.append(
+            f"velocity tracking error {tracking * 1e3:.1f} mm/s RMS is over the limit of "
+            f"{thresholds.tracking_rms * 1e3:g} mm/s"
+        )
+    if late is not None and late > thresholds.late_samples:
+        reasons.append(f"{late} late or missed samples, over the limit of {thresholds.late_samples}")
+    flagged = any(r != NOT_ENOUGH_MOTION for r in reasons)
+    return Fidelity(
+        apparent_m1_kg=m1,
+        apparent_friction_n=c,
+        apparent_amplitude_kg=amplitude,
+        apparent_rate_per_s=rate,
+        commanded_m1_kg=commanded_m1,
+        commanded_friction_n=commanded_c,
+        latency_ms=latency_ms,
+        tracking_rms=tracking,
+        late_samples=late,
+        flagged=flagged,
+        reasons=tuple(reasons),
+    )
