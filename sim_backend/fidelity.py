@@ -10,6 +10,7 @@ what the protocol commanded and says which figures pass their thresholds
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -29,20 +30,22 @@ NOT_ENOUGH_MOTION = "not enough motion to identify"
 # Samples enter the fit when the slider moves faster than this many v_eps: there the
 # tanh resistance is saturated (tanh(5) = 0.9999), so it acts as a constant force.
 _MOVING_V_EPS = 5.0
-# Fewer moving samples than this (0.1 s at 1 kHz), or a peak speed below this, and
-# the inertia cannot be told from the resistance.
-_MIN_ROWS = 100
+# Less movement than this (s), or a peak speed below this, and the inertia cannot be
+# told from the resistance.
+_MIN_MOVING_S = 0.1
 _MIN_PEAK_SPEED = 0.01  # m/s
+# The fit listens to the band of a voluntary push: force and regressors are summed over
+# blocks of _BLOCK_S, then averaged twice over _BLOCKS blocks (a triangle of ~0.24 s,
+# −3 dB near 3.6 Hz); one row per block.
+_BLOCK_S = 0.011
+_BLOCKS = 11
 # The latency is searched over this range of lags, s (negative: the slider leads the
 # servo model, which only a mis-set servo_tau or a wrong sign can do).
 _LAG_MIN_S = -0.02
 _LAG_MAX_S = 0.2
 # The exponential's apparent rate is searched within this factor of the commanded rate.
-_RATE_SPAN = 8.0
-_RATE_TOL = 5e-3  # in log(rate): the rate to 0.5 %
-# Width of the moving average (applied twice) that limits the fit to the band of the
-# voluntary movement, s.
-_BAND_S = 0.121
+_RATE_SPAN = 4.0
+_RATE_TOL = 0.01  # in log(rate): the rate to 0.5 %
 
 
 @dataclass(frozen=True)
@@ -184,17 +187,42 @@ def _finite(value: float | None) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _lowpass(X: np.ndarray, W: int) -> np.ndarray:
-    """Centred moving average of W samples, applied twice, along axis 0 (valid part only).
+class _Band:
+    """The linear filter and decimation of the fit (`_BLOCK_S`, `_BLOCKS`).
 
-    A triangular window of 2·W − 1 samples: −3 dB at about 3.6 Hz for 121 ms.
-    The same linear filter on the force and on every regressor column keeps the
-    model's linear relation exact, so it only chooses the band the fit listens to.
+    The same linear operator on the force and on every regressor column keeps the
+    model's linear relation exact, so it only chooses the band the fit listens to (and
+    makes each evaluation of the rate search cheap: one row per block).
     """
-    for _ in range(2):
-        c = np.cumsum(X, axis=0)
-        X = np.concatenate([c[W - 1 : W], c[W:] - c[:-W]], axis=0) / W
-    return X
+
+    def __init__(self, n: int, dt: float):
+        self.block = max(1, int(round(_BLOCK_S / dt)))
+        self.blocks = n // self.block
+        self.rows = self.blocks - 2 * (_BLOCKS - 1)
+        # the sample at the centre of each output row
+        self.centre = (np.arange(max(self.rows, 0)) + _BLOCKS - 1) * self.block + self.block // 2
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        """Filter the signals X (samples along the last axis); rows along the last axis."""
+        m = self.blocks * self.block
+        B = X[..., :m].reshape(X.shape[:-1] + (self.blocks, self.block)).sum(axis=-1)
+        for _ in range(2):
+            c = np.zeros(B.shape[:-1] + (B.shape[-1] + 1,))
+            np.cumsum(B, axis=-1, out=c[..., 1:])
+            B = c[..., _BLOCKS:] - c[..., :-_BLOCKS]
+        return B * (1.0 / (self.block * _BLOCKS * _BLOCKS))
+
+
+def _solve3(G: np.ndarray, b: np.ndarray) -> tuple[float, float, float] | None:
+    """Solve a symmetric 3×3 system by its adjugate (the rate search calls it often)."""
+    (a, d, e), (_, b2, f), (_, _, c) = G.tolist()
+    A, B, C = b2 * c - f * f, a * c - e * e, a * b2 - d * d
+    D, E, F = e * f - d * c, d * f - b2 * e, d * e - a * f
+    det = a * A + d * D + e * E
+    if not det > 0:
+        return None
+    y0, y1, y2 = b.tolist()
+    return ((A * y0 + D * y1 + E * y2) / det, (D * y0 + B * y1 + F * y2) / det, (E * y0 + F * y1 + C * y2) / det)
 
 
 def _solve(G: np.ndarray, b: np.ndarray) -> np.ndarray | None:
@@ -206,16 +234,16 @@ def _solve(G: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     Gs = G / np.outer(s, s)
     if np.linalg.cond(Gs) > 1e8:
         return None
-    return np.linalg.solve(Gs, b / s) / s
-
-
-def _band_samples(params: AssistParams) -> int:
-    return max(1, int(round(_BAND_S / params.dt)))
+    try:
+        return np.linalg.solve(Gs, b / s) / s
+    except np.linalg.LinAlgError:
+        return None
 
 
 def _min_samples(params: AssistParams) -> int:
-    """Shortest trial with figures: the low-pass's two edges plus `_MIN_ROWS`."""
-    return 2 * (_band_samples(params) - 1) + _MIN_ROWS
+    """Shortest trial with figures: the filter's two edges plus `_MIN_MOVING_S`."""
+    block = max(1, int(round(_BLOCK_S / params.dt)))
+    return (2 * (_BLOCKS - 1) + 1) * block + int(math.ceil(_MIN_MOVING_S / params.dt))
 
 
 def _trigger_time(result: SimResult, law: ExponentialMass) -> float | None:
@@ -233,83 +261,118 @@ def _identify(
     """(m1 or final, resistance, amplitude, rate) fitted to force = m1(t)·a + c·tanh(v/v_eps).
 
     a is the central difference of the measured velocity; force and regressors are
-    low-passed alike (`_lowpass`, the band of a voluntary push) and the fit uses the samples where the slider moves.
+    filtered alike (`_Band`, the band of a voluntary push) and the fit uses the rows
+    where the slider moves.
     """
     f, v = result.force, result.v
-    W = _band_samples(params)
-    trim = 2 * (W - 1)
     if f.size < _min_samples(params) or not (np.all(np.isfinite(f)) and np.all(np.isfinite(v))):
         return None
     if not np.max(np.abs(v)) >= _MIN_PEAK_SPEED:
         return None
-    half = trim // 2
-    rows = np.abs(v[half : v.size - half]) > _MOVING_V_EPS * params.v_eps
-    if np.count_nonzero(rows) < _MIN_ROWS:
+    band = _Band(f.size, params.dt)
+    rows = np.abs(v[band.centre]) > _MOVING_V_EPS * params.v_eps
+    if np.count_nonzero(rows) * band.block * params.dt < _MIN_MOVING_S:
         return None
     a = np.gradient(v, params.dt)
-    base = _lowpass(np.column_stack([a, np.tanh(v / params.v_eps), f]), W)[rows]
-    G2 = base.T @ base  # [a, r, f] x [a, r, f]
+    # tanh(x) = 1 − 2/(e^{2x} + 1): a third of np.tanh's cost, exact to rounding
+    resist = 1.0 - 2.0 / (np.exp(2.0 / params.v_eps * v) + 1.0)
+    base = band(np.stack([a, resist, f]))[:, rows]
+    G2 = base @ base.T  # [a, r, f] x [a, r, f]
     t_on = _trigger_time(result, law) if isinstance(law, ExponentialMass) else None
     if t_on is None or law.amplitude == 0.0 or law.rate == 0.0:
         sol = _solve(G2[:2, :2], G2[:2, 2])
         if sol is None:
             return None
         return float(sol[0]), float(sol[1]), None, None
-    since = np.maximum(result.t - t_on, 0.0)
+    t = result.t
+    on = int(np.searchsorted(t, t_on, side="right"))  # before t_on the decay factor is 1
+    since_on, a_on = t[on:] - t_on, a[on:]
 
-    def fit_at(log_rate: float) -> tuple[np.ndarray, float] | None:
+    def fit_at(log_rate: float) -> tuple[np.ndarray, np.ndarray, float] | None:
         # variable projection: at a given rate the model is linear in (final,
         # amplitude, resistance); only the decay column changes with the rate
-        col = _lowpass((a * np.exp(-math.exp(log_rate) * since))[:, None], W)[rows, 0]
-        cb = col @ base
+        col = a.copy()
+        col[on:] = a_on * np.exp(-math.exp(log_rate) * since_on)
+        col = band(col)[rows]
+        cb = base @ col
         G = np.array([[G2[0, 0], cb[0], G2[0, 1]], [cb[0], col @ col, cb[1]], [G2[0, 1], cb[1], G2[1, 1]]])
         b = np.array([G2[0, 2], cb[2], G2[1, 2]])
-        sol = _solve(G, b)
+        sol = _solve3(G, b)
         if sol is None:
             return None
-        return sol, float(G2[2, 2] - 2.0 * sol @ b + sol @ G @ sol)
+        x = np.asarray(sol)
+        return G, b, float(G2[2, 2] - 2.0 * x @ b + x @ G @ x)
 
     def cost(log_rate: float) -> float:
         fit = fit_at(log_rate)
-        return math.inf if fit is None else fit[1]
+        return math.inf if fit is None else fit[2]
 
-    # golden-section search of the rate on a log scale
+    # Brent's bounded search of the rate on a log scale. scipy.optimize is imported
+    # here, not at the top: `import sim_backend` (every trial process) would pay for it.
+    from scipy.optimize import minimize_scalar  # noqa: PLC0415
+
     lo, hi = math.log(law.rate / _RATE_SPAN), math.log(law.rate * _RATE_SPAN)
-    g = (math.sqrt(5.0) - 1.0) / 2.0
-    x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
-    c1, c2 = cost(x1), cost(x2)
-    while hi - lo > _RATE_TOL:
-        if c1 <= c2:
-            hi, x2, c2 = x2, x1, c1
-            x1 = hi - g * (hi - lo)
-            c1 = cost(x1)
-        else:
-            lo, x1, c1 = x1, x2, c2
-            x2 = lo + g * (hi - lo)
-            c2 = cost(x2)
-    best = 0.5 * (lo + hi)
+    found = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": _RATE_TOL / 2})
+    best = float(found.x)
     fit = fit_at(best)
-    if fit is None:
+    sol = None if fit is None else _solve(fit[0], fit[1])
+    if sol is None:
         return None
-    final, amplitude, c = fit[0]
+    final, amplitude, c = sol
     return float(final), float(c), float(amplitude), math.exp(best)
 
 
-def _servo_kernel_spectrum(params: AssistParams, nfft: int, n: int) -> np.ndarray:
-    """Spectrum of the servo model's response to a held command (docs/model.md, step 5).
+def _fft_size(n: int) -> int:
+    """Smallest 2^a·3^b·5^c ≥ n (sizes numpy's FFT handles fastest)."""
+    best = 1 << max(0, (n - 1).bit_length())
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            m = p35
+            while m < n:
+                m *= 2
+            best = min(best, m)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
+@functools.lru_cache(maxsize=8)
+def _powers(P: float, m: int) -> np.ndarray:
+    """P^0 .. P^m (read-only: cached across trials of the same rig)."""
+    out = np.exp(np.arange(m + 1) * math.log(P))
+    out.flags.writeable = False
+    return out
+
+
+def _servo_model(vc: np.ndarray, params: AssistParams) -> np.ndarray:
+    """Velocity the servo model gives for the held commands vc, from rest (docs/model.md, step 5).
 
     The model's RK4 step of dv/dt = (vc − v)/servo_tau is exactly
-    v_{k+1} = P·v_k + (1 − P)·vc_k with P the degree-4 Taylor polynomial of e^{−dt/τ}.
+    v_{k+1} = P·v_k + (1 − P)·vc_k with P the degree-4 Taylor polynomial of e^{−dt/τ};
+    the recursion is summed in closed form, in blocks short enough for P^−j to stay finite.
     """
     h = params.dt / params.servo_tau
     P = 1.0 - h + h * h / 2.0 - h**3 / 6.0 + h**4 / 24.0
-    m = np.arange(n, dtype=np.float64)
-    kernel = np.zeros(n)
-    if 0.0 <= P < 1.0:
-        kernel[1:] = (1.0 - P) * P ** (m[1:] - 1.0)
-    else:  # outside the stable region: fall back to a pure one-sample delay
-        kernel[1] = 1.0 if n > 1 else 0.0
-    return np.fft.rfft(kernel, nfft)
+    n = vc.size
+    out = np.zeros(n)
+    if not 0.0 < P < 1.0:  # outside the stable region: a one-sample delay
+        out[1:] = vc[:-1]
+        return out
+    block = max(1, int(300.0 / -math.log(P)))
+    all_powers = _powers(P, min(block, n))
+    state = 0.0  # v at the first sample of the block
+    for k0 in range(0, n, block):
+        u = vc[k0 : k0 + block]
+        m = u.size
+        powers = all_powers[: m + 1]
+        # v_{k0+j} = P^j·state + (1 − P)·Σ_{i<j} P^{j−1−i}·u_i
+        acc = np.concatenate([[0.0], np.cumsum(u / powers[1:])])  # Σ_{i<j} P^{−(i+1)} u_i
+        seg = powers[: m + 1] * (state + (1.0 - P) * acc)
+        out[k0 : k0 + m] = seg[:m]
+        state = seg[m]
+    return out
 
 
 def _latency_s(result: SimResult, params: AssistParams) -> float | None:
@@ -320,18 +383,18 @@ def _latency_s(result: SimResult, params: AssistParams) -> float | None:
     """
     vc, v = result.vc, result.v
     n = vc.size
-    if n < _MIN_ROWS or not (np.all(np.isfinite(vc)) and np.all(np.isfinite(v))):
+    if n < _min_samples(params) or not (np.all(np.isfinite(vc)) and np.all(np.isfinite(v))):
         return None
     if not np.max(np.abs(v)) >= _MIN_PEAK_SPEED:
         return None
-    nfft = 1 << int(2 * n - 1).bit_length()
-    # the model's response is cut at the last sample, as the measured one is
-    model = np.fft.irfft(np.fft.rfft(vc, nfft) * _servo_kernel_spectrum(params, nfft, n), nfft)[:n]
-    xc = np.fft.irfft(np.conj(np.fft.rfft(model, nfft)) * np.fft.rfft(v, nfft), nfft)
     dt = params.dt
-    lo = max(int(math.floor(_LAG_MIN_S / dt)), -(n - 1))
-    hi = min(int(math.ceil(_LAG_MAX_S / dt)), n - 1)
-    lags = np.arange(lo, hi + 1)
+    lag_lo = max(int(math.floor(_LAG_MIN_S / dt)), -(n - 1))
+    lag_hi = min(int(math.ceil(_LAG_MAX_S / dt)), n - 1)
+    # circular correlation without wrap-around for lags in [lag_lo, lag_hi]
+    nfft = _fft_size(n + max(lag_hi, -lag_lo) + 1)
+    model = _servo_model(vc, params)
+    xc = np.fft.irfft(np.conj(np.fft.rfft(model, nfft)) * np.fft.rfft(v, nfft), nfft)
+    lags = np.arange(lag_lo, lag_hi + 1)
     vals = xc[lags % nfft]
     i = int(np.argmax(vals))
     if not vals[i] > 0:

@@ -3,11 +3,12 @@
 Each COMMAND is answered with the next SAMPLE in raw units (volts, counts) through the
 inverse of the rig profile's calibration, so a host drives it exactly as it would the
 real bridge. Faults can be injected (dropped, duplicated, delayed datagrams, a stall, a
-servo alarm) to test the host's accounting.
+servo alarm) to test the host's accounting, and rendering faults (a transport delay in
+front of the servo, a mis-scaled force sensor) to test the stimulus-fidelity check.
 
     python -m sim_backend.rig_emulator --port 5005 [--subject-seed 3] [--box medium] [--law JSON]
         [--drop-every K] [--duplicate-every K] [--delay-every K --delay-ms D]
-        [--stall-after S] [--fault-after S] [--exit-after S]
+        [--latency-ms L] [--force-scale S] [--stall-after S] [--fault-after S] [--exit-after S]
 
 It prints ``listening on HOST:PORT`` once bound (``--port 0`` picks a free port) and,
 on exit (SIGINT/SIGTERM or ``--exit-after``), a JSON line of its counters.
@@ -26,6 +27,7 @@ import socket
 import sys
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -86,6 +88,13 @@ class RigEmulator:
     stall_after_s, fault_after_s : float or None
         Trial time (commands after START × dt) after which the emulator stops
         answering altogether, or reports a servo alarm.
+    latency_s : float
+        Transport delay between a command and the servo acting on it, rounded to whole
+        sample periods: the servo runs on the command sent ``round(latency_s / dt)``
+        steps earlier (zero before that). Each command is still answered at once.
+    force_scale : float
+        The force sensor's true gain over the profile's: it reports ``force_scale``
+        times the force the subject exerts.
     """
 
     def __init__(
@@ -105,6 +114,8 @@ class RigEmulator:
         delay_s: float = 0.003,
         stall_after_s: float | None = None,
         fault_after_s: float | None = None,
+        latency_s: float = 0.0,
+        force_scale: float = 1.0,
     ):
         self.rig = rig
         self.profile = profile or RigProfile()
@@ -118,6 +129,13 @@ class RigEmulator:
         self.delay_every = int(delay_every)
         self.delay_ns = int(delay_s * 1e9)
         self.dt = rig.params.dt
+        if not latency_s >= 0:
+            raise ValueError("latency_s: must be >= 0")
+        if not (np.isfinite(force_scale) and force_scale != 0):
+            raise ValueError("force_scale: must be a finite number other than 0")
+        self.latency_steps = int(round(latency_s / self.dt))
+        self.force_scale = float(force_scale)
+        self._in_transit: deque[float] = deque()
         self.stall_steps = None if stall_after_s is None else int(round(stall_after_s / self.dt))
         self.fault_steps = None if fault_after_s is None else int(round(fault_after_s / self.dt))
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -153,7 +171,7 @@ class RigEmulator:
 
     # --- one command -> one sample -------------------------------------------
     def _sample(self, force_n: float, x_m: float, status: int, ack: int) -> bytes:
-        volts = self.cal.force_raw(force_n, self.sensor_offset_v)
+        volts = self.cal.force_raw(force_n * self.force_scale, self.sensor_offset_v)
         if self.noise_v:
             volts += float(self.rng.normal(0.0, self.noise_v))
         counts = self.cal.counts_raw(x_m, self.origin_counts)
@@ -199,6 +217,7 @@ class RigEmulator:
             rig.start_trial()
             self.running = True
             self.steps = 0
+            self._in_transit = deque([0.0] * self.latency_steps)
             self.counts["trials"] += 1
             f, x = rig.read()
         elif c.flags & CMD_STOP:
@@ -218,7 +237,8 @@ class RigEmulator:
             if abs(volts) > lim:
                 volts = max(-lim, min(lim, volts))
                 status |= ST_CLAMPED
-            rig.write(self.cal.velocity_mps(volts))
+            self._in_transit.append(self.cal.velocity_mps(volts))
+            rig.write(self._in_transit.popleft())
             self.steps += 1
             f, x = rig.read()
         if self.fault_steps is not None and self.running and self.steps >= self.fault_steps:
@@ -365,6 +385,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--delay-every", type=int, default=0, metavar="K")
     ap.add_argument("--delay-ms", type=float, default=3.0)
     ap.add_argument(
+        "--latency-ms",
+        type=float,
+        default=0.0,
+        metavar="L",
+        help="transport delay before the servo acts on each command, ms (whole sample periods)",
+    )
+    ap.add_argument(
+        "--force-scale", type=float, default=1.0, metavar="S", help="the force sensor reports S times the true force"
+    )
+    ap.add_argument(
         "--stall-after", type=float, default=None, metavar="S", help="stop answering after S s of trial time"
     )
     ap.add_argument(
@@ -402,6 +432,8 @@ def main(argv: list[str] | None = None) -> int:
             delay_s=args.delay_ms / 1e3,
             stall_after_s=args.stall_after,
             fault_after_s=args.fault_after,
+            latency_s=args.latency_ms / 1e3,
+            force_scale=args.force_scale,
         )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
