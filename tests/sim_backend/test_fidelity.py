@@ -27,6 +27,16 @@ LAWS = {
 SEEDS = (0, 1, 2, 3)  # virtual subjects of the default cohort
 
 
+def _command_to_velocity_lag_ms(res):
+    """Reference: the lag of the measured velocity behind the command, by direct cross-correlation."""
+    n = len(res)
+    lags = np.arange(0, 60)
+    c = np.array([res.vc[: n - k] @ res.v[k:] for k in lags])
+    i = int(np.argmax(c))
+    y0, y1, y2 = c[i - 1 : i + 2]
+    return (i + 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2)) * PARAMS.dt * 1e3
+
+
 @pytest.mark.parametrize("box", ["small", "medium", "large"])
 @pytest.mark.parametrize("law_name", sorted(LAWS))
 def test_simulated_rig_renders_the_commanded_dynamics(box, law_name):
@@ -37,7 +47,11 @@ def test_simulated_rig_renders_the_commanded_dynamics(box, law_name):
         # reference: the model's own m1 and resistance mu*m2*g; tolerance 3 %
         assert fid.apparent_m1_kg == pytest.approx(law.min_m1, rel=0.03), seed
         assert fid.apparent_friction_n == pytest.approx(PARAMS.resistance, rel=0.03), seed
-        # the slider follows the servo model exactly: no latency beyond the servo's lag
+        # the slider trails the command by the servo's known lag, servo_tau + dt/2 (the
+        # command is held over the step) ...
+        servo_lag_ms = (PARAMS.servo_tau + PARAMS.dt / 2) * 1e3
+        assert _command_to_velocity_lag_ms(res) == pytest.approx(servo_lag_ms, abs=2.0), seed
+        # ... which the servo model accounts for: no latency beyond it
         assert abs(fid.latency_ms) <= 2.0, seed
         assert not fid.flagged, fid.reasons
         if law_name == "exponential":
