@@ -218,7 +218,13 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     with _database().unit_of_work(write=False) as db:
         experiment = _experiment(db, args.experiment)
         other = _experiment(db, args.compare) if args.compare else None
-        result = analyze(db, experiment, compare_with=other, include_pilots=args.include_pilots).as_json()
+        result = analyze(
+            db,
+            experiment,
+            compare_with=other,
+            include_pilots=args.include_pilots,
+            exclude_flagged=args.exclude_flagged,
+        ).as_json()
     if args.json:
         json.dump(result, sys.stdout, indent=2, ensure_ascii=False)
         sys.stdout.write("\n")
@@ -229,6 +235,87 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     )
     for a in result["anovas"]:
         print(f"{a['name']}: " + (a["error"] or "; ".join(f"{k}: {v}" for k, v in a["apa"].items())))
+    return 0
+
+
+def _figure(value, digits: int) -> str:
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
+def cmd_fidelity(args: argparse.Namespace) -> int:
+    import json
+
+    from app.sessions import fidelity
+
+    database = _database()
+    with database.unit_of_work(write=False) as db:
+        experiment = _experiment(db, args.experiment)
+        experiment_id, name = experiment.id, experiment.name
+    # Trials stored without a record (before the check existed, imported ones have no
+    # samples) are checked first; --recompute checks every stored trial again.
+    done = fidelity.recompute_fidelity(database, experiment_id, actor="cli", everything=args.recompute)
+    if done.checked or done.without_samples:
+        print(
+            f"{name}: {done.checked} trial(s) checked and stored, {done.flagged} flagged"
+            + (f", {done.without_samples} without samples" if done.without_samples else ""),
+            file=sys.stderr,
+        )
+    with database.unit_of_work(write=False) as db:
+        rows = fidelity.experiment_fidelity(db, experiment_id)
+    by_subject = fidelity.fidelity_counts(rows, lambda r: r.subject_code)
+    by_condition = fidelity.fidelity_counts(rows, lambda r: r.condition_key)
+    if args.json:
+        body = {
+            "experiment": {"id": experiment_id, "name": name},
+            "trials": [
+                {
+                    "trial_id": r.trial_id,
+                    "subject": r.subject_code,
+                    "session_id": r.session_id,
+                    "trial": r.slot + 1,
+                    "attempt": r.attempt,
+                    "state": r.state,
+                    "superseded": r.superseded,
+                    "condition_key": r.condition_key,
+                    "fidelity": r.fidelity,
+                }
+                for r in rows
+            ],
+            "sessions": {k: vars(c) for k, c in by_subject.items()},
+            "conditions": {k: vars(c) for k, c in by_condition.items()},
+        }
+        json.dump(body, sys.stdout, indent=2, ensure_ascii=False)
+        sys.stdout.write("\n")
+        return 0
+    print(
+        "subject\ttrial\tattempt\tstate\tcondition\tm1_kg\tapparent_m1_kg\tfriction_n\tlatency_ms\ttracking_rms\tlate\tcheck"
+    )
+    for r in rows:
+        f = r.fidelity or {}
+        check = "–" if r.fidelity is None else ("flagged: " + "; ".join(f.get("reasons") or ()) if r.flagged else "ok")
+        print(
+            "\t".join(
+                [
+                    r.subject_code,
+                    str(r.slot + 1),
+                    str(r.attempt),
+                    r.state + (" (superseded)" if r.superseded and r.state != "superseded" else ""),
+                    r.condition_key,
+                    _figure(f.get("commanded_m1_kg"), 3),
+                    _figure(f.get("apparent_m1_kg"), 3),
+                    _figure(f.get("apparent_friction_n"), 2),
+                    _figure(f.get("latency_ms"), 1),
+                    _figure(f.get("tracking_rms"), 4),
+                    "–" if f.get("late_samples") is None else str(f["late_samples"]),
+                    check,
+                ]
+            )
+        )
+    for title, counts in (("session", by_subject), ("condition", by_condition)):
+        print(f"\nflagged per {title}:")
+        for key, c in counts.items():
+            unchecked = f", {c.unchecked} not checked" if c.unchecked else ""
+            print(f"  {key}: {c.flagged} of {c.checked} checked{unchecked}")
     return 0
 
 
@@ -268,6 +355,7 @@ def cmd_report(args: argparse.Namespace) -> int:
             trial_ids=parse_trial_ids(args.trials),
             compare_with=other,
             include_pilots=args.include_pilots,
+            exclude_flagged=args.exclude_flagged,
         )
     Path(args.out).write_text(html, encoding="utf-8")
     print(f"report of {experiment.name!r} written to {args.out}", file=sys.stderr)
@@ -514,6 +602,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print every summary and ANOVA as JSON")
     p.add_argument("--compare", help="another experiment (id or name): Tables 6-7, Experiment 1 → 2")
     p.add_argument("--include-pilots", action="store_true", help="analyse the pilot sessions too")
+    p.add_argument(
+        "--exclude-flagged", action="store_true", help="leave out the trials the stimulus-fidelity check flagged"
+    )
     p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("report", help="write the self-contained HTML report")
@@ -522,7 +613,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", help="trial ids for the trajectories, e.g. 1,2 (default: first of each box)")
     p.add_argument("--compare", help="another experiment (id or name): Tables 6-7")
     p.add_argument("--include-pilots", action="store_true", help="analyse the pilot sessions too")
+    p.add_argument(
+        "--exclude-flagged", action="store_true", help="leave out the trials the stimulus-fidelity check flagged"
+    )
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("fidelity", help="each trial's stimulus-fidelity figures, flagged trials per session/condition")
+    p.add_argument("experiment", help="id or name")
+    p.add_argument(
+        "--recompute",
+        action="store_true",
+        help="check every stored trial again (default: only those without a record); stored and audited",
+    )
+    p.add_argument("--json", action="store_true", help="print the records and counts as JSON")
+    p.set_defaults(func=cmd_fidelity)
 
     p = sub.add_parser("export", help="export an experiment's data (streamed)")
     p.add_argument("experiment", help="id or name")

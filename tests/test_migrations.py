@@ -283,3 +283,28 @@ def test_upgrades_keep_sessions_trials_and_answers(empty_database_url):
         row = conn.execute(text("SELECT allocation_row FROM sessions")).scalar()
     engine.dispose()
     assert counts == [1, 1, 1] and row == 0
+
+
+def test_trials_stored_before_the_fidelity_check_have_no_record(empty_database_url):
+    """0008 adds trials.fidelity; existing trials keep everything and get none (the CLI fills it in)."""
+    url = empty_database_url
+    upgrade(url, "0007_allocation")
+    engine = create_engine(url)
+    with engine.begin() as conn:
+        _experiment(conn, 1, "A", "cli")
+        _insert(
+            conn, "INSERT INTO subjects (id, code, notes, created_at, updated_at) VALUES (1, 'S01', '', :now, :now)"
+        )
+        _old_session(conn, 1, 1, "person", 0)
+        _insert(
+            conn,
+            "INSERT INTO trials (id, session_id, slot, attempt, condition_key, condition, repetition, trial_seed,"
+            " state, superseded, created_at, peak_load_force) VALUES (1, 1, 0, 1, 'k', '{}', 0, 1, 'complete', :f,"
+            " :now, 3.5)",
+            f=False,
+        )
+    upgrade(url)
+    with engine.connect() as conn:
+        row = conn.execute(text("SELECT state, peak_load_force, fidelity FROM trials")).one()
+    engine.dispose()
+    assert tuple(row) == ("complete", 3.5, None)

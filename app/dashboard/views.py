@@ -187,6 +187,25 @@ class RunnerView:
         return f"of at most {self.n_slots}" if self.adaptive else f"of {self.n_slots}"
 
     @property
+    def fidelity_checked(self) -> int:
+        """Attempts in the record (not superseded) whose stimulus-fidelity check has run."""
+        return sum(1 for t in self.attempts if t.fidelity is not None and not t.superseded)
+
+    @property
+    def fidelity_flagged(self) -> int:
+        """Of `fidelity_checked`, those the check flagged."""
+        return sum(1 for t in self.attempts if fidelity_flagged(t) and not t.superseded)
+
+    @property
+    def rerun_reason(self) -> str:
+        """The reason the re-run form of the latest completed trial starts with: the
+        fidelity check's, when it flagged that trial."""
+        done = self.rerunnable_complete
+        if done is None or not fidelity_flagged(done):
+            return ""
+        return "stimulus fidelity: " + "; ".join(done.fidelity["reasons"] or ["flagged"])  # type: ignore[index]
+
+    @property
     def slots_skipped(self) -> int:
         return sum(1 for t in self.attempts if t.state == "skipped")
 
@@ -224,6 +243,11 @@ class RunnerView:
         else:
             mass = f"m1 = {weight(c['m1_kg'])}, m2 = {weight(c['m2_kg'])}"
         return f"{mass} · {c['size']} box"
+
+
+def fidelity_flagged(trial: Trial) -> bool:
+    """Whether the trial's stimulus-fidelity check flagged it."""
+    return bool(trial.fidelity and trial.fidelity.get("flagged"))
 
 
 def _eta(db: Session, session: ExperimentSession, remaining: int, duration_s: float) -> float | None:

@@ -50,6 +50,18 @@ METRIC_DESCRIPTIONS = {
     "lag_plf_to_peak_displacement": "time from the peak load force to the peak displacement",
     "movement_onset": "time the box started to move",
 }
+FIDELITY_DESCRIPTIONS = {
+    "fidelity_apparent_m1_kg": "stimulus fidelity: apparent inertia the rig rendered (least squares on the samples)",
+    "fidelity_apparent_friction_n": "stimulus fidelity: apparent resistance the rig rendered",
+    "fidelity_apparent_amplitude_kg": "stimulus fidelity, exponential laws: apparent amplitude of the m1 decay",
+    "fidelity_apparent_rate_per_s": "stimulus fidelity, exponential laws: apparent rate of the m1 decay",
+    "fidelity_commanded_m1_kg": "stimulus fidelity: the m1 the protocol commanded",
+    "fidelity_commanded_friction_n": "stimulus fidelity: the resistance the protocol commanded",
+    "fidelity_latency_ms": "stimulus fidelity: delay from commanded to measured velocity",
+    "fidelity_tracking_rms": "stimulus fidelity: RMS of commanded minus measured velocity",
+    "fidelity_late_samples": "stimulus fidelity: missed or late samples (the loop's own counts)",
+    "fidelity_flagged": "stimulus fidelity: 1 if a figure passed the protocol's threshold, else 0",
+}
 SIGNAL_UNITS = {
     "t": "s",
     "force": "N",
@@ -177,6 +189,7 @@ def measure_columns(protocol: Protocol) -> list[tuple[str, str | None]]:
     if ins.adaptive_method is not None:
         out.extend([("pse_kg", None), ("jnd_kg", None)])
     out.extend((m, None) for m in METRIC_COLUMNS)
+    out.extend((m, None) for m in rec.FIDELITY_MEASURES)
     return out
 
 
@@ -204,7 +217,7 @@ def write_wide(
     key_of = {(rec.mass_law_name(c), c["m1_kg"], c["m2_kg"], c["size"]): c["key"] for c in conditions}
     for data in rec.iter_sessions(db, experiment, include_pilots=include_pilots, progress=progress):
         sums: dict[tuple, list[float]] = {}
-        for o in rec.session_observations(experiment.name, protocol, data):
+        for o in rec.session_observations(experiment.name, protocol, data, fidelity=True):
             if o["value"] is None or o["measure"] == "weight_judgement":
                 continue
             key = key_of.get((o["mass_law"], o["m1_kg"], o["m2_kg"], o["size"]))
@@ -318,6 +331,7 @@ def _trial_json(t, responses) -> dict[str, Any]:
         "signals_encoding": t.signals_encoding,
         "provenance": t.provenance,
         "stimulus": t.stimulus,
+        "fidelity": t.fidelity,
         "responses": [
             {
                 "id": r.id,
@@ -560,6 +574,12 @@ def bids_columns(protocol: Protocol) -> dict[str, dict[str, Any]]:
         cols["comparison_heavier"] = {"Description": "1 if the comparison was judged heavier, 0 if not, n/a for 'same'"}
     for m in METRIC_COLUMNS:
         cols[m] = {"Description": METRIC_DESCRIPTIONS[m], "Units": rec.METRIC_UNITS[m]}
+    for m in rec.FIDELITY_MEASURES:
+        cols[m] = {"Description": FIDELITY_DESCRIPTIONS[m], "Units": rec.FIDELITY_UNITS[m]}
+        if m == "fidelity_flagged":
+            del cols[m]["Units"]
+            cols[m]["Levels"] = {"1": "flagged by the stimulus-fidelity check", "0": "within the thresholds"}
+    cols["fidelity_reasons"] = {"Description": "stimulus fidelity: why the trial was flagged (n/a when it was not)"}
     return cols
 
 
@@ -615,7 +635,9 @@ def write_bids(
             s = data.subject
             participants.writer.writerow([f"sub-{label}", _tsv_cell(s.age), _tsv_cell(s.sex), _tsv_cell(s.handedness)])
             rows = _bids_rows(
-                rec.session_observations(experiment.name, protocol, data), columns, protocol.instruments.adaptive_method
+                rec.session_observations(experiment.name, protocol, data, fidelity=True),
+                columns,
+                protocol.instruments.adaptive_method,
             )
             table = _CsvChunks(delimiter="\t")
             table.writer.writerow(list(columns))
@@ -670,6 +692,8 @@ def _bids_rows(
         elif m == "comparison_kg":
             row["comparison_kg"], row["track"] = o["value"], o["criterion"]
             row["method"] = method
+        elif m == "fidelity_flagged":
+            row[m], row["fidelity_reasons"] = o["value"], o["criterion"]
         elif m in ("interval_judgement", "weight_judgement"):
             if m in columns:  # adaptive trials: the one judgement; the chapter's series has several
                 row[m] = o["criterion"]
@@ -683,7 +707,8 @@ def _bids_rows(
             [
                 _tsv_cell(
                     row.get(c),
-                    integer=c in ("trial", "attempt", "comparison_interval", "comparison_heavier")
+                    integer=c
+                    in ("trial", "attempt", "comparison_interval", "comparison_heavier", *rec.INTEGER_FIDELITY)
                     or c == "maneuverability"
                     or c.startswith("performance_"),
                 )

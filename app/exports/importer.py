@@ -186,6 +186,8 @@ def parse_rows(lines: Iterable[str], problems: _Problems) -> tuple[list[Row], se
         law = get("mass_law") or "constant"
         measure = get("measure")
         criterion = get("criterion") or None
+        if measure in rec.FIDELITY_MEASURES:
+            continue  # derived from the signals, which a long file does not carry
         if measure not in rec.MEASURES:
             problems.add(line, "measure", "must be one of " + ", ".join(rec.MEASURES))
         raw = get("value")

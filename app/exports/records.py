@@ -59,7 +59,30 @@ ADAPTIVE_MEASURES = (
     "pse_kg",
     "jnd_kg",
 )
-INTEGER_MEASURES = (*RATING_MEASURES, "comparison_interval", "interval_judgement", "comparison_heavier")
+#: Per trial, its stimulus-fidelity check (`app.sessions.fidelity`): the record's figures
+#: as ``fidelity_<figure>``, and ``fidelity_flagged`` (1/0, ``criterion`` = the reasons).
+#: Written by the exports only (the analysis leaves them out; the importer skips them).
+FIDELITY_UNITS = {
+    "fidelity_apparent_m1_kg": "kg",
+    "fidelity_apparent_friction_n": "N",
+    "fidelity_apparent_amplitude_kg": "kg",
+    "fidelity_apparent_rate_per_s": "1/s",
+    "fidelity_commanded_m1_kg": "kg",
+    "fidelity_commanded_friction_n": "N",
+    "fidelity_latency_ms": "ms",
+    "fidelity_tracking_rms": "m/s",
+    "fidelity_late_samples": "samples",
+    "fidelity_flagged": "bool",
+}
+FIDELITY_MEASURES = tuple(FIDELITY_UNITS)
+INTEGER_FIDELITY = ("fidelity_late_samples", "fidelity_flagged")
+INTEGER_MEASURES = (
+    *RATING_MEASURES,
+    "comparison_interval",
+    "interval_judgement",
+    "comparison_heavier",
+    *INTEGER_FIDELITY,
+)
 METRIC_UNITS = {
     "peak_load_force": "N",
     "peak_velocity": "m/s",
@@ -84,6 +107,7 @@ MEASURE_UNITS = {
     "pse_kg": "kg",
     "jnd_kg": "kg",
     **METRIC_UNITS,
+    **FIDELITY_UNITS,
 }
 MEASURES = (*RESPONSE_MEASURES, *METRIC_COLUMNS)
 #: ``criterion`` of a perceived weight: censored series, or how a constant-stimuli PSE came out.
@@ -133,6 +157,7 @@ def iter_sessions(
     *,
     analysed_only: bool = True,
     include_pilots: bool | None = None,
+    exclude_flagged: bool = False,
     batch: int = 10,
     progress=None,
 ) -> Iterator[SessionData]:
@@ -141,7 +166,8 @@ def iter_sessions(
     ``analysed_only`` gives the analysed attempts as plain rows (fast, read-only);
     otherwise every attempt as an ORM object, and every response, retracted ones
     included. Pilot sessions come only with ``include_pilots`` (default: not for the
-    analysed attempts, yes for every attempt). The ORM session is emptied between
+    analysed attempts, yes for every attempt). ``exclude_flagged``: the analysed attempts
+    without those the stimulus-fidelity check flagged (`is_flagged`). The ORM session is emptied between
     batches, so memory stays flat however many subjects there are.
     """
     pilots = (not analysed_only) if include_pilots is None else include_pilots
@@ -156,6 +182,8 @@ def iter_sessions(
         ids = [s.id for s, _ in chunk]
         if analysed_only:
             trials = repo.analysed_trial_rows(db, ids)
+            if exclude_flagged:
+                trials = [t for t in trials if not is_flagged(t.fidelity)]
             responses = repo.response_rows(db, [t.id for t in trials])
             for t in trials:
                 if t.condition_key not in conditions:  # not the protocol's: read the stored one
@@ -184,6 +212,24 @@ def iter_sessions(
         progress.finish()
 
 
+def is_flagged(fidelity: dict[str, Any] | None) -> bool:
+    """Whether a trial's stimulus-fidelity record flags it (a trial without one is not flagged)."""
+    return bool(fidelity and fidelity.get("flagged"))
+
+
+def _fidelity_items(fidelity: dict[str, Any] | None) -> list[Item]:
+    if not fidelity:
+        return []
+    items: list[Item] = []
+    for measure in FIDELITY_MEASURES[:-1]:
+        value = fidelity.get(measure.removeprefix("fidelity_"))
+        if value is not None:
+            items.append((measure, None, float(value), None))
+    reasons = "; ".join(fidelity.get("reasons") or ())
+    items.append(("fidelity_flagged", reasons or None, float(bool(fidelity.get("flagged"))), None))
+    return items
+
+
 def _base(
     experiment_name: str, subject_code: str, session_no: int, trial: Trial | None, condition: dict[str, Any]
 ) -> dict[str, Any]:
@@ -203,7 +249,9 @@ def _base(
 Item = tuple[str, str | None, float | None, str | None]  # measure, criterion, value, censored
 
 
-def session_observations(experiment_name: str, protocol: Protocol, data: SessionData) -> list[dict[str, Any]]:
+def session_observations(
+    experiment_name: str, protocol: Protocol, data: SessionData, *, fidelity: bool = False
+) -> list[dict[str, Any]]:
     """Every observation of one session, trial by trial, in the `long` format's order.
 
     Per trial: maneuverability, performance per criterion, the weight judgements in the
@@ -214,17 +262,19 @@ def session_observations(experiment_name: str, protocol: Protocol, data: Session
     ``censored_above``); for constant stimuli, the PSE of a psychometric fit over all the
     subject's trials of the condition, written after the session's trials with no
     trial number. Each observation is a dict of the `long` columns plus ``censored``.
+    ``fidelity``: each trial's stimulus-fidelity figures last (:data:`FIDELITY_MEASURES`;
+    the exports write them, the analysis does not use them).
     """
     units = MEASURE_UNITS
     return [
         {**base, "measure": m, "criterion": c, "value": v, "unit": units[m], "censored": z}
-        for base, items in session_trials(experiment_name, protocol, data)
+        for base, items in session_trials(experiment_name, protocol, data, fidelity=fidelity)
         for m, c, v, z in items
     ]
 
 
 def session_trials(
-    experiment_name: str, protocol: Protocol, data: SessionData
+    experiment_name: str, protocol: Protocol, data: SessionData, *, fidelity: bool = False
 ) -> list[tuple[dict[str, Any], list[Item]]]:
     """:func:`session_observations` grouped by trial: ``(trial columns, [(measure, criterion, value, censored)])``."""
     weight = protocol.instruments.weight_estimation
@@ -267,6 +317,8 @@ def session_trials(
             value = getattr(trial, name)
             if value is not None:
                 items.append((name, None, float(value), None))
+        if fidelity:
+            items.extend(_fidelity_items(getattr(trial, "fidelity", None)))
         out.append((_base(experiment_name, code, session_no, trial, data.condition_of(trial)), items))
     for condition, per_ref in counts.values():
         out.append((_base(experiment_name, code, session_no, None, condition), [_pse_item(per_ref)]))
@@ -319,18 +371,27 @@ def _pse_item(per_ref: dict[float, list[int]]) -> Item:
 
 
 def iter_observations(
-    db: Session, experiment: Experiment, *, include_pilots: bool = False, progress=None
+    db: Session, experiment: Experiment, *, include_pilots: bool = False, exclude_flagged: bool = False, progress=None
 ) -> Iterator[list[dict[str, Any]]]:
-    """The experiment's observations, one list per session (pilot sessions only if asked)."""
+    """The experiment's observations, one list per session (pilot sessions only if asked;
+    ``exclude_flagged``: not the trials the stimulus-fidelity check flagged)."""
     protocol = Protocol.model_validate(experiment.protocol)
     name = experiment.name
-    for data in iter_sessions(db, experiment, include_pilots=include_pilots, progress=progress):
+    for data in iter_sessions(
+        db, experiment, include_pilots=include_pilots, exclude_flagged=exclude_flagged, progress=progress
+    ):
         yield session_observations(name, protocol, data)
 
 
-def observations(db: Session, experiment: Experiment, *, include_pilots: bool = False) -> list[dict[str, Any]]:
+def observations(
+    db: Session, experiment: Experiment, *, include_pilots: bool = False, exclude_flagged: bool = False
+) -> list[dict[str, Any]]:
     """All observations of an experiment (for the analysis, which needs them all at once)."""
-    return [o for chunk in iter_observations(db, experiment, include_pilots=include_pilots) for o in chunk]
+    return [
+        o
+        for chunk in iter_observations(db, experiment, include_pilots=include_pilots, exclude_flagged=exclude_flagged)
+        for o in chunk
+    ]
 
 
 def format_number(value: Any, *, integer: bool = False) -> str:
@@ -345,10 +406,11 @@ def format_number(value: Any, *, integer: bool = False) -> str:
 
 
 def long_rows(experiment_name: str, protocol: Protocol, data: SessionData) -> list[list[str]]:
-    """One session's rows of the `long` format (the trial's cells formatted once per trial)."""
+    """One session's rows of the `long` format (the trial's cells formatted once per trial),
+    each trial's stimulus-fidelity figures included."""
     rows: list[list[str]] = []
     units = MEASURE_UNITS
-    for base, items in session_trials(experiment_name, protocol, data):
+    for base, items in session_trials(experiment_name, protocol, data, fidelity=True):
         prefix = [
             base["experiment"],
             base["subject"],

@@ -50,7 +50,8 @@ def trials_of_sessions(
 
 
 def analysed_trial_rows(db: Session, session_ids: Sequence[int]):
-    """The analysed attempts as plain rows (id, session_id, slot, attempt, condition_key, stimulus, metrics).
+    """The analysed attempts as plain rows (id, session_id, slot, attempt, condition_key, stimulus,
+    fidelity, metrics).
 
     Rows, not ORM objects: the exports read many thousands of them and never change one.
     """
@@ -64,6 +65,7 @@ def analysed_trial_rows(db: Session, session_ids: Sequence[int]):
             Trial.attempt,
             Trial.condition_key,
             Trial.stimulus,
+            Trial.fidelity,
             *(getattr(Trial, m) for m in METRIC_COLUMNS),
         )
         .where(Trial.session_id.in_(list(session_ids)), Trial.state == "complete", Trial.superseded.is_(False))

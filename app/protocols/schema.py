@@ -57,6 +57,7 @@ __all__ = [
     "ADAPTIVE_METHODS",
     "Instruments",
     "Order",
+    "FidelityLimits",
     "Condition",
     "Protocol",
     "canonical_json",
@@ -294,6 +295,35 @@ class RigParameters(BaseModel):
         dict of str to float
         """
         return {k: v for k, v in self.model_dump().items() if v is not None}
+
+
+class FidelityLimits(BaseModel):
+    """When a trial's stimulus-fidelity check flags it (docs/rig.md justifies the defaults in JNDs).
+
+    A trial is flagged when a figure passes its limit: apparent m1 or friction off the
+    commanded by more than the relative limit, the loop latency or the velocity tracking
+    error over theirs, more late or missed samples than allowed.
+    """
+
+    model_config = _MODEL
+
+    m1_rel: float = Field(
+        default=0.10, gt=0, le=10, allow_inf_nan=False, description="|apparent m1 / commanded − 1| above this, 1"
+    )
+    friction_rel: float = Field(
+        default=0.20, gt=0, le=10, allow_inf_nan=False, description="|apparent / commanded friction − 1| above this, 1"
+    )
+    latency_ms: float = Field(
+        default=20.0, gt=0, le=1000, allow_inf_nan=False, description="loop latency above this, ms"
+    )
+    tracking_rms: float = Field(
+        default=0.01,
+        gt=0,
+        le=10,
+        allow_inf_nan=False,
+        description="RMS of commanded − measured velocity above this, m/s",
+    )
+    late_samples: int = Field(default=20, ge=0, le=1_000_000, description="late or missed samples above this")
 
 
 class PerformanceInstrument(BaseModel):
@@ -1056,13 +1086,19 @@ class Protocol(BaseModel):
         default=True,
         description="false: a person session may start without recorded consent (recorded as waived)",
     )
+    fidelity: FidelityLimits = Field(
+        default=FidelityLimits(), description="when the stimulus-fidelity check flags a trial"
+    )
 
     @model_serializer(mode="wrap")
     def _leave_out_default_consent(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
-        # Left out while true, so every protocol written before the field keeps its hash.
+        # Left out while at their defaults, so every protocol written before the fields
+        # keeps its hash.
         data = handler(self)
         if data.get("consent_required") is True:
             data.pop("consent_required")
+        if self.fidelity == FidelityLimits():
+            data.pop("fidelity", None)
         return data
 
     @field_validator("mass_conditions")

@@ -295,6 +295,7 @@ def _methods(experiment: Experiment, protocol: Protocol, db: Session, analysis: 
         "attempts": analysis.experiment["attempts"],
         "pilot_sessions": analysis.experiment.get("pilot_sessions", 0),
         "pilots_included": pilots,
+        "flagged_excluded": bool(analysis.experiment.get("flagged_excluded")),
     }
 
 
@@ -456,10 +457,13 @@ def build_context(
     trial_ids: list[int] | None = None,
     compare_with: Experiment | None = None,
     include_pilots: bool = False,
+    exclude_flagged: bool = False,
 ) -> dict[str, Any]:
     """Everything the report template needs."""
     protocol = Protocol.model_validate(experiment.protocol)
-    analysis = analyze(db, experiment, compare_with=compare_with, include_pilots=include_pilots)
+    analysis = analyze(
+        db, experiment, compare_with=compare_with, include_pilots=include_pilots, exclude_flagged=exclude_flagged
+    )
     sizes = [b.name for b in protocol.box_sizes]
     masses = [(("constant" if m.kind == "constant" else m.name), m.m1_kg, m.m2) for m in protocol.mass_conditions]
     man = analysis.maneuverability
@@ -598,10 +602,17 @@ def render_report(
     trial_ids: list[int] | None = None,
     compare_with: Experiment | None = None,
     include_pilots: bool = False,
+    exclude_flagged: bool = False,
 ) -> str:
-    """The report as one HTML document (pilot sessions counted, and analysed only if asked)."""
+    """The report as one HTML document (pilot sessions counted, and analysed only if asked;
+    trials flagged by the stimulus-fidelity check counted, and left out if asked)."""
     context = build_context(
-        db, experiment, trial_ids=trial_ids, compare_with=compare_with, include_pilots=include_pilots
+        db,
+        experiment,
+        trial_ids=trial_ids,
+        compare_with=compare_with,
+        include_pilots=include_pilots,
+        exclude_flagged=exclude_flagged,
     )
     html = _env.get_template("reports/report.html").render(**context)
     return re.sub(r"\n\s*\n+", "\n", html)

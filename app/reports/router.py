@@ -22,10 +22,15 @@ def analysis_json(
     principal: CurrentPrincipal,
     compare: int | None = Query(None, ge=1, le=2**31 - 1),
     include_pilots: bool = Query(False, description="analyse the pilot sessions too (default: counted, left out)"),
+    exclude_flagged: bool = Query(
+        False, description="leave out the trials the stimulus-fidelity check flagged (default: counted, included)"
+    ),
 ) -> dict[str, Any]:
     """Every summary and ANOVA of the report, as ``assistlab analyze --json`` prints them."""
     experiment = experiments.get_experiment(db, grant.experiment_id)
     other = None
     if compare is not None:  # the other experiment must be one the caller may see as well
         other = experiments.get_experiment(db, experiment_grant(db, principal, compare, "viewer").experiment_id)
-    return service.analyze(db, experiment, compare_with=other, include_pilots=include_pilots).as_json()
+    return service.analyze(
+        db, experiment, compare_with=other, include_pilots=include_pilots, exclude_flagged=exclude_flagged
+    ).as_json()

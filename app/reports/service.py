@@ -282,9 +282,12 @@ def _comparison(
     }
 
 
-def experiment_summary(db: Session, experiment: Experiment, *, include_pilots: bool = False) -> dict[str, Any]:
-    """Id, name, the attempts by state (what the analysis used and what it left out), and
-    the pilot sessions (left out unless ``include_pilots``)."""
+def experiment_summary(
+    db: Session, experiment: Experiment, *, include_pilots: bool = False, exclude_flagged: bool = False
+) -> dict[str, Any]:
+    """Id, name, the attempts by state (what the analysis used and what it left out), the
+    pilot sessions (left out unless ``include_pilots``), and the completed attempts the
+    stimulus-fidelity check flagged (``attempts["flagged"]``: left out with ``exclude_flagged``)."""
     stmt = (
         select(Trial.state, Trial.superseded, func.count())
         .join(ExperimentSession, ExperimentSession.id == Trial.session_id)
@@ -296,7 +299,7 @@ def experiment_summary(db: Session, experiment: Experiment, *, include_pilots: b
     pilots = db.scalar(
         select(func.count()).where(ExperimentSession.experiment_id == experiment.id, ExperimentSession.pilot.is_(True))
     )
-    attempts = {"analysed": 0, "superseded": 0, "faulted": 0, "skipped": 0, "incomplete": 0}
+    attempts = {"analysed": 0, "superseded": 0, "faulted": 0, "skipped": 0, "incomplete": 0, "flagged": 0}
     for state, superseded, n in rows:
         if superseded:
             attempts["superseded"] += n
@@ -308,13 +311,35 @@ def experiment_summary(db: Session, experiment: Experiment, *, include_pilots: b
             attempts["skipped"] += n
         else:
             attempts["incomplete"] += n
+    flagged = sum(1 for f in analysed_fidelity(db, experiment.id, include_pilots=include_pilots) if rec.is_flagged(f))
+    attempts["flagged"] = flagged
+    if exclude_flagged:
+        attempts["analysed"] -= flagged
     return {
         "id": experiment.id,
         "name": experiment.name,
         "attempts": attempts,
         "pilot_sessions": pilots or 0,
         "pilots_included": include_pilots,
+        "flagged_excluded": exclude_flagged,
     }
+
+
+def analysed_fidelity(db: Session, experiment_id: int, *, include_pilots: bool = False) -> list[dict[str, Any] | None]:
+    """The fidelity records of the experiment's analysed attempts (complete, not superseded)."""
+    stmt = (
+        select(Trial.fidelity)
+        .join(ExperimentSession, ExperimentSession.id == Trial.session_id)
+        .where(
+            ExperimentSession.experiment_id == experiment_id,
+            Trial.state == "complete",
+            Trial.superseded.is_(False),
+            Trial.fidelity.is_not(None),
+        )
+    )
+    if not include_pilots:
+        stmt = stmt.where(ExperimentSession.pilot.is_(False))
+    return list(db.scalars(stmt))
 
 
 def psychometrics(
@@ -346,24 +371,40 @@ def psychometrics(
 
 
 def analyze(
-    db: Session, experiment: Experiment, *, compare_with: Experiment | None = None, include_pilots: bool = False
+    db: Session,
+    experiment: Experiment,
+    *,
+    compare_with: Experiment | None = None,
+    include_pilots: bool = False,
+    exclude_flagged: bool = False,
 ) -> Analysis:
     """Load an experiment's observations and analyse them (optionally against another experiment).
 
-    Pilot sessions are left out (and counted) unless ``include_pilots``.
+    Pilot sessions are left out (and counted) unless ``include_pilots``; with
+    ``exclude_flagged``, so are the trials the stimulus-fidelity check flagged (of both
+    experiments), except from an adaptive run's replay: a procedure's every level depends
+    on each earlier answer, so its runs keep every trial (a note says how many are flagged).
     """
-    summary = experiment_summary(db, experiment, include_pilots=include_pilots)
+    summary = experiment_summary(db, experiment, include_pilots=include_pilots, exclude_flagged=exclude_flagged)
     protocol = Protocol.model_validate(experiment.protocol)
     compare = None
     if compare_with is not None:
         other_protocol = Protocol.model_validate(compare_with.protocol)
         compare = (
-            experiment_summary(db, compare_with, include_pilots=include_pilots),
-            rec.observations(db, compare_with, include_pilots=include_pilots),
+            experiment_summary(db, compare_with, include_pilots=include_pilots, exclude_flagged=exclude_flagged),
+            rec.observations(db, compare_with, include_pilots=include_pilots, exclude_flagged=exclude_flagged),
             protocol,
             other_protocol,
         )
-    observations = rec.observations(db, experiment, include_pilots=include_pilots)
+    observations = rec.observations(db, experiment, include_pilots=include_pilots, exclude_flagged=exclude_flagged)
     analysis = analyze_records(observations, experiment=summary, compare=compare)
     analysis.psychometrics = psychometrics(db, experiment, protocol, include_pilots=include_pilots)
+    flagged = summary["attempts"]["flagged"]
+    if exclude_flagged and flagged:
+        analysis.notes.append(f"{flagged} trial(s) flagged by the stimulus-fidelity check were left out.")
+        if analysis.psychometrics is not None:
+            analysis.psychometrics["notes"].append(
+                f"The adaptive runs are replayed with every trial, the {flagged} flagged one(s) included "
+                "(each level depends on the answers before it)."
+            )
     return analysis

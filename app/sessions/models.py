@@ -103,5 +103,8 @@ class Trial(Base):
     # Adaptive protocols: what the trial presents (app.protocols.AdaptiveStimulus.to_dict),
     # fixed when it starts running.
     stimulus: Mapped[dict[str, Any] | None] = mapped_column(JSONType)
+    # What the rig rendered, checked against what the protocol commanded
+    # (app.sessions.fidelity); None until the trial has run.
+    fidelity: Mapped[dict[str, Any] | None] = mapped_column(JSONType)
 
     session: Mapped[ExperimentSession] = relationship(back_populates="trials", lazy="raise")

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import Text, bindparam, cast, func, select
-from sqlalchemy.orm import Session, defer
+from sqlalchemy import Text, bindparam, cast, func, or_, select
+from sqlalchemy.orm import Session, defer, undefer
 
 from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
+from app.subjects.models import Subject
 
 # The statements of every answer, built once: constructing a select() costs more than
 # SQLAlchemy's compiled-statement cache saves (measured: a trial by id, 370 -> 220 us).
@@ -182,6 +183,7 @@ _SUMMARY_COLUMNS = (
     "completed_at",
     "n_samples",
     "stimulus",
+    "fidelity",
     *METRIC_COLUMNS,
 )
 
@@ -214,3 +216,47 @@ _ATTEMPTS_OF = (
     .where(Trial.session_id == bindparam("session_id"))
     .order_by(Trial.slot, Trial.attempt)
 )
+
+
+def fidelity_rows(db: Session, experiment_id: int, *, include_pilots: bool = True, analysed_only: bool = False):
+    """The experiment's run attempts as plain rows (trial_id, session_id, subject_code, pilot, slot,
+    attempt, state, superseded, condition_key, fidelity), in session and slot order.
+
+    ``analysed_only``: the complete, non-superseded attempts (what the analysis uses).
+    """
+    stmt = (
+        select(
+            Trial.id.label("trial_id"),
+            Trial.session_id,
+            Subject.code.label("subject_code"),
+            ExperimentSession.pilot,
+            Trial.slot,
+            Trial.attempt,
+            Trial.state,
+            Trial.superseded,
+            Trial.condition_key,
+            Trial.fidelity,
+        )
+        .join(ExperimentSession, ExperimentSession.id == Trial.session_id)
+        .join(Subject, Subject.id == ExperimentSession.subject_id)
+        .where(ExperimentSession.experiment_id == experiment_id, Trial.state.not_in(("pending", "running", "skipped")))
+    )
+    if not include_pilots:
+        stmt = stmt.where(ExperimentSession.pilot.is_(False))
+    if analysed_only:
+        stmt = stmt.where(Trial.state == "complete", Trial.superseded.is_(False))
+    return db.execute(stmt.order_by(ExperimentSession.subject_index, Trial.session_id, Trial.slot, Trial.attempt)).all()
+
+
+def trials_to_check(db: Session, experiment_id: int, *, everything: bool, after_id: int, limit: int) -> list[Trial]:
+    """Up to ``limit`` trials of the experiment with stored samples, ids after ``after_id``
+    in id order, samples loaded; only those without a fidelity record unless ``everything``."""
+    stmt = (
+        select(Trial)
+        .options(undefer(Trial.signals))
+        .join(ExperimentSession, ExperimentSession.id == Trial.session_id)
+        .where(ExperimentSession.experiment_id == experiment_id, Trial.signals.is_not(None), Trial.id > after_id)
+    )
+    if not everything:  # none yet: SQL NULL, or a JSON null written by hand
+        stmt = stmt.where(or_(Trial.fidelity.is_(None), cast(Trial.fidelity, Text) == "null"))
+    return list(db.scalars(stmt.order_by(Trial.id).limit(limit)))

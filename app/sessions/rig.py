@@ -251,6 +251,9 @@ def execute_rendered(
             "n_samples": o.n_samples,
             "fault": o.fault,
             "model": o.provenance.get("model"),
+            # each lift's loop counts, for its fidelity check (app.sessions.fidelity)
+            "timing": o.provenance.get("timing"),
+            "link": o.provenance.get("link"),
         }
         for i, o in enumerate(outcomes)
     ]

@@ -19,7 +19,7 @@ from typing import Any
 from app.db import Database
 from app.errors import Unavailable
 from app.experiments.service import get_experiment, parsed_protocol
-from app.sessions import live, rig, spool
+from app.sessions import fidelity, live, rig, spool
 from app.sessions import service as sessions
 from app.sessions.rig import RigConfig
 from app.sessions.service import has_stale_runs, reap_stale_runs
@@ -95,6 +95,7 @@ def run_trial_now(
         if standby is not None and standbys is not None:
             standbys.refill()  # the next trial's process, started now the rig is idle
     fields = {
+        "fidelity": _fidelity(trial_id, protocol, condition, stimulus, outcome),
         "metrics": outcome.metrics,
         "signals": outcome.signals,
         "signals_encoding": rig.SIGNALS_ENCODING if outcome.signals is not None else None,
@@ -106,6 +107,16 @@ def run_trial_now(
     if writer is not None and stored:
         # Stored now: streams read the signal from the database from here on.
         live.remove(writer.path)
+
+
+def _fidelity(trial_id: int, protocol, condition, stimulus, outcome: rig.RunOutcome) -> dict[str, Any] | None:
+    """The run's fidelity record (before the write transaction: it is CPU work); a failed
+    check leaves the trial without one (``assistlab fidelity --recompute`` fills it in)."""
+    try:
+        return fidelity.check_outcome(protocol, condition, stimulus, outcome)
+    except Exception:  # the run's outcome must be stored whatever the check does
+        log.exception("trial %s: the stimulus-fidelity check failed", trial_id)
+        return None
 
 
 def _record(database: Database, trial_id: int, fields: dict[str, Any]) -> None:

@@ -51,6 +51,40 @@ class Metrics(BaseModel):
     movement_onset: float | None = Field(default=None, description="s")
 
 
+class LiftFidelityPublic(BaseModel):
+    """One lift's check in a rendered comparison (the trial's figures are the standard lift's)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    role: str = Field(description="standard | comparison")
+    flagged: bool
+    reasons: list[str]
+
+
+class FidelityPublic(BaseModel):
+    """What the rig rendered, checked against what the protocol commanded (docs/rig.md).
+
+    A figure is None when the trial had too little motion to estimate it.
+    """
+
+    model_config = ConfigDict(extra="allow")
+
+    apparent_m1_kg: float | None = Field(default=None, description="apparent inertia, kg")
+    apparent_friction_n: float | None = Field(default=None, description="apparent resistance, N")
+    apparent_amplitude_kg: float | None = Field(default=None, description="exponential laws: apparent amplitude, kg")
+    apparent_rate_per_s: float | None = Field(default=None, description="exponential laws: apparent rate, 1/s")
+    commanded_m1_kg: float | None = Field(default=None, description="m1 the protocol commanded, kg")
+    commanded_friction_n: float | None = Field(default=None, description="resistance the protocol commanded, N")
+    latency_ms: float | None = Field(default=None, description="commanded to measured velocity, ms")
+    tracking_rms: float | None = Field(default=None, description="RMS of commanded − measured velocity, m/s")
+    late_samples: int | None = Field(default=None, description="missed or late samples (the loop's own counts)")
+    flagged: bool = Field(description="a figure passed its threshold (the protocol's fidelity section)")
+    reasons: list[str] = Field(default_factory=list, description="which figure passed which threshold")
+    lifts: list[LiftFidelityPublic] | None = Field(
+        default=None, description="rendered comparisons: each lift's check (flagged if either is)"
+    )
+
+
 class ResponsePublic(BaseModel):
     model_config = ConfigDict(from_attributes=True)
 
@@ -86,6 +120,9 @@ class TrialPublic(BaseModel):
         default=None,
         description="adaptive protocols: what the trial presents (condition_key, method, comparison, index, "
         "track, level_kg, interval, reference_label, series), fixed when it starts running",
+    )
+    fidelity: FidelityPublic | None = Field(
+        default=None, description="the stimulus-fidelity check of the run (None until the trial has run)"
     )
     provenance: dict[str, Any] | None = None
     responses: list[ResponsePublic] | None = None

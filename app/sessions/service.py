@@ -251,6 +251,7 @@ def trial_public(trial: Trial, *, responses=None, provenance: bool = False, cond
         metrics=_metrics(trial),
         n_samples=trial.n_samples,
         stimulus=trial.stimulus,
+        fidelity=trial.fidelity,
         provenance=trial.provenance if provenance else None,
         responses=None if responses is None else [ResponsePublic.model_validate(r) for r in responses],
     )
@@ -355,12 +356,15 @@ def record_run_outcome(
     n_samples: int | None,
     provenance: dict[str, Any],
     fault: str | None,
+    fidelity: dict[str, Any] | None = None,
     actor: str = "rig",
 ) -> Trial | None:
     """Store a finished run: running → awaiting_responses (or complete), or → faulted.
 
     A run whose trial is no longer running (reaped as stale meanwhile) is dropped and
     ``None`` returned, so a late result never overwrites a decision already taken.
+    ``fidelity``: the run's stimulus-fidelity record (`app.sessions.fidelity`), computed
+    before this transaction.
     """
     trial = get_trial(db, trial_id, for_update=True)
     if trial.state != "running":
@@ -371,6 +375,8 @@ def record_run_outcome(
     trial.n_samples = n_samples
     trial.signals = signals
     trial.signals_encoding = signals_encoding
+    if fidelity is not None:  # else SQL NULL stays (None would be stored as JSON null)
+        trial.fidelity = fidelity
     for name in METRIC_COLUMNS:
         setattr(trial, name, None if metrics is None else metrics.get(name))
     if fault is not None:
@@ -389,7 +395,13 @@ def record_run_outcome(
         entity="trial",
         entity_id=trial.id,
         before={"state": "running"},
-        after={"state": trial.state, "fault_reason": trial.fault_reason, "metrics": metrics, "n_samples": n_samples},
+        after={
+            "state": trial.state,
+            "fault_reason": trial.fault_reason,
+            "metrics": metrics,
+            "n_samples": n_samples,
+            "fidelity_flagged": None if fidelity is None else fidelity.get("flagged"),
+        },
     )
     return trial
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from app.exports import formats
-from app.exports.records import LONG_COLUMNS
+from app.exports.records import FIDELITY_MEASURES, LONG_COLUMNS
 from app.sessions.models import METRIC_COLUMNS
 from app.sessions.rig import SIGNAL_NAMES, decode_signals
 
@@ -52,7 +52,7 @@ def test_wide_one_row_per_subject(database, study):
     rows = list(csv.reader(io.StringIO(export(database, study, "wide").decode())))
     header, body = rows[0], rows[1:]
     assert header[:2] == ["subject", "session"] and [r[0] for r in body] == ["S01", "S02", "S03"]
-    assert len(header) == 2 + 6 * (1 + 1 + len(METRIC_COLUMNS))
+    assert len(header) == 2 + 6 * (1 + 1 + len(METRIC_COLUMNS) + len(FIDELITY_MEASURES))
     col = header.index("peak_load_force__m1_2.0_m2_0.09_small")
     assert [float(r[col]) for r in body] == pytest.approx([3.0, 3.1, 3.2])
     col = header.index("perceived_weight_kg__m1_0.5_m2_0.03_large")
