@@ -48,3 +48,7 @@ def test_a_flagged_trial_shows_why_and_is_re_run_with_that_reason(live_server, n
     page.wait_for_selector('#trial-state[data-slot="1"][data-attempt="2"][data-trial-state="pending"]')
     shot(page, "flagged-trial-rerun")
     watch.check(csrf_cookie(context))
+
+    page.goto(experiment_url)
+    assert page.locator("#compare-form #exclude-flagged").is_visible()
+    shot(page, "report-options")
