@@ -31,7 +31,7 @@ from app.errors import Invalid
 from app.experiments.models import Experiment
 from app.exports import repository as repo
 from app.protocols import CRITERION_LABELS, Protocol
-from app.reports.service import MEASURE_TITLES, MOTION_MEASURES, Analysis, analyze
+from app.reports.service import MEASURE_TITLES, MOTION_MEASURES, Analysis, analyze, fidelity_section
 from app.sessions.rig import SIGNAL_NAMES, decode_signals
 from app.web.formatting import FILTERS, kg, significant
 from sim_backend import SimResult
@@ -450,6 +450,122 @@ def _psychometric_context(analysis: Analysis, mass_of: dict[str, str]) -> dict[s
     }
 
 
+def _condition_text(c: dict[str, Any]) -> str:
+    """A condition as the report's tables name it: ``"(0.50, 0.03), small"``, ``"novel 1.a, large"``."""
+    law = "constant" if c["mass_law"] == "constant" else c["mass_name"]
+    return f"{_mass_text({'mass_law': law, 'm1_kg': c['m1_kg'], 'm2_kg': c['m2_kg']})}, {c['size']}"
+
+
+def _fig_fidelity(section: dict[str, Any], labels: dict[str, str]) -> str | None:
+    """Apparent / commanded m1 per condition (each checked trial a point, the limit shaded)
+    beside the distribution of the latency (the limit dashed)."""
+    conds = [c for c in section["conditions"] if c["m1_errors"]]
+    lat = [r["latency_ms"] for r in section["latencies"]]
+    if not conds and not lat:
+        return None
+    limits = section["thresholds"]
+    fig = Figure(figsize=(7.0, 3.0), constrained_layout=True)
+    left, right = fig.subplots(1, 2, width_ratios=(3, 2))
+    band = 100 * limits["m1_rel"]
+    left.axhspan(-band, band, color="0.9", zorder=0)
+    rng = np.random.default_rng(0)  # the points' spread across their column only
+    for i, c in enumerate(conds):
+        errors = 100 * np.asarray(c["m1_errors"])
+        xs = i + rng.uniform(-0.18, 0.18, errors.size)
+        inside = np.abs(errors) <= band
+        left.plot(xs[inside], errors[inside], "o", ms=3, color="C0", alpha=0.7)
+        left.plot(xs[~inside], errors[~inside], "x", ms=4, color="C3")
+    left.axhline(0, color="black", lw=0.8)
+    left.set_xticks(range(len(conds)), [labels[c["key"]] for c in conds], rotation=45, ha="right", fontsize=6)
+    left.set_xlim(-0.6, max(len(conds), 1) - 0.4)
+    left.set_ylabel("apparent − commanded m1 (%)", fontsize=8)
+    left.tick_params(axis="y", labelsize=7)
+    left.grid(True, axis="y", alpha=0.3)
+    if lat:
+        # bins centred on whole ms (wider past 60 of them), from 0 or below to past the limit
+        lo = min(0, math.floor(min(lat) + 0.5))
+        hi = max(math.ceil(1.25 * limits["latency_ms"]), math.ceil(max(lat) - 0.5))
+        right.hist(lat, bins=np.linspace(lo - 0.5, hi + 0.5, min(hi - lo + 1, 60) + 1), color="C0")
+    right.axvline(limits["latency_ms"], color="C3", ls="--", lw=1)
+    right.set_xlabel("latency beyond the servo (ms)", fontsize=8)
+    right.set_ylabel("trials", fontsize=8)
+    right.tick_params(labelsize=7)
+    return _svg(fig)
+
+
+def _fidelity_context(section: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The stimulus-fidelity section's rows, latency summary, flagged list and figure."""
+    if section is None:
+        return None
+    labels = {c["key"]: _condition_text(c) for c in section["conditions"]}
+
+    def m_sd(pair: tuple[float | None, float | None], digits: int, scale: float = 1.0) -> str:
+        mean, sd = pair
+        return format_m_sd(None if mean is None else mean * scale, None if sd is None else sd * scale, digits=digits)
+
+    rows, decays = [], []
+    for c in section["conditions"]:
+        rows.append(
+            {
+                "cond": labels[c["key"]],
+                "checked": c["checked"],
+                "flagged": c["flagged"],
+                "identified": c["identified"],
+                "m1": _num(c["commanded_m1_kg"]),
+                "m1_apparent": m_sd(c["apparent_m1_kg"], 3),
+                "friction": _num(c["commanded_friction_n"], 3),
+                "friction_apparent": m_sd(c["apparent_friction_n"], 3),
+                "latency": m_sd(c["latency_ms"], 1),
+                "tracking": m_sd(c["tracking_rms"], 1, 1e3),
+                "late": "–" if c["late_samples"] is None else str(c["late_samples"]),
+            }
+        )
+        if c["decay"] is not None:
+            d = c["decay"]
+            decays.append(
+                {
+                    "cond": labels[c["key"]],
+                    "amplitude": _num(d["amplitude_kg"]),
+                    "amplitude_apparent": m_sd(d["apparent_amplitude_kg"], 2),
+                    "rate": _num(d["rate_per_s"]),
+                    "rate_apparent": m_sd(d["apparent_rate_per_s"], 2),
+                }
+            )
+    lat = np.asarray([r["latency_ms"] for r in section["latencies"]], dtype=float)
+    latency = None
+    if lat.size:
+        p50, p95 = np.percentile(lat, [50, 95])
+        latency = {
+            "n": int(lat.size),
+            "median": f"{p50:.1f}",
+            "p95": f"{p95:.1f}",
+            "max": f"{lat.max():.1f}",
+            "over": int(np.count_nonzero(lat > section["thresholds"]["latency_ms"])),
+        }
+    flagged = [
+        {**f, "cond": labels.get(f["condition_key"], f["condition_key"]), "reasons": "; ".join(f["reasons"])}
+        for f in section["flagged"]
+    ]
+    limits = section["thresholds"]
+    return {
+        "rows": rows,
+        "decays": decays,
+        "latency": latency,
+        "flagged": flagged,
+        "attempts": section["attempts"],
+        "checked": section["checked"],
+        "unchecked": section["unchecked"],
+        "limits": {
+            "m1": f"{100 * limits['m1_rel']:g} %",
+            "friction": f"{100 * limits['friction_rel']:g} %",
+            "latency": f"{limits['latency_ms']:g} ms",
+            "tracking": f"{1e3 * limits['tracking_rms']:g} mm/s",
+            "late": str(limits["late_samples"]),
+        },
+        "svg": _fig_fidelity(section, labels),
+    }
+
+
 def build_context(
     db: Session,
     experiment: Experiment,
@@ -582,6 +698,7 @@ def build_context(
             }
             for a in analysis.anovas
         ],
+        "fidelity": _fidelity_context(fidelity_section(db, experiment, protocol, include_pilots=include_pilots)),
         "trajectories": _trajectories(db, experiment, trial_ids, include_pilots=include_pilots),
         "psychometrics": _psychometric_context(
             analysis,

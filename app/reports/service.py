@@ -31,6 +31,7 @@ from app.experiments.models import Experiment
 from app.exports import adaptive
 from app.exports import records as rec
 from app.protocols import Protocol
+from app.sessions import fidelity
 from app.sessions.models import ExperimentSession, Trial
 
 #: Tables 3-5 (and 6-7 after the novel control).
@@ -408,3 +409,106 @@ def analyze(
                 "(each level depends on the answers before it)."
             )
     return analysis
+
+
+def _m_sd(values: list[float]) -> tuple[float | None, float | None]:
+    if not values:
+        return None, None
+    mean = sum(values) / len(values)
+    if len(values) < 2:
+        return mean, None
+    return mean, math.sqrt(sum((x - mean) ** 2 for x in values) / (len(values) - 1))
+
+
+def fidelity_section(db: Session, experiment: Experiment, protocol: Protocol, *, include_pilots: bool = False):
+    """The report's stimulus-fidelity numbers over the analysed attempts (complete, not superseded).
+
+    Returns None when the experiment has no analysed attempt; else ``conditions`` (per
+    protocol condition: attempts checked, flagged and unchecked, commanded and apparent
+    figures as M and SD over the checked trials, each trial's relative m1 error, an
+    exponential law's commanded and apparent decay), ``latencies`` (every checked trial's latency, ms, with the
+    condition key and whether it was flagged), ``flagged`` (subject, trial number,
+    attempt, condition key, reasons), the counts, and the protocol's ``thresholds``.
+    """
+    rows = fidelity.experiment_fidelity(db, experiment.id, include_pilots=include_pilots, analysed_only=True)
+    if not rows:
+        return None
+    by_key: dict[str, list[fidelity.TrialFidelity]] = {}
+    for row in rows:
+        by_key.setdefault(row.condition_key, []).append(row)
+    conditions = []
+    for c in protocol.conditions():
+        group = by_key.get(c.key, [])
+        if not group:
+            continue
+        records = [r.fidelity for r in group if r.fidelity is not None]
+
+        def values(name: str, records: list[dict[str, Any]] = records) -> list[float]:
+            return [float(f[name]) for f in records if isinstance(f.get(name), int | float)]
+
+        stats = {name: _m_sd(values(name)) for name in fidelity.FIGURES}
+        late = values("late_samples")
+        exponential = c.mass_law == "exponential"
+        conditions.append(
+            {
+                "key": c.key,
+                "mass_law": c.mass_law,
+                "mass_name": c.mass_name,
+                "m1_kg": c.m1_kg,
+                "m2_kg": c.m2_kg,
+                "size": c.size,
+                "attempts": len(group),
+                "checked": len(records),
+                "flagged": sum(1 for r in group if r.flagged),
+                "unchecked": len(group) - len(records),
+                "identified": len(values("apparent_m1_kg")),
+                "commanded_m1_kg": c.m1_kg,
+                "commanded_friction_n": stats["commanded_friction_n"][0],
+                "apparent_m1_kg": stats["apparent_m1_kg"],
+                "apparent_friction_n": stats["apparent_friction_n"],
+                "latency_ms": stats["latency_ms"],
+                "tracking_rms": stats["tracking_rms"],
+                "late_samples": int(sum(late)) if late else None,
+                # each checked trial's apparent / commanded m1 − 1 (its own commanded value:
+                # an exponential law that never triggered commanded final + amplitude)
+                "m1_errors": [
+                    f["apparent_m1_kg"] / f["commanded_m1_kg"] - 1.0
+                    for f in records
+                    if isinstance(f.get("apparent_m1_kg"), int | float) and f.get("commanded_m1_kg")
+                ],
+                "decay": {
+                    "amplitude_kg": c.mass.amplitude,
+                    "rate_per_s": c.mass.rate,
+                    "apparent_amplitude_kg": stats["apparent_amplitude_kg"],
+                    "apparent_rate_per_s": stats["apparent_rate_per_s"],
+                }
+                if exponential
+                else None,
+            }
+        )
+    latencies = [
+        {"condition_key": r.condition_key, "latency_ms": float(r.fidelity["latency_ms"]), "flagged": r.flagged}
+        for r in rows
+        if r.fidelity is not None and isinstance(r.fidelity.get("latency_ms"), int | float)
+    ]
+    flagged = [
+        {
+            "subject": r.subject_code,
+            "trial": r.slot + 1,
+            "attempt": r.attempt,
+            "condition_key": r.condition_key,
+            "reasons": list(r.fidelity.get("reasons") or []) if r.fidelity else [],
+        }
+        for r in rows
+        if r.flagged
+    ]
+    checked = sum(1 for r in rows if r.fidelity is not None)
+    return {
+        "conditions": conditions,
+        "latencies": latencies,
+        "flagged": flagged,
+        "attempts": len(rows),
+        "checked": checked,
+        "unchecked": len(rows) - checked,
+        "thresholds": fidelity.thresholds_of(protocol).to_dict(),
+    }
