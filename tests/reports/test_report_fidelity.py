@@ -10,7 +10,7 @@ from sqlalchemy import select
 from app.experiments.models import Experiment
 from app.reports.render import render_report
 from app.sessions.models import ExperimentSession, Trial
-from tests.exports.helpers import fabricate_study
+from tests.exports.helpers import fabricate_study, tiny_protocol
 
 REASON = "apparent m1 0.62 kg is 24 % above the commanded 0.50 kg (limit 10 %)"
 
@@ -115,3 +115,20 @@ def test_an_experiment_without_fidelity_records_says_none_were_checked(database)
     section = _section(_report(database, study))
     assert "0 of " in section and "were checked" in section and "<svg" not in section
     assert 'id="fidelity-flagged"' not in section
+
+
+def test_an_exponential_law_gets_its_decay_commanded_and_apparent(database):
+    laws = [{"kind": "exponential", "label": "1.a", "final": 0.5, "amplitude": 6.0, "rate": 6.0, "m2": 0.03}]
+    study = fabricate_study(database, protocol=tiny_protocol(mass_conditions=laws))
+    with database.unit_of_work() as db:
+        for t in db.scalars(select(Trial).join(ExperimentSession).where(ExperimentSession.experiment_id == study)):
+            t.fidelity = {
+                **_record(0.5, scale=1.0, latency=2.0),
+                "apparent_amplitude_kg": 5.7,
+                "apparent_rate_per_s": 6.3,
+            }
+    section = _section(_report(database, study))
+    decays = re.search(r'<table class="apa" id="fidelity-decays">.*?</table>', section, re.S).group(0)
+    rows = re.findall(r"<tr><td>(.*?)</td><td>(.*?)</td><td>(.*?)</td><td>(.*?)</td><td>(.*?)</td></tr>", decays)
+    assert {r[0] for r in rows} == {"1.a, large", "1.a, medium", "1.a, small"}
+    assert all(r[1:] == ("6.00", "5.70 (0.00)", "6.00", "6.30 (0.00)") for r in rows), rows
