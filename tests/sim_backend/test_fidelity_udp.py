@@ -71,7 +71,8 @@ def test_an_injected_transport_delay_is_measured_within_2_ms(latency_ms):
 def test_a_clean_rig_is_never_flagged(law):
     for seed in (0, 1, 2, 3):
         rig = SimulatedRig.from_spec({"subject_seed": seed, "box": "medium"}, PARAMS, law)
-        rec, _, fid = _udp_trial(rig, law)
+        # a sensor offset (found by the tare) and 5 mV (0.05 N) of noise, as on a real rig
+        rec, _, fid = _udp_trial(rig, law, sensor_offset_v=0.1, noise_v=0.005, seed=seed)
         assert rec.fault is None
         assert not fid.flagged, (seed, fid.reasons)
         assert abs(fid.latency_ms) <= 2.0
