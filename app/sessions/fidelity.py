@@ -180,8 +180,9 @@ class TrialFidelity:
 def experiment_fidelity(
     db: Session, experiment_id: int, *, include_pilots: bool = True, analysed_only: bool = False
 ) -> list[TrialFidelity]:
-    """Every run attempt of the experiment with its fidelity record and condition key, in
-    session and slot order (404 for an unknown experiment).
+    """Every attempt of the experiment with stored samples, with its fidelity record and
+    condition key, in session and slot order (404 for an unknown experiment). An imported
+    trial (no samples) is not among them.
 
     ``analysed_only``: the attempts the analysis uses (complete, not superseded); with
     ``include_pilots=False`` also what it uses by default. The report's stimulus-fidelity

@@ -219,8 +219,9 @@ _ATTEMPTS_OF = (
 
 
 def fidelity_rows(db: Session, experiment_id: int, *, include_pilots: bool = True, analysed_only: bool = False):
-    """The experiment's run attempts as plain rows (trial_id, session_id, subject_code, pilot, slot,
-    attempt, state, superseded, condition_key, fidelity), in session and slot order.
+    """The experiment's attempts with stored samples (those the fidelity check can see) as plain
+    rows (trial_id, session_id, subject_code, pilot, slot, attempt, state, superseded,
+    condition_key, fidelity), in session and slot order.
 
     ``analysed_only``: the complete, non-superseded attempts (what the analysis uses).
     """
@@ -239,7 +240,7 @@ def fidelity_rows(db: Session, experiment_id: int, *, include_pilots: bool = Tru
         )
         .join(ExperimentSession, ExperimentSession.id == Trial.session_id)
         .join(Subject, Subject.id == ExperimentSession.subject_id)
-        .where(ExperimentSession.experiment_id == experiment_id, Trial.state.not_in(("pending", "running", "skipped")))
+        .where(ExperimentSession.experiment_id == experiment_id, Trial.signals.is_not(None))
     )
     if not include_pilots:
         stmt = stmt.where(ExperimentSession.pilot.is_(False))
