@@ -111,7 +111,7 @@ def run_trial_now(
 
 def _fidelity(trial_id: int, protocol, condition, stimulus, outcome: rig.RunOutcome) -> dict[str, Any] | None:
     """The run's fidelity record (before the write transaction: it is CPU work); a failed
-    check leaves the trial without one (``assistlab fidelity --recompute`` fills it in)."""
+    check leaves the trial without one (``assistlab fidelity`` fills it in)."""
     try:
         return fidelity.check_outcome(protocol, condition, stimulus, outcome)
     except Exception:  # the run's outcome must be stored whatever the check does
