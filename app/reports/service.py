@@ -421,9 +421,10 @@ def _m_sd(values: list[float]) -> tuple[float | None, float | None]:
 
 
 def fidelity_section(db: Session, experiment: Experiment, protocol: Protocol, *, include_pilots: bool = False):
-    """The report's stimulus-fidelity numbers over the analysed attempts (complete, not superseded).
+    """The report's stimulus-fidelity numbers over the analysed attempts (complete, not
+    superseded) with stored samples: those the check can see.
 
-    Returns None when the experiment has no analysed attempt; else ``conditions`` (per
+    Returns None when there is no such attempt (an imported experiment has none); else ``conditions`` (per
     protocol condition: attempts checked, flagged and unchecked, commanded and apparent
     figures as M and SD over the checked trials, each trial's relative m1 error, an
     exponential law's commanded and apparent decay), ``latencies`` (every checked trial's latency, ms, with the

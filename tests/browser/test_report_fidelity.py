@@ -19,7 +19,7 @@ FIGURE_JS = """() => {
 
 
 def test_the_fidelity_section_shows_its_figure_and_flagged_trials(database, new_context, shot):
-    study = fabricate_study(database, n_subjects=4)
+    study = fabricate_study(database, n_subjects=4, signals=True)
     with database.unit_of_work() as db:  # the estimator on a simulated trial of each condition
         trials = db.scalars(
             select(Trial).join(ExperimentSession).where(ExperimentSession.experiment_id == study).order_by(Trial.id)

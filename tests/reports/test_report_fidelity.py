@@ -63,7 +63,7 @@ def _section(html: str) -> str:
 
 
 def test_the_section_gives_apparent_against_commanded_per_condition(database):
-    study = fabricate_study(database)
+    study = fabricate_study(database, signals=True)
     trials = _check_all(database, study)
     section = _section(_report(database, study))
     rows = re.findall(r"<tr><td>(\([^<]*\), \w+)</td>(.*?)</tr>", section.split('id="fidelity-conditions"')[1])
@@ -84,7 +84,7 @@ def test_the_section_gives_apparent_against_commanded_per_condition(database):
 
 
 def test_the_flagged_trials_are_listed_with_their_reasons_and_the_latency_summarised(database):
-    study = fabricate_study(database)
+    study = fabricate_study(database, signals=True)
     trials = _check_all(database, study)
     section = _section(_report(database, study))
     flagged = re.search(r'<table class="apa" id="fidelity-flagged">.*?</table>', section, re.S).group(0)
@@ -97,11 +97,14 @@ def test_the_flagged_trials_are_listed_with_their_reasons_and_the_latency_summar
     assert latency == (
         f"Latency over {n} trials: median 3.0 ms, 95th percentile {p95:.1f} ms, maximum 31.0 ms; 1 over the limit."
     )
-    assert f"{n} of {n} analysed trial attempts were checked; 1 was flagged and is included in the analysis." in section
+    assert (
+        f"{n} of the {n} analysed trial attempts with stored samples were checked; 1 was flagged and is included in the analysis."
+        in section
+    )
 
 
 def test_leaving_the_flagged_trials_out_says_so_in_the_section_and_the_method(database):
-    study = fabricate_study(database)
+    study = fabricate_study(database, signals=True)
     _check_all(database, study, leave_one_unchecked=True)
     html = _report(database, study, exclude_flagged=True)
     assert "1 trial flagged by the stimulus-fidelity check was left out." in html
@@ -111,7 +114,7 @@ def test_leaving_the_flagged_trials_out_says_so_in_the_section_and_the_method(da
 
 
 def test_an_experiment_without_fidelity_records_says_none_were_checked(database):
-    study = fabricate_study(database)
+    study = fabricate_study(database, signals=True)
     section = _section(_report(database, study))
     assert "0 of " in section and "were checked" in section and "<svg" not in section
     assert 'id="fidelity-flagged"' not in section
@@ -119,7 +122,7 @@ def test_an_experiment_without_fidelity_records_says_none_were_checked(database)
 
 def test_an_exponential_law_gets_its_decay_commanded_and_apparent(database):
     laws = [{"kind": "exponential", "label": "1.a", "final": 0.5, "amplitude": 6.0, "rate": 6.0, "m2": 0.03}]
-    study = fabricate_study(database, protocol=tiny_protocol(mass_conditions=laws))
+    study = fabricate_study(database, protocol=tiny_protocol(mass_conditions=laws), signals=True)
     with database.unit_of_work() as db:
         for t in db.scalars(select(Trial).join(ExperimentSession).where(ExperimentSession.experiment_id == study)):
             t.fidelity = {
