@@ -21,6 +21,16 @@ trials). What a server stores and calls:
 - ``run.records`` gives each answered trial's level, track, interval and whether the
   comparison was judged heavier, for the analysis and the exports.
 
+Optimize trials
+---------------
+A protocol with ``optimize`` searches each box size's best assist setting
+(docs/optimize.md): before a search trial of ``optimize|size=<box>`` runs, the server
+calls ``optimize_run(protocol, box, session_seed=..., trials=[OptimizeTrial(point,
+answers, metrics) of each counted earlier search trial of that box])`` and stores
+``run.next.to_dict()`` (what the rig renders is its ``masses``); a confirmation slot
+(``optimize-best|size=<box>`` or the ``compare_with`` condition) stores
+``confirm_stimulus(protocol, run, "recommended" | "fixed").to_dict()``.
+
 Nothing else is adaptive state: the seed is :func:`derive_adaptive_seed` of the session
 seed and the condition key, and a replay of the same answers gives the same stimuli.
 docs/protocols.md has the details.
@@ -64,6 +74,18 @@ from app.protocols.instruments import (
     validate_answer,
     weight_result,
 )
+from app.protocols.optimize import (
+    OptimizeRun,
+    OptimizeStimulus,
+    OptimizeTrial,
+    Recommendation,
+    Surface,
+    confirm_stimulus,
+    derive_optimize_seed,
+    objective_terms,
+    objective_value,
+    optimize_run,
+)
 from app.protocols.presets import CHAPTER_BOXES, CHAPTER_REFERENCES_KG, PRESETS, Preset, get_preset
 from app.protocols.schedule import (
     SCHEDULE_VERSION,
@@ -81,6 +103,7 @@ from app.protocols.schema import (
     DEFAULT_CRITERIA,
     MAX_CONDITIONS,
     MAX_TRIALS,
+    OPTIMIZE_PARAMETERS,
     AdaptiveInstrument,
     BoxSize,
     Comparison,
@@ -91,6 +114,9 @@ from app.protocols.schema import (
     Instruments,
     LimitsInstrument,
     MassCondition,
+    OptimizeConfirmation,
+    OptimizeObjective,
+    OptimizeSpec,
     Order,
     PerformanceInstrument,
     Protocol,
@@ -126,6 +152,10 @@ __all__ = [
     "AdaptiveInstrument",
     "ADAPTIVE_METHODS",
     "Order",
+    "OptimizeSpec",
+    "OptimizeObjective",
+    "OptimizeConfirmation",
+    "OPTIMIZE_PARAMETERS",
     "Condition",
     "DEFAULT_CRITERIA",
     "MAX_CONDITIONS",
@@ -182,6 +212,17 @@ __all__ = [
     "procedure_answer",
     "comparison_mass",
     "rendered_lifts",
+    # optimize trials
+    "OptimizeTrial",
+    "OptimizeStimulus",
+    "Recommendation",
+    "Surface",
+    "OptimizeRun",
+    "derive_optimize_seed",
+    "objective_terms",
+    "objective_value",
+    "optimize_run",
+    "confirm_stimulus",
     # errors
     "ProtocolError",
     "UnknownPreset",

@@ -185,10 +185,60 @@ def weight_jnd_staircase(seed: int = 0) -> Protocol:
     )
 
 
+_OPT_TITLE = "Each subject's best constant mass set: Bayesian optimization of (m1, m2)"
+_OPT_DESCRIPTION = (
+    "Per box size (large, medium, small, in random order), 20 trials search m1 in 0.4-2.4 kg and m2 in "
+    "0.01-0.09 kg: 5 space-filling settings, then each next setting where a Gaussian-process model of the "
+    "subject's maneuverability rating expects the most improvement. After each trial: maneuverability on "
+    "the 5-point scale. Then a blinded confirmation block: 3 trials of the recommended setting and 3 of "
+    "the chapter's best fixed set (m1, m2) = (1.0, 0.03) kg, in random order. 3 × 26 = 78 trials."
+)
+
+
+def rahman2011_optimize(seed: int = 0) -> Protocol:
+    """Human-in-the-loop optimization of the constant mass set per subject and box size.
+
+    Parameters
+    ----------
+    seed : int
+        The experiment seed (``order.seed``).
+
+    Returns
+    -------
+    Protocol
+        3 box sizes × (20 search + 2 × 3 confirmation trials) = 78 slots.
+    """
+    return Protocol.model_validate(
+        {
+            "title": _OPT_TITLE,
+            "description": _OPT_DESCRIPTION,
+            "mass_conditions": [
+                {"kind": "constant", "m1": 1.0, "m2": 0.03},
+                {"kind": "constant", "m1": 0.5, "m2": 0.03},
+            ],
+            "box_sizes": list(CHAPTER_BOXES),
+            "repetitions": 1,
+            "trial_duration_s": 5.0,
+            "instruments": {"maneuverability": True},
+            "optimize": {
+                "law": "constant",
+                "m1_kg": [0.4, 2.4],
+                "m2_kg": [0.01, 0.09],
+                "budget": 20,
+                "initial": 5,
+                "objective": {"maneuverability": 1.0},
+                "confirmation": {"repetitions": 3},
+            },
+            "order": {"method": "random", "seed": seed},
+        }
+    )
+
+
 PRESETS: dict[str, Preset] = {
     "rahman2011-exp1": Preset(_EXP1_TITLE, _EXP1_DESCRIPTION, rahman2011_exp1),
     "rahman2011-exp2": Preset(_EXP2_TITLE, _EXP2_DESCRIPTION, rahman2011_exp2),
     "weight-jnd-staircase": Preset(_JND_TITLE, _JND_DESCRIPTION, weight_jnd_staircase),
+    "rahman2011-optimize": Preset(_OPT_TITLE, _OPT_DESCRIPTION, rahman2011_optimize),
 }
 
 

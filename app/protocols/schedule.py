@@ -199,6 +199,14 @@ def build_schedule(protocol: Protocol, seed: int, *, subject_index: int | None =
     at most (:attr:`Protocol.slots_per_condition`) in place of ``repetitions``; slot
     ``repetition`` k is the condition's k-th adaptive trial.
 
+    An optimize protocol runs one box size after the other (``fixed``: in the
+    protocol's order; ``random``: a permutation): per box size, ``budget`` search slots
+    of ``optimize|size=<box>`` (``repetition`` = the proposal's index), then the
+    confirmation block, ``confirmation.repetitions`` slots each of
+    ``optimize-best|size=<box>`` and of the ``compare_with`` mass condition in a random
+    order (blinded: both are a trial like any other on the tablet). ``block`` is the
+    box size's position.
+
     Parameters
     ----------
     protocol : Protocol
@@ -223,6 +231,8 @@ def build_schedule(protocol: Protocol, seed: int, *, subject_index: int | None =
     if subject_index is not None and (isinstance(subject_index, bool) or subject_index < 0):
         raise ScheduleError("subject_index must be >= 0")
     rng = np.random.Generator(np.random.PCG64(seed))
+    if protocol.optimize is not None:
+        return _optimize_schedule(protocol, seed, subject_index, rng)
     conditions = protocol.conditions()
     n = len(conditions)
     reps = protocol.slots_per_condition  # repetitions, or an adaptive run's most trials
@@ -336,3 +346,39 @@ def _sequential(groups: list[list[int]], size_of: list[str], limit: int, rng: np
             last = size_of[item]
             out.append(item)
     return out
+
+
+def _optimize_schedule(protocol: Protocol, seed: int, subject_index: int | None, rng: np.random.Generator) -> Schedule:
+    """Per box size: the search slots, then the blinded confirmation block."""
+    spec = protocol.optimize
+    assert spec is not None
+    sizes = list(protocol.box_sizes)
+    if protocol.order.method == "random":
+        sizes = [sizes[int(i)] for i in rng.permutation(len(sizes))]
+    fixed = protocol.compare_with
+    assert fixed is not None
+    reps = spec.confirmation.repetitions
+    keys: list[tuple[str, int]] = []
+    for block, box in enumerate(sizes):
+        keys.extend((f"optimize|size={box.name}", block) for _ in range(spec.budget))
+        arms = [f"optimize-best|size={box.name}"] * reps + [f"{fixed.key}|size={box.name}"] * reps
+        keys.extend((arms[int(i)], block) for i in rng.permutation(len(arms)))
+    seen: Counter[str] = Counter()
+    slots = []
+    for index, (key, block) in enumerate(keys):
+        slots.append(
+            ScheduleSlot(
+                index=index,
+                condition_key=key,
+                repetition=seen[key],
+                block=block,
+                trial_seed=derive_trial_seed(seed, index),
+            )
+        )
+        seen[key] += 1
+    return Schedule(
+        method=protocol.order.method,
+        seed=seed,
+        subject_index=subject_index,
+        slots=tuple(slots),
+    )

@@ -56,6 +56,10 @@ __all__ = [
     "AdaptiveInstrument",
     "ADAPTIVE_METHODS",
     "Instruments",
+    "OptimizeObjective",
+    "OptimizeConfirmation",
+    "OptimizeSpec",
+    "OPTIMIZE_PARAMETERS",
     "Order",
     "Condition",
     "Protocol",
@@ -954,6 +958,208 @@ class Instruments(BaseModel):
         return 1 if adaptive is None else adaptive.max_trials
 
 
+# --- optimization of the assist --------------------------------------------------------
+
+#: The parameters an optimize protocol can search, in this order: (name in a point, spec
+#: field, lowest, highest). The bounds are those of the mass conditions' fields.
+OPTIMIZE_PARAMETERS: tuple[tuple[str, str, float, float], ...] = (
+    ("m1", "m1_kg", 0.001, 100.0),
+    ("m2", "m2_kg", 0.001, 100.0),
+    ("amplitude", "amplitude_kg", 0.001, 100.0),
+    ("rate", "rate_per_s", 0.001, 1000.0),
+    ("floor", "floor_kg", 0.001, 100.0),
+)
+_LAW_PARAMETERS = {"constant": ("m1", "m2"), "exponential": ("amplitude", "rate", "floor", "m2")}
+
+#: A searched parameter: a range ``[low, high]`` or a fixed value.
+RangeOrValue = tuple[float, float] | float
+
+
+class OptimizeObjective(BaseModel):
+    """The weights of the objective's terms (docs/optimize.md, "The objective").
+
+    Ratings count as benefits (higher is better), the measured metrics as costs (lower
+    is better); each term is mapped onto [0, 1] and the objective is their weighted mean.
+    """
+
+    model_config = _MODEL
+
+    maneuverability: float = Field(default=0.0, ge=0, le=100, allow_inf_nan=False)
+    performance: dict[Annotated[str, Field(pattern=CRITERION_PATTERN)], float] = Field(default_factory=dict)
+    peak_load_force: float = Field(default=0.0, ge=0, le=100, allow_inf_nan=False)
+    peak_acceleration: float = Field(default=0.0, ge=0, le=100, allow_inf_nan=False)
+
+    @field_validator("performance")
+    @classmethod
+    def _performance_weights(cls, value: dict[str, float]) -> dict[str, float]:
+        for criterion, weight in value.items():
+            if not (isinstance(weight, (int, float)) and math.isfinite(weight) and 0 <= weight <= 100):
+                raise ValueError(f"the weight of {criterion!r} must be a number in 0..100")
+        return value
+
+    @model_validator(mode="after")
+    def _some_weight(self) -> OptimizeObjective:
+        if self.total_weight <= 0:
+            raise ValueError("objective needs at least one weight > 0")
+        return self
+
+    @property
+    def total_weight(self) -> float:
+        """The sum of the weights (> 0)."""
+        return self.maneuverability + sum(self.performance.values()) + self.peak_load_force + self.peak_acceleration
+
+
+class OptimizeConfirmation(BaseModel):
+    """The blinded block after the search: the recommendation against a fixed mass condition."""
+
+    model_config = _MODEL
+
+    repetitions: int = Field(default=3, ge=0, le=10, description="trials of each arm per box size")
+    compare_with: str | None = Field(
+        default=None, description="name of a mass condition of mass_conditions (default: the first)"
+    )
+
+
+class OptimizeSpec(BaseModel):
+    """Human-in-the-loop optimization of the assist: a search space, a budget, an objective.
+
+    Each box size is optimized separately: ``budget`` search trials (the first
+    ``initial`` space-filling, the rest proposed by a Gaussian-process model of the
+    objective), then the confirmation block. ``law="constant"`` searches ``m1_kg`` and
+    ``m2_kg``; ``"exponential"`` searches the law m1(t) = floor + amplitude·e^(−rate·t)
+    (``ExponentialMass`` with ``final`` = floor) and ``m2_kg``. Each is a range
+    ``[low, high]`` or a fixed number; at least one is a range. docs/optimize.md.
+    """
+
+    model_config = _MODEL
+
+    law: Literal["constant", "exponential"]
+    m1_kg: RangeOrValue | None = Field(default=None, validate_default=True)
+    m2_kg: RangeOrValue = 0.03
+    amplitude_kg: RangeOrValue | None = Field(default=None, validate_default=True)
+    rate_per_s: RangeOrValue | None = Field(default=None, validate_default=True)
+    floor_kg: RangeOrValue | None = Field(default=None, validate_default=True)
+    threshold_m_s: Annotated[float, _at_least(1e-4)] = Field(
+        default=0.01, gt=0, le=10, allow_inf_nan=False, description="|vc| that starts the decay, m/s"
+    )
+    budget: int = Field(default=20, ge=4, le=100, description="search trials per box size")
+    initial: int = Field(default=5, ge=1, le=99, description="space-filling first points (< budget)")
+    objective: OptimizeObjective
+    confirmation: OptimizeConfirmation = OptimizeConfirmation()
+
+    @field_validator("m1_kg", "m2_kg", "amplitude_kg", "rate_per_s", "floor_kg")
+    @classmethod
+    def _within_bounds(cls, value: Any, info: ValidationInfo) -> Any:
+        if value is None:
+            return value
+        name, _, low, high = next(p for p in OPTIMIZE_PARAMETERS if p[1] == info.field_name)
+        unit = "1/s" if name == "rate" else "kg"
+        values = value if isinstance(value, tuple) else (value,)
+        for v in values:
+            if not (math.isfinite(v) and low <= v <= high):
+                raise ValueError(
+                    f"{info.field_name} must lie in {_plain_num(low)}..{_plain_num(high)} {unit} (got {_num(v)})"
+                )
+        if isinstance(value, tuple) and not value[0] < value[1]:
+            raise ValueError(f"{info.field_name} must be a range [low, high] with low < high")
+        return value
+
+    @field_validator("m1_kg", "amplitude_kg", "rate_per_s", "floor_kg")
+    @classmethod
+    def _fields_of_the_law(cls, value: Any, info: ValidationInfo) -> Any:
+        law = info.data.get("law")
+        if law is None:
+            return value
+        name = next(p[0] for p in OPTIMIZE_PARAMETERS if p[1] == info.field_name)
+        if name in _LAW_PARAMETERS[law] and value is None:
+            raise ValueError(f"{info.field_name} is required with law {law!r} (a range or a fixed value)")
+        if name not in _LAW_PARAMETERS[law] and value is not None:
+            raise ValueError(f"{info.field_name} must be null with law {law!r}")
+        return value
+
+    @field_validator("initial")
+    @classmethod
+    def _initial_below_budget(cls, value: int, info: ValidationInfo) -> int:
+        budget = info.data.get("budget")
+        if budget is not None and value >= budget:
+            raise ValueError(f"initial must be < budget ({budget})")
+        return value
+
+    @model_validator(mode="after")
+    def _one_range(self) -> OptimizeSpec:
+        if not self.ranges:
+            raise ValueError("optimize needs at least one parameter given as a range [low, high]")
+        return self
+
+    @property
+    def parameters(self) -> tuple[str, ...]:
+        """The law's parameters, in :data:`OPTIMIZE_PARAMETERS` order."""
+        return tuple(p[0] for p in OPTIMIZE_PARAMETERS if p[0] in _LAW_PARAMETERS[self.law])
+
+    def value_of(self, name: str) -> RangeOrValue:
+        """A parameter's range or fixed value.
+
+        Parameters
+        ----------
+        name : str
+            ``"m1"``, ``"m2"``, ``"amplitude"``, ``"rate"`` or ``"floor"``.
+
+        Returns
+        -------
+        tuple of float or float
+        """
+        field = next(p[1] for p in OPTIMIZE_PARAMETERS if p[0] == name)
+        return getattr(self, field)
+
+    @property
+    def ranges(self) -> dict[str, tuple[float, float]]:
+        """The searched parameters and their ranges, in :data:`OPTIMIZE_PARAMETERS` order."""
+        out = {}
+        for name in self.parameters:
+            value = self.value_of(name)
+            if isinstance(value, tuple):
+                out[name] = (float(value[0]), float(value[1]))
+        return out
+
+    @property
+    def fixed(self) -> dict[str, float]:
+        """The parameters held fixed and their values."""
+        return {n: float(v) for n in self.parameters if not isinstance(v := self.value_of(n), tuple)}
+
+    def centre(self) -> dict[str, float]:
+        """Every parameter at the middle of its range (fixed ones at their value).
+
+        Returns
+        -------
+        dict of str to float
+        """
+        return {**self.fixed, **{n: (lo + hi) / 2 for n, (lo, hi) in self.ranges.items()}}
+
+    def mass(self, point: dict[str, float]) -> ConstantMass | ExponentialMass:
+        """The mass condition a point renders (unlabelled).
+
+        Parameters
+        ----------
+        point : dict of str to float
+            Values of the searched parameters (the fixed ones may be left out).
+
+        Returns
+        -------
+        ConstantMass or ExponentialMass
+        """
+        p = {**self.fixed, **{k: float(v) for k, v in point.items()}}
+        if self.law == "constant":
+            return ConstantMass(m1=p["m1"], m2=p["m2"])
+        return ExponentialMass(
+            final=p["floor"], amplitude=p["amplitude"], rate=p["rate"], threshold=self.threshold_m_s, m2=p["m2"]
+        )
+
+    @property
+    def slots_per_box(self) -> int:
+        """Search trials plus the confirmation block's two arms, per box size."""
+        return self.budget + 2 * self.confirmation.repetitions
+
+
 OrderMethod = Literal["random", "blocked", "latin_square", "balanced_latin_square", "fixed"]
 
 
@@ -979,7 +1185,14 @@ class Order(BaseModel):
 
 
 class Condition(BaseModel):
-    """One condition: a mass condition (set or law) × a box size."""
+    """One condition: a mass condition (set or law) × a box size.
+
+    An optimize protocol adds two pseudo-conditions per box size: ``optimize="search"``
+    (key ``optimize|size=<box>``, the search trials) and ``"best"`` (key
+    ``optimize-best|size=<box>``, the recommendation's confirmation trials). What they
+    render is the trial's stimulus (:class:`app.protocols.OptimizeStimulus`); their
+    ``mass`` is only a placeholder, the centre of the search space.
+    """
 
     model_config = _MODEL
 
@@ -987,6 +1200,12 @@ class Condition(BaseModel):
     index: int
     mass: MassCondition
     box: BoxSize
+    optimize: Literal["search", "best"] | None = None
+
+    @property
+    def is_optimize(self) -> bool:
+        """An optimize pseudo-condition (its masses come from the trial's stimulus)."""
+        return self.optimize is not None
 
     @property
     def mass_law(self) -> Literal["constant", "exponential"]:
@@ -1019,9 +1238,10 @@ class Condition(BaseModel):
         Returns
         -------
         dict
-            ``key, index, mass_law, mass_name, m1_kg, m2_kg, size, mass, box``.
+            ``key, index, mass_law, mass_name, m1_kg, m2_kg, size, mass, box``, and
+            ``optimize`` (``"search"`` or ``"best"``) for an optimize pseudo-condition.
         """
-        return {
+        out = {
             "key": self.key,
             "index": self.index,
             "mass_law": self.mass_law,
@@ -1032,6 +1252,9 @@ class Condition(BaseModel):
             "mass": self.mass.model_dump(mode="json"),
             "box": self.box.model_dump(mode="json"),
         }
+        if self.optimize is not None:
+            out["optimize"] = self.optimize
+        return out
 
 
 class Protocol(BaseModel):
@@ -1046,6 +1269,8 @@ class Protocol(BaseModel):
     box_sizes: tuple[BoxSize, ...] = Field(min_length=1, max_length=50)
     # Before repetitions and order: their rules depend on the adaptive instrument.
     instruments: Instruments = Instruments()
+    # After the instruments (its weights need theirs), before repetitions and order.
+    optimize: OptimizeSpec | None = Field(default=None, validate_default=True)
     repetitions: int = Field(default=1, ge=1, le=50, validate_default=True)
     trial_duration_s: Annotated[float, _at_least(0.1)] = Field(
         default=5.0, gt=0, le=120, allow_inf_nan=False, description="one run, s (each lift of a rendered comparison)"
@@ -1063,7 +1288,61 @@ class Protocol(BaseModel):
         data = handler(self)
         if data.get("consent_required") is True:
             data.pop("consent_required")
+        if data.get("optimize", 0) is None:
+            data.pop("optimize")
         return data
+
+    @field_validator("optimize")
+    @classmethod
+    def _optimize_fits(cls, value: OptimizeSpec | None, info: ValidationInfo) -> OptimizeSpec | None:
+        if value is None:
+            return value
+        instruments = info.data.get("instruments")
+        masses = info.data.get("mass_conditions")
+        problems: list[tuple[tuple[str | int, ...], str, Any]] = []
+        if instruments is not None:
+            if instruments.adaptive_method is not None:
+                problems.append(
+                    (
+                        (),
+                        f"must be null with instruments.{instruments.adaptive_method} (one search per box size)",
+                        value,
+                    )
+                )
+            if instruments.weight_estimation is not None:
+                problems.append(
+                    (
+                        (),
+                        "must be null with instruments.weight_estimation (the objective takes ratings and metrics)",
+                        value,
+                    )
+                )
+            w = value.objective
+            if w.maneuverability > 0 and not instruments.maneuverability:
+                problems.append(
+                    (
+                        ("objective", "maneuverability"),
+                        "must be 0 unless instruments.maneuverability is true",
+                        w.maneuverability,
+                    )
+                )
+            criteria = instruments.performance.criteria if instruments.performance is not None else ()
+            for criterion, weight in w.performance.items():
+                if weight > 0 and criterion not in criteria:
+                    problems.append(
+                        (
+                            ("objective", "performance", criterion),
+                            "needs the criterion in instruments.performance.criteria",
+                            weight,
+                        )
+                    )
+        compare = value.confirmation.compare_with
+        if masses is not None and compare is not None and compare not in {m.name for m in masses}:
+            names = ", ".join(m.name for m in masses)
+            problems.append((("confirmation", "compare_with"), f"must name a mass condition ({names})", compare))
+        if problems:
+            raise _rule_errors(problems)
+        return value
 
     @field_validator("mass_conditions")
     @classmethod
@@ -1093,6 +1372,16 @@ class Protocol(BaseModel):
         sizes = info.data.get("box_sizes")
         instruments = info.data.get("instruments")
         method = instruments.adaptive_method if instruments is not None else None
+        optimize = info.data.get("optimize")
+        if optimize is not None:
+            if value != 1:
+                raise ValueError("repetitions must be 1 with optimize (the search sets each box size's trials)")
+            if sizes is not None and len(sizes) * optimize.slots_per_box > MAX_TRIALS:
+                raise ValueError(
+                    f"box sizes × (budget + 2 × confirmation repetitions) must be <= {MAX_TRIALS} trials "
+                    f"(got {len(sizes) * optimize.slots_per_box})"
+                )
+            return value
         if method is not None and value != 1:
             raise ValueError(f"repetitions must be 1 with {method} (its procedure sets the trials of each condition)")
         if masses is not None and sizes is not None:
@@ -1119,6 +1408,12 @@ class Protocol(BaseModel):
         sizes = info.data.get("box_sizes")
         reps = info.data.get("repetitions")
         instruments = info.data.get("instruments")
+        if info.data.get("optimize") is not None:
+            if value.max_run_same_size is not None:
+                raise ValueError("max_run_same_size must be null with optimize (each box size's trials are one block)")
+            if value.method in ("blocked", "latin_square", "balanced_latin_square"):
+                raise ValueError("method must be 'random' or 'fixed' with optimize (the order of the box sizes)")
+            return value
         if value.max_run_same_size is None or masses is None or sizes is None or reps is None or instruments is None:
             return value
         reps *= instruments.slots_per_condition
@@ -1137,12 +1432,20 @@ class Protocol(BaseModel):
         list of Condition
             ``len(mass_conditions) * len(box_sizes)`` conditions; ``index`` is the
             position in this list, ``key`` e.g. ``"m1=0.5|m2=0.03|size=large"`` or
-            ``"law=1.a|size=small"``.
+            ``"law=1.a|size=small"``. An optimize protocol appends, per box size, the
+            pseudo-conditions ``optimize|size=<box>`` and ``optimize-best|size=<box>``
+            (:class:`Condition`, ``optimize``).
         """
         out = []
         for mass in self.mass_conditions:
             for box in self.box_sizes:
                 out.append(Condition(key=f"{mass.key}|size={box.name}", index=len(out), mass=mass, box=box))
+        if self.optimize is not None:
+            centre = self.optimize.mass(self.optimize.centre())
+            for box in self.box_sizes:
+                for prefix, kind in (("optimize", "search"), ("optimize-best", "best")):
+                    key = f"{prefix}|size={box.name}"
+                    out.append(Condition(key=key, index=len(out), mass=centre, box=box, optimize=kind))
         return out
 
     def condition(self, key: str) -> Condition:
@@ -1178,8 +1481,21 @@ class Protocol(BaseModel):
 
     @property
     def n_trials(self) -> int:
-        """Slots in a session: conditions × :attr:`slots_per_condition` (for an adaptive protocol, the most trials)."""
+        """Slots in a session: conditions × :attr:`slots_per_condition` (for an adaptive protocol, the most trials).
+
+        An optimize protocol has ``budget + 2 × confirmation.repetitions`` per box size.
+        """
+        if self.optimize is not None:
+            return len(self.box_sizes) * self.optimize.slots_per_box
         return len(self.mass_conditions) * len(self.box_sizes) * self.slots_per_condition
+
+    @property
+    def compare_with(self) -> MassCondition | None:
+        """An optimize protocol's fixed mass condition of the confirmation block, else ``None``."""
+        if self.optimize is None:
+            return None
+        name = self.optimize.confirmation.compare_with
+        return next((m for m in self.mass_conditions if m.name == name), self.mass_conditions[0])
 
     def with_seed(self, seed: int) -> Protocol:
         """A validated copy with another experiment seed.

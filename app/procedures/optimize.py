@@ -1,0 +1,298 @@
+"""Bayesian optimization by ask and tell over the unit cube: a Gaussian process and expected improvement.
+
+Pure and deterministic: every function takes the observations so far and a seed and
+returns the same numbers in every process. Points are in the unit cube ``[0, 1]^d`` (the
+caller maps its parameters onto it); objectives are numbers in ``[0, 1]``, higher better.
+The model and its noise term are described in docs/optimize.md ("The optimizer").
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import norm, qmc
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+
+__all__ = [
+    "CANDIDATES",
+    "NOISE_BOUNDS",
+    "Model",
+    "Proposal",
+    "initial_design",
+    "fit_model",
+    "candidates",
+    "expected_improvement",
+    "propose",
+    "recommend",
+]
+
+#: Quasi-random candidates the acquisition and the recommendation are maximized over
+#: (a power of two, as Sobol points want), plus local ones around the best observations.
+CANDIDATES = 1024
+LOCAL_CANDIDATES = 256
+#: The white-noise variance of one observation, in objective units squared (SD 0.03 to
+#: 0.3 on the [0, 1] objective): a rating is a coarse, noisy step, never interpolated.
+NOISE_BOUNDS = (1e-3, 0.09)
+#: Expected improvement's margin (objective units): a point must promise more than this.
+XI = 0.005
+
+
+def _rng(seed: int, *purpose: int) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), *purpose])))
+
+
+@dataclass(frozen=True)
+class Model:
+    """A Gaussian process fitted to the observations (objective units).
+
+    Attributes
+    ----------
+    gp : sklearn.gaussian_process.GaussianProcessRegressor
+        Fitted to the centred objectives.
+    offset : float
+        The mean objective, added back to the predictions.
+    length_scales : numpy.ndarray
+        The Matérn kernel's length-scale per dimension (unit-cube units): the smaller,
+        the more the objective changes along that parameter.
+    noise : float
+        The fitted white-noise variance.
+    """
+
+    gp: GaussianProcessRegressor
+    offset: float
+    length_scales: np.ndarray
+    noise: float
+
+    def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The posterior mean and SD of the noise-free objective.
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            ``(n, d)`` points in the unit cube.
+
+        Returns
+        -------
+        (mean, sd) : tuple of numpy.ndarray
+            ``(n,)`` each, objective units.
+        """
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        mean, cov_sd = self.gp.predict(x, return_std=True)
+        # return_std includes the white noise; the objective of a setting does not
+        var = np.maximum(cov_sd**2 - self.noise, 1e-12)
+        return mean + self.offset, np.sqrt(var)
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """The next point to try.
+
+    Attributes
+    ----------
+    x : numpy.ndarray
+        ``(d,)`` point in the unit cube.
+    predicted : float or None
+        The model's mean there (None for a space-filling point before any model).
+    predicted_sd : float or None
+        The model's SD there.
+    """
+
+    x: np.ndarray
+    predicted: float | None
+    predicted_sd: float | None
+
+
+def initial_design(d: int, n: int, seed: int) -> np.ndarray:
+    """The first ``n`` points: a Latin hypercube with its discrepancy optimized (scipy ``qmc``).
+
+    Parameters
+    ----------
+    d : int
+        Dimensions.
+    n : int
+        Points.
+    seed : int
+        The search's seed.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n, d)`` in the unit cube; the same for the same arguments.
+    """
+    sampler = qmc.LatinHypercube(d=d, optimization="random-cd", rng=_rng(seed, 1))
+    return sampler.random(n)
+
+
+def fit_model(x: np.ndarray, y: np.ndarray, *, seed: int) -> Model:
+    """Fit the Gaussian process: constant × Matérn 5/2 (one length-scale per dimension) + white noise.
+
+    The hyperparameters maximize the marginal likelihood (L-BFGS-B from the defaults and
+    two restarts drawn from the seed).
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        ``(n, d)`` points in the unit cube.
+    y : numpy.ndarray
+        ``(n,)`` objectives.
+    seed : int
+        Seed of the restarts.
+
+    Returns
+    -------
+    Model
+    """
+    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    y = np.asarray(y, dtype=np.float64)
+    d = x.shape[1]
+    kernel = ConstantKernel(0.05, (1e-3, 1.0)) * Matern(
+        length_scale=np.full(d, 0.3), length_scale_bounds=(0.05, 5.0), nu=2.5
+    ) + WhiteKernel(0.01, NOISE_BOUNDS)
+    offset = float(y.mean())
+    gp = GaussianProcessRegressor(
+        kernel=kernel,
+        normalize_y=False,
+        n_restarts_optimizer=2,
+        random_state=int(_rng(seed, 2).integers(2**31)),
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        gp.fit(x, y - offset)
+    params = gp.kernel_.get_params()
+    scales = np.atleast_1d(np.asarray(params["k1__k2__length_scale"], dtype=np.float64))
+    return Model(gp=gp, offset=offset, length_scales=scales, noise=float(params["k2__noise_level"]))
+
+
+def candidates(d: int, seed: int, *purpose: int, around: np.ndarray | None = None) -> np.ndarray:
+    """Points to maximize over: scrambled Sobol points, and Gaussian steps around ``around``.
+
+    Parameters
+    ----------
+    d : int
+        Dimensions.
+    seed : int
+        The search's seed.
+    *purpose : int
+        Further seed words (which proposal, or the recommendation).
+    around : numpy.ndarray, optional
+        ``(k, d)`` points to search near (SD 0.05 per dimension, clipped to the cube).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(m, d)``.
+    """
+    rng = _rng(seed, 3, *purpose)
+    points = [qmc.Sobol(d=d, scramble=True, rng=rng).random(CANDIDATES)]
+    if around is not None and len(around):
+        around = np.atleast_2d(around)
+        picks = around[rng.integers(len(around), size=LOCAL_CANDIDATES)]
+        points.append(np.clip(picks + 0.05 * rng.standard_normal(picks.shape), 0.0, 1.0))
+    return np.vstack(points)
+
+
+def expected_improvement(mean: np.ndarray, sd: np.ndarray, best: float, xi: float = XI) -> np.ndarray:
+    """Expected improvement over ``best`` of a Gaussian belief (maximization).
+
+    Parameters
+    ----------
+    mean, sd : numpy.ndarray
+        The posterior at the candidates.
+    best : float
+        The incumbent: the best posterior mean at a point already tried.
+    xi : float
+        Margin.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``E[max(f - best - xi, 0)]``.
+    """
+    sd = np.maximum(sd, 1e-9)
+    z = (mean - best - xi) / sd
+    return (mean - best - xi) * norm.cdf(z) + sd * norm.pdf(z)
+
+
+def _top(x: np.ndarray, mean: np.ndarray, k: int = 5) -> np.ndarray:
+    return x[np.argsort(-mean, kind="stable")[:k]]
+
+
+def propose(
+    x: np.ndarray, y: np.ndarray, *, seed: int, index: int, n_initial: int, model: Model | None = None
+) -> Proposal:
+    """The point of proposal ``index``: the initial design's, then the maximum of expected improvement.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        ``(n, d)`` points tried (counted trials), in order; ``(0, d)`` before the first.
+    y : numpy.ndarray
+        ``(n,)`` their objectives.
+    seed : int
+        The search's seed.
+    index : int
+        The proposal's index within the search (0-based; ``n`` when no trial was left out).
+    n_initial : int
+        Space-filling points before the model decides.
+    model : Model, optional
+        :func:`fit_model` of ``(x, y)``, if already fitted.
+
+    Returns
+    -------
+    Proposal
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 2:
+        raise ValueError("x must have shape (n, d), (0, d) before the first trial")
+    d = int(x.shape[1])
+    if index < n_initial or len(y) < 2:
+        design = initial_design(d, n_initial, seed)
+        point = design[index] if index < n_initial else _rng(seed, 4, index).random(d)
+        if model is None and len(y) >= 2:
+            model = fit_model(x, y, seed=seed)
+        if model is None:
+            return Proposal(point, None, None)
+        m, s = model.predict(point[None, :])
+        return Proposal(point, float(m[0]), float(s[0]))
+    if model is None:
+        model = fit_model(x, y, seed=seed)
+    observed_mean, _ = model.predict(x)
+    best = float(observed_mean.max())
+    pool = candidates(x.shape[1], seed, 5, index, around=_top(x, observed_mean))
+    mean, sd = model.predict(pool)
+    ei = expected_improvement(mean, sd, best)
+    i = int(np.argmax(ei))
+    return Proposal(pool[i], float(mean[i]), float(sd[i]))
+
+
+def recommend(model: Model, x: np.ndarray, *, seed: int) -> tuple[np.ndarray, float, float, np.ndarray]:
+    """The recommended point: the maximum of the posterior mean, and a range of near-equal points.
+
+    Parameters
+    ----------
+    model : Model
+    x : numpy.ndarray
+        ``(n, d)`` points tried (they are candidates too).
+    seed : int
+        The search's seed.
+
+    Returns
+    -------
+    (point, mean, sd, interval)
+        ``point`` ``(d,)``; its posterior mean and SD; ``interval`` ``(d, 2)``: per
+        dimension, the lowest and highest value among the candidates whose posterior
+        mean is within one posterior SD (of the recommendation) of its mean -- the
+        settings the model cannot tell from the recommendation.
+    """
+    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    observed_mean, _ = model.predict(x)
+    pool = np.vstack([x, candidates(x.shape[1], seed, 6, around=_top(x, observed_mean))])
+    mean, sd = model.predict(pool)
+    i = int(np.argmax(mean))
+    near = pool[mean >= mean[i] - sd[i]]
+    interval = np.column_stack([near.min(axis=0), near.max(axis=0)])
+    return pool[i], float(mean[i]), float(sd[i]), interval
