@@ -97,6 +97,13 @@ class Cohort:
         is slowed, so it cannot be fitted there).
     maneuver_noise_sd, maneuver_bias_sd : float
         Trial noise and per-subject leniency on the latent score (fitted).
+    maneuver_light_weight : float, default 4.0
+        Cost of a resistance below the one the subject prefers:
+        ``light_weight * ln(preferred_m2 / m2) ** 2`` for m2 below ``preferred_m2`` (a
+        box that resists less than expected is hard to stop where it should; assumed:
+        no cell of Table 2 has m2 below 0.03 kg, so it cannot be fitted there).
+    preferred_m2_median, preferred_m2_log_sd : float, default 0.02, 0.3
+        The preferred m2 across subjects (kg, log-normal).
     performance_force_weight, performance_accel_weight : float, default 1.5, 1.5
         7-point latent ``bias + w_f ln(PLF_ref / PLF) + w_a ln(a_ref / a)``, the
         reference being the same subject's trial under ``ConstantMass(final)``.
@@ -147,6 +154,9 @@ class Cohort:
     maneuver_slowness_weight: float = 2.0
     maneuver_noise_sd: float = FITTED["maneuver_noise_sd"]
     maneuver_bias_sd: float = FITTED["maneuver_bias_sd"]
+    maneuver_light_weight: float = 4.0
+    preferred_m2_median: float = 0.02
+    preferred_m2_log_sd: float = 0.3
     performance_force_weight: float = 1.5
     performance_accel_weight: float = 1.5
     performance_criterion_bias: tuple = (0.0, 0.0, 0.3, 0.3, 0.0, 0.0)
@@ -174,6 +184,7 @@ class Cohort:
             "expected_inertia_median",
             "percept_tau",
             "feedforward_speed",
+            "preferred_m2_median",
         ):
             if not getattr(self, f) > 0:
                 raise ValueError(f"{f} must be > 0")

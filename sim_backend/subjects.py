@@ -35,6 +35,7 @@ _DRAWN = (
     "perceived_bias",
     "expected_inertia",
     "difficulty_weight",
+    "preferred_m2",
 )
 _DERIVED = ("reach_distance", "release_ramp")
 
@@ -197,6 +198,8 @@ class VirtualSubject:
             "expected_inertia": c.expected_inertia_median * math.exp(c.expected_inertia_log_sd * rng.standard_normal()),
             "difficulty_weight": c.maneuver_difficulty_weight
             * math.exp(c.maneuver_difficulty_log_sd * rng.standard_normal()),
+            # drawn last, so the draws before it are those of a cohort without it
+            "preferred_m2": c.preferred_m2_median * math.exp(c.preferred_m2_log_sd * rng.standard_normal()),
         }
         drawn.update({k: float(v) for k, v in overrides.items() if k in _DRAWN})
         m_exp = c.expected_weight(box)
@@ -210,7 +213,7 @@ class VirtualSubject:
         self.parameters: dict[str, float] = {k: float(v) for k, v in {**drawn, **derived}.items()}
         self.expected_weight = m_exp
         p = self.parameters
-        for name in ("reach_duration", "stiffness", "expected_inertia"):
+        for name in ("reach_duration", "stiffness", "expected_inertia", "preferred_m2"):
             if not p[name] > 0:
                 raise ValueError(f"{name} must be > 0")
         if not p["release_ramp"] >= 0:
@@ -298,9 +301,11 @@ class VirtualSubject:
         difficulty - maneuver_slowness_weight * slowness`` with the subject's own
         difficulty weight ``w_d`` (`trial_effort_and_difficulty`); slowness is how much
         longer than its own the reach is, by the vigor law (0 while the felt inertia is
-        within the expected one). Effort grows with m1, difficulty falls with it and
-        grows with m2: each subject has an optimal inertia for a given m2
-        (docs/sim_backend.md, "Ratings and perceived weight").
+        within the expected one); and ``maneuver_light_weight * ln(preferred_m2 /
+        m2) ** 2`` for an m2 below the subject's preferred one. Effort grows with m1, difficulty falls with it and
+        grows with m2: each subject has an optimal inertia for a given m2, and an
+        optimal m2 near its preferred one (docs/sim_backend.md, "Ratings and perceived
+        weight").
 
         Parameters
         ----------
@@ -325,6 +330,7 @@ class VirtualSubject:
             - c.maneuver_effort_weight * effort
             - self.parameters["difficulty_weight"] * difficulty
             - c.maneuver_slowness_weight * self._slowness(result)
+            - c.maneuver_light_weight * max(0.0, math.log(self.parameters["preferred_m2"] / params.m2)) ** 2
         )
 
     def _slowness(self, result: SimResult) -> float:
@@ -422,10 +428,35 @@ class VirtualSubject:
         """
         idx = _criterion_index(criterion)
         rng = _check_rng(rng)
-        c = self.cohort
         noise = rng.standard_normal()
         if result.fault is not None:
             return -3
+        latent = self.performance_latent(result, params, law, PERFORMANCE_CRITERIA[idx])
+        return int(np.clip(np.rint(latent + self.cohort.performance_noise_sd * noise), -3, 3))
+
+    def performance_latent(self, result, params: AssistParams, law: MassLaw, criterion: str) -> float:
+        """This subject's noise-free 7-point rating of a trial on one criterion (`rate_performance`).
+
+        Parameters
+        ----------
+        result : SimResult
+            The trial.
+        params : AssistParams
+            Its rig parameters.
+        law : ConstantMass or ExponentialMass
+            Its mass law.
+        criterion : str
+            One of ``PERFORMANCE_CRITERIA``.
+
+        Returns
+        -------
+        float
+            Latent score (before noise, rounding, clipping); -inf for a faulted run.
+        """
+        idx = _criterion_index(criterion)
+        if result.fault is not None:
+            return -math.inf
+        c = self.cohort
         final = law.final if isinstance(law, ExponentialMass) else law.m1
         duration = float(result.t[-1] - result.t[0]) if len(result.t) > 1 else 5.0
         key = (params, float(final), duration)
@@ -434,14 +465,12 @@ class VirtualSubject:
             ref = self._references[key] = trial_metrics(simulate(params, ConstantMass(final), self, duration))
         met = trial_metrics(result)
         tiny = 1e-12
-        latent = (
+        return (
             c.performance_criterion_bias[idx]
             + c.performance_force_weight * math.log((ref.peak_load_force + tiny) / (met.peak_load_force + tiny))
             + c.performance_accel_weight * math.log((ref.peak_acceleration + tiny) / (met.peak_acceleration + tiny))
             + self.parameters["performance_bias"]
-            + c.performance_noise_sd * noise
         )
-        return int(np.clip(np.rint(latent), -3, 3))
 
     def pse_kg(self, params: AssistParams) -> float:
         """This subject's point of subjective equality for the box's weight, kg.
