@@ -378,6 +378,49 @@ def _power_protocol(ref: str):
         raise
 
 
+def cmd_optimize_check(args: argparse.Namespace) -> int:
+    import json
+
+    from app.optimization import run_check
+    from app.protocols import get_preset
+
+    if not 1 <= args.subjects <= 1000 or not 4 <= args.budget <= 100 or args.seed < 0:
+        print("error: --subjects must be 1..1000, --budget 4..100, --seed >= 0", file=sys.stderr)
+        return 2
+    try:
+        protocol = get_preset(args.preset)
+    except KeyError:
+        print(f"error: no preset {args.preset!r}", file=sys.stderr)
+        return 2
+    if protocol.optimize is None or (args.box and args.box not in {b.name for b in protocol.box_sizes}):
+        print("error: the preset must have an optimize section and the box size", file=sys.stderr)
+        return 2
+    result = run_check(protocol, subjects=args.subjects, budget=args.budget, seed=args.seed, box=args.box)
+    if args.json:
+        json.dump(result.to_dict(), sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+
+    def fmt(point: dict[str, float]) -> str:
+        return ", ".join(f"{k}={v:.3g}" for k, v in point.items())
+
+    print(
+        f"optimize-check: {len(result.subjects)} subjects, budget {result.budget}, box {result.box}, seed {args.seed}"
+    )
+    print("subject  recommended              optimum                  regret  random  grid")
+    for s in result.subjects:
+        print(
+            f"{s.subject:>7}  {fmt(s.recommended):<23}  {fmt(s.optimum):<23}  "
+            f"{s.regret:6.3f}  {s.random_regret:6.3f}  {s.grid_regret:5.3f}"
+        )
+    m = result.mean_regret
+    print(
+        f"mean regret: optimizer {m['optimizer']:.3f}, random {m['random']:.3f}, grid {m['grid']:.3f}; "
+        f"within 10 %: {result.within_10pct:.0%} of subjects; target {'met' if result.target_met else 'NOT met'}"
+    )
+    return 0
+
+
 def cmd_power(args: argparse.Namespace) -> int:
     import json
 
@@ -552,6 +595,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=cmd_power)
+
+    p = sub.add_parser(
+        "optimize-check", help="score the assist optimizer on virtual subjects against random search and the grid"
+    )
+    p.add_argument("--subjects", type=int, default=20, help="virtual subjects (default 20)")
+    p.add_argument("--budget", type=int, default=20, help="search trials per subject (default 20)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the subjects and searches (default 0)")
+    p.add_argument("--preset", default="rahman2011-optimize", help="an optimize preset (default rahman2011-optimize)")
+    p.add_argument("--box", help="the box size searched (default: the preset's first)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.set_defaults(func=cmd_optimize_check)
     return parser
 
 

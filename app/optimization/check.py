@@ -120,7 +120,9 @@ def _rng(seed: int, *words: int) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(np.random.SeedSequence([int(seed), *words])))
 
 
-def _true_optimum(f, ranges: dict[str, tuple[float, float]], seed: int) -> tuple[dict[str, float], float, float]:
+def _true_optimum(
+    f, ranges: dict[str, tuple[float, float]], seed: int, n_points: int = OPTIMUM_POINTS
+) -> tuple[dict[str, float], float, float]:
     """The best and worst true objective over the space: Sobol points, then Nelder-Mead from the best."""
     names = list(ranges)
     lo = np.array([r[0] for r in ranges.values()])
@@ -130,7 +132,7 @@ def _true_optimum(f, ranges: dict[str, tuple[float, float]], seed: int) -> tuple
         u = np.clip(u, 0.0, 1.0)
         return f(dict(zip(names, (lo + u * (hi - lo)).tolist())))
 
-    pts = qmc.Sobol(d=len(names), scramble=True, rng=_rng(seed, 7)).random(OPTIMUM_POINTS)
+    pts = qmc.Sobol(d=len(names), scramble=True, rng=_rng(seed, 7)).random(n_points)
     values = np.array([at(u) for u in pts])
     best = pts[int(np.argmax(values))]
     res = minimize(lambda u: -at(u), best, method="Nelder-Mead", options={"xatol": 1e-3, "fatol": 1e-5, "maxfev": 60})
@@ -167,7 +169,13 @@ def _grid_points(protocol: Protocol, budget: int) -> list[dict[str, float]]:
 
 
 def run_check(
-    protocol: Protocol, *, subjects: int = 20, budget: int = 20, seed: int = 0, box: str | None = None
+    protocol: Protocol,
+    *,
+    subjects: int = 20,
+    budget: int = 20,
+    seed: int = 0,
+    box: str | None = None,
+    optimum_points: int = OPTIMUM_POINTS,
 ) -> CheckResult:
     """Run the optimize protocol's search on virtual subjects, beside random search and the chapter's grid.
 
@@ -191,6 +199,9 @@ def run_check(
         Seed of the subjects and of the searches.
     box : str, optional
         The box size searched (default: the first of the protocol).
+    optimum_points : int
+        Sobol points the true optimum and the worst setting are searched over (a
+        power of two), before the optimum's Nelder-Mead refinement.
 
     Returns
     -------
@@ -215,7 +226,7 @@ def run_check(
         def f(point, person=person):
             return true_objective(person, protocol, box, point)
 
-        optimum, top, worst = _true_optimum(f, ranges, subject_seed)
+        optimum, top, worst = _true_optimum(f, ranges, subject_seed, optimum_points)
         span = max(top - worst, 1e-12)
 
         def regret(point, f=f, top=top, span=span):
