@@ -37,6 +37,8 @@ LOCAL_CANDIDATES = 256
 #: The white-noise variance of one observation, in objective units squared (SD 0.03 to
 #: 0.3 on the [0, 1] objective): a rating is a coarse, noisy step, never interpolated.
 NOISE_BOUNDS = (1e-3, 0.09)
+#: Marginal-likelihood restarts after the one from the kernel's defaults (each costs a fit).
+RESTARTS = 1
 #: Expected improvement's margin (objective units): a point must promise more than this.
 XI = 0.005
 
@@ -131,7 +133,7 @@ def fit_model(x: np.ndarray, y: np.ndarray, *, seed: int) -> Model:
     """Fit the Gaussian process: constant × Matérn 5/2 (one length-scale per dimension) + white noise.
 
     The hyperparameters maximize the marginal likelihood (L-BFGS-B from the defaults and
-    two restarts drawn from the seed).
+    :data:`RESTARTS` restarts drawn from the seed).
 
     Parameters
     ----------
@@ -156,7 +158,7 @@ def fit_model(x: np.ndarray, y: np.ndarray, *, seed: int) -> Model:
     gp = GaussianProcessRegressor(
         kernel=kernel,
         normalize_y=False,
-        n_restarts_optimizer=2,
+        n_restarts_optimizer=RESTARTS,
         random_state=int(_rng(seed, 2).integers(2**31)),
     )
     with warnings.catch_warnings():

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
+from app.cli import main
 from app.optimization import expected_rating, run_check, true_objective
 from app.protocols import get_preset
 from sim_backend import VirtualSubject
@@ -44,3 +47,12 @@ def test_the_optimizer_beats_random_search_on_a_small_check():
     data = result.to_dict()
     assert set(data["subjects"][0]) >= {"subject", "recommended", "optimum", "regret", "within_10pct"}
     assert set(data["mean_regret"]) == {"optimizer", "random", "grid"}
+
+
+def test_the_command_prints_json_and_refuses_bad_arguments(capsys):
+    assert main(["optimize-check", "--budget", "2"]) == 2
+    assert "--budget 4..100" in capsys.readouterr().err
+    assert main(["optimize-check", "--subjects", "1", "--budget", "4", "--seed", "3", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert [s["subject"] for s in data["subjects"]] == [300_000]
+    assert set(data["subjects"][0]["recommended"]) == {"m1", "m2"}
