@@ -14,6 +14,7 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
+from app.dashboard import optimize as optimize_view
 from app.db import utcnow
 from app.experiments import service as experiments
 from app.protocols import MANEUVERABILITY_SCALE, PERFORMANCE_SCALE, Prompt, Protocol, next_prompt
@@ -151,6 +152,8 @@ class RunnerView:
     rig_live: bool = False
     # The latest completed trial, while it may still be re-run (nothing after it has run).
     rerunnable_complete: Trial | None = None
+    # An optimize session's searches, one per box size (empty for any other protocol).
+    optimize: list[optimize_view.OptimizeBox] = field(default_factory=list)
     now: dt.datetime = field(default_factory=utcnow)
 
     @property
@@ -214,6 +217,8 @@ class RunnerView:
     def condition_text(self) -> str:
         if self.trial is None:
             return ""
+        if self.protocol.optimize is not None and (self.trial.stimulus or self.trial.condition.get("optimize")):
+            return optimize_view.trial_setting_text(self.protocol, self.trial)
         c = self.trial.condition
         if c["mass_law"] == "exponential":
             m = c["mass"]
@@ -283,4 +288,5 @@ def runner_view(
         dry_run_active=dry_run_active,
         rig_live=trial is not None and trial.state == "running" and live.is_live(data_dir, trial.id),
         rerunnable_complete=sessions.rerunnable_complete(db, session),
+        optimize=optimize_view.optimize_boxes(db, protocol, session, attempts, trial) if protocol.optimize else [],
     )

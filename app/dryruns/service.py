@@ -56,14 +56,16 @@ def observer_of(subject: VirtualSubject, params: AssistParams, stimulus: Adaptiv
 def virtual_answers(db: Session, protocol: Protocol, session, trial) -> list[dict[str, Any]]:
     """Answer every prompt of a trial as the session's virtual subject would.
 
-    An adaptive trial's comparison is answered by `observer_of` the subject.
+    An adaptive trial's comparison is answered by `observer_of` the subject; an optimize
+    trial is rated for the setting it ran (its stimulus' masses).
     """
-    subject = VirtualSubject(rig.operator_seed(session.seed), box=rig.box(trial.condition))
-    params, law = rig.assist_params(protocol, trial.condition), rig.mass_law(trial.condition)
+    condition = rig.effective_condition(trial.condition, trial.stimulus)
+    subject = VirtualSubject(rig.operator_seed(session.seed), box=rig.box(condition))
+    params, law = rig.assist_params(protocol, condition), rig.mass_law(condition)
     result = _result_of(trial)
     rng = np.random.default_rng(trial.trial_seed)
     answers: list[dict[str, Any]] = []
-    stimulus = trial.stimulus
+    stimulus = trial.stimulus if protocol.instruments.adaptive_method is not None else None
     while (prompt := next_prompt(protocol, answers, trial_seed=trial.trial_seed, stimulus=stimulus)) is not None:
         if prompt.kind == "maneuverability":
             answers.append(

@@ -439,6 +439,8 @@ def _apply_adaptive(state: _TrialState, kind: str, answer: Any) -> None:
 def _stimulus_of(protocol: Protocol, stimulus: Any) -> AdaptiveStimulus | None:
     method = protocol.instruments.adaptive_method
     if method is None:
+        if protocol.optimize is not None and isinstance(stimulus, dict) and stimulus.get("kind") == "optimize":
+            return None  # the setting the rig ran: it asks nothing of its own
         if stimulus is not None:
             raise ProtocolError("an adaptive stimulus was given, but this protocol has no adaptive instrument")
         return None

@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 
 from app.errors import Conflict
 from app.protocols import AdaptiveRun, Protocol, adaptive_run
+from app.responses import optimize
 from app.responses import repository as repo
 from app.responses.models import answer_dict
 from app.sessions import repository as session_repo
@@ -37,7 +38,8 @@ def begin_run(db: Session, trial_id: int, *, actor: str) -> Trial:
 
     Every trial starts here (`app.sessions.service.begin_run` does the rest): for an
     adaptive protocol the condition's run is replayed from its completed trials and the
-    trial stores ``run.next``. A condition whose run has finished has no pending slot
+    trial stores ``run.next``; an optimize protocol's trial stores its setting
+    (`app.responses.optimize.stimulus_of`). A condition whose run has finished has no pending slot
     left (`close_finished_run` skipped them when its last trial completed), so a finished
     run here is a 409, not a silent skip.
     """
@@ -45,7 +47,9 @@ def begin_run(db: Session, trial_id: int, *, actor: str) -> Trial:
     session = sessions.get_session(db, trial.session_id, for_update=True)
     protocol = sessions.protocol_of_session(db, session)
     stimulus = None
-    if protocol.instruments.adaptive_method is not None and trial.state == "pending":
+    if protocol.optimize is not None and trial.state == "pending":
+        stimulus = optimize.stimulus_of(db, protocol, session, trial)
+    elif protocol.instruments.adaptive_method is not None and trial.state == "pending":
         run = condition_run(db, protocol, session, trial.condition_key, trial.slot)
         if run.next is None:
             raise Conflict(f"trial {trial.id} cannot be run: its condition's adaptive run has finished")

@@ -206,6 +206,19 @@ def lift_condition(condition: dict[str, Any], mass: Any) -> dict[str, Any]:
     return {**condition, "mass": law, "m2_kg": float(law["m2"])}
 
 
+def effective_condition(condition: dict[str, Any], stimulus: dict[str, Any] | None) -> dict[str, Any]:
+    """The condition the rig runs: an optimize trial's masses are its stimulus' (the setting
+    the search proposed, or an arm of the confirmation block), not the placeholder of its
+    pseudo-condition; any other trial runs its condition."""
+    if not stimulus or stimulus.get("kind") != "optimize":
+        return condition
+    mass = dict(stimulus["masses"])
+    mass.setdefault("kind", "constant")
+    out = {**condition, "mass": mass, "m2_kg": float(mass["m2"]), "mass_law": mass["kind"]}
+    out["m1_kg"] = float(mass["m1"] if mass["kind"] == "constant" else mass["final"])
+    return out
+
+
 def execute_rendered(
     protocol: Protocol,
     condition: dict[str, Any],

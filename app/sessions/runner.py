@@ -53,8 +53,9 @@ def run_trial_now(
         session = sessions.get_session(db, trial.session_id)
         experiment = get_experiment(db, session.experiment_id)
         protocol = parsed_protocol(experiment)
-        condition, session_seed, rig_profile = dict(trial.condition), session.seed, experiment.rig_profile
         operator, stimulus = session.operator, trial.stimulus
+        condition = rig.effective_condition(dict(trial.condition), stimulus)  # an optimize trial's setting
+        session_seed, rig_profile = session.seed, experiment.rig_profile
     config = config or RigConfig()
     if operator == "virtual":
         config = RigConfig(mode="sim")

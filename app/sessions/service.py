@@ -311,7 +311,8 @@ def begin_run(db: Session, trial_id: int, *, actor: str, stimulus: dict[str, Any
 
     An adaptive protocol's trial needs its ``stimulus`` (what the condition's procedure
     presents next: `app.responses.adaptive.begin_run` works it out from the stored
-    answers); it is stored on the trial for the trial's life.
+    answers), and so does an optimize protocol's (the setting the search proposes, or an
+    arm of the confirmation block); it is stored on the trial for the trial's life.
     """
     trial = get_trial(db, trial_id, for_update=True)
     session = get_session(db, trial.session_id, for_update=True)
@@ -322,9 +323,12 @@ def begin_run(db: Session, trial_id: int, *, actor: str, stimulus: dict[str, Any
     if trial.state != "pending":
         raise Conflict(f"trial {trial.id} cannot be run: it is {trial.state}")
     _require_current(db, session, trial)
-    adaptive = protocol_of_session(db, session).instruments.adaptive_method is not None
-    if adaptive != (stimulus is not None):
-        raise ValueError("an adaptive protocol's trial starts with its stimulus, and only such a trial has one")
+    protocol = protocol_of_session(db, session)
+    chosen = protocol.instruments.adaptive_method is not None or protocol.optimize is not None
+    if chosen != (stimulus is not None):
+        raise ValueError(
+            "an adaptive or optimize protocol's trial starts with its stimulus, and only such a trial has one"
+        )
     now = utcnow()
     trial.state = "running"
     trial.started_at = now

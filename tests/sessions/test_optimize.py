@@ -1,0 +1,151 @@
+"""Optimize sessions through the API: each trial's setting replayed from the stored answers,
+faults and re-runs, the confirmation block, the rig running the proposed masses."""
+
+from __future__ import annotations
+
+import pytest
+
+from app.protocols import OptimizeTrial, Protocol, confirm_stimulus, get_preset, optimize_run
+from app.responses import adaptive, optimize
+from app.sessions import service as sessions
+from tests.sessions.helpers import current, make_session, run
+
+BUDGET = 5
+
+
+def optimize_protocol(*, budget=BUDGET, initial=2, repetitions=1, boxes=1, duration_s=0.3):
+    """The preset on ``boxes`` box sizes with a small budget: quick sessions."""
+    doc = get_preset("rahman2011-optimize").model_dump(mode="json")
+    doc["box_sizes"] = doc["box_sizes"][:boxes]
+    doc["trial_duration_s"] = duration_s
+    doc["optimize"].update(budget=budget, initial=initial)
+    doc["optimize"]["confirmation"]["repetitions"] = repetitions
+    return doc
+
+
+def rate(api, trial, value, key):
+    r = api.post(
+        f"/api/v1/trials/{trial['id']}/responses",
+        json={"kind": "maneuverability", "value": value},
+        headers={"Idempotency-Key": key},
+    )
+    assert r.status_code == 201, r.text
+    return r
+
+
+def _expected_next(protocol, session, box, done):
+    trials = [OptimizeTrial(point=t["stimulus"]["point"], answers=answers, metrics=t["metrics"]) for t, answers in done]
+    return optimize_run(protocol, box, session_seed=session["seed"], trials=trials)
+
+
+def _search(api, session, protocol, n, ratings=(2, -1, 1, 0, -2, 1)):
+    """Run and rate ``n`` search trials, checking each stimulus against a replay; returns them."""
+    done = []
+    for i in range(n):
+        _, trial = current(api, session["id"])
+        trial = run(api, trial["id"])
+        assert trial["state"] == "awaiting_responses"
+        stimulus = trial["stimulus"]
+        assert stimulus["kind"] == "optimize" and stimulus["phase"] == "search" and stimulus["proposal"] == i
+        expected = _expected_next(protocol, session, trial["condition"]["size"], done)
+        assert stimulus == expected.next.to_dict()
+        answers = [{"kind": "maneuverability", "value": ratings[i % len(ratings)]}]
+        rate(api, trial, answers[0]["value"], f"k-{trial['id']}")
+        done.append((api.get(f"/api/v1/trials/{trial['id']}").json(), answers))
+    return done
+
+
+def test_each_search_trial_runs_the_setting_replayed_from_the_stored_answers(api, database):
+    doc = optimize_protocol()
+    protocol = Protocol.model_validate(doc)
+    session = make_session(api, protocol=doc)
+    assert session["n_slots"] == BUDGET + 2
+    done = _search(api, session, protocol, 4)
+    # The rig ran the proposed masses, not the placeholder of the pseudo-condition.
+    for trial, _ in done:
+        model = trial["provenance"]["model"]
+        assert model["mass_law"]["m1"] == pytest.approx(trial["stimulus"]["masses"]["m1"])
+        assert model["params"]["m2"] == pytest.approx(trial["stimulus"]["masses"]["m2"])
+    points = {tuple(sorted(t["stimulus"]["point"].items())) for t, _ in done}
+    assert len(points) == 4, "each proposal is a new setting"
+    # A "restart": nothing remembered in the process, a fresh unit of work; the run is the same.
+    box = done[0][0]["condition"]["size"]
+    expected = _expected_next(protocol, session, box, done)
+    optimize._RUNS.clear()
+    with database.unit_of_work(write=False) as db:
+        s = sessions.get_session(db, session["id"])
+        again = optimize.box_run(db, protocol, s, box)
+    assert again.next == expected.next and again.recommended == expected.recommended
+    assert [p for p, _ in again.observations] == [t["stimulus"]["point"] for t, _ in done]
+    # ... and the next trial presents it.
+    _, trial = current(api, session["id"])
+    assert run(api, trial["id"])["stimulus"] == expected.next.to_dict()
+
+
+def test_a_faulted_trial_is_not_counted_and_a_rerun_replaces_its_predecessor(api, database):
+    doc = optimize_protocol()
+    protocol = Protocol.model_validate(doc)
+    session = make_session(api, protocol=doc)
+    done = _search(api, session, protocol, 2)
+    # Trial 3 faults: it is not in the replay, and its re-run presents the same proposal.
+    _, trial = current(api, session["id"])
+    with database.unit_of_work() as db:  # the run starts, then the rig faults
+        adaptive.begin_run(db, trial["id"], actor="test")
+        sessions.record_run_outcome(
+            db, trial["id"], metrics=None, signals=None, signals_encoding=None, n_samples=0, provenance={}, fault="test"
+        )
+    first = api.get(f"/api/v1/trials/{trial['id']}").json()
+    assert first["state"] == "faulted" and first["stimulus"]["proposal"] == 2
+    with database.unit_of_work(write=False) as db:
+        s = sessions.get_session(db, session["id"])
+        assert len(optimize.box_run(db, protocol, s, first["condition"]["size"]).observations) == 2
+    r = api.post(f"/api/v1/trials/{trial['id']}/rerun", json={"reason": ""})
+    assert r.status_code in (200, 201), r.text
+    _, again = current(api, session["id"])
+    again = run(api, again["id"])
+    assert again["stimulus"] == first["stimulus"] and again["stimulus"]["proposal"] == 2
+    rate(api, again, 2, "k-again")
+    done.append((api.get(f"/api/v1/trials/{again['id']}").json(), [{"kind": "maneuverability", "value": 2}]))
+    # A completed trial re-run (a mis-tap): the new rating replaces the old one in the replay.
+    _, nxt = current(api, session["id"])
+    r = api.post(f"/api/v1/trials/{again['id']}/rerun", json={"reason": "mis-tap"})
+    assert r.status_code in (200, 201), r.text
+    _, redo = current(api, session["id"])
+    redo = run(api, redo["id"])
+    assert redo["stimulus"] == again["stimulus"]
+    rate(api, redo, -2, "k-redo")
+    done[-1] = (api.get(f"/api/v1/trials/{redo['id']}").json(), [{"kind": "maneuverability", "value": -2}])
+    box = redo["condition"]["size"]
+    with database.unit_of_work(write=False) as db:
+        replayed = optimize.box_run(db, protocol, sessions.get_session(db, session["id"]), box)
+    assert len(replayed.observations) == 3
+    assert replayed.observations[-1][1] == pytest.approx(0.0)  # rating -2 → objective 0
+    assert replayed.next == _expected_next(protocol, session, box, done).next
+    _, trial = current(api, session["id"])
+    assert run(api, trial["id"])["stimulus"] == replayed.next.to_dict()
+
+
+def test_the_confirmation_block_runs_the_recommendation_and_the_fixed_set(api):
+    doc = optimize_protocol(budget=4, repetitions=2)
+    protocol = Protocol.model_validate(doc)
+    session = make_session(api, protocol=doc)
+    done = _search(api, session, protocol, 4)
+    box = done[0][0]["condition"]["size"]
+    finished = _expected_next(protocol, session, box, done)
+    assert finished.finished and finished.next is None
+    arms = []
+    for n in range(4):
+        s, trial = current(api, session["id"])
+        trial = run(api, trial["id"])
+        stimulus = trial["stimulus"]
+        arm = "recommended" if trial["condition_key"].startswith("optimize-best|") else "fixed"
+        assert stimulus == confirm_stimulus(protocol, finished, arm).to_dict()
+        masses = stimulus["masses"]
+        assert trial["provenance"]["model"]["mass_law"]["m1"] == pytest.approx(masses["m1"])
+        if arm == "fixed":
+            assert (masses["m1"], masses["m2"]) == (protocol.compare_with.m1, protocol.compare_with.m2)
+        arms.append(arm)
+        rate(api, trial, 1, f"c-{n}")
+    assert sorted(arms) == ["fixed", "fixed", "recommended", "recommended"]
+    s = api.get(f"/api/v1/sessions/{session['id']}").json()
+    assert s["status"] == "complete" and s["slots_complete"] == 8
