@@ -1,4 +1,4 @@
-"""The idempotent demo seed: an experimenter login and the chapter's two experiments."""
+"""The idempotent demo seed: an experimenter login, the chapter's two experiments and an optimize one."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from app.subjects.schemas import Consent, SubjectCreate
 
 DEMO_EXP1 = "Rahman & Ikeura 2011 — Experiment 1 (dry run)"
 DEMO_EXP2 = "Rahman & Ikeura 2011 — Experiment 2"
+DEMO_OPT = "Each subject's best assist (optimize)"
 
 
 def seed_demo(database: Database, settings: Settings, *, subjects: int = 6, out: TextIO) -> None:
@@ -54,7 +55,12 @@ def seed_demo(database: Database, settings: Settings, *, subjects: int = 6, out:
             exp2 = experiments.create_experiment(
                 db, ExperimentCreate(name=DEMO_EXP2, preset="rahman2011-exp2", seed=2012), actor="demo"
             )
-        for experiment in (exp1, exp2):  # the demo login owns the demo experiments (docs/access.md)
+        opt = experiments.repo.get_by_name(db, DEMO_OPT)
+        if opt is None:  # no session: a dry run or a person's session starts from its page
+            opt = experiments.create_experiment(
+                db, ExperimentCreate(name=DEMO_OPT, preset="rahman2011-optimize", seed=2013), actor="demo"
+            )
+        for experiment in (exp1, exp2, opt):  # the demo login owns the demo experiments (docs/access.md)
             if members.role_of(db, experiment.id, user_id) is None:
                 members.add(db, experiment.id, user_id, "owner", actor="demo")
         for i in range(1, subjects + 1):

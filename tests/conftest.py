@@ -211,6 +211,7 @@ _GROUPS = {
         "tests/power/test_api.py::test_a_run_goes_from_start_to_its_stored_result",
         "tests/power/test_cli.py",
         "tests/exports/test_adaptive.py",
+        "tests/sessions/test_optimize_dry_run.py",
     ),
     # Real-time loops that must keep 1 ms deadlines: `make test` runs them after the
     # parallel part, alone, so that another test cannot take their core.

@@ -121,8 +121,9 @@ def trial_setting_text(protocol: Protocol, trial: Trial) -> str:
                 f"Search trial {trial.repetition + 1} of {spec.budget} · {c['size']} box: "
                 "the setting is proposed when the trial runs"
             )
-        arm = "the recommended setting" if c.get("optimize") == "best" else f"the fixed set {c['mass_name']}"
-        return f"Confirmation (blinded) · {c['size']} box: {arm}, set when the trial runs"
+        if c.get("optimize") == "best":
+            return f"Confirmation (blinded) · {c['size']} box: the recommended setting, set when the trial runs"
+        return f"Confirmation (blinded) · {c['size']} box: the fixed set {c['mass_name']}"
     point = " · ".join(f"{name} = {value:.4g} {UNITS.get(name, '')}".strip() for name, value in s["point"].items())
     if not point:  # the fixed arm: its mass set
         m = s["masses"]

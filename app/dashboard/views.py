@@ -217,7 +217,7 @@ class RunnerView:
     def condition_text(self) -> str:
         if self.trial is None:
             return ""
-        if self.protocol.optimize is not None and (self.trial.stimulus or self.trial.condition.get("optimize")):
+        if self.protocol.optimize is not None:
             return optimize_view.trial_setting_text(self.protocol, self.trial)
         c = self.trial.condition
         if c["mass_law"] == "exponential":

@@ -3,6 +3,8 @@ faults and re-runs, the confirmation block, the rig running the proposed masses.
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from app.protocols import OptimizeTrial, Protocol, confirm_stimulus, get_preset, optimize_run
@@ -77,9 +79,24 @@ def test_each_search_trial_runs_the_setting_replayed_from_the_stored_answers(api
         again = optimize.box_run(db, protocol, s, box)
     assert again.next == expected.next and again.recommended == expected.recommended
     assert [p for p, _ in again.observations] == [t["stimulus"]["point"] for t, _ in done]
+    # The runner shows the search: its progress, the best with its SD and interval, the map.
+    page = api.get(f"/sessions/{session['id']}").text
+    box_html = re.search(r'<div class="optimize-box current" data-box="(.*?)".*?</figure>', page, re.S)
+    assert box_html is not None and box_html.group(1) == box, page
+    html = box_html.group(0)
+    assert f'<progress class="optimize-progress" value="4" max="{BUDGET}">' in html
+    assert f"<strong>4</strong> of {BUDGET} search trials" in html
+    best = expected.recommended
+    assert f"<strong>{best.predicted:.2f} ± {best.predicted_sd:.2f}</strong>" in html
+    for name, (lo, hi) in best.interval.items():
+        assert f'data-name="{name}"' in html and f"{lo:.4g} – {hi:.4g}" in html
+    assert html.count('class="tried"') == 4 and 'class="best"' in html
     # ... and the next trial presents it.
     _, trial = current(api, session["id"])
-    assert run(api, trial["id"])["stimulus"] == expected.next.to_dict()
+    trial = run(api, trial["id"])
+    assert trial["stimulus"] == expected.next.to_dict()
+    page = api.get(f"/sessions/{session['id']}").text
+    assert f"Search trial 5 of {BUDGET}" in page and f"m1 = {trial['stimulus']['point']['m1']:.4g} kg" in page
 
 
 def test_a_faulted_trial_is_not_counted_and_a_rerun_replaces_its_predecessor(api, database):

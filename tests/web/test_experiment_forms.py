@@ -6,7 +6,7 @@ import json
 import re
 
 from tests.web.conftest import created_id, form_post
-from tests.web.test_pages import _experiment, _small, _subject
+from tests.web.test_pages import _experiment, _session, _small, _subject
 
 
 def test_a_pasted_protocol_is_used_even_with_the_preset_selected(browser_client):
@@ -117,3 +117,13 @@ def test_json_bids_and_comparison_controls(browser_client):
     assert f'<option value="{second}">Exp 2</option>' in form.group(0)
     report = browser_client.get(form.group(1), params={"compare": second})
     assert report.status_code == 200 and "Exp 2" in report.text
+
+
+def test_the_optimize_preset_makes_an_experiment_whose_runner_shows_the_search(browser_client):
+    assert '<option value="rahman2011-optimize"' in browser_client.get("/experiments/new").text
+    experiment_id = _experiment(browser_client, name="Best assist", preset="rahman2011-optimize")
+    assert browser_client.get(f"/experiments/{experiment_id}").status_code == 200
+    session_id = _session(browser_client, experiment_id, _subject(browser_client, "O01"))
+    html = browser_client.get(f"/sessions/{session_id}").text
+    assert 'id="optimize"' in html and html.count('class="optimize-progress" value="0" max="20"') == 3
+    assert "Search trial 1 of 20" in html and "the setting is proposed when the trial runs" in html
