@@ -9,6 +9,7 @@ import pytest
 
 from app.protocols import OptimizeTrial, Protocol, confirm_stimulus, get_preset, optimize_run
 from app.responses import adaptive, optimize
+from app.responses import service as answers
 from app.sessions import service as sessions
 from tests.sessions.helpers import current, make_session, run
 
@@ -166,3 +167,28 @@ def test_the_confirmation_block_runs_the_recommendation_and_the_fixed_set(api):
     assert sorted(arms) == ["fixed", "fixed", "recommended", "recommended"]
     s = api.get(f"/api/v1/sessions/{session['id']}").json()
     assert s["status"] == "complete" and s["slots_complete"] == 8
+
+
+def test_an_undone_answer_is_not_in_the_replay(api, database):
+    doc = optimize_protocol()
+    doc["instruments"]["performance"] = {"criteria": ["motion"]}
+    doc["optimize"]["objective"] = {"maneuverability": 1.0, "performance": {"motion": 1.0}}
+    protocol = Protocol.model_validate(doc)
+    session = make_session(api, protocol=doc)
+    _, trial = current(api, session["id"])
+    trial = run(api, trial["id"])
+    rate(api, trial, 2, "first")
+    with database.unit_of_work() as db:  # the tablet's undo
+        answers.retract_last_answer(db, trial["id"], "test")
+    rate(api, trial, -2, "again")
+    r = api.post(
+        f"/api/v1/trials/{trial['id']}/responses",
+        json={"kind": "performance", "criterion": "motion", "value": 3},
+        headers={"Idempotency-Key": "motion"},
+    )
+    assert r.status_code == 201, r.text
+    assert api.get(f"/api/v1/trials/{trial['id']}").json()["state"] == "complete"
+    with database.unit_of_work(write=False) as db:
+        replayed = optimize.box_run(db, protocol, sessions.get_session(db, session["id"]), trial["condition"]["size"])
+    # rating −2 → 0, motion +3 → 1: the objective is their mean; the undone +2 is not counted
+    assert [value for _, value in replayed.observations] == [pytest.approx(0.5)]
