@@ -57,8 +57,9 @@ def optimize_boxes(
 ) -> list[OptimizeBox]:
     """Every box size's search, in the schedule's order; the box of ``trial`` is ``current``.
 
-    The run of a box (a model fit) is replayed only for the box being worked on and the
-    boxes already done; a box not yet started shows its empty progress bar.
+    A box with completed search trials has its run replayed (a model fit, remembered by
+    its input: `app.responses.optimize.replay`); a box not yet started shows its empty
+    progress bar.
     """
     spec = protocol.optimize
     assert spec is not None
@@ -74,9 +75,8 @@ def optimize_boxes(
         search_key = optimize.search_key(size)
         searched = [t for t in live if t.condition_key == search_key and t.state == "complete"]
         confirm = [t for t in live if t.condition["size"] == size and t.condition_key != search_key]
-        started = bool(searched) or size == current_box
         recommended, surface = None, None
-        if started and searched:
+        if searched:
             run = optimize.box_run(db, protocol, session, size)
             recommended = run.recommended
             if run.surface is not None:
