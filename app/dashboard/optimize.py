@@ -141,3 +141,13 @@ def trial_setting_text(protocol: Protocol, trial: Trial) -> str:
         sd = s.get("predicted_sd")
         prediction = f" · predicted {s['predicted']:.2f}" + (f" ± {sd:.2f}" if sd is not None else "")
     return f"{head} · {point} · {c['size']} box{prediction}"
+
+
+def attempt_text(trial: Trial) -> str:
+    """An optimize trial's line in the Attempts table: its phase, and the setting it ran."""
+    s = trial.stimulus or {}
+    point = ", ".join(f"{name} = {value:.4g}" for name, value in (s.get("point") or {}).items())
+    if s.get("phase") == "search":
+        return f"search {int(s['proposal']) + 1} · {point} · {trial.condition['size']}"
+    arm = "recommended" if s.get("arm") == "recommended" else "fixed set"
+    return f"confirmation · {arm} · {trial.condition['size']}"

@@ -213,6 +213,12 @@ class RunnerView:
             return f"The rig renders two lifts ({order}); comparison m2 = {s['level_kg']:.4g} kg. {where}"
         return f"After the run, hand over reference {s['reference_label']} ({s['level_kg']:.4g} kg). {where}"
 
+    def attempt_condition(self, trial: Trial) -> str:
+        """The Attempts table's condition: an optimize trial's phase and setting once it has run."""
+        if self.protocol.optimize is None or not trial.stimulus:
+            return trial.condition_key
+        return optimize_view.attempt_text(trial)
+
     @property
     def condition_text(self) -> str:
         if self.trial is None:
