@@ -57,7 +57,8 @@ def test_an_optimize_session_answered_on_the_tablet(live_server, new_context, sh
         tap(tablet, RATINGS[i])
         api.wait_trial(trial_id, lambda t: t["state"] == "complete")
         if i == 1:
-            # Two rated settings: the model's best with its uncertainty and its map.
+            # Two rated settings: the model's best with its uncertainty and its map, after a reload too.
+            dashboard.reload()
             dashboard.wait_for_selector(f'.optimize-progress[value="2"][max="{BUDGET}"]', timeout=15_000)
             dashboard.wait_for_selector(".optimize-best .optimize-param[data-name='m1']")
             assert dashboard.locator("svg.surface-map circle.tried").count() == 2

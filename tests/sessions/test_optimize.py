@@ -92,6 +92,7 @@ def test_each_search_trial_runs_the_setting_replayed_from_the_stored_answers(api
     for name, (lo, hi) in best.interval.items():
         assert f'data-name="{name}"' in html and f"{lo:.4g} – {hi:.4g}" in html
     assert html.count('class="tried"') == 4 and 'class="best"' in html
+    assert f"search 1 · m1 = {done[0][0]['stimulus']['point']['m1']:.4g}, m2 = " in page  # the Attempts table
     # ... and the next trial presents it.
     _, trial = current(api, session["id"])
     trial = run(api, trial["id"])
