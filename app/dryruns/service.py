@@ -17,7 +17,7 @@ from app.dryruns.schemas import DryRunSession, DryRunsPublic
 from app.errors import Conflict, Invalid
 from app.experiments.service import get_experiment
 from app.protocols import AdaptiveStimulus, Protocol, next_prompt
-from app.responses import adaptive
+from app.responses import adaptive, optimize
 from app.responses import service as responses
 from app.sessions import repository as repo
 from app.sessions import rig
@@ -100,6 +100,12 @@ def dry_run_session(database: Database, session_id: int, *, max_reruns: int = 3)
     """Run and answer every remaining trial of a session; faulted trials are re-run."""
     reruns = 0
     while True:
+        with database.unit_of_work(write=False) as db:
+            # An optimize trial's model fit, outside the write turn (`optimize.warm`).
+            session = sessions.get_session(db, session_id)
+            trial = sessions.current_trial(db, session)
+            if trial is not None:
+                optimize.warm(db, sessions.protocol_of_session(db, session), session, trial)
         with database.unit_of_work(write=True) as db:
             session = sessions.get_session(db, session_id)
             trial = sessions.current_trial(db, session)

@@ -95,3 +95,14 @@ def stimulus_of(db: Session, protocol: Protocol, session: ExperimentSession, tri
         raise Conflict(f"trial {trial.id} cannot be run: the search of box size {box!r} has no recommendation yet")
     arm = "recommended" if key.startswith(BEST) else "fixed"
     return confirm_stimulus(protocol, run, arm).to_dict()
+
+
+def warm(db: Session, protocol: Protocol, session: ExperimentSession, trial: Trial) -> None:
+    """Replay a pending optimize trial's search now (a read), so that `stimulus_of` in the
+    write turn that starts the trial finds the run remembered and holds the turn briefly."""
+    if protocol.optimize is None or trial.state != "pending":
+        return
+    try:
+        stimulus_of(db, protocol, session, trial)
+    except Conflict:
+        pass  # begin_run says so, in its own transaction

@@ -193,3 +193,22 @@ def test_an_undone_answer_is_not_in_the_replay(api, database):
         replayed = optimize.box_run(db, protocol, sessions.get_session(db, session["id"]), trial["condition"]["size"])
     # rating −2 → 0, motion +3 → 1: the objective is their mean; the undone +2 is not counted
     assert [value for _, value in replayed.observations] == [pytest.approx(0.5)]
+
+
+def test_a_warmed_replay_lets_the_trial_start_without_a_model_fit(api, database, monkeypatch):
+    doc = optimize_protocol()
+    protocol = Protocol.model_validate(doc)
+    session = make_session(api, protocol=doc)
+    _search(api, session, protocol, 3)
+    _, trial = current(api, session["id"])
+    with database.unit_of_work(write=False) as db:  # what a dry run does before its write turn
+        s = sessions.get_session(db, session["id"])
+        optimize.warm(db, protocol, s, sessions.get_trial(db, trial["id"]))
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("the model was fitted again in the write turn")
+
+    monkeypatch.setattr(optimize, "optimize_run", no_fit)
+    with database.unit_of_work() as db:
+        started = adaptive.begin_run(db, trial["id"], actor="test")
+        assert started.stimulus["proposal"] == 3 and started.state == "running"
