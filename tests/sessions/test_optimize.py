@@ -212,3 +212,18 @@ def test_a_warmed_replay_lets_the_trial_start_without_a_model_fit(api, database,
     with database.unit_of_work() as db:
         started = adaptive.begin_run(db, trial["id"], actor="test")
         assert started.stimulus["proposal"] == 3 and started.state == "running"
+
+
+def test_an_exponential_law_search_runs_the_proposed_law(api):
+    doc = optimize_protocol()
+    doc["optimize"].update(m1_kg=None, amplitude_kg=[0.2, 1.0], rate_per_s=[1.0, 10.0], floor_kg=0.5, m2_kg=0.03)
+    doc["optimize"]["law"] = "exponential"
+    session = make_session(api, protocol=doc)
+    _, trial = current(api, session["id"])
+    trial = run(api, trial["id"])
+    point, law = trial["stimulus"]["point"], trial["provenance"]["model"]["mass_law"]
+    assert set(point) == {"amplitude", "rate"}
+    assert law["amplitude"] == pytest.approx(point["amplitude"]) and law["rate"] == pytest.approx(point["rate"])
+    assert law["final"] == pytest.approx(0.5)
+    page = api.get(f"/sessions/{session['id']}").text
+    assert f"amplitude = {point['amplitude']:.4g} kg · rate = {point['rate']:.4g} 1/s" in page
