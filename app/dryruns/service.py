@@ -17,7 +17,7 @@ from app.dryruns.schemas import DryRunSession, DryRunsPublic
 from app.errors import Conflict, Invalid
 from app.experiments.service import get_experiment
 from app.protocols import AdaptiveStimulus, Protocol, next_prompt
-from app.responses import adaptive
+from app.responses import adaptive, optimize
 from app.responses import service as responses
 from app.sessions import repository as repo
 from app.sessions import rig
@@ -56,14 +56,16 @@ def observer_of(subject: VirtualSubject, params: AssistParams, stimulus: Adaptiv
 def virtual_answers(db: Session, protocol: Protocol, session, trial) -> list[dict[str, Any]]:
     """Answer every prompt of a trial as the session's virtual subject would.
 
-    An adaptive trial's comparison is answered by `observer_of` the subject.
+    An adaptive trial's comparison is answered by `observer_of` the subject; an optimize
+    trial is rated for the setting it ran (its stimulus' masses).
     """
-    subject = VirtualSubject(rig.operator_seed(session.seed), box=rig.box(trial.condition))
-    params, law = rig.assist_params(protocol, trial.condition), rig.mass_law(trial.condition)
+    condition = rig.effective_condition(trial.condition, trial.stimulus)
+    subject = VirtualSubject(rig.operator_seed(session.seed), box=rig.box(condition))
+    params, law = rig.assist_params(protocol, condition), rig.mass_law(condition)
     result = _result_of(trial)
     rng = np.random.default_rng(trial.trial_seed)
     answers: list[dict[str, Any]] = []
-    stimulus = trial.stimulus
+    stimulus = trial.stimulus if protocol.instruments.adaptive_method is not None else None
     while (prompt := next_prompt(protocol, answers, trial_seed=trial.trial_seed, stimulus=stimulus)) is not None:
         if prompt.kind == "maneuverability":
             answers.append(
@@ -98,6 +100,12 @@ def dry_run_session(database: Database, session_id: int, *, max_reruns: int = 3)
     """Run and answer every remaining trial of a session; faulted trials are re-run."""
     reruns = 0
     while True:
+        with database.unit_of_work(write=False) as db:
+            # An optimize trial's model fit, outside the write turn (`optimize.warm`).
+            session = sessions.get_session(db, session_id)
+            trial = sessions.current_trial(db, session)
+            if trial is not None:
+                optimize.warm(db, sessions.protocol_of_session(db, session), session, trial)
         with database.unit_of_work(write=True) as db:
             session = sessions.get_session(db, session_id)
             trial = sessions.current_trial(db, session)
