@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.stats import norm, qmc
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+
+if TYPE_CHECKING:
+    from sklearn.gaussian_process import GaussianProcessRegressor
 
 __all__ = [
     "CANDIDATES",
@@ -148,6 +149,13 @@ def fit_model(x: np.ndarray, y: np.ndarray, *, seed: int) -> Model:
     -------
     Model
     """
+    # scikit-learn is imported here, not at the top: every process that reads a protocol
+    # imports this module (the rig's trial process, the tablet's workers), and importing
+    # sklearn.gaussian_process costs about a second and loads pandas where it is installed.
+    from sklearn.exceptions import ConvergenceWarning  # noqa: PLC0415
+    from sklearn.gaussian_process import GaussianProcessRegressor  # noqa: PLC0415
+    from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel  # noqa: PLC0415
+
     x = np.atleast_2d(np.asarray(x, dtype=np.float64))
     y = np.asarray(y, dtype=np.float64)
     d = x.shape[1]
