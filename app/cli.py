@@ -301,17 +301,23 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_import(args: argparse.Namespace) -> int:
-    from app.exports.importer import ImportRejected, prepare_import, store_import
+    from app.exports.importer import ImportRejected, import_long
     from app.exports.progress import Progress
 
     try:
         database = _database()
-        # Every row is read and checked in a read transaction: the writers' turn is taken
-        # only for the inserts, and live sessions write meanwhile.
-        with database.unit_of_work(write=False) as db, open(args.file, encoding="utf-8-sig", newline="") as lines:
-            plan = prepare_import(db, args.experiment, lines, create=args.create, source=args.file)
-        with database.unit_of_work() as db:
-            result = store_import(db, plan, actor="cli", progress=Progress("import"))
+        # The file is read twice: every row checked on its own, then each subject's rows
+        # checked against the protocol and staged in short write transactions (live
+        # sessions write in between); one short transaction publishes it all.
+        result = import_long(
+            database,
+            args.experiment,
+            lambda: _closing_lines(open(args.file, encoding="utf-8-sig", newline="")),
+            create=args.create,
+            actor="cli",
+            source=args.file,
+            progress=Progress("import"),
+        )
     except ImportRejected as exc:
         for p in exc.problems:
             print(f"error: {args.file}: {p}", file=sys.stderr)
@@ -333,6 +339,12 @@ def cmd_import(args: argparse.Namespace) -> int:
         f"{len(result.subjects_created)} subjects created; {result.derived_skipped} derived rows recomputed"
     )
     return 0
+
+
+def _closing_lines(f):
+    """The lines of an open text file, closed when they are read (or the reader is dropped)."""
+    with f:
+        yield from f
 
 
 class _CliError(Exception):

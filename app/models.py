@@ -4,6 +4,7 @@ from app.accounts.models import *  # noqa: F401,F403
 from app.audit.models import AuditEvent  # noqa: F401
 from app.db import Base  # noqa: F401
 from app.experiments.models import Experiment, ExperimentMember  # noqa: F401
+from app.exports.models import ImportStaging  # noqa: F401
 from app.power.models import PowerRun  # noqa: F401
 from app.responses.models import Response  # noqa: F401
 from app.sessions.models import ExperimentSession, Trial  # noqa: F401

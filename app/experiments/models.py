@@ -11,6 +11,9 @@ from sqlalchemy.orm import Mapped, mapped_column
 from app.db import Base, JSONType, UTCDateTime, utcnow
 
 EXPERIMENT_STATUSES = ("draft", "active", "closed")
+#: The status of an import's holding experiment (`create_holding_experiment`): listed and
+#: found by nobody; its sessions move to the import's target when the import is published.
+IMPORTING = "importing"
 #: A member's role on an experiment, weakest first (docs/access.md).
 MEMBER_ROLES = ("viewer", "experimenter", "owner")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from sqlalchemy import bindparam, column, func, select, table
 from sqlalchemy.orm import Session
 
-from app.experiments.models import Experiment, ExperimentMember
+from app.experiments.models import IMPORTING, Experiment, ExperimentMember
 
 # The sessions table by name, for counting: the sessions package sits above this one (a
 # session belongs to an experiment), so its model is not imported here.
@@ -27,11 +27,11 @@ def protocol_sha256(db: Session, experiment_id: int) -> str | None:
 
 
 def get_by_name(db: Session, name: str) -> Experiment | None:
-    return db.scalars(select(Experiment).where(Experiment.name == name)).first()
+    return db.scalars(select(Experiment).where(Experiment.name == name, Experiment.status != IMPORTING)).first()
 
 
 def list_all(db: Session) -> list[Experiment]:
-    return list(db.scalars(select(Experiment).order_by(Experiment.id)))
+    return list(db.scalars(select(Experiment).where(Experiment.status != IMPORTING).order_by(Experiment.id)))
 
 
 def session_counts(db: Session, experiment_ids: list[int]) -> dict[int, tuple[int, int]]:

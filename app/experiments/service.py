@@ -11,7 +11,7 @@ from app.audit import service as audit
 from app.errors import Conflict, Invalid, NotFound
 from app.experiments import members
 from app.experiments import repository as repo
-from app.experiments.models import Experiment
+from app.experiments.models import IMPORTING, Experiment
 from app.experiments.schemas import ExperimentCreate, ExperimentPublic, ExperimentUpdate, PresetPublic
 from app.protocols import PRESETS, Protocol, UnknownPreset, get_preset
 from sim_backend.rig_calibration import RigProfile
@@ -71,7 +71,7 @@ def list_presets() -> list[PresetPublic]:
 
 def get_experiment(db: Session, experiment_id: int, *, for_update: bool = False) -> Experiment:
     experiment = repo.get(db, experiment_id, for_update=for_update)
-    if experiment is None:
+    if experiment is None or experiment.status == IMPORTING:
         raise NotFound(f"experiment {experiment_id} not found")
     return experiment
 
@@ -234,6 +234,42 @@ def delete_experiment(db: Session, experiment_id: int, *, actor: str) -> None:
     audit.record(
         db, actor=actor, action="experiment.delete", entity="experiment", entity_id=experiment_id, before=before
     )
+
+
+def create_holding_experiment(db: Session, protocol: Protocol, *, actor: str) -> Experiment:
+    """The experiment an import stages its sessions under until it is published (status
+    ``importing``: no list shows it, `get_experiment` does not find it)."""
+    experiment = Experiment(
+        name=f"importing {secrets.token_hex(8)}",
+        description="Sessions of an import under way.",
+        protocol=protocol.model_dump(mode="json"),
+        protocol_sha256=protocol.sha256(),
+        status=IMPORTING,
+        created_by=actor,
+    )
+    db.add(experiment)
+    db.flush()
+    audit.record(
+        db,
+        actor=actor,
+        action="experiment.import_staging",
+        entity="experiment",
+        entity_id=experiment.id,
+        after={"name": experiment.name, "status": IMPORTING},
+    )
+    return experiment
+
+
+def delete_holding_experiment(db: Session, experiment_id: int, *, actor: str) -> None:
+    """Delete an import's holding experiment once its sessions have moved on or been discarded."""
+    experiment = repo.get(db, experiment_id, for_update=True)
+    if experiment is None:
+        return
+    if experiment.status != IMPORTING or has_sessions(db, experiment):
+        raise Conflict(f"experiment {experiment_id} is not an empty import holding experiment")
+    db.delete(experiment)
+    db.flush()
+    audit.record(db, actor=actor, action="experiment.delete", entity="experiment", entity_id=experiment_id)
 
 
 def parse_protocol_file(text: str | bytes) -> Protocol:

@@ -8,6 +8,7 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, undefer
 
 from app.experiments.models import Experiment
+from app.exports.models import ImportStaging
 from app.responses.models import Response
 from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 from app.subjects.models import Subject
@@ -118,3 +119,14 @@ def trial_ids_with_signals(db: Session, session_ids: Sequence[int]) -> list[tupl
         .order_by(Trial.session_id, Trial.slot, Trial.attempt)
     ).all()
     return [tuple(r) for r in rows]
+
+
+# --- imports under way (app.exports.importer) -------------------------------------------
+
+
+def staged_imports(db: Session) -> list[ImportStaging]:
+    return list(db.scalars(select(ImportStaging).order_by(ImportStaging.id)))
+
+
+def get_staged_import(db: Session, staging_id: int) -> ImportStaging | None:
+    return db.get(ImportStaging, staging_id)

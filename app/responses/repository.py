@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sqlalchemy import bindparam, select
+from sqlalchemy import bindparam, insert, select
 from sqlalchemy.orm import Session
 
 from app.responses.models import Response
@@ -36,3 +36,10 @@ def responses_of_trials(db: Session, trial_ids: list[int]) -> dict[int, list[Res
     for response in db.scalars(stmt):
         out[response.trial_id].append(response)
     return out
+
+
+def insert_responses(db: Session, rows: list[dict]) -> int:
+    """Insert response rows in one statement."""
+    if rows:
+        db.execute(insert(Response), rows)
+    return len(rows)

@@ -153,6 +153,53 @@ def submit_answer(
     return StoredAnswer(response, replayed=False)
 
 
+@dataclass
+class ImportedAnswer:
+    """An answer of data collected elsewhere, checked by the importer against the protocol."""
+
+    session_id: int
+    trial_id: int
+    key: str
+    answer: dict[str, Any]
+
+
+def store_imported_answers(db: Session, answers: list[ImportedAnswer], *, actor: str, now: dt.datetime) -> int:
+    """Store the answers of imported (complete) trials in one statement.
+
+    One audit event (``response.import``) names the batch: its trials and count.
+    """
+    n = repo.insert_responses(
+        db,
+        [
+            {
+                "session_id": a.session_id,
+                "trial_id": a.trial_id,
+                "idempotency_key": a.key,
+                "payload_sha256": payload_sha256(a.answer),
+                "kind": a.answer["kind"],
+                "criterion": a.answer.get("criterion"),
+                "value": a.answer.get("value", a.answer.get("value_kg")),
+                "reference_kg": a.answer.get("reference_kg"),
+                "judgement": a.answer.get("judgement", a.answer.get("heavier")),
+                "actor": actor,
+                "created_at": now,
+                "answered_at": now,
+            }
+            for a in answers
+        ],
+    )
+    if n:
+        audit.record(
+            db,
+            actor=actor,
+            action="response.import",
+            entity="session",
+            entity_id=answers[0].session_id,
+            after={"responses": n, "sessions": len({a.session_id for a in answers})},
+        )
+    return n
+
+
 def retract_last_answer(db: Session, trial_id: int, actor: str, *, key: str | None = None) -> Response:
     """Undo the latest answer of a trial that is still awaiting responses (the tablet's undo).
 

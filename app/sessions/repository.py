@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import Text, bindparam, cast, func, select
+from sqlalchemy import Text, bindparam, cast, delete, func, insert, select, update
 from sqlalchemy.orm import Session, defer
 
 from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
@@ -214,3 +214,69 @@ _ATTEMPTS_OF = (
     .where(Trial.session_id == bindparam("session_id"))
     .order_by(Trial.slot, Trial.attempt)
 )
+
+
+# --- imported sessions (app.exports.importer through app.sessions.service) --------------
+
+
+def insert_sessions(db: Session, rows: list[dict[str, Any]]) -> list[int]:
+    """Insert session rows in one statement; their ids in the order given."""
+    if not rows:
+        return []
+    stmt = insert(ExperimentSession).returning(ExperimentSession.id, sort_by_parameter_order=True)
+    return list(db.scalars(stmt, rows))
+
+
+def insert_trials(db: Session, rows: list[dict[str, Any]]) -> list[int]:
+    """Insert trial rows in one statement; their ids in the order given."""
+    if not rows:
+        return []
+    return list(db.scalars(insert(Trial).returning(Trial.id, sort_by_parameter_order=True), rows))
+
+
+def subjects_with_session(db: Session, experiment_id: int, subject_ids: list[int]) -> list[int]:
+    """Which of these subjects already have a session in the experiment."""
+    if not subject_ids:
+        return []
+    return list(
+        db.scalars(
+            select(ExperimentSession.subject_id).where(
+                ExperimentSession.experiment_id == experiment_id, ExperimentSession.subject_id.in_(subject_ids)
+            )
+        )
+    )
+
+
+def session_subject_ids(db: Session, experiment_id: int) -> list[int]:
+    return list(
+        db.scalars(select(ExperimentSession.subject_id).where(ExperimentSession.experiment_id == experiment_id))
+    )
+
+
+def move_sessions(db: Session, from_experiment_id: int, to_experiment_id: int, *, index_offset: int) -> int:
+    """Re-point every session of one experiment to another, shifting their enrolment indexes."""
+    result = db.execute(
+        update(ExperimentSession)
+        .where(ExperimentSession.experiment_id == from_experiment_id)
+        .values(experiment_id=to_experiment_id, subject_index=ExperimentSession.subject_index + index_offset)
+        .execution_options(synchronize_session=False)
+    )
+    return result.rowcount or 0
+
+
+def delete_some_sessions(db: Session, experiment_id: int, limit: int) -> int:
+    """Delete up to ``limit`` sessions of the experiment (their trials and answers cascade)."""
+    ids = list(
+        db.scalars(select(ExperimentSession.id).where(ExperimentSession.experiment_id == experiment_id).limit(limit))
+    )
+    if ids:
+        db.execute(
+            delete(ExperimentSession).where(ExperimentSession.id.in_(ids)).execution_options(synchronize_session=False)
+        )
+    return len(ids)
+
+
+def subjects_in_any_session(db: Session, subject_ids: list[int]) -> set[int]:
+    if not subject_ids:
+        return set()
+    return set(db.scalars(select(ExperimentSession.subject_id).where(ExperimentSession.subject_id.in_(subject_ids))))

@@ -666,3 +666,141 @@ def list_sessions(db: Session, experiment_id: int) -> list[ExperimentSession]:
 def trial_signals(db: Session, trial_id: int) -> tuple[bytes | None, str | None]:
     """The trial's stored signal blob and its encoding, without loading the trial row."""
     return repo.trial_signals(db, trial_id)
+
+
+# --- imported sessions: data collected elsewhere (app.exports.importer) -----------------
+
+
+@dataclass
+class ImportedTrial:
+    """A complete attempt of data collected elsewhere: its slot, metrics and stimulus."""
+
+    slot: int
+    attempt: int
+    condition_key: str
+    condition: dict[str, Any]
+    repetition: int
+    trial_seed: int
+    provenance: dict[str, Any]
+    metrics: dict[str, float]
+    stimulus: dict[str, Any] | None = None
+
+
+@dataclass
+class ImportedSession:
+    """A complete session of data collected elsewhere (schedule method ``import``)."""
+
+    subject_id: int
+    subject_index: int
+    seed: int
+    schedule: Schedule
+    trials: list[ImportedTrial]
+
+
+def store_imported_sessions(
+    db: Session, experiment_id: int, sessions: list[ImportedSession], *, actor: str, now: dt.datetime
+) -> list[tuple[int, list[int]]]:
+    """Store complete imported sessions and their trials in a few statements: (session id, trial ids) of each.
+
+    One audit event (``session.import``) names the batch: its session ids and counts.
+    """
+    session_ids = repo.insert_sessions(
+        db,
+        [
+            {
+                "experiment_id": experiment_id,
+                "subject_id": s.subject_id,
+                "subject_index": s.subject_index,
+                "seed": s.seed,
+                "schedule": s.schedule.model_dump(mode="json"),
+                "schedule_sha256": schedule_sha256(s.schedule),
+                "status": "complete",
+                "current_slot": (max(slot.index for slot in s.schedule.slots) + 1) if s.schedule.slots else 0,
+                "operator": "person",
+                "pilot": False,
+                "consent_waived": False,
+                "created_by": actor,
+                "created_at": now,
+                "ended_at": now,
+            }
+            for s in sessions
+        ],
+    )
+    rows = [
+        {
+            "session_id": session_id,
+            "slot": t.slot,
+            "attempt": t.attempt,
+            "condition_key": t.condition_key,
+            "condition": t.condition,
+            "repetition": t.repetition,
+            "trial_seed": t.trial_seed,
+            "state": "complete",
+            "superseded": False,
+            "created_at": now,
+            "completed_at": now,
+            "provenance": t.provenance,
+            "stimulus": t.stimulus,
+            **{name: t.metrics.get(name) for name in METRIC_COLUMNS},
+        }
+        for session_id, s in zip(session_ids, sessions, strict=True)
+        for t in s.trials
+    ]
+    trial_ids = repo.insert_trials(db, rows)
+    session_id_of = {id(s): session_id for session_id, s in zip(session_ids, sessions, strict=True)}
+    out, start = [], 0
+    for s in sessions:
+        out.append((session_id_of[id(s)], trial_ids[start : start + len(s.trials)]))
+        start += len(s.trials)
+    audit.record(
+        db,
+        actor=actor,
+        action="session.import",
+        entity="experiment",
+        entity_id=experiment_id,
+        after={"session_ids": session_ids, "sessions": len(session_ids), "trials": len(trial_ids)},
+    )
+    return out
+
+
+def publish_imported_sessions(db: Session, holding_experiment_id: int, experiment_id: int, *, actor: str) -> int:
+    """Move an import's staged sessions to their experiment, after the sessions already there.
+
+    A subject that has gained a session there in the meantime is a `Conflict` (nothing moves).
+    """
+    staged = repo.session_subject_ids(db, holding_experiment_id)
+    taken = repo.subjects_with_session(db, experiment_id, staged)
+    if taken:
+        codes = sorted(subjects.get_subject(db, i).code for i in taken[:5])
+        raise Conflict(f"subject(s) {', '.join(codes)} got a session in this experiment during the import")
+    offset = repo.count_sessions(db, experiment_id)
+    moved = repo.move_sessions(db, holding_experiment_id, experiment_id, index_offset=offset)
+    audit.record(
+        db,
+        actor=actor,
+        action="session.import_publish",
+        entity="experiment",
+        entity_id=experiment_id,
+        after={"from_experiment_id": holding_experiment_id, "sessions": moved, "first_subject_index": offset},
+    )
+    return moved
+
+
+def discard_imported_sessions(db: Session, holding_experiment_id: int, *, limit: int, actor: str) -> int:
+    """Delete up to ``limit`` staged sessions of a discarded import (trials and answers with them)."""
+    n = repo.delete_some_sessions(db, holding_experiment_id, limit)
+    if n:
+        audit.record(
+            db,
+            actor=actor,
+            action="session.import_discard",
+            entity="experiment",
+            entity_id=holding_experiment_id,
+            after={"sessions": n},
+        )
+    return n
+
+
+def subjects_in_any_session(db: Session, subject_ids: list[int]) -> set[int]:
+    """Which of these subjects have a session anywhere."""
+    return repo.subjects_in_any_session(db, subject_ids)

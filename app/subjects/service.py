@@ -92,3 +92,20 @@ def update_subject(db: Session, subject_id: int, data: SubjectUpdate, *, actor: 
             db, actor=actor, action="subject.update", entity="subject", entity_id=subject.id, before=before, after=after
         )
     return subject
+
+
+def discard_unused(db: Session, subject_ids: list[int], *, used: set[int], actor: str) -> int:
+    """Delete the subjects of a discarded import that no session uses (``used``: those some session uses)."""
+    n = 0
+    for subject_id in subject_ids:
+        if subject_id in used:
+            continue
+        subject = db.get(Subject, subject_id)
+        if subject is None:
+            continue
+        before = _snapshot(subject)
+        db.delete(subject)
+        n += 1
+        audit.record(db, actor=actor, action="subject.delete", entity="subject", entity_id=subject_id, before=before)
+    db.flush()
+    return n

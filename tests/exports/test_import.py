@@ -24,8 +24,7 @@ def counts(database):
 
 
 def run_import(database, text, name="Legacy", create=True):
-    with database.unit_of_work() as db:
-        return import_text(db, name, text, create=create, actor="test")
+    return import_text(database, name, text, create=create, actor="test")
 
 
 def long_of(database, experiment_id) -> bytes:

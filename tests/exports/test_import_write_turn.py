@@ -25,16 +25,16 @@ def _file(bad_line_at: int | None = None) -> list[str]:
             lines.append(f"P{s:03d},0.5,0.03,large,maneuverability,{(s + t) % 5 - 2},{t}\n")
             lines.append(f"P{s:03d},0.5,0.03,large,peak_load_force,{2 + t / 10},{t}\n")
     if bad_line_at is not None:
-        lines.insert(bad_line_at, "P000,0.5,0.03,large,maneuverability,9,99\n")  # 9 is off the scale
+        subject = (bad_line_at - 1) // (2 * TRIALS)  # among that subject's rows: a subject's rows come together
+        lines.insert(bad_line_at, f"P{subject:03d},0.5,0.03,large,maneuverability,9,99\n")  # 9 is off the scale
     return lines
 
 
-def _import(database, lines):
-    """What the CLI does: check in a read transaction, then store in a write transaction."""
-    with database.unit_of_work(write=False) as db:
-        plan = importer.prepare_import(db, "Imported", iter(lines), create=True, source="big.csv")
-    with database.unit_of_work() as db:
-        return importer.store_import(db, plan, actor="cli")
+def _import(database, lines, **kwargs):
+    """What the CLI does: check the rows, stage them in short write transactions, publish."""
+    return importer.import_long(
+        database, "Imported", lambda: iter(lines), create=True, source="big.csv", actor="cli", **kwargs
+    )
 
 
 def test_rows_are_checked_while_other_connections_write(database, monkeypatch):
