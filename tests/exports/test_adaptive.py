@@ -11,6 +11,7 @@ import zipfile
 import pytest
 
 from app.dryruns.service import create_dry_runs, dry_run_session
+from app.exports.importer import import_text
 from app.exports.records import resolve_experiment
 from app.reports.render import render_report
 from app.reports.service import analyze
@@ -115,3 +116,17 @@ def test_long_wide_and_bids_carry_level_track_and_interval(api, database, stairc
     assert {r["interval_judgement"] for r in table} <= {"first", "second"}
     sidecar = json.loads(zf.read(tsv.replace(".tsv", ".json")))
     assert sidecar["comparison_kg"]["Units"] == "kg"
+
+
+def test_long_round_trip_keeps_level_track_and_interval(api, database, staircase_study):
+    """export long → import into an experiment of the same protocol → export long: the same rows
+    (the adaptive level, track and interval of each trial, the answers, the replayed fits)."""
+    first = api.get(f"/api/v1/experiments/{staircase_study}/export?format=long").text
+    doc = api.get(f"/api/v1/experiments/{staircase_study}").json()["protocol"]
+    copy = _experiment(api, doc, name="adaptive-copy")
+    result = import_text(database, "adaptive-copy", first, create=False, actor="test")
+    assert result.sessions == 2 and result.trials > 0 and not result.subjects_created
+    again = api.get(f"/api/v1/experiments/{copy}/export?format=long").text
+    rows = list(csv.DictReader(io.StringIO(first)))
+    assert {r["measure"] for r in rows} >= {"comparison_kg", "comparison_interval", "interval_judgement", "pse_kg"}
+    assert again == first.replace("\nadaptive,", "\nadaptive-copy,")
