@@ -230,7 +230,13 @@ def make_engine(url: str, *, busy_timeout_s: float = SQLITE_BUSY_TIMEOUT_MS / 10
         if gate is not None:
             _GATES[engine] = gate
         return engine
-    return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=10)
+    # A statement that waits for a lock another transaction holds (a row FOR UPDATE by a
+    # CLI process, a table lock) gives up after the busy timeout, as SQLite's writers do:
+    # the request answers 503 (app.error_handlers) instead of waiting without bound.
+    connect_args = {}
+    if parsed.get_backend_name() == "postgresql":
+        connect_args["options"] = f"-c lock_timeout={max(1, round(busy_timeout_s * 1000))}"
+    return create_engine(url, pool_pre_ping=True, pool_size=10, max_overflow=10, connect_args=connect_args)
 
 
 class Database:

@@ -18,6 +18,10 @@ from app.validation import describe_errors
 log = logging.getLogger("assistlab")
 
 
+# SQLSTATE of a statement that gave up waiting for a lock (PostgreSQL's lock_timeout).
+LOCK_NOT_AVAILABLE = "55P03"
+
+
 def error_body(message: str, code: str, errors: list[dict] | None = None) -> dict:
     return {"detail": message, "code": code, "errors": errors or []}
 
@@ -108,6 +112,14 @@ def install_error_handlers(app: FastAPI) -> None:
                 request,
                 ServiceBusy(
                     "the database is busy: a write waited past its timeout; nothing was stored, retry the request"
+                ),
+            )
+        if getattr(exc.orig, "sqlstate", None) == LOCK_NOT_AVAILABLE:  # PostgreSQL's lock_timeout (app.db)
+            return await _app_error(
+                request,
+                ServiceBusy(
+                    "the database is busy: another transaction held what this request needs past the busy "
+                    "timeout; nothing was stored, retry the request"
                 ),
             )
         return await _unexpected(request, exc)
