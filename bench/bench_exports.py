@@ -13,6 +13,10 @@ in the same run:
   rows, built in memory.
 - ``signals`` of 10 subjects (360 trials × 5001 samples): target >= 50 MB/s of zip
   output; baseline: ``numpy.savetxt`` of the same samples into memory, no zip.
+- import of the 100-subject ``long`` file into a new database (``--create``, batches of
+  ``BATCH_ROWS``): rows per second and peak traced memory, flat (100 subjects about as
+  10); baseline: ``pandas.read_csv`` + ``DataFrame.to_sql`` of the same file into one
+  SQLite table (no checks, the whole file in memory).
 """
 
 from __future__ import annotations
@@ -218,7 +222,73 @@ def main() -> None:
         f"({samples / baseline_signals_s / 1e6:.1f} M values/s) | ≥ {TARGET_SIGNALS_MBS:.0f} MB/s | "
         f"{ok(mbs >= TARGET_SIGNALS_MBS)} |"
     )
+    import_rows, import_s, import_peak, import_peak_10, base_import_s, base_import_peak = _bench_import(
+        database, hundred, small, tmp
+    )
+    print(
+        f"| import of the 100-subject `long` file ({import_rows:,} rows), rows/s | {import_rows / import_s:,.0f} rows/s "
+        f"| read_csv + to_sql, one table, no checks: {import_rows / base_import_s:,.0f} rows/s | — | — |"
+    )
+    print(
+        f"| import peak traced memory, 100 vs 10 subjects | {import_peak / 1e6:.1f} MB vs {import_peak_10 / 1e6:.1f} MB "
+        f"| read_csv + to_sql, 100 subjects: {base_import_peak / 1e6:.1f} MB | flat | "
+        f"{ok(import_peak < 2.0 * import_peak_10 + 2e6)} |"
+    )
     database.dispose()
+
+
+def _bench_import(database, hundred: int, ten: int, tmp: Path):
+    """Import the exported ``long`` files into fresh databases; the same file through pandas."""
+    import sqlite3
+
+    import pandas as pd
+
+    from app.db import Database
+    from app.exports import formats
+    from app.exports.importer import import_long
+    from app.migrate import upgrade
+
+    def export(experiment_id: int, name: str) -> Path:
+        path = tmp / name
+        with open(path, "wb") as out:
+            for chunk in formats.stream(database, experiment_id, "long"):
+                out.write(chunk)
+        return path
+
+    urls = []
+    for n in range(3):  # migrated before the clock starts
+        urls.append(f"sqlite:///{tmp / f'import-{n}.db'}")
+        upgrade(urls[-1])
+
+    def run(path: Path, n: int):
+        target = Database(urls[n])
+        try:
+
+            def lines():
+                with open(path, encoding="utf-8", newline="") as f:
+                    yield from f
+
+            return import_long(target, "Imported", lines, create=True, actor="bench")
+        finally:
+            target.dispose()
+
+    big, small = export(hundred, "hundred.csv"), export(ten, "ten.csv")
+    rows = sum(1 for _ in open(big, encoding="utf-8")) - 1
+    t0 = time.perf_counter()
+    run(big, 0)
+    seconds = time.perf_counter() - t0
+    peak = _peak(lambda: run(big, 1))
+    peak_10 = _peak(lambda: run(small, 2))
+
+    def baseline():
+        con = sqlite3.connect(tmp / "baseline-import.db")
+        try:
+            pd.read_csv(big).to_sql("observations", con, if_exists="replace", index=False)
+        finally:
+            con.close()
+
+    base_s, _ = _best_of(baseline, 1)
+    return rows, seconds, peak, peak_10, base_s, _peak(baseline)
 
 
 if __name__ == "__main__":

@@ -6,10 +6,12 @@ Required columns: ``subject, m1_kg, m2_kg, size, measure, value``; optional ``ma
 experiment's conditions and stored in the existing tables: one session per subject
 (schedule method ``import``), one trial per subject × trial number (or per subject ×
 condition without a ``trial`` column) in state ``complete`` with provenance
-``{"source": "import", ...}``, metrics in the trial's columns, answers as responses.
-Perceived weights that follow from weight judgements in the file are derived data: they
-are recomputed, not stored. Every row is checked before anything is written; the
-caller's transaction stores all of it or none.
+``{"source": "import", ...}``, metrics in the trial's columns, answers as responses, an
+adaptive trial's level, track and interval as its stimulus. Derived data (perceived
+weights that follow from judgements, fits) are recomputed, not stored.
+
+The file is streamed twice and stored in bounded write transactions under a holding
+experiment, then published in one short transaction (`import_long`; docs/exports.md).
 """
 
 from __future__ import annotations
@@ -335,9 +337,8 @@ def _close(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12)
 
 
-def _match_condition(protocol: Protocol, r: Row) -> dict[str, Any] | None:
-    for c in protocol.conditions():
-        d = c.to_dict()
+def _match_condition(conditions: list[dict[str, Any]], r: Row) -> dict[str, Any] | None:
+    for d in conditions:
         if (
             rec.mass_law_name(d) == r.mass_law
             and _close(d["m1_kg"], r.m1_kg)
@@ -486,8 +487,9 @@ def _group_trials(
     rows skipped (a subject's per-condition fits: PSE, JND)."""
     trials: dict[tuple, _Trial] = {}
     derived = 0
+    conditions = [c.to_dict() for c in protocol.conditions()]
     for r in rows:
-        condition = _match_condition(protocol, r)
+        condition = _match_condition(conditions, r)
         if condition is None:
             problems.add(
                 r.line,
