@@ -1,5 +1,6 @@
 """What each server process starts and stops around its requests: the trial runner and
-its lost-run watchdog, the audit chain's sealer, and (when serving) the worker's warm-up."""
+its lost-run watchdog, the audit chain's sealer, and (when serving) the worker's warm-up;
+at start, what imports of processes that died had staged is discarded."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from app import storage
 from app.audit.sealer import ChainSealer
 from app.config import Settings
 from app.db import Database
+from app.exports.importer import discard_stale_imports
 from app.power.jobs import PowerJobs
 from app.sessions.rig import RigConfig, warm_up
 from app.sessions.runner import TrialRunner
@@ -74,6 +76,10 @@ def make_lifespan(
             outer = getattr(app.state, "runner", None)
             app.state.runner = runner
             runner.recover()
+            try:  # an import whose process died before publishing: nothing of it stays
+                discard_stale_imports(database, actor="server")
+            except Exception:
+                log.exception("could not discard the imports of processes that died; the next import will")
             runner.start_watchdog(lost_run_check_interval_s(settings))
             sealer = ChainSealer(database)
             sealer.start()

@@ -80,16 +80,7 @@ def test_a_row_failing_after_stored_batches_leaves_nothing(database):
 
 def test_an_import_that_died_is_discarded_by_the_next(database, monkeypatch):
     lines = _file(10, 10)
-    calls = {"n": 0}
-    real_store = importer._Import.store
-
-    def store_then_die(self, blocks):
-        real_store(self, blocks)
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise SystemExit("killed")  # as if the process ended here, before it could clean up
-
-    monkeypatch.setattr(importer._Import, "store", store_then_die)
+    monkeypatch.setattr(importer._Import, "store", _store_then_die(importer._Import.store))
     monkeypatch.setattr(importer, "discard_import", lambda *a, **k: False)
     with pytest.raises(SystemExit):
         importer.import_long(database, "Imported", lambda: iter(lines), create=True, actor="cli", batch_rows=40)
@@ -97,16 +88,46 @@ def test_an_import_that_died_is_discarded_by_the_next(database, monkeypatch):
     with database.unit_of_work(write=False) as db:
         assert "Imported" not in set(db.scalars(select(Experiment.name)))  # staged, never visible
         assert db.scalar(select(func.count()).select_from(ExperimentSession)) > 0
-    # the import's process is gone: give its staging row the pid of a process that has ended
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
-    with database.unit_of_work() as db:
-        db.scalars(select(ImportStaging)).one().pid = int(dead.stdout)
+    _as_if_its_process_had_ended(database)
     result = importer.import_long(database, "Imported", lambda: iter(lines), create=True, actor="cli")
     assert result.sessions == 10 and sorted(result.subjects_created) == [f"P{s:04d}" for s in range(10)]
     with database.unit_of_work(write=False) as db:
         assert db.scalar(select(func.count()).select_from(ExperimentSession)) == 10
         assert db.scalar(select(func.count()).select_from(ImportStaging)) == 0
         assert "experiment.import_discarded" in set(db.scalars(select(AuditEvent.action)))
+
+
+def _as_if_its_process_had_ended(database):
+    """Give the staging row the pid of a process that has ended."""
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    with database.unit_of_work() as db:
+        db.scalars(select(ImportStaging)).one().pid = int(dead.stdout)
+
+
+def test_a_server_start_discards_an_import_that_died(database, app, monkeypatch):
+    before = _counts(database)
+    monkeypatch.setattr(importer._Import, "store", _store_then_die(importer._Import.store))
+    monkeypatch.setattr(importer, "discard_import", lambda *a, **k: False)
+    with pytest.raises(SystemExit):
+        importer.import_long(database, "Imported", lambda: iter(_file(10, 10)), create=True, actor="cli", batch_rows=40)
+    monkeypatch.undo()
+    assert _counts(database) != before
+    _as_if_its_process_had_ended(database)
+    with TestClient(app):
+        pass
+    assert _counts(database) == before
+
+
+def _store_then_die(real_store):
+    calls = {"n": 0}
+
+    def store(self, blocks):
+        real_store(self, blocks)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise SystemExit("killed")  # as if the process ended here, before it could clean up
+
+    return store
 
 
 @pytest.fixture
