@@ -769,11 +769,12 @@ def import_long(
     problems = _Problems()
     with database.unit_of_work(write=False) as db:
         experiment = _find_experiment(db, experiment_ref)
-        if experiment is None and not create:
-            raise Invalid("EXPERIMENT", f"{experiment_ref!r} does not exist; pass --create to create it from the file")
-        if experiment is not None and experiment.status == "closed":
-            raise Conflict(f"experiment {experiment.name!r} is closed")
-        survey = _survey(open_lines(), problems, build_protocol=experiment is None)
+    if experiment is None and not create:
+        raise Invalid("EXPERIMENT", f"{experiment_ref!r} does not exist; pass --create to create it from the file")
+    if experiment is not None and experiment.status == "closed":
+        raise Conflict(f"experiment {experiment.name!r} is closed")
+    survey = _survey(open_lines(), problems, build_protocol=experiment is None)  # no transaction open
+    with database.unit_of_work(write=False) as db:
         if experiment is None:
             assert survey.protocol is not None
             protocol, name, target_id, base_index = survey.protocol, experiment_ref, None, 0
