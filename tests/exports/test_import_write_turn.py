@@ -1,5 +1,6 @@
-"""`assistlab import` checks the whole file without the writers' turn: a live session writes
-while the rows are checked; only the inserts take the turn. A failing row still leaves nothing."""
+"""`assistlab import` checks the file without the writers' turn: a live session writes while
+the rows are checked; only the staged batches and the publish take the turn. A failing row
+still leaves nothing."""
 
 from __future__ import annotations
 
