@@ -120,7 +120,8 @@ def test_long_wide_and_bids_carry_level_track_and_interval(api, database, stairc
 
 def test_long_round_trip_keeps_level_track_and_interval(api, database, staircase_study):
     """export long → import into an experiment of the same protocol → export long: the same rows
-    (the adaptive level, track and interval of each trial, the answers, the replayed fits)."""
+    (the adaptive level, track and interval of each trial, the answers, the replayed fits),
+    but for the stimulus-fidelity rows: an imported trial has no samples to check."""
     first = api.get(f"/api/v1/experiments/{staircase_study}/export?format=long").text
     doc = api.get(f"/api/v1/experiments/{staircase_study}").json()["protocol"]
     copy = _experiment(api, doc, name="adaptive-copy")
@@ -129,4 +130,6 @@ def test_long_round_trip_keeps_level_track_and_interval(api, database, staircase
     again = api.get(f"/api/v1/experiments/{copy}/export?format=long").text
     rows = list(csv.DictReader(io.StringIO(first)))
     assert {r["measure"] for r in rows} >= {"comparison_kg", "comparison_interval", "interval_judgement", "pse_kg"}
-    assert again == first.replace("\nadaptive,", "\nadaptive-copy,")
+    checked = "".join(line for line in first.splitlines(keepends=True) if ",fidelity_" not in line)
+    assert checked != first and ",fidelity_" not in again
+    assert again == checked.replace("\nadaptive,", "\nadaptive-copy,")
