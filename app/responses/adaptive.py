@@ -33,6 +33,16 @@ def condition_run(
     )
 
 
+def prepare_run(db: Session, trial_id: int) -> None:
+    """In a read before the write turn that starts a trial: the work `begin_run` would do
+    under the writers' lock that a read can do, so the lock is held briefly. An optimize
+    trial's model fit (`app.responses.optimize.warm`) is remembered by its input and found
+    again by `begin_run`; other trials need nothing."""
+    trial = sessions.get_trial(db, trial_id)
+    session = sessions.get_session(db, trial.session_id)
+    optimize.warm(db, sessions.protocol_of_session(db, session), session, trial)
+
+
 def begin_run(db: Session, trial_id: int, *, actor: str) -> Trial:
     """pending → running, with the stimulus of an adaptive protocol's trial worked out and stored.
 

@@ -15,7 +15,7 @@ from app.auth.access import PageSessionExperimenter, PageSessionViewer
 from app.auth.deps import PageUser
 from app.dashboard import views as dashboard
 from app.db import Database, after_commit
-from app.deps import DbSession, EntityId, make_router
+from app.deps import DbSession, EntityId, make_router, read_transaction
 from app.dryruns.service import check_dry_runnable, dry_run_session
 from app.errors import Invalid, NotFound
 from app.responses import adaptive
@@ -88,6 +88,8 @@ def run_trial(
     principal: PageUser,
 ) -> Response:
     runner = runner_of(request.app)
+    with read_transaction(request) as read_db:  # an optimize trial's model fit, outside the write turn
+        adaptive.prepare_run(read_db, _trial_of(read_db, session_id, trial_id).id)
     _trial_of(db, session_id, trial_id)
     adaptive.begin_run(db, trial_id, actor=principal.actor)
     after_commit(db, lambda: runner.submit(trial_id))

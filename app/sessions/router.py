@@ -81,6 +81,8 @@ def run_trial(grant: TrialExperimenter, request: Request, db: DbSession, princip
     trial_id = grant.trial_id
     assert trial_id is not None
     runner = runner_of(request.app)
+    with read_transaction(request) as read_db:  # an optimize trial's model fit, outside the write turn
+        adaptive.prepare_run(read_db, trial_id)
     trial = adaptive.begin_run(db, trial_id, actor=principal.actor)
     after_commit(db, lambda: runner.submit(trial_id))
     return service.trial_public(trial)

@@ -227,3 +227,41 @@ def test_an_exponential_law_search_runs_the_proposed_law(api):
     assert law["final"] == pytest.approx(0.5)
     page = api.get(f"/sessions/{session['id']}").text
     assert f"amplitude = {point['amplitude']:.4g} kg · rate = {point['rate']:.4g} 1/s" in page
+
+
+@pytest.mark.parametrize("route", ["api", "page"])
+def test_the_run_routes_fit_the_model_before_the_write_turn(api, monkeypatch, route):
+    """Run (the API and the runner's button) fits an optimize trial's model in a read, so
+    the write turn that starts the trial finds it remembered and holds the lock briefly."""
+    doc = optimize_protocol()
+    session = make_session(api, protocol=doc)
+    _search(api, session, Protocol.model_validate(doc), 2)
+    _, trial = current(api, session["id"])
+    optimize._RUNS.clear()  # nothing remembered: as in a worker that has not shown the runner
+    fits = []
+    real_box_run = optimize.box_run
+
+    def box_run(db, *args, **kwargs):
+        fitted = optimize_run_calls.copy()
+        run = real_box_run(db, *args, **kwargs)
+        fits.extend(["write" if db.info.get("write") else "read"] * (len(optimize_run_calls) - len(fitted)))
+        return run
+
+    optimize_run_calls = []
+    real_optimize_run = optimize.optimize_run
+
+    def counted(*args, **kwargs):
+        optimize_run_calls.append(1)
+        return real_optimize_run(*args, **kwargs)
+
+    monkeypatch.setattr(optimize, "box_run", box_run)
+    monkeypatch.setattr(optimize, "optimize_run", counted)
+    if route == "api":
+        r = api.post(f"/api/v1/trials/{trial['id']}/run")
+        assert r.status_code == 202, r.text
+    else:
+        r = api.post(f"/sessions/{session['id']}/trials/{trial['id']}/run")
+        assert r.status_code == 200, r.text
+    assert fits == ["read"]
+    started = api.get(f"/api/v1/trials/{trial['id']}").json()
+    assert started["stimulus"]["proposal"] == 2
