@@ -20,12 +20,15 @@ tables
     The chapter's summary tables over plain records.
 tracks
     Adaptive tracks of a subject × condition as the report's psychometric row.
+confirmation
+    The confirmation test of an optimized assist (paired t, Wilcoxon, d_z).
 apa
     APA-style text for the report.
 """
 
 from .anova import ERROR_VARIANCE_RTOL, ROW_KEYS, AnovaResult, anova
 from .apa import format_chi2, format_f, format_m_sd, format_p, format_t, no_leading_zero
+from .confirmation import ARMS, ConfirmationResult, PairedComparison, confirmation_test, paired_comparison
 from .interval_bias import OrderBias, comparison_heavier, order_bias
 from .nonparametric import (
     FriedmanResult,
@@ -73,6 +76,11 @@ __all__ = [
     "friedman",
     "pairwise_wilcoxon",
     "signed_rank_test",
+    "ARMS",
+    "ConfirmationResult",
+    "PairedComparison",
+    "confirmation_test",
+    "paired_comparison",
     "OrderBias",
     "order_bias",
     "comparison_heavier",

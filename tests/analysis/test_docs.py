@@ -13,6 +13,7 @@ import app.analysis as analysis
 MODULES = [
     "anova",
     "apa",
+    "confirmation",
     "interval_bias",
     "nonparametric",
     "perceived_weight",
