@@ -28,6 +28,8 @@ class PairedComparison:
         Pairs (subjects with both arms).
     mean_a, mean_b : float or None
         Means of the two arms over the subjects.
+    sd_a, sd_b : float or None
+        Their sample SDs (n ≥ 2).
     mean_diff, sd_diff : float or None
         Mean and sample SD of the differences a − b (``sd_diff`` needs n ≥ 2).
     diff_ci : (float, float) or None
@@ -49,6 +51,8 @@ class PairedComparison:
     n: int
     mean_a: float | None
     mean_b: float | None
+    sd_a: float | None
+    sd_b: float | None
     mean_diff: float | None
     sd_diff: float | None
     diff_ci: tuple[float, float] | None
@@ -118,14 +122,23 @@ def paired_comparison(a: Sequence[float], b: Sequence[float], *, ci: float = 0.9
     if n == 0:
         notes.append("No subject has both arms: no test.")
         return PairedComparison(
-            n=0, mean_a=None, mean_b=None, mean_diff=None, sd_diff=None, ci=ci, notes=notes, **empty
+            n=0,
+            mean_a=None,
+            mean_b=None,
+            sd_a=None,
+            sd_b=None,
+            mean_diff=None,
+            sd_diff=None,
+            ci=ci,
+            notes=notes,
+            **empty,
         )
     d = x - y
     mean = float(d.mean())
     base = dict(n=n, mean_a=float(x.mean()), mean_b=float(y.mean()), mean_diff=mean, ci=ci, notes=notes)
     if n < 2:
         notes.append("One subject has both arms: no test (a paired test needs at least 2).")
-        return PairedComparison(sd_diff=None, **base, **empty)
+        return PairedComparison(sd_a=None, sd_b=None, sd_diff=None, **base, **empty)
     sd = float(d.std(ddof=1))
     out: dict[str, Any] = {**empty, "df": n - 1}
     scale = max(float(np.abs(np.concatenate([x, y])).max()), 1e-300)
@@ -153,7 +166,7 @@ def paired_comparison(a: Sequence[float], b: Sequence[float], *, ci: float = 0.9
             p_wilcoxon=float(p_w),
             rbc=float((ranks[nonzero > 0].sum() - ranks[nonzero < 0].sum()) / ranks.sum()),
         )
-    return PairedComparison(sd_diff=sd, **base, **out)
+    return PairedComparison(sd_a=float(x.std(ddof=1)), sd_b=float(y.std(ddof=1)), sd_diff=sd, **base, **out)
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from sqlalchemy.orm import Session
 from app import __version__
 from app.db import Database
 from app.experiments.models import Experiment
+from app.exports import optimize
 from app.exports import records as rec
 from app.exports import repository as repo
 from app.protocols import CRITERION_LABELS, Protocol
@@ -189,15 +190,18 @@ def write_wide(
 ) -> Iterator[bytes]:
     """`wide`: one row per subject, one column per condition × measure (mean over its trials)."""
     protocol = Protocol.model_validate(experiment.protocol)
-    conditions = [c.to_dict() for c in protocol.conditions()]
+    # An optimize pseudo-condition has no masses of its own: its trials are in the per-box columns.
+    conditions = [c.to_dict() for c in protocol.conditions() if c.optimize is None]
     measures = measure_columns(protocol)
     columns = [(c["key"], m, k) for c in conditions for m, k in measures]
+    search_columns = optimize_wide_columns(protocol)
     out = _CsvChunks()
     out.writer.writerow(
         [
             "subject",
             "session",
             *(f"{_measure_name(m, k)}__{condition_label(c)}" for c in conditions for m, k in measures),
+            *(name for name, _ in search_columns),
         ]
     )
     yield out.take()
@@ -215,8 +219,55 @@ def write_wide(
         for col in columns:
             values = sums.get(col)
             cells.append("" if not values else rec.format_number(float(np.mean(values))))
+        if search_columns:
+            values_of = _search_values(protocol, data)
+            cells.extend(rec.format_number(values_of.get(key)) for _, key in search_columns)
         out.writer.writerow([data.subject.code, data.session.subject_index + 1, *cells])
         yield out.take()
+
+
+def optimize_wide_columns(protocol: Protocol) -> list[tuple[str, tuple[str, str]]]:
+    """An optimize protocol's per-box columns of `wide`: (column name, (box, value key)).
+
+    Per box size: the recommended point's parameters, its predicted objective and SD, the
+    number of search trials, and the mean objective and maneuverability of each
+    confirmation arm. Empty without ``optimize``.
+    """
+    spec = protocol.optimize
+    if spec is None:
+        return []
+    keys = [
+        *(f"optimize_recommended_{rec.OPTIMIZE_PARAMETER_MEASURES[p].removeprefix('optimize_')}" for p in spec.ranges),
+        "optimize_predicted",
+        "optimize_predicted_sd",
+        "optimize_n_search",
+        "optimize_objective_recommended",
+        "optimize_objective_fixed",
+    ]
+    if protocol.instruments.maneuverability:
+        keys += ["maneuverability_recommended", "maneuverability_fixed"]
+    return [(f"{key}__{b.name}", (b.name, key)) for b in protocol.box_sizes for key in keys]
+
+
+def _search_values(protocol: Protocol, data: rec.SessionData) -> dict[tuple[str, str], float | None]:
+    """The per-box `wide` cells of one session: the replayed recommendation and the confirmation means."""
+    out: dict[tuple[str, str], float | None] = {}
+    searches, _ = optimize.session_searches(protocol, data)
+    for s in searches:
+        box = s.box
+        recommended = s.run.recommended if s.run is not None else None
+        if recommended is not None:
+            for name, value in recommended.point.items():
+                key = f"optimize_recommended_{rec.OPTIMIZE_PARAMETER_MEASURES[name].removeprefix('optimize_')}"
+                out[(box, key)] = value
+            out[(box, "optimize_predicted")] = recommended.predicted
+            out[(box, "optimize_predicted_sd")] = recommended.predicted_sd
+        out[(box, "optimize_n_search")] = len(s.tried)
+        for arm in ("recommended", "fixed"):
+            for measure, key in (("objective", "optimize_objective"), ("maneuverability", "maneuverability")):
+                values = [t[measure] for t in s.confirmation if t["arm"] == arm and t[measure] is not None]
+                out[(box, f"{key}_{arm}")] = float(np.mean(values)) if values else None
+    return out
 
 
 # --- json -------------------------------------------------------------------------------
@@ -558,6 +609,32 @@ def bids_columns(protocol: Protocol) -> dict[str, dict[str, Any]]:
                 "Levels": {"heavier": "the box heavier", "same": "the same", "lighter": "the box lighter"},
             }
         cols["comparison_heavier"] = {"Description": "1 if the comparison was judged heavier, 0 if not, n/a for 'same'"}
+    spec = protocol.optimize
+    if spec is not None:
+        cols["optimize_phase"] = {
+            "Description": "the trial's part of the box size's optimization",
+            "Levels": {"search": "a search trial the model proposed", "confirm": "a blinded confirmation trial"},
+        }
+        cols["optimize_proposal"] = {
+            "Description": "index of the search trial's proposal (0-based), n/a in confirmation"
+        }
+        cols["optimize_arm"] = {
+            "Description": "the confirmation arm, n/a in the search",
+            "Levels": {"recommended": "the recommended setting", "fixed": "the fixed mass condition compared"},
+        }
+        for name in spec.ranges:
+            measure = rec.OPTIMIZE_PARAMETER_MEASURES[name]
+            cols[measure] = {
+                "Description": f"the searched parameter {name} of the setting tried (n/a for the fixed arm)",
+                "Units": rec.MEASURE_UNITS[measure],
+            }
+        cols["optimize_predicted"] = {
+            "Description": "the model's predicted objective (0-1, higher better) of the setting when it was proposed"
+        }
+        cols["optimize_predicted_sd"] = {"Description": "the SD of that prediction"}
+        cols["optimize_objective"] = {
+            "Description": "the trial's objective (0-1, higher better) from its answers and metrics"
+        }
     for m in METRIC_COLUMNS:
         cols[m] = {"Description": METRIC_DESCRIPTIONS[m], "Units": rec.METRIC_UNITS[m]}
     return cols
@@ -670,6 +747,10 @@ def _bids_rows(
         elif m == "comparison_kg":
             row["comparison_kg"], row["track"] = o["value"], o["criterion"]
             row["method"] = method
+        elif m == "optimize_proposal":
+            row["optimize_phase"], row[m] = "search", o["value"]
+        elif m == "optimize_arm":
+            row["optimize_phase"], row[m] = "confirm", o["criterion"]
         elif m in ("interval_judgement", "weight_judgement"):
             if m in columns:  # adaptive trials: the one judgement; the chapter's series has several
                 row[m] = o["criterion"]
@@ -683,7 +764,7 @@ def _bids_rows(
             [
                 _tsv_cell(
                     row.get(c),
-                    integer=c in ("trial", "attempt", "comparison_interval", "comparison_heavier")
+                    integer=c in ("trial", "attempt", "comparison_interval", "comparison_heavier", "optimize_proposal")
                     or c == "maneuverability"
                     or c.startswith("performance_"),
                 )

@@ -20,10 +20,10 @@ from app.analysis import fit_psychometric, series_estimate
 from app.errors import NotFound
 from app.experiments import service as experiments
 from app.experiments.models import Experiment
-from app.exports import adaptive
+from app.exports import adaptive, optimize
 from app.exports import repository as repo
 from app.protocols import Protocol
-from app.responses.models import Response
+from app.responses.models import Response, answer_dict
 from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
 from app.subjects.models import Subject
 
@@ -59,7 +59,34 @@ ADAPTIVE_MEASURES = (
     "pse_kg",
     "jnd_kg",
 )
-INTEGER_MEASURES = (*RATING_MEASURES, "comparison_interval", "interval_judgement", "comparison_heavier")
+#: Optimize protocols, per trial: a search trial's proposal index (``criterion`` = the
+#: phase, ``search``), a confirmation trial's arm (1 recommended, 0 fixed; ``criterion`` =
+#: the arm), each searched parameter of the point tried, the model's predicted objective
+#: and its SD when the point was proposed, and the trial's objective. Written by the
+#: exports; the importer does not read them back (a search is not imported).
+OPTIMIZE_PARAMETER_MEASURES = {
+    "m1": "optimize_m1_kg",
+    "m2": "optimize_m2_kg",
+    "amplitude": "optimize_amplitude_kg",
+    "rate": "optimize_rate_per_s",
+    "floor": "optimize_floor_kg",
+}
+OPTIMIZE_MEASURES = (
+    "optimize_proposal",
+    "optimize_arm",
+    *OPTIMIZE_PARAMETER_MEASURES.values(),
+    "optimize_predicted",
+    "optimize_predicted_sd",
+    "optimize_objective",
+)
+INTEGER_MEASURES = (
+    *RATING_MEASURES,
+    "comparison_interval",
+    "interval_judgement",
+    "comparison_heavier",
+    "optimize_proposal",
+    "optimize_arm",
+)
 METRIC_UNITS = {
     "peak_load_force": "N",
     "peak_velocity": "m/s",
@@ -83,6 +110,16 @@ MEASURE_UNITS = {
     "comparison_heavier": "bool",
     "pse_kg": "kg",
     "jnd_kg": "kg",
+    "optimize_proposal": "index",
+    "optimize_arm": "bool",
+    "optimize_m1_kg": "kg",
+    "optimize_m2_kg": "kg",
+    "optimize_amplitude_kg": "kg",
+    "optimize_rate_per_s": "1/s",
+    "optimize_floor_kg": "kg",
+    "optimize_predicted": "objective",
+    "optimize_predicted_sd": "objective",
+    "optimize_objective": "objective",
     **METRIC_UNITS,
 }
 MEASURES = (*RESPONSE_MEASURES, *METRIC_COLUMNS)
@@ -256,7 +293,11 @@ def session_trials(
             elif kind == "interval_judgement":
                 items.append(("interval_judgement", r.judgement, 1.0 if r.judgement == "first" else 2.0, None))
         stimulus = getattr(trial, "stimulus", None)
-        if stimulus is not None:
+        condition = data.condition_of(trial)
+        if optimize.is_optimize(stimulus):
+            items.extend(_optimize_items(protocol, stimulus, data.responses.get(trial.id, ()), trial))
+            condition = optimize.rendered_condition(condition, stimulus)
+        elif stimulus is not None:
             items.extend(_adaptive_items(stimulus, data.responses.get(trial.id, ())))
         if direct is not None:
             items.append(("perceived_weight_kg", None, float(direct), None))
@@ -267,7 +308,7 @@ def session_trials(
             value = getattr(trial, name)
             if value is not None:
                 items.append((name, None, float(value), None))
-        out.append((_base(experiment_name, code, session_no, trial, data.condition_of(trial)), items))
+        out.append((_base(experiment_name, code, session_no, trial, condition), items))
     for condition, per_ref in counts.values():
         out.append((_base(experiment_name, code, session_no, None, condition), [_pse_item(per_ref)]))
     if protocol.instruments.adaptive_method is not None:
@@ -278,6 +319,28 @@ def session_trials(
             fit = [("pse_kg", row["status"], row["pse"], None), ("jnd_kg", row["status"], row["jnd"], None)]
             out.append((_base(experiment_name, code, session_no, None, conditions[key]), fit))
     return out
+
+
+def _optimize_items(protocol: Protocol, stimulus: dict[str, Any], responses: Sequence[Any], trial: Any) -> list[Item]:
+    """An optimize trial's proposal or arm, the point tried, the model's prediction and the trial's objective."""
+    items: list[Item] = []
+    if stimulus["phase"] == "search":
+        proposal = stimulus.get("proposal")
+        items.append(("optimize_proposal", "search", None if proposal is None else float(proposal), None))
+    else:
+        arm = stimulus.get("arm")
+        items.append(("optimize_arm", arm, 1.0 if arm == "recommended" else 0.0, None))
+    point = stimulus.get("point") or {}
+    for name, measure in OPTIMIZE_PARAMETER_MEASURES.items():
+        if name in point:
+            items.append((measure, None, float(point[name]), None))
+    for key in ("predicted", "predicted_sd"):
+        if stimulus.get(key) is not None:
+            items.append((f"optimize_{key}", None, float(stimulus[key]), None))
+    objective = optimize.trial_objective(protocol, [answer_dict(r) for r in responses], trial)
+    if objective is not None:
+        items.append(("optimize_objective", None, objective, None))
+    return items
 
 
 def _adaptive_items(stimulus: dict[str, Any], responses: Sequence[Any]) -> list[Item]:

@@ -30,6 +30,7 @@ from app.analysis import format_m_sd, format_p, format_t, no_leading_zero
 from app.errors import Invalid
 from app.experiments.models import Experiment
 from app.exports import repository as repo
+from app.exports.optimize import BoxSearch
 from app.protocols import CRITERION_LABELS, Protocol
 from app.reports.service import MEASURE_TITLES, MOTION_MEASURES, Analysis, analyze
 from app.sessions.rig import SIGNAL_NAMES, decode_signals
@@ -449,6 +450,200 @@ def _psychometric_context(analysis: Analysis, mass_of: dict[str, str]) -> dict[s
     }
 
 
+PARAMETER_LABELS = {
+    "m1": "m1 (kg)",
+    "m2": "m2 (kg)",
+    "amplitude": "amplitude (kg)",
+    "rate": "rate (1/s)",
+    "floor": "floor m1 (kg)",
+}
+
+
+def _point_text(point: dict[str, float]) -> str:
+    return ", ".join(f"{name} = {value:.3g}" for name, value in point.items()) or "–"
+
+
+def _fig_surface(search: BoxSearch) -> str | None:
+    """One subject × box: the model's mean objective over its two most sensitive parameters,
+    the points tried (numbered in order) and the recommendation with its interval."""
+    run = search.run
+    surface = None if run is None else run.surface
+    if surface is None:
+        return None
+    fig = Figure(figsize=(5.6, 4.0), constrained_layout=True)
+    ax = fig.subplots()
+    mean = np.asarray(surface.mean)
+    filled = ax.contourf(surface.xs, surface.ys, mean, levels=12, cmap="viridis")
+    ax.contour(surface.xs, surface.ys, np.asarray(surface.sd), levels=4, colors="white", linewidths=0.5, alpha=0.6)
+    fig.colorbar(filled, ax=ax, label="predicted objective (0–1)")
+    tried = [t for t in search.tried if surface.x in t["point"] and surface.y in t["point"]]
+    if tried:
+        xs = [t["point"][surface.x] for t in tried]
+        ys = [t["point"][surface.y] for t in tried]
+        ax.plot(xs, ys, color="white", lw=0.6, alpha=0.7)
+        ax.scatter(xs, ys, s=22, color="white", edgecolors="black", linewidths=0.6, zorder=3, label="tried")
+        for i, (x, y) in enumerate(zip(xs, ys), 1):
+            ax.annotate(str(i), (x, y), xytext=(3, 3), textcoords="offset points", fontsize=6, color="white")
+    rec = run.recommended if run is not None else None
+    if rec is not None:
+        x, y = rec.point[surface.x], rec.point[surface.y]
+        (xlo, xhi), (ylo, yhi) = rec.interval[surface.x], rec.interval[surface.y]
+        ax.errorbar(
+            [x],
+            [y],
+            xerr=[[x - xlo], [xhi - x]],
+            yerr=[[y - ylo], [yhi - y]],
+            fmt="*",
+            ms=13,
+            color="#d62728",
+            mec="black",
+            ecolor="#d62728",
+            capsize=3,
+            zorder=4,
+            label="recommended (interval)",
+        )
+    ax.set_xlabel(PARAMETER_LABELS.get(surface.x, surface.x))
+    ax.set_ylabel(PARAMETER_LABELS.get(surface.y, surface.y))
+    ax.legend(fontsize=7, loc="upper right", framealpha=0.8)
+    return _svg(fig)
+
+
+def _fig_optima(searches: list[BoxSearch], protocol: Protocol) -> str | None:
+    """Across subjects: each subject × box's recommended setting over two searched
+    parameters (m1 × m2 when both are searched), with its interval, beside the fixed condition."""
+    spec = protocol.optimize
+    assert spec is not None
+    names = list(spec.ranges)
+    pairs = [(s, s.run.recommended) for s in searches if s.run is not None and s.run.recommended is not None]
+    if not pairs or not names:
+        return None
+    if "m1" in names and "m2" in names:
+        px, py = "m1", "m2"
+    elif len(names) >= 2:
+        px, py = names[0], names[1]
+    else:
+        px, py = names[0], None
+    fig = Figure(figsize=(5.6, 4.0), constrained_layout=True)
+    ax = fig.subplots()
+    boxes = [b.name for b in protocol.box_sizes]
+    for j, box in enumerate(boxes):
+        mine = [(s, r) for s, r in pairs if s.box == box]
+        if not mine:
+            continue
+        xs = [r.point[px] for _, r in mine]
+        ys = [r.point[py] if py else j for _, r in mine]
+        xerr = [
+            [x - r.interval[px][0] for x, (_, r) in zip(xs, mine)],
+            [r.interval[px][1] - x for x, (_, r) in zip(xs, mine)],
+        ]
+        yerr = (
+            [
+                [y - r.interval[py][0] for y, (_, r) in zip(ys, mine)],
+                [r.interval[py][1] - y for y, (_, r) in zip(ys, mine)],
+            ]
+            if py
+            else None
+        )
+        ax.errorbar(xs, ys, xerr=xerr, yerr=yerr, fmt="o", ms=5, capsize=2, elinewidth=0.6, alpha=0.85, label=box)
+        for (s, _), x, y in zip(mine, xs, ys):
+            ax.annotate(s.subject, (x, y), xytext=(3, 3), textcoords="offset points", fontsize=6)
+    fixed = protocol.compare_with
+    if fixed is not None and fixed.kind == "constant" and (px, py) == ("m1", "m2"):
+        ax.scatter([fixed.m1], [fixed.m2], marker="X", s=70, color="black", zorder=4, label=f"fixed {fixed.name}")
+    lo, hi = spec.ranges[px]
+    ax.set_xlim(lo, hi)
+    ax.set_xlabel(PARAMETER_LABELS.get(px, px))
+    if py:
+        lo, hi = spec.ranges[py]
+        ax.set_ylim(lo, hi)
+        ax.set_ylabel(PARAMETER_LABELS.get(py, py))
+    else:
+        ax.set_yticks(range(len(boxes)), boxes)
+        ax.set_ylabel("box")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=7, title="box", title_fontsize=7)
+    return _svg(fig)
+
+
+def _confirmation_text(test: dict[str, Any]) -> str:
+    """APA text of a paired comparison: t test with d_z and its interval, and the Wilcoxon test."""
+    n = test["n"]
+    if test["t"] is None:
+        text = f"no t test (n = {n})"
+    else:
+        text = format_t(test["t"], test["df"], test["p"]) + f", d_z = {test['dz']:.2f}"
+        if test["dz_ci"] is not None:
+            text += f", 95 % CI [{test['dz_ci'][0]:.2f}, {test['dz_ci'][1]:.2f}]"
+    if test["w"] is not None:
+        text += f"; Wilcoxon W = {test['w']:g}, {format_p(test['p_wilcoxon'])}"
+    return text + f"; n = {n}"
+
+
+def _optimization_context(analysis: Analysis, protocol: Protocol) -> dict[str, Any] | None:
+    block = analysis.optimization
+    if block is None or protocol.optimize is None:
+        return None
+    figures = {(s.subject, s.box): s for s in analysis.optimize_searches}
+    searches = []
+    for row in block["searches"]:
+        rec = row["recommended"]
+        conf = {
+            arm: [t["objective"] for t in row["confirmation"] if t["arm"] == arm and t["objective"] is not None]
+            for arm in ("recommended", "fixed")
+        }
+        searches.append(
+            {
+                "subject": row["subject"],
+                "box": row["box"],
+                "n_search": row["n_search"],
+                "n_confirmation": row["n_confirmation"],
+                "finished": row["finished"],
+                "point": "–" if rec is None else _point_text(rec["point"]),
+                "interval": "–"
+                if rec is None
+                else "; ".join(f"{k} {lo:.3g}–{hi:.3g}" for k, (lo, hi) in rec["interval"].items()),
+                "predicted": "–" if rec is None else f"{rec['predicted']:.2f} ({rec['predicted_sd']:.2f})",
+                "confirm": " / ".join(f"{sum(v) / len(v):.2f}" if v else "–" for v in conf.values()),
+                "svg": _fig_surface(figures[(row["subject"], row["box"])]),
+            }
+        )
+    tests = []
+    for c in block["confirmation"]:
+        for label, result in (("Objective (0–1)", c["objective"]), ("Maneuverability (−2 … +2)", c["maneuverability"])):
+            if result is None:
+                continue
+            t = result["test"]
+            tests.append(
+                {
+                    "box": c["box"],
+                    "measure": label,
+                    "n": t["n"],
+                    "recommended": format_m_sd(t["mean_a"], t["sd_a"]),
+                    "fixed": format_m_sd(t["mean_b"], t["sd_b"]),
+                    "diff": "–"
+                    if t["mean_diff"] is None
+                    else f"{t['mean_diff']:+.2f}"
+                    + (f" [{t['diff_ci'][0]:+.2f}, {t['diff_ci'][1]:+.2f}]" if t["diff_ci"] else ""),
+                    "apa": _confirmation_text(t),
+                    "notes": [*result["notes"], *t["notes"]],
+                }
+            )
+    spec = protocol.optimize
+    return {
+        "law": spec.law,
+        "ranges": "; ".join(f"{PARAMETER_LABELS.get(k, k)} {lo:g}–{hi:g}" for k, (lo, hi) in spec.ranges.items()),
+        "fixed_params": ", ".join(f"{k} = {v:g}" for k, v in spec.fixed.items()),
+        "budget": spec.budget,
+        "initial": spec.initial,
+        "repetitions": spec.confirmation.repetitions,
+        "compare_with": block["compare_with"],
+        "searches": searches,
+        "tests": tests,
+        "fig_optima": _fig_optima(analysis.optimize_searches, protocol),
+        "notes": block["notes"],
+    }
+
+
 def build_context(
     db: Session,
     experiment: Experiment,
@@ -586,6 +781,7 @@ def build_context(
                 for c in protocol.conditions()
             },
         ),
+        "optimization": _optimization_context(analysis, protocol),
         "generated_at": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "mass_text": _mass_text,
     }

@@ -29,6 +29,7 @@ from app.analysis import (
 )
 from app.experiments.models import Experiment
 from app.exports import adaptive
+from app.exports import optimize as opt
 from app.exports import records as rec
 from app.protocols import Protocol
 from app.sessions.models import ExperimentSession, Trial
@@ -65,6 +66,10 @@ class Analysis:
     notes: list[str] = field(default_factory=list)
     #: Adaptive protocols: ``{"method", "comparison", "rows", "summary", "notes"}`` (see `psychometrics`).
     psychometrics: dict[str, Any] | None = None
+    #: Optimize protocols: ``{"law", "parameters", "searches", "confirmation", "notes"}`` (see `optimization`).
+    optimization: dict[str, Any] | None = None
+    #: The replayed searches the report draws (the model's surfaces); not in ``as_json``.
+    optimize_searches: list[opt.BoxSearch] = field(default_factory=list, repr=False)
 
     def as_json(self) -> dict[str, Any]:
         return _clean(
@@ -81,6 +86,7 @@ class Analysis:
                 "force_excess": self.force_excess,
                 "comparison": self.comparison,
                 "psychometrics": self.psychometrics,
+                "optimization": self.optimization,
                 "notes": self.notes,
             }
         )
@@ -345,6 +351,43 @@ def psychometrics(
     }
 
 
+def optimization(
+    db: Session, experiment: Experiment, protocol: Protocol, *, include_pilots: bool = False
+) -> tuple[dict[str, Any] | None, list[opt.BoxSearch]]:
+    """An optimize protocol's searches, one per subject × box, and the confirmation test per box.
+
+    Returns
+    -------
+    (block, searches)
+        ``block``: ``law``, ``parameters`` (the searched ranges), ``fixed`` (the
+        parameters held fixed), ``compare_with``, ``searches``
+        (`app.exports.optimize.search_row` of each), ``confirmation``
+        (`app.exports.optimize.confirmation`) and ``notes``; None without ``optimize``.
+        ``searches``: the replayed runs (their surfaces) for the report.
+    """
+    spec = protocol.optimize
+    if spec is None:
+        return None, []
+    searches: list[opt.BoxSearch] = []
+    notes: list[str] = []
+    for data in rec.iter_sessions(db, experiment, include_pilots=include_pilots):
+        mine, problems = opt.session_searches(protocol, data)
+        searches.extend(mine)
+        notes.extend(problems)
+    fixed = protocol.compare_with
+    block = {
+        "law": spec.law,
+        "parameters": {k: list(v) for k, v in spec.ranges.items()},
+        "fixed": spec.fixed,
+        "budget": spec.budget,
+        "compare_with": None if fixed is None else fixed.name,
+        "searches": [opt.search_row(protocol, s) for s in searches],
+        "confirmation": opt.confirmation(protocol, searches),
+        "notes": notes,
+    }
+    return block, searches
+
+
 def analyze(
     db: Session, experiment: Experiment, *, compare_with: Experiment | None = None, include_pilots: bool = False
 ) -> Analysis:
@@ -366,4 +409,7 @@ def analyze(
     observations = rec.observations(db, experiment, include_pilots=include_pilots)
     analysis = analyze_records(observations, experiment=summary, compare=compare)
     analysis.psychometrics = psychometrics(db, experiment, protocol, include_pilots=include_pilots)
+    analysis.optimization, analysis.optimize_searches = optimization(
+        db, experiment, protocol, include_pilots=include_pilots
+    )
     return analysis
