@@ -504,7 +504,7 @@ def _fig_surface(search: BoxSearch) -> str | None:
         )
     ax.set_xlabel(PARAMETER_LABELS.get(surface.x, surface.x))
     ax.set_ylabel(PARAMETER_LABELS.get(surface.y, surface.y))
-    ax.legend(fontsize=7, loc="upper right", framealpha=0.8)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, frameon=False)
     return _svg(fig)
 
 
@@ -549,7 +549,7 @@ def _fig_optima(searches: list[BoxSearch], protocol: Protocol) -> str | None:
             ax.annotate(s.subject, (x, y), xytext=(3, 3), textcoords="offset points", fontsize=6)
     fixed = protocol.compare_with
     if fixed is not None and fixed.kind == "constant" and (px, py) == ("m1", "m2"):
-        ax.scatter([fixed.m1], [fixed.m2], marker="X", s=70, color="black", zorder=4, label=f"fixed {fixed.name}")
+        ax.scatter([fixed.m1], [fixed.m2], marker="X", s=70, color="black", zorder=4, label=f"fixed ({kg(fixed.m1)}, {kg(fixed.m2)})")
     lo, hi = spec.ranges[px]
     ax.set_xlim(lo, hi)
     ax.set_xlabel(PARAMETER_LABELS.get(px, px))
