@@ -549,7 +549,15 @@ def _fig_optima(searches: list[BoxSearch], protocol: Protocol) -> str | None:
             ax.annotate(s.subject, (x, y), xytext=(3, 3), textcoords="offset points", fontsize=6)
     fixed = protocol.compare_with
     if fixed is not None and fixed.kind == "constant" and (px, py) == ("m1", "m2"):
-        ax.scatter([fixed.m1], [fixed.m2], marker="X", s=70, color="black", zorder=4, label=f"fixed ({kg(fixed.m1)}, {kg(fixed.m2)})")
+        ax.scatter(
+            [fixed.m1],
+            [fixed.m2],
+            marker="X",
+            s=70,
+            color="black",
+            zorder=4,
+            label=f"fixed ({kg(fixed.m1)}, {kg(fixed.m2)})",
+        )
     lo, hi = spec.ranges[px]
     ax.set_xlim(lo, hi)
     ax.set_xlabel(PARAMETER_LABELS.get(px, px))
@@ -576,7 +584,7 @@ def _confirmation_text(test: dict[str, Any]) -> str:
             text += f", 95 % CI [{test['dz_ci'][0]:.2f}, {test['dz_ci'][1]:.2f}]"
     if test["w"] is not None:
         text += f"; Wilcoxon W = {test['w']:g}, {format_p(test['p_wilcoxon'])}"
-    return text + f"; n = {n}"
+    return text
 
 
 def _optimization_context(analysis: Analysis, protocol: Protocol) -> dict[str, Any] | None:
@@ -629,6 +637,7 @@ def _optimization_context(analysis: Analysis, protocol: Protocol) -> dict[str, A
                 }
             )
     spec = protocol.optimize
+    fixed = protocol.compare_with
     return {
         "law": spec.law,
         "ranges": "; ".join(f"{PARAMETER_LABELS.get(k, k)} {lo:g}–{hi:g}" for k, (lo, hi) in spec.ranges.items()),
@@ -636,7 +645,15 @@ def _optimization_context(analysis: Analysis, protocol: Protocol) -> dict[str, A
         "budget": spec.budget,
         "initial": spec.initial,
         "repetitions": spec.confirmation.repetitions,
-        "compare_with": block["compare_with"],
+        "compare_with": None
+        if fixed is None
+        else _mass_text(
+            {
+                "mass_law": "constant" if fixed.kind == "constant" else fixed.name,
+                "m1_kg": fixed.m1_kg,
+                "m2_kg": fixed.m2,
+            }
+        ),
         "searches": searches,
         "tests": tests,
         "fig_optima": _fig_optima(analysis.optimize_searches, protocol),

@@ -107,6 +107,14 @@ def _clean(value: Any) -> Any:
     return x if math.isfinite(x) else None
 
 
+#: The measures that mark a trial of an optimize protocol (a search trial or a confirmation arm).
+OPTIMIZE_TRIAL_MEASURES = ("optimize_proposal", "optimize_arm")
+
+
+def _trial_of(o: dict[str, Any]) -> tuple:
+    return (o["subject"], o["session"], o["trial"], o["attempt"])
+
+
 def _run_anova(
     name: str,
     records: list[dict[str, Any]],
@@ -173,6 +181,18 @@ def analyze_records(
             row["n_censored"] = censored.get(tuple(row[k] for k in keys), 0)
             summaries.append({k: row[k] for k in SUMMARY_KEYS})
 
+    notes: list[str] = []
+    # An optimize trial's setting is the subject's own: the Assist optimization section
+    # analyses those trials; the chapter's tables and ANOVAs take only the others.
+    searched = {_trial_of(o) for o in obs if o["measure"] in OPTIMIZE_TRIAL_MEASURES}
+    if searched:
+        by_measure = {}
+        for o in obs:
+            if _trial_of(o) not in searched:
+                by_measure.setdefault(o["measure"], []).append(o)
+        notes.append(
+            f"{len(searched)} optimize trial(s) are analysed under optimization, not in the chapter's tables and ANOVAs."
+        )
     man = [o for o in by_measure.get("maneuverability", []) if o["mass_law"] == "constant"]
     maneuverability = None
     if man:
@@ -224,7 +244,6 @@ def analyze_records(
                     design="repeated measures",
                 )
             )
-    notes = []
     comparison = None
     if compare is not None:
         comparison = _comparison(experiment, obs, *compare)
