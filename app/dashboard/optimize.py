@@ -57,8 +57,9 @@ def optimize_boxes(
 ) -> list[OptimizeBox]:
     """Every box size's search, in the schedule's order; the box of ``trial`` is ``current``.
 
-    The run of a box (a model fit) is replayed only for the box being worked on and the
-    boxes already done; a box not yet started shows its empty progress bar.
+    A box with completed search trials has its run replayed (a model fit, remembered by
+    its input: `app.responses.optimize.replay`); a box not yet started shows its empty
+    progress bar.
     """
     spec = protocol.optimize
     assert spec is not None
@@ -74,9 +75,8 @@ def optimize_boxes(
         search_key = optimize.search_key(size)
         searched = [t for t in live if t.condition_key == search_key and t.state == "complete"]
         confirm = [t for t in live if t.condition["size"] == size and t.condition_key != search_key]
-        started = bool(searched) or size == current_box
         recommended, surface = None, None
-        if started and searched:
+        if searched:
             run = optimize.box_run(db, protocol, session, size)
             recommended = run.recommended
             if run.surface is not None:
@@ -121,8 +121,9 @@ def trial_setting_text(protocol: Protocol, trial: Trial) -> str:
                 f"Search trial {trial.repetition + 1} of {spec.budget} · {c['size']} box: "
                 "the setting is proposed when the trial runs"
             )
-        arm = "the recommended setting" if c.get("optimize") == "best" else f"the fixed set {c['mass_name']}"
-        return f"Confirmation (blinded) · {c['size']} box: {arm}, set when the trial runs"
+        if c.get("optimize") == "best":
+            return f"Confirmation (blinded) · {c['size']} box: the recommended setting, set when the trial runs"
+        return f"Confirmation (blinded) · {c['size']} box: the fixed set {c['mass_name']}"
     point = " · ".join(f"{name} = {value:.4g} {UNITS.get(name, '')}".strip() for name, value in s["point"].items())
     if not point:  # the fixed arm: its mass set
         m = s["masses"]
