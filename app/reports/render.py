@@ -30,7 +30,7 @@ from app.analysis import format_m_sd, format_p, format_t, no_leading_zero
 from app.errors import Invalid
 from app.experiments.models import Experiment
 from app.exports import repository as repo
-from app.exports.optimize import BoxSearch
+from app.exports.optimize import BoxSearch, is_optimize, rendered_condition
 from app.protocols import CRITERION_LABELS, Protocol
 from app.reports.service import MEASURE_TITLES, MOTION_MEASURES, Analysis, analyze
 from app.sessions.rig import SIGNAL_NAMES, decode_signals
@@ -229,7 +229,7 @@ def _trajectories(
     for t in chosen:
         blob, encoding = repo.signal_blob(db, t.id)
         code, session_no = code_of[t.session_id]
-        c = t.condition
+        c = rendered_condition(t.condition, t.stimulus) if is_optimize(t.stimulus) else t.condition
         caption = f"Subject {code}, trial {t.slot + 1} (attempt {t.attempt}), {_mass_text(c)}, {c['size']} box"
         if blob is None or encoding is None:
             out.append({"caption": caption, "svg": None})
@@ -279,7 +279,7 @@ def _methods(experiment: Experiment, protocol: Protocol, db: Session, analysis: 
         ),
         "laws": [m for m in protocol.mass_conditions if m.kind == "exponential"],
         "boxes": ", ".join(f"{b.name} {b.length_cm:g}×{b.width_cm:g}×{b.height_cm:g} cm" for b in protocol.box_sizes),
-        "n_conditions": len(protocol.conditions()),
+        "n_conditions": sum(1 for c in protocol.conditions() if c.optimize is None),
         "repetitions": protocol.repetitions,
         "n_trials": protocol.n_trials,
         "duration": protocol.trial_duration_s,

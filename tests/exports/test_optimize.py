@@ -15,6 +15,7 @@ from app.exports.records import resolve_experiment
 from app.protocols import get_preset
 from app.reports.render import render_report
 from app.reports.service import analyze
+from app.web.formatting import kg
 
 BUDGET = 4
 
@@ -89,6 +90,10 @@ def test_the_report_draws_each_search_and_states_the_confirmation_test(database,
         assert f"m1 = {m1:.3g}" in section
     assert "fixed condition (1.00, 0.03)" in section
     assert "t(1) = " in section or "no t test" in section
+    # the default trajectory is the first trial: the caption names the setting it ran, not the centre
+    first = block["searches"][0]["tried"][0]["point"]
+    assert f"trial 1 (attempt 1), ({kg(first['m1'])}, {kg(first['m2'])}), large box" in html
+    assert "Design.</strong> 2 conditions" in html
     text = re.sub(r"<svg.*?</svg>", "", section, flags=re.S)
     assert re.search(r"\b(nan|inf)\b", text, flags=re.I) is None
 
@@ -147,3 +152,15 @@ def test_the_exports_carry_each_trials_phase_proposal_arm_point_and_prediction(a
     assert [r["optimize_phase"] for r in rows] == ["search"] * BUDGET + ["confirm"] * 4
     assert [r["optimize_proposal"] for r in rows[:BUDGET]] == [str(i) for i in range(BUDGET)]
     assert all(r["optimize_proposal"] == "n/a" and r["optimize_arm"] in ("recommended", "fixed") for r in rows[BUDGET:])
+
+
+def test_before_any_trial_the_analysis_and_report_say_there_is_nothing_yet(api, database):
+    r = api.post("/api/v1/experiments", json={"name": "optimize-empty", "protocol": _protocol()})
+    experiment_id = r.json()["id"]
+    with database.unit_of_work() as db:
+        create_dry_runs(db, experiment_id, 1, actor="test")
+    block = api.get(f"/api/v1/experiments/{experiment_id}/analysis").json()["optimization"]
+    assert block["searches"] == [] and block["confirmation"] == []
+    assert block["parameters"] == {"m1": [0.4, 2.4], "m2": [0.01, 0.09]} and block["budget"] == BUDGET
+    html = api.get(f"/experiments/{experiment_id}/report").text
+    assert "Assist optimization" in html and "No confirmation trials yet." in html
