@@ -117,7 +117,7 @@ def test_the_exports_carry_each_trials_phase_proposal_arm_point_and_prediction(a
             assert row["m2_kg"] == cells[("optimize_m2_kg", "")]["value"]
             assert row["unit"] == "index"
             proposal = int(row["value"])
-            assert (("optimize_predicted", "") in cells) == (proposal >= 2)  # after the 2 space-filling points
+            assert (("optimize_predicted", "") in cells) == (proposal >= 2)  # a model from two counted trials on
         else:
             (arm,) = [c for m, c in cells if m == "optimize_arm"]
             assert cells[("optimize_arm", arm)]["value"] == ("1" if arm == "recommended" else "0")
