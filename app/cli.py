@@ -229,6 +229,19 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     )
     for a in result["anovas"]:
         print(f"{a['name']}: " + (a["error"] or "; ".join(f"{k}: {v}" for k, v in a["apa"].items())))
+    optimization = result["optimization"]
+    if optimization is not None:
+        from app.analysis import format_paired
+
+        for s in optimization["searches"]:
+            rec = s["recommended"]
+            best = (
+                "no recommendation yet" if rec is None else ", ".join(f"{k} = {v:.3g}" for k, v in rec["point"].items())
+            )
+            print(f"{s['subject']}, {s['box']}: {s['n_search']} search trials, recommended {best}")
+        for c in optimization["confirmation"]:
+            t = c["objective"]["test"]
+            print(f"confirmation, {c['box']}: objective recommended − {c['compare_with']}: {format_paired(t)}")
     return 0
 
 

@@ -27,7 +27,7 @@ apa
 """
 
 from .anova import ERROR_VARIANCE_RTOL, ROW_KEYS, AnovaResult, anova
-from .apa import format_chi2, format_f, format_m_sd, format_p, format_t, no_leading_zero
+from .apa import format_chi2, format_f, format_m_sd, format_p, format_paired, format_t, no_leading_zero
 from .confirmation import ARMS, ConfirmationResult, PairedComparison, confirmation_test, paired_comparison
 from .interval_bias import OrderBias, comparison_heavier, order_bias
 from .nonparametric import (
@@ -118,6 +118,7 @@ __all__ = [
     "format_f",
     "format_m_sd",
     "format_p",
+    "format_paired",
     "format_t",
     "no_leading_zero",
 ]

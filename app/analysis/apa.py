@@ -6,7 +6,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-__all__ = ["format_p", "format_f", "format_t", "format_chi2", "format_m_sd", "no_leading_zero"]
+__all__ = ["format_p", "format_f", "format_t", "format_chi2", "format_m_sd", "format_paired", "no_leading_zero"]
 
 
 def _missing(x: Any) -> bool:
@@ -167,3 +167,39 @@ def format_m_sd(mean: float | None, sd: float | None, digits: int = 2, signed: b
         m = m.replace("-", "+" if signed else "", 1)
     s = "–" if _missing(sd) else f"{sd:.{digits}f}"
     return f"{m} ({s})"
+
+
+def format_paired(test: Mapping[str, Any], digits: int = 2) -> str:
+    """APA text of a paired comparison: ``"t(9) = 2.31, p = .046, d_z = 0.73, 95 % CI [0.02, 1.42]; Wilcoxon W = 7, p = .037"``.
+
+    Parameters
+    ----------
+    test : mapping
+        :meth:`app.analysis.PairedComparison.as_dict` (``t``, ``df``, ``p``, ``dz``,
+        ``dz_ci``, ``ci``, ``w``, ``p_wilcoxon``, ``n``).
+    digits : int, default 2
+        Decimals of t and d_z.
+
+    Returns
+    -------
+    str
+        ``"no t test (n = 1)"`` where the t test is undefined; the Wilcoxon part only
+        where it was run.
+
+    Examples
+    --------
+    >>> format_paired({"n": 10, "t": 2.31, "df": 9, "p": 0.046, "dz": 0.73, "dz_ci": [0.02, 1.42],
+    ...                "ci": 0.95, "w": 7.0, "p_wilcoxon": 0.037})
+    't(9) = 2.31, p = .046, d_z = 0.73, 95 % CI [0.02, 1.42]; Wilcoxon W = 7, p = .037'
+    """
+    if _missing(test.get("t")):
+        text = f"no t test (n = {test['n']})"
+    else:
+        text = format_t(test["t"], test["df"], test["p"], digits) + f", d_z = {test['dz']:.{digits}f}"
+        ci = test.get("dz_ci")
+        if ci is not None:
+            level = round(100 * float(test.get("ci", 0.95)))
+            text += f", {level} % CI [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
+    if not _missing(test.get("w")):
+        text += f"; Wilcoxon W = {test['w']:g}, {format_p(test['p_wilcoxon'])}"
+    return text

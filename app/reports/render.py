@@ -26,7 +26,7 @@ from sqlalchemy.orm import Session
 
 import app as _app_package
 from app import __version__
-from app.analysis import format_m_sd, format_p, format_t, no_leading_zero
+from app.analysis import format_m_sd, format_p, format_paired, format_t, no_leading_zero
 from app.errors import Invalid
 from app.experiments.models import Experiment
 from app.exports import repository as repo
@@ -573,20 +573,6 @@ def _fig_optima(searches: list[BoxSearch], protocol: Protocol) -> str | None:
     return _svg(fig)
 
 
-def _confirmation_text(test: dict[str, Any]) -> str:
-    """APA text of a paired comparison: t test with d_z and its interval, and the Wilcoxon test."""
-    n = test["n"]
-    if test["t"] is None:
-        text = f"no t test (n = {n})"
-    else:
-        text = format_t(test["t"], test["df"], test["p"]) + f", d_z = {test['dz']:.2f}"
-        if test["dz_ci"] is not None:
-            text += f", 95 % CI [{test['dz_ci'][0]:.2f}, {test['dz_ci'][1]:.2f}]"
-    if test["w"] is not None:
-        text += f"; Wilcoxon W = {test['w']:g}, {format_p(test['p_wilcoxon'])}"
-    return text
-
-
 def _optimization_context(analysis: Analysis, protocol: Protocol) -> dict[str, Any] | None:
     block = analysis.optimization
     if block is None or protocol.optimize is None:
@@ -632,7 +618,7 @@ def _optimization_context(analysis: Analysis, protocol: Protocol) -> dict[str, A
                     if t["mean_diff"] is None
                     else f"{t['mean_diff']:+.2f}"
                     + (f" [{t['diff_ci'][0]:+.2f}, {t['diff_ci'][1]:+.2f}]" if t["diff_ci"] else ""),
-                    "apa": _confirmation_text(t),
+                    "apa": format_paired(t),
                     "notes": [*result["notes"], *t["notes"]],
                 }
             )

@@ -10,6 +10,8 @@ import zipfile
 
 import pytest
 
+from app.cli import main
+from app.config import get_settings
 from app.dryruns.service import create_dry_runs, dry_run_session
 from app.exports.records import resolve_experiment
 from app.protocols import get_preset
@@ -31,6 +33,17 @@ def _protocol():
 
 
 @pytest.fixture
+def cli(database_url, tmp_path, monkeypatch):
+    """`assistlab` in-process on the test's database."""
+    monkeypatch.setenv("ASSISTLAB_DATABASE_URL", database_url)
+    monkeypatch.setenv("ASSISTLAB_DATA_DIR", str(tmp_path / "data"))
+    monkeypatch.setenv("ASSISTLAB_ENVIRONMENT", "test")
+    get_settings.cache_clear()
+    yield main
+    get_settings.cache_clear()
+
+
+@pytest.fixture
 def optimize_study(api, database):
     r = api.post("/api/v1/experiments", json={"name": "optimize", "protocol": _protocol()})
     assert r.status_code == 201, r.text
@@ -42,9 +55,9 @@ def optimize_study(api, database):
     return experiment_id
 
 
-def test_the_analysis_lists_each_search_and_the_confirmation_test(database, optimize_study):
-    with database.unit_of_work(write=False) as db:
-        result = analyze(db, resolve_experiment(db, optimize_study)).as_json()
+def test_the_analysis_lists_each_search_and_the_confirmation_test(database, optimize_study, cli, capsys):
+    assert cli(["analyze", "optimize", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
     block = result["optimization"]
     assert block["law"] == "constant" and block["parameters"] == {"m1": [0.4, 2.4], "m2": [0.01, 0.09]}
     assert len(block["searches"]) == 2
@@ -72,6 +85,10 @@ def test_the_analysis_lists_each_search_and_the_confirmation_test(database, opti
         assert (t["t"] is None) == any("no spread" in n for n in t["notes"])
     assert any("optimize trial(s)" in n for n in result["notes"])
     assert all(a["error"] is None or "optimize" not in a["name"] for a in result["anovas"])
+    assert cli(["analyze", "optimize"]) == 0
+    out = capsys.readouterr().out
+    assert out.count(f"large: {BUDGET} search trials, recommended m1 = ") == 2
+    assert "confirmation, large: objective recommended − m1=1.0|m2=0.03: " in out
 
 
 def test_the_report_draws_each_search_and_states_the_confirmation_test(database, optimize_study):
