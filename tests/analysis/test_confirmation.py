@@ -14,7 +14,7 @@ import pingouin as pg
 import pytest
 from scipy import stats
 
-from app.analysis import confirmation_test, paired_comparison
+from app.analysis import confirmation_test, format_paired, paired_comparison
 
 from .conftest import close
 
@@ -121,3 +121,12 @@ def test_bad_input_is_refused():
         paired_comparison([1.0, 2.0], [1.0])
     with pytest.raises(ValueError, match="finite"):
         paired_comparison([1.0, float("inf")], [1.0, 2.0])
+
+
+def test_apa_text_names_what_was_not_computed():
+    assert format_paired(paired_comparison([0.8], [0.5]).as_dict()) == "no t test (n = 1)"
+    text = format_paired(paired_comparison([0.7, 0.8, 0.9], [0.6, 0.7, 0.8]).as_dict())
+    assert text == "no t test (n = 3); Wilcoxon W = 0, p = .250"
+    rec, fix = arms(3, 12)
+    text = format_paired(paired_comparison(rec, fix).as_dict())
+    assert text.startswith("t(11) = ") and ", d_z = " in text and "95 % CI [" in text and "; Wilcoxon W = " in text
