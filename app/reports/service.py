@@ -29,6 +29,7 @@ from app.analysis import (
 )
 from app.experiments.models import Experiment
 from app.exports import adaptive
+from app.exports import optimize as opt
 from app.exports import records as rec
 from app.protocols import Protocol
 from app.sessions import fidelity
@@ -66,6 +67,10 @@ class Analysis:
     notes: list[str] = field(default_factory=list)
     #: Adaptive protocols: ``{"method", "comparison", "rows", "summary", "notes"}`` (see `psychometrics`).
     psychometrics: dict[str, Any] | None = None
+    #: Optimize protocols: ``{"law", "parameters", "searches", "confirmation", "notes"}`` (see `optimization`).
+    optimization: dict[str, Any] | None = None
+    #: The replayed searches the report draws (the model's surfaces); not in ``as_json``.
+    optimize_searches: list[opt.BoxSearch] = field(default_factory=list, repr=False)
 
     def as_json(self) -> dict[str, Any]:
         return _clean(
@@ -82,6 +87,7 @@ class Analysis:
                 "force_excess": self.force_excess,
                 "comparison": self.comparison,
                 "psychometrics": self.psychometrics,
+                "optimization": self.optimization,
                 "notes": self.notes,
             }
         )
@@ -100,6 +106,14 @@ def _clean(value: Any) -> Any:
     except (TypeError, ValueError):
         return str(value)
     return x if math.isfinite(x) else None
+
+
+#: The measures that mark a trial of an optimize protocol (a search trial or a confirmation arm).
+OPTIMIZE_TRIAL_MEASURES = ("optimize_proposal", "optimize_arm")
+
+
+def _trial_of(o: dict[str, Any]) -> tuple:
+    return (o["subject"], o["session"], o["trial"], o["attempt"])
 
 
 def _run_anova(
@@ -168,6 +182,18 @@ def analyze_records(
             row["n_censored"] = censored.get(tuple(row[k] for k in keys), 0)
             summaries.append({k: row[k] for k in SUMMARY_KEYS})
 
+    notes: list[str] = []
+    # An optimize trial's setting is the subject's own: the Assist optimization section
+    # analyses those trials; the chapter's tables and ANOVAs take only the others.
+    searched = {_trial_of(o) for o in obs if o["measure"] in OPTIMIZE_TRIAL_MEASURES}
+    if searched:
+        by_measure = {}
+        for o in obs:
+            if _trial_of(o) not in searched:
+                by_measure.setdefault(o["measure"], []).append(o)
+        notes.append(
+            f"{len(searched)} optimize trial(s) are analysed under optimization, not in the chapter's tables and ANOVAs."
+        )
     man = [o for o in by_measure.get("maneuverability", []) if o["mass_law"] == "constant"]
     maneuverability = None
     if man:
@@ -219,7 +245,6 @@ def analyze_records(
                     design="repeated measures",
                 )
             )
-    notes = []
     comparison = None
     if compare is not None:
         comparison = _comparison(experiment, obs, *compare)
@@ -371,6 +396,43 @@ def psychometrics(
     }
 
 
+def optimization(
+    db: Session, experiment: Experiment, protocol: Protocol, *, include_pilots: bool = False
+) -> tuple[dict[str, Any] | None, list[opt.BoxSearch]]:
+    """An optimize protocol's searches, one per subject × box, and the confirmation test per box.
+
+    Returns
+    -------
+    (block, searches)
+        ``block``: ``law``, ``parameters`` (the searched ranges), ``fixed`` (the
+        parameters held fixed), ``compare_with``, ``searches``
+        (`app.exports.optimize.search_row` of each), ``confirmation``
+        (`app.exports.optimize.confirmation`) and ``notes``; None without ``optimize``.
+        ``searches``: the replayed runs (their surfaces) for the report.
+    """
+    spec = protocol.optimize
+    if spec is None:
+        return None, []
+    searches: list[opt.BoxSearch] = []
+    notes: list[str] = []
+    for data in rec.iter_sessions(db, experiment, include_pilots=include_pilots):
+        mine, problems = opt.session_searches(protocol, data)
+        searches.extend(mine)
+        notes.extend(problems)
+    fixed = protocol.compare_with
+    block = {
+        "law": spec.law,
+        "parameters": {k: list(v) for k, v in spec.ranges.items()},
+        "fixed": spec.fixed,
+        "budget": spec.budget,
+        "compare_with": None if fixed is None else fixed.name,
+        "searches": [opt.search_row(protocol, s) for s in searches],
+        "confirmation": opt.confirmation(protocol, searches),
+        "notes": notes,
+    }
+    return block, searches
+
+
 def analyze(
     db: Session,
     experiment: Experiment,
@@ -408,6 +470,9 @@ def analyze(
                 f"The adaptive runs are replayed with every trial, the {flagged} flagged one(s) included "
                 "(each level depends on the answers before it)."
             )
+    analysis.optimization, analysis.optimize_searches = optimization(
+        db, experiment, protocol, include_pilots=include_pilots
+    )
     return analysis
 
 
