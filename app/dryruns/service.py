@@ -107,7 +107,7 @@ def dry_run_session(database: Database, session_id: int, *, max_reruns: int = 3)
                 if reruns >= max_reruns:
                     raise RuntimeError(f"trial {trial.id} keeps faulting: {trial.fault_reason}")
                 reruns += 1
-                sessions.rerun_trial(db, trial.id, actor=ACTOR, reason="dry run: automatic re-run")
+                adaptive.rerun_trial(db, trial.id, actor=ACTOR, reason="dry run: automatic re-run")
                 continue
             trial_id = trial.id
             if trial.state == "pending":

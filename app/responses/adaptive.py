@@ -1,4 +1,4 @@
-"""Adaptive trials: each trial's stimulus from its condition's stored answers, and the end of a run.
+"""Adaptive trials: each trial's stimulus from its condition's stored answers, the end of a run, its re-run.
 
 The procedure of a condition is a pure function of the protocol, the session seed and
 the judgements of the condition's earlier completed trials (`app.protocols.adaptive_run`),
@@ -62,3 +62,24 @@ def close_finished_run(db: Session, protocol: Protocol, session: ExperimentSessi
     if not run.finished:
         return 0
     return sessions.skip_rest_of_condition(db, session, trial.condition_key, after_slot=trial.slot, actor=actor)
+
+
+def rerun_trial(db: Session, trial_id: int, *, actor: str, reason: str = "") -> Trial:
+    """`app.sessions.service.rerun_trial`, and for the trial that finished its condition's
+    adaptive run, the run reopened: the slots its finish skipped are pending again.
+
+    The re-run trial is superseded, so the replay without it (the run as it was before
+    that trial) is not finished and its next level is the one that trial presented: the
+    new attempt presents it again. (Were the replay still finished, its slots stay skipped.)
+    """
+    trial = sessions.get_trial(db, trial_id, for_update=True)
+    was_complete = trial.state == "complete"
+    new = sessions.rerun_trial(db, trial_id, actor=actor, reason=reason)
+    if was_complete:
+        session = sessions.get_session(db, trial.session_id, for_update=True)
+        protocol = sessions.protocol_of_session(db, session)
+        if protocol.instruments.adaptive_method is not None:
+            run = condition_run(db, protocol, session, trial.condition_key, trial.slot)
+            if not run.finished:
+                sessions.unskip_rest_of_condition(db, session, trial.condition_key, after_slot=trial.slot, actor=actor)
+    return new

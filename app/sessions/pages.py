@@ -106,7 +106,7 @@ def rerun_trial(
 ) -> Response:
     _trial_of(db, session_id, trial_id)
     data = TrialRerun.model_validate({"reason": reason})
-    service.rerun_trial(db, trial_id, actor=principal.actor, reason=data.reason)
+    adaptive.rerun_trial(db, trial_id, actor=principal.actor, reason=data.reason)
     return _live(request, db, session_id)
 
 

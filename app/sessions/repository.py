@@ -111,6 +111,34 @@ def pending_of_condition(db: Session, session_id: int, condition_key: str, *, af
     )
 
 
+def skipped_of_condition(db: Session, session_id: int, condition_key: str, *, after_slot: int) -> list[Trial]:
+    """The condition's skipped trials in slots after ``after_slot``, in slot order."""
+    return list(
+        db.scalars(
+            select(Trial)
+            .where(
+                Trial.session_id == session_id,
+                Trial.condition_key == condition_key,
+                Trial.slot > after_slot,
+                Trial.state == "skipped",
+            )
+            .order_by(Trial.slot)
+        )
+    )
+
+
+def latest_not_skipped_before(db: Session, session_id: int, slot: int) -> Trial | None:
+    """The latest attempt of the last slot before ``slot`` that was not skipped (a skipped
+    slot has one attempt: only a never-run slot is skipped)."""
+    stmt = (
+        select(Trial)
+        .where(Trial.session_id == session_id, Trial.slot < slot, Trial.state != "skipped")
+        .order_by(Trial.slot.desc(), Trial.attempt.desc())
+        .limit(1)
+    )
+    return db.scalars(stmt).first()
+
+
 def completed_of_condition(db: Session, session_id: int, condition_key: str, *, before_slot: int) -> list[Trial]:
     """The condition's completed, not superseded trials in slots before ``before_slot``, in slot order."""
     return list(
@@ -130,8 +158,10 @@ def completed_of_condition(db: Session, session_id: int, condition_key: str, *, 
 
 
 def run_after(db: Session, session_id: int, slot: int) -> bool:
-    """Whether some attempt of a slot after ``slot`` has left ``pending`` (has been run)."""
-    stmt = select(Trial.id).where(Trial.session_id == session_id, Trial.slot > slot, Trial.state != "pending")
+    """Whether some attempt of a slot after ``slot`` has been run (is neither pending nor skipped)."""
+    stmt = select(Trial.id).where(
+        Trial.session_id == session_id, Trial.slot > slot, Trial.state.not_in(("pending", "skipped"))
+    )
     return db.scalar(stmt.limit(1)) is not None
 
 

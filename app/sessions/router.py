@@ -92,5 +92,5 @@ def rerun_trial(
 ) -> TrialPublic:
     """A new attempt of a faulted or spoiled trial; the old attempt is kept (superseded)."""
     assert grant.trial_id is not None
-    new = service.rerun_trial(db, grant.trial_id, actor=principal.actor, reason=data.reason if data else "")
+    new = adaptive.rerun_trial(db, grant.trial_id, actor=principal.actor, reason=data.reason if data else "")
     return service.trial_public(new)

@@ -5,7 +5,8 @@ Trial states: pending → running → awaiting_responses → complete, or runnin
 a faulted or spoiled trial (or the latest completed one, with a reason) is re-run as a
 new attempt and the old one is kept, marked superseded (its state ``superseded`` if it
 was still awaiting responses). An adaptive condition whose run has finished leaves its
-remaining slots pending → skipped (never run). The session's ``current_slot`` points at
+remaining slots pending → skipped (never run), and back to pending if the trial that
+finished it is re-run (`app.responses.adaptive.rerun_trial`). The session's ``current_slot`` points at
 the slot being worked on; it passes over skipped slots. Sessions hold a counterbalancing
 row as ``app.sessions.allocation`` says.
 """
@@ -447,16 +448,47 @@ def skip_rest_of_condition(
     return len(skipped)
 
 
+def unskip_rest_of_condition(
+    db: Session, session: ExperimentSession, condition_key: str, *, after_slot: int, actor: str
+) -> int:
+    """The reverse of `skip_rest_of_condition`, when the trial that finished an adaptive run
+    is re-run: the condition's skipped slots after ``after_slot`` are pending again
+    (skipped → pending); returns how many."""
+    unskipped = repo.skipped_of_condition(db, session.id, condition_key, after_slot=after_slot)
+    for trial in unskipped:
+        trial.state = "pending"
+        trial.ended_at = None
+    if unskipped:
+        db.flush()
+        audit.record(
+            db,
+            actor=actor,
+            action="trial.unskip",
+            entity="session",
+            entity_id=session.id,
+            before={"state": "skipped"},
+            after={
+                "state": "pending",
+                "condition_key": condition_key,
+                "slots": [t.slot for t in unskipped],
+                "reason": "the trial that finished the condition's adaptive run is re-run",
+            },
+        )
+    return len(unskipped)
+
+
 def rerunnable_complete(db: Session, session: ExperimentSession) -> Trial | None:
     """The completed trial that may be re-run now: the latest one, while nothing after it
-    has been run (a re-run must not change the order the later trials were run in)."""
+    has been run (a re-run must not change the order the later trials were run in).
+    Skipped slots (an adaptive run that finished) were never run: the trial before them
+    is the latest."""
     if session.status == "abandoned" or session.current_slot == 0:
         return None
     if session.status != "complete":
         current = repo.latest_attempt(db, session.id, session.current_slot)
         if current is None or current.state != "pending":
             return None
-    previous = repo.latest_attempt(db, session.id, session.current_slot - 1)
+    previous = repo.latest_not_skipped_before(db, session.id, session.current_slot)
     if previous is None or previous.state != "complete" or previous.superseded:
         return None
     return None if repo.run_after(db, session.id, previous.slot) else previous
