@@ -389,13 +389,15 @@ def cmd_power(args: argparse.Namespace) -> int:
         request = _power_request(args)
         if args.workers is not None and args.workers < 0:
             raise _CliError("--workers must be >= 0 (0: in this process)")
+        if not -1 < args.pse_shift <= 10:
+            raise _CliError(f"--pse-shift must be a relative change above -1 and at most 10 (got {args.pse_shift})")
     except _CliError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     name, protocol = _power_protocol(args.experiment)
     seed = request.seed if request.seed is not None else int(protocol.order.seed)
     scheduler = args.scheduler or get_settings().dask_scheduler
-    simulator = ProtocolSimulator(protocol)
+    simulator = ProtocolSimulator(protocol, pse_shift=args.pse_shift)
     bar = Progress(f"power: {name}")
     started = [False]
 
@@ -543,6 +545,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--studies", type=int, default=1000, help="simulated studies per sample size (default 1000)")
     p.add_argument("--alpha", type=float, default=0.05, help="significance level (default 0.05)")
     p.add_argument("--seed", type=int, help="seed of the studies (default: the experiment seed)")
+    p.add_argument(
+        "--pse-shift",
+        type=float,
+        default=0.0,
+        help="adaptive protocols: an assumed relative change of the PSE and JND per mass set, "
+        "e.g. 0.05 (default 0: the cohort's model)",
+    )
     p.add_argument(
         "--scheduler",
         help="a Dask scheduler, tcp://host:8786 (default: ASSISTLAB_DASK_SCHEDULER, else a local cluster)",

@@ -16,6 +16,7 @@ from . import kernel
 from .boxes import BOXES, Box
 from .cohort import DEFAULT_COHORT, PERFORMANCE_CRITERIA, Cohort
 from .metrics import trial_metrics
+from .observer import PsychometricObserver
 from .params import AssistParams, ConstantMass, ExponentialMass, MassLaw
 from .results import SimResult
 from .simulate import simulate
@@ -480,6 +481,39 @@ class VirtualSubject:
             JND, kg.
         """
         return self.pse_kg(params) * math.expm1(0.6744897501960817 * self.cohort.weber_fraction)
+
+    def comparison_observer(
+        self, params: AssistParams, *, rendered: bool, seed: int, pse_scale: float = 1.0
+    ) -> PsychometricObserver:
+        """This subject as a psychometric observer of an adaptive comparison with the box.
+
+        Against reference weights the PSE is `pse_kg` and the JND `jnd_kg`. Against a
+        rendered comparison the level is the comparison's m2, so the PSE is the m2 whose
+        perceived weight equals the standard's (the perceived weight is proportional to
+        m2: the standard's own m2, for every subject), the JND scaled alike. Lapse rate
+        and order bias are the observer's defaults (0.02, 0).
+
+        Parameters
+        ----------
+        params : AssistParams
+            The standard's rig parameters (m2 is used).
+        rendered : bool
+            Rendered comparisons (else reference weights).
+        seed : int
+            The observer's seed.
+        pse_scale : float, default 1.0
+            A factor on the PSE and JND: an assumed effect for a power analysis (1 in a
+            dry run).
+
+        Returns
+        -------
+        PsychometricObserver
+        """
+        pse, jnd = self.pse_kg(params), self.jnd_kg(params)
+        if rendered:
+            per_kg = self.pse_kg(AssistParams(m2=1.0))  # perceived kg per kg of m2
+            pse, jnd = pse / per_kg, jnd / per_kg
+        return PsychometricObserver(pse=pse * pse_scale, jnd=jnd * pse_scale, seed=seed)
 
     def perceived_weight_kg(self, params: AssistParams, *, rng) -> float:
         """One trial's perceived weight of the box, kg: the `pse_kg` with Weber noise.

@@ -210,6 +210,8 @@ _GROUPS = {
         "tests/power/test_engine.py::test_power_grows_with_n_and_intervals_narrow",
         "tests/power/test_api.py::test_a_run_goes_from_start_to_its_stored_result",
         "tests/power/test_cli.py",
+        "tests/power/test_psychometric_power.py",
+        "tests/sessions/test_staircase_preset_dry_run.py",
         "tests/exports/test_adaptive.py",
     ),
     # Real-time loops that must keep 1 ms deadlines: `make test` runs them after the

@@ -27,7 +27,6 @@ from app.sessions.schemas import SessionCreate
 from app.subjects import service as subjects
 from app.subjects.schemas import SubjectCreate
 from sim_backend import AssistParams, SimResult, VirtualSubject
-from sim_backend.observer import PsychometricObserver
 
 ACTOR = "virtual-subject"
 
@@ -38,19 +37,9 @@ def _result_of(trial) -> SimResult:
 
 
 def observer_of(subject: VirtualSubject, params: AssistParams, stimulus: AdaptiveStimulus, *, seed: int):
-    """The virtual subject as a psychometric observer of one adaptive trial.
-
-    Against reference weights the PSE is the subject's perceived weight of the box
-    (`VirtualSubject.pse_kg`) and the JND its `jnd_kg`. Against a rendered comparison
-    the level is the comparison's m2, so the PSE is the m2 whose perceived weight equals
-    the standard's (the subject's perceived weight is proportional to m2), the JND
-    scaled alike. Lapse rate and order bias are the observer's defaults (0.02, 0).
-    """
-    pse, jnd = subject.pse_kg(params), subject.jnd_kg(params)
-    if stimulus.comparison == "rendered":
-        per_kg = subject.pse_kg(AssistParams(m2=1.0))  # perceived kg per kg of m2
-        pse, jnd = pse / per_kg, jnd / per_kg
-    return PsychometricObserver(pse=pse, jnd=jnd, seed=seed)
+    """The virtual subject as a psychometric observer of one adaptive trial
+    (`VirtualSubject.comparison_observer`: the power analysis simulates the same one)."""
+    return subject.comparison_observer(params, rendered=stimulus.comparison == "rendered", seed=seed)
 
 
 def virtual_answers(db: Session, protocol: Protocol, session, trial) -> list[dict[str, Any]]:

@@ -6,9 +6,11 @@ population), runs every condition of the protocol for each of them in one
 do, and then runs the tests the report runs on that data: each effect of the repeated
 measures ANOVA of every motion measure (the report's within factors, the
 Greenhouse-Geisser p where epsilon < 1), the perceived weight's size × subject ANOVA,
-and for a protocol with exponential m1 laws the paired comparison of each law with the
-mass set of its final m1 (the ``analyze --compare`` tables), simulated on the same
-subjects. Study ``i`` is seeded from ``(seed, i)`` by SHA-256 alone, so its outcome is
+for a protocol with exponential m1 laws the paired comparison of each law with the
+mass set of its final m1 (the ``analyze --compare`` tables), and for an adaptive
+protocol the repeated-measures ANOVA of the per-subject PSE and JND (each subject runs
+the staircases or QUEST+ of every condition as the dry runs' observer), simulated on
+the same subjects. Study ``i`` is seeded from ``(seed, i)`` by SHA-256 alone, so its outcome is
 the same whichever process runs it.
 
 Several sample sizes share a study's cohort: the analysis at N uses the study's first N
@@ -29,12 +31,14 @@ import numpy as np
 from scipy import stats
 
 from app.analysis import anova, series_estimate, within_design
+from app.procedures import replay, run_staircase
 from app.protocols import Protocol
 from sim_backend import DEFAULT_COHORT, AssistParams, Box, ConstantMass, ExponentialMass, VirtualSubject
 from sim_backend.batch import simulate_batch
 
 __all__ = [
     "MOTION_MEASURES",
+    "PSYCHOMETRIC_MEASURES",
     "PowerTest",
     "StudyTally",
     "PowerResult",
@@ -55,6 +59,9 @@ MOTION_MEASURES = {
     "peak_acceleration": "Peak acceleration (m/s²)",
 }
 PERCEIVED = ("perceived_weight_kg", "Perceived weight (kg)")
+#: An adaptive protocol's psychometric results, per subject × condition, tested like the
+#: motion measures (a repeated-measures ANOVA over the within factors).
+PSYCHOMETRIC_MEASURES = {"pse_kg": "PSE (kg)", "jnd_kg": "JND (kg)"}
 #: Level of the Monte Carlo interval of a power (Clopper-Pearson).
 MC_LEVEL = 0.95
 #: Level of a paired comparison's interval of the mean difference (the report's t test).
@@ -160,10 +167,12 @@ class PowerResult:
     seed: int
     alpha: float
     notes: list[str] = field(default_factory=list)
+    #: the assumed PSE/JND change per mass set of an adaptive protocol (`ProtocolSimulator`)
+    pse_shift: float = 0.0
 
     def as_json(self) -> dict[str, Any]:
         """``{"tests": [{"name", "measure", "effect", "by_n": [{"n", "power", "ci", "studies",
-        "expected_ci_width"}]}], "seed", "studies", "alpha", "subjects", "notes"}``."""
+        "expected_ci_width"}]}], "seed", "studies", "alpha", "subjects", "pse_shift", "notes"}``."""
         t = self.tally
         out = []
         for i, spec in enumerate(self.tests):
@@ -212,6 +221,7 @@ class PowerResult:
             "studies": t.studies,
             "alpha": self.alpha,
             "subjects": list(self.sizes),
+            "pse_shift": self.pse_shift,
             "notes": notes,
         }
 
@@ -226,7 +236,15 @@ def power_interval(significant: int, studies: int, level: float = MC_LEVEL) -> t
 def power_result(
     simulator: StudySimulator, sizes: Sequence[int], tally: StudyTally, *, seed: int, alpha: float
 ) -> PowerResult:
-    return PowerResult(list(simulator.tests), list(sizes), tally, seed, alpha, list(getattr(simulator, "notes", [])))
+    return PowerResult(
+        list(simulator.tests),
+        list(sizes),
+        tally,
+        seed,
+        alpha,
+        list(getattr(simulator, "notes", [])),
+        float(getattr(simulator, "pse_shift", 0.0)),
+    )
 
 
 # --------------------------------------------------------------------- the protocol's studies
@@ -275,11 +293,20 @@ class ProtocolSimulator:
     parallel : bool, default True
         ``simulate_batch`` on numba threads; a Dask worker process runs one thread.
         Both give the same numbers.
+    pse_shift : float, default 0.0
+        An assumed effect on an adaptive protocol's PSE and JND: the observers' PSE
+        and JND in the conditions of the protocol's k-th mass set (k = 0, 1, …) are
+        ``(1 + pse_shift) ** k`` times the virtual subject's. 0 simulates the cohort's
+        model, under which the perceived weight depends on m2 only (no effect of m1 or
+        of the box).
     """
 
-    def __init__(self, protocol: Protocol, *, parallel: bool = True):
+    def __init__(self, protocol: Protocol, *, parallel: bool = True, pse_shift: float = 0.0):
+        if not pse_shift > -1:
+            raise ValueError("pse_shift must be > -1")
         self.protocol = protocol
         self.parallel = parallel
+        self.pse_shift = float(pse_shift)
         self.duration = float(protocol.trial_duration_s)
         self.overrides = protocol.rig.overrides()
         self.notes: list[str] = []
@@ -327,16 +354,55 @@ class ProtocolSimulator:
             self.notes.append(
                 "The perceived weight by constant stimuli (a psychometric PSE per condition) is not simulated."
             )
-        if protocol.instruments.adaptive is not None:
-            self.notes.append(
-                f"The {protocol.instruments.adaptive_method} tracks (PSE/JND) are not simulated: the report "
-                "summarises them per condition (mean and SD over subjects) without a test, so they have no "
-                "power to estimate. The motion measures are: a virtual operator pushes a condition the same "
-                "way on every trial, so one trial per condition gives its cell."
-            )
+        self._psychometric_setup(protocol)
         if protocol.instruments.maneuverability or protocol.instruments.performance:
             self.notes.append("The ratings (maneuverability, performance) get no test in the report, so no power here.")
         self.tests = self._tests()
+
+    def _psychometric_setup(self, protocol: Protocol) -> None:
+        """Which adaptive runs are simulated, and how their PSE and JND are read off."""
+        instrument, method = protocol.instruments.adaptive, protocol.instruments.adaptive_method
+        self.psychometric: str | None = None
+        if instrument is None:
+            return
+        self.notes.append(
+            "The motion measures of an adaptive protocol: a virtual operator pushes a condition the same "
+            "way on every trial, so one trial per condition gives its cell."
+        )
+        self.reversal_pair: tuple[str, str] | None = None
+        if method == "staircase":
+            below = [t.name for t in instrument.tracks if t.target < 0.5]
+            above = [t.name for t in instrument.tracks if t.target > 0.5]
+            if len(below) == 1 and len(above) == 1:
+                self.reversal_pair = (below[0], above[0])
+        if not (self.reversal_pair or method == "quest") or not self.within:
+            self.notes.append(
+                f"The {method} runs (PSE/JND) are not simulated: only interleaved 25 %/75 % staircases and "
+                "QUEST+ over two or more conditions are."
+            )
+            return
+        self.psychometric = method
+        self.procedure_params = instrument.procedure_params()
+        self.rendered = instrument.comparison.kind == "rendered"
+        masses = [m.key for m in protocol.mass_conditions]
+        self.pse_scales = [(1.0 + self.pse_shift) ** masses.index(c.mass.key) for c in protocol.conditions()]
+        estimate = (
+            "the mean and half the distance of the 25 % and 75 % tracks' thresholds"
+            if method == "staircase"
+            else "QUEST+'s posterior means"
+        )
+        shift = (
+            f"an assumed PSE shift of {self.pse_shift:+.0%} per mass set"
+            if self.pse_shift
+            else "the cohort's model (the perceived weight depends on m2 only: no effect of m1 or of the box, "
+            "so their rejection rate is the test's false-positive rate)"
+        )
+        self.notes.append(
+            f"PSE and JND: each virtual subject runs the protocol's {method} in every condition as the dry "
+            f"runs' psychometric observer ({shift}); per subject × condition, PSE and JND are {estimate}, "
+            "analysed by a repeated-measures ANOVA over the within factors (with two mass sets, the m1 effect "
+            "is the paired t test of the per-subject PSEs averaged over boxes: F = t²)."
+        )
 
     def single_threaded(self) -> ProtocolSimulator:
         """This simulator on one thread (for a Dask worker process)."""
@@ -351,6 +417,11 @@ class ProtocolSimulator:
         sources = self._anova_sources(self.within)
         if self.within:
             for m, title in MOTION_MEASURES.items():
+                design = f"{title}: {' × '.join(self.within)} (repeated measures)"
+                for s in sources:
+                    tests.append(PowerTest(f"{design} — {_effect_label(s)}", m, _effect_label(s), "anova", "np2_90"))
+        if self.psychometric:
+            for m, title in PSYCHOMETRIC_MEASURES.items():
                 design = f"{title}: {' × '.join(self.within)} (repeated measures)"
                 for s in sources:
                     tests.append(PowerTest(f"{design} — {_effect_label(s)}", m, _effect_label(s), "anova", "np2_90"))
@@ -403,6 +474,7 @@ class ProtocolSimulator:
         ok = (metrics["fault_code"] == 0).reshape(n_max, ncell)
         values = {m: np.where(ok, metrics[m].reshape(n_max, ncell), np.nan) for m in MOTION_MEASURES}
         perceived = self._perceived(seed, sources, n_max) if self.has_perceived else None
+        psychometric = self._psychometric(seed, sources, n_max) if self.psychometric else None
         significant = np.full((len(self.tests), len(sizes)), np.nan)
         width = np.full((len(self.tests), len(sizes)), np.nan)
         for j, n in enumerate(sizes):
@@ -410,6 +482,9 @@ class ProtocolSimulator:
             if self.within:
                 for m in MOTION_MEASURES:
                     row = self._anova_rows(values[m][:n], alpha, significant, width, row, j)
+            if psychometric is not None:
+                for table in psychometric:
+                    row = self._anova_rows(table[:n], alpha, significant, width, row, j)
             if self.has_perceived:
                 self._perceived_anova(perceived, n, alpha, significant, width, row, j)
                 row += 1
@@ -446,6 +521,39 @@ class ProtocolSimulator:
                     width[row, j] = hi - lo
             row += 1
         return row
+
+    def _psychometric(self, seed: int, sources: list, n_max: int) -> tuple[np.ndarray, np.ndarray]:
+        """PSE and JND per subject × condition (NaN where a run gives none), kg.
+
+        Each subject runs the adaptive procedure in every analysed condition, answered by
+        `VirtualSubject.comparison_observer` (the dry runs' observer), with its own seeds
+        for the run and the observer.
+        """
+        ncell = len(self.cells)
+        pse = np.full((n_max, ncell), np.nan)
+        jnd = np.full((n_max, ncell), np.nan)
+        for si in range(n_max):
+            for k, cell in enumerate(self.cells):
+                if not cell.analysed:
+                    continue
+                observer = sources[si * ncell + k].comparison_observer(
+                    self.params[cell.m2],
+                    rendered=self.rendered,
+                    seed=derive_seed(seed, "observer", si, k),
+                    pse_scale=self.pse_scales[k],
+                )
+                run_seed = derive_seed(seed, "run", si, k)
+                if self.reversal_pair is not None:
+                    state = run_staircase(self.procedure_params, run_seed, observer.answer)
+                    p, w = state.pse_jnd(*self.reversal_pair)
+                else:
+                    state = replay(self.procedure_params, run_seed, [])
+                    while not state.finished:
+                        state = state.answer(observer.answer(state.next_trial()))
+                    p, w = state.pse, state.jnd
+                if p is not None and w is not None:
+                    pse[si, k], jnd[si, k] = p, w
+        return pse, jnd
 
     def _perceived(self, seed: int, sources: list, n_max: int) -> np.ndarray:
         """Perceived weight per subject × analysed condition × repetition (NaN: censored).

@@ -60,6 +60,7 @@ from .staircase import (
     TrackSummary,
     replay_interleaved,
     replay_staircase,
+    run_staircase,
     target_probability,
 )
 
@@ -88,5 +89,6 @@ __all__ = [
     "TrackSummary",
     "replay_interleaved",
     "replay_staircase",
+    "run_staircase",
     "target_probability",
 ]

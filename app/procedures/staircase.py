@@ -5,7 +5,7 @@ from __future__ import annotations
 import copy
 import functools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -32,6 +32,7 @@ __all__ = [
     "target_probability",
     "replay_staircase",
     "replay_interleaved",
+    "run_staircase",
 ]
 
 
@@ -483,23 +484,78 @@ def _advance(state: StaircaseState, response: str) -> StaircaseState:
     trial = state.upcoming
     if trial is None:
         raise ProcedureError(f"answer {len(state.answers)} comes after the staircase finished")
-    heavier = comparison_heavier(trial, response, walk.params.presentation, YES_NO_ANSWERS)
-    walk.queue.pop(0)
-    next(t for t in walk.tracks if t.name == trial.track).update(bool(heavier))
+    record = _step(walk, trial, response)
     upcoming = walk.upcoming(trial.index + 1)
-    records = (*state.records, Record(trial, response, heavier))
+    records = (*state.records, record)
     return _state(state.params, state.seed, (*state.answers, response), records, upcoming, walk)
 
 
-def _replay(outer: StaircaseParams | InterleavedParams, seed: int, answers: Sequence[str]) -> StaircaseState:
+def _new_walk(outer: StaircaseParams | InterleavedParams, seed: int) -> _Walk:
     params = InterleavedParams((("main", outer),)) if isinstance(outer, StaircaseParams) else outer
-    walk = _Walk(
+    return _Walk(
         params=params,
         tracks=[_Track(name, p) for name, p in params.tracks],
         order_rng=rng_for(seed, 0),
         intervals=[IntervalSchedule(rng_for(seed, 1, i)) for i in range(len(params.tracks))],
     )
-    state = _state(outer, seed, (), (), walk.upcoming(0), walk)
-    for response in answers:
-        state = _advance(state, response)
-    return state
+
+
+def run_staircase(
+    params: StaircaseParams | InterleavedParams, seed: int, respond: Callable[[Trial], str]
+) -> StaircaseState:
+    """A whole run at once, each answer from ``respond`` (a simulated observer).
+
+    The same state as `replay_staircase` / `replay_interleaved` of the answers given,
+    built by updating one walk in place rather than copying it for every answer (the
+    power analysis runs thousands of runs).
+
+    Parameters
+    ----------
+    params : StaircaseParams or InterleavedParams
+    seed : int
+        The run's seed.
+    respond : callable
+        Takes the `Trial` to present and returns its answer.
+
+    Returns
+    -------
+    StaircaseState
+        Finished.
+
+    Raises
+    ------
+    ProcedureError
+        An answer the trial does not accept.
+    """
+    walk = _new_walk(params, seed)
+    answers: list[str] = []
+    records: list[Record] = []
+    trial = walk.upcoming(0)
+    while trial is not None:
+        response = respond(trial)
+        records.append(_step(walk, trial, response))
+        answers.append(response)
+        trial = walk.upcoming(trial.index + 1)
+    return _state(params, seed, answers, records, None, walk)
+
+
+def _step(walk: _Walk, trial: Trial, response: str) -> Record:
+    """Apply one answer to the walk in place."""
+    heavier = comparison_heavier(trial, response, walk.params.presentation, YES_NO_ANSWERS)
+    walk.queue.pop(0)
+    next(t for t in walk.tracks if t.name == trial.track).update(bool(heavier))
+    return Record(trial, response, heavier)
+
+
+def _replay(outer: StaircaseParams | InterleavedParams, seed: int, answers: Sequence[str]) -> StaircaseState:
+    # One walk updated in place (a copy per answer made the server's replay of a
+    # 50-trial run quadratic in copies); `StaircaseState.answer` still copies.
+    walk = _new_walk(outer, seed)
+    records: list[Record] = []
+    trial = walk.upcoming(0)
+    for i, response in enumerate(answers):
+        if trial is None:
+            raise ProcedureError(f"answer {i} comes after the staircase finished")
+        records.append(_step(walk, trial, response))
+        trial = walk.upcoming(trial.index + 1)
+    return _state(outer, seed, answers, records, trial, walk)

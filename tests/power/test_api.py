@@ -111,3 +111,20 @@ def test_one_run_at_a_time_and_a_cancel_stops_it(api):
     # a new run may start now
     assert api.post(url, json={"subjects": [3], "studies": 10}).status_code == 202
     assert _wait(api, url, {"complete", "failed"})["status"] == "complete"
+
+
+def test_the_staircase_presets_pse_and_jnd_tests_are_in_the_result_and_on_the_page(api):
+    r = api.post("/api/v1/experiments", json={"name": "jnd plan", "preset": "weight-jnd-staircase"})
+    eid = r.json()["id"]
+    url = f"/api/v1/experiments/{eid}/power"
+    assert api.post(url, json={"subjects": [3, 4], "studies": 3, "seed": 2}).status_code == 202
+    body = _wait(api, url, {"complete", "failed"})
+    assert body["status"] == "complete", body["error"]
+    pse = [t for t in body["result"]["tests"] if t["measure"] == "pse_kg"]
+    assert [t["effect"] for t in pse] == ["m1_kg", "size", "m1_kg × size"]
+    assert all(b["studies"] == 3 for t in pse for b in t["by_n"])
+    login = api.post("/login", data={"username": "alice", "password": "correct horse battery"}, follow_redirects=False)
+    assert login.status_code == 303
+    page = api.get(f"/experiments/{eid}/power").text
+    assert "PSE (kg): m1_kg × size (repeated measures) — m1_kg" in page
+    assert "JND (kg): power against the number of subjects" in page  # its chart

@@ -9,7 +9,7 @@ import pytest
 
 from app.power.cluster import PowerCancelled, run_power
 from app.power.engine import ProtocolSimulator, power_interval, run_in_process, study_seed
-from app.protocols import get_preset
+from app.protocols import Protocol, get_preset
 from tests.power.helpers import law_protocol, set_protocol
 
 pytestmark = pytest.mark.nodb
@@ -104,8 +104,22 @@ def test_a_cancel_stops_the_run():
     assert seen == [10]
 
 
-def test_the_staircase_preset_gets_its_motion_measures_and_says_what_is_left():
+def test_the_staircase_preset_gets_its_motion_measures_and_its_pse_and_jnd_tests():
     sim = ProtocolSimulator(get_preset("weight-jnd-staircase"))
     assert sim.within == ["m1_kg", "size"]
-    assert {t.measure for t in sim.tests} == {"peak_load_force", "peak_velocity", "peak_acceleration"}
-    assert any("staircase tracks (PSE/JND) are not simulated: the report summarises them" in n for n in sim.notes)
+    measures = {"peak_load_force", "peak_velocity", "peak_acceleration", "pse_kg", "jnd_kg"}
+    assert {t.measure for t in sim.tests} == measures
+    assert [t.name for t in sim.tests if t.measure == "pse_kg"] == [
+        "PSE (kg): m1_kg × size (repeated measures) — m1_kg",
+        "PSE (kg): m1_kg × size (repeated measures) — size",
+        "PSE (kg): m1_kg × size (repeated measures) — m1_kg × size",
+    ]
+    assert any(n.startswith("PSE and JND: each virtual subject runs the protocol's staircase") for n in sim.notes)
+
+
+def test_an_adaptive_protocol_it_cannot_read_a_pse_from_says_so():
+    doc = get_preset("weight-jnd-staircase").model_dump(mode="json")
+    doc["instruments"]["staircase"]["tracks"] = doc["instruments"]["staircase"]["tracks"][:1]
+    sim = ProtocolSimulator(Protocol.model_validate(doc))
+    assert "pse_kg" not in {t.measure for t in sim.tests}
+    assert any("runs (PSE/JND) are not simulated" in n for n in sim.notes)

@@ -12,6 +12,7 @@ from app.procedures import (
     QuestParams,
     StaircaseParams,
     replay,
+    run_staircase,
     undo,
 )
 from sim_backend.observer import PsychometricObserver
@@ -122,3 +123,14 @@ def test_staircase_parameters_are_checked(kwargs, match):
     base = dict(start=0.01, step_up=0.001, step_down=0.001)
     with pytest.raises(ProcedureError, match=match):
         StaircaseParams(**{**base, **kwargs})
+
+
+@pytest.mark.parametrize("name", ["staircase", "interleaved"])
+def test_a_whole_run_at_once_is_the_replay_of_its_answers(name):
+    params = ALL[name]
+    observer = PsychometricObserver(pse=0.005, seed=3)
+    whole = run_staircase(params, 11, observer.answer)
+    again = replay(params, 11, whole.answers)
+    assert whole.finished and whole.records == again.records
+    assert whole.threshold == again.threshold and whole.reversals == again.reversals
+    assert whole.answers == run(params, 11, observer_seed=3).answers  # the same observer, answer by answer
