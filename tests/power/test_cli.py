@@ -57,6 +57,16 @@ def test_text_table_of_a_preset(env):
     assert "N=4: " in r.stdout
 
 
+def test_json_of_the_staircase_preset_with_an_assumed_pse_shift(env):
+    args = ["weight-jnd-staircase", "--subjects", "3", "--studies", "2", "--pse-shift", "0.05", "--workers", "0"]
+    r = run_cli([*args, "--json"], env)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["pse_shift"] == 0.05
+    assert {t["measure"] for t in out["tests"]} >= {"pse_kg", "jnd_kg"}
+    assert any("an assumed PSE shift of +5% per mass set" in note for note in out["notes"])
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -65,6 +75,7 @@ def test_text_table_of_a_preset(env):
         (["--studies", "0"], "error: --studies must be >= 1"),
         (["--alpha", "0"], "error: --alpha must be > 0"),
         (["--workers", "-1"], "error: --workers must be >= 0"),
+        (["--pse-shift", "-1"], "error: --pse-shift must be a relative change above -1 and at most 10 (got -1.0)"),
     ],
 )
 def test_bad_arguments_exit_non_zero_naming_the_option_and_the_rule(env, args, message):
