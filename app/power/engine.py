@@ -394,8 +394,8 @@ class ProtocolSimulator:
         shift = (
             f"an assumed PSE shift of {self.pse_shift:+.0%} per mass set"
             if self.pse_shift
-            else "the cohort's model (the perceived weight depends on m2 only: no effect of m1 or of the box, "
-            "so their rejection rate is the test's false-positive rate)"
+            else "the cohort's model: the perceived weight depends on m2 only, so m1 and the box have no "
+            "effect and their tests' rejection rates are false-positive rates"
         )
         self.notes.append(
             f"PSE and JND: each virtual subject runs the protocol's {method} in every condition as the dry "
