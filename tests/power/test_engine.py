@@ -11,6 +11,7 @@ from app.power.cluster import PowerCancelled, run_power
 from app.power.engine import ProtocolSimulator, power_interval, run_in_process, study_seed
 from app.protocols import Protocol, get_preset
 from tests.power.helpers import law_protocol, set_protocol
+from tests.sessions.helpers import adaptive_protocol
 
 pytestmark = pytest.mark.nodb
 
@@ -123,3 +124,14 @@ def test_an_adaptive_protocol_it_cannot_read_a_pse_from_says_so():
     sim = ProtocolSimulator(Protocol.model_validate(doc))
     assert "pse_kg" not in {t.measure for t in sim.tests}
     assert any("runs (PSE/JND) are not simulated" in n for n in sim.notes)
+
+
+def test_quest_runs_give_their_posterior_pse_and_jnd_to_the_tests():
+    sim = ProtocolSimulator(Protocol.model_validate(adaptive_protocol("quest", masses=2)))
+    assert [t.name for t in sim.tests if t.measure in ("pse_kg", "jnd_kg")] == [
+        "PSE (kg): m1_kg (repeated measures) — m1_kg",
+        "JND (kg): m1_kg (repeated measures) — m1_kg",
+    ]
+    out = run_in_process(sim, sizes=[4], studies=3, seed=1, alpha=0.05).as_json()
+    assert not any(note.startswith(("PSE (kg)", "JND (kg)")) for note in out["notes"])  # computed in every study
+    assert any("are QUEST+'s posterior means" in note for note in out["notes"])
