@@ -24,6 +24,10 @@ _W_HI = float(np.log(2.0))  # kappa (u75 - mu)
 _W_LO = float(np.log(np.log(4.0 / 3.0) / np.log(2.0)))  # kappa (u25 - mu)
 _P_EPS = 1e-12
 _AT_BOUND = 1e-6  # relative distance to a bound that counts as "at the bound"
+_STALL = 10  # ascent steps in a row without gain that end a fit on a flat ridge
+# A fit whose log likelihood a step at its PSE matches within this is a step: separated.
+_STEP_LIKE = 1e-4
+_RISE = (0.05, 0.95)  # the part of the sigmoid F a tested level must fall in to resolve the slope
 
 
 # ----------------------------------------------------------------------------- the model
@@ -193,6 +197,7 @@ def _maximize(spec: _Spec, k: np.ndarray, theta: np.ndarray, free: np.ndarray, m
     eye = np.eye(3)
     tau = np.full(B, 1e-3)
     converged = np.zeros(B, dtype=bool)
+    stalled = np.zeros(B, dtype=np.intp)
     ll = _loglik(spec, k, _prob(spec, theta))
     a = np.arange(B)
     for _ in range(max_iter):
@@ -232,8 +237,12 @@ def _maximize(spec: _Spec, k: np.ndarray, theta: np.ndarray, free: np.ndarray, m
         gain = new_ll - ll_a
         theta[a], ll[a] = new_th, new_ll
         # Settled: the step neither moves (relative to the box) nor gains, or no ascent
-        # step exists any more (a numerical maximum, flat or on a bound).
-        done = ((moved < 1e-9) & (gain < 1e-9)) | ~improved | (np.abs(g).max(axis=1) < 1e-10)
+        # step exists any more (a numerical maximum, flat or on a bound), or the steps
+        # still move but have gained nothing for _STALL steps in a row: a ridge along
+        # which the likelihood no longer changes (a step function with lapses: the JND
+        # runs towards 0 while the fit stays the same; `_fit_many` calls it separated).
+        stalled[a] = np.where(gain < 1e-10, stalled[a] + 1, 0)
+        done = ((moved < 1e-9) & (gain < 1e-9)) | ~improved | (np.abs(g).max(axis=1) < 1e-10) | (stalled[a] >= _STALL)
         converged[a[done]] = True
         a = a[~done]
     return theta, ll, converged
@@ -611,7 +620,18 @@ def _fit_many(spec: _Spec, k: np.ndarray, ci: float = 0.95, intervals: bool = Tr
     outside = side != 0
     status = np.zeros(B, dtype=np.intp)
     status[outside] = 1
-    status[near_lo[:, 1] & ~outside] = 2
+    # A step (the steepest JND) at the fitted PSE and lapse fits as well: the answers
+    # switch between two levels, apart from lapses, and no slope can be told from a step.
+    steepest = theta.copy()
+    steepest[:, 1] = spec.lo[1]
+    step_like = _loglik(spec, k, _prob(spec, steepest)) >= ll - _STEP_LIKE
+    # ... or at most one tested level lies on the function's rise (F within 5-95 %): one
+    # level cannot resolve a slope (the JND then falls far below the gap between the
+    # levels around the PSE, as in a fit that ends on a flat ridge).
+    F = _core(spec, theta)[0]
+    on_rise = (F > _RISE[0]) & (F < _RISE[1])
+    unresolved = np.array([np.unique(spec.u[row]).size <= 1 for row in on_rise])
+    status[(near_lo[:, 1] | step_like | unresolved) & ~outside] = 2
     lost = near_lo[:, 0] | near_hi[:, 0] | (near_lo[:, 1] & outside)
     status[lost] = 1
     status[no_dep] = 3
@@ -765,8 +785,9 @@ def fit_psychometric(
         )
     elif status == "separated":
         notes.append(
-            "The answers switch from all one way to all the other between two levels: the PSE is the "
-            "midpoint of that gap and the JND is too small to estimate (only its upper limit is given)."
+            "The answers switch from all one way to all the other between two levels (apart from the "
+            "answers the lapse rate accounts for): the PSE is the midpoint of that gap and the JND is too "
+            "small to estimate (only its upper limit is given)."
         )
     elif status == "extrapolated" and pse is None:
         where = "below" if res["side"][0] < 0 else "above"

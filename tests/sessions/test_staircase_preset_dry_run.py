@@ -4,26 +4,22 @@ from __future__ import annotations
 
 import math
 
-import pytest
-
 from app.dryruns.service import create_dry_runs, dry_run_session
 from app.exports.records import resolve_experiment
+from app.protocols import get_preset
 from app.reports.service import analyze
 
 SUBJECTS = 10
 SEED = 1  # the experiment seed: the sessions, their staircases and the observers' answers follow from it
 
 
-# Known: about 1 run in 80 of the preset (5 of 400 simulated runs of its observer) gives a
-# pooled fit without a PSE: 3 "not_converged" on a flat likelihood ridge (the JND drifts
-# towards 0 with the lapse rate on its 0.1 bound) and 2 "separated"; so a dry run's 60
-# runs all pass about half the time. With 20 reversals / 70 trials per track 400 of 400
-# pass (88 trials per condition instead of 54). Until the fit or the preset changes:
-@pytest.mark.xfail(
-    reason="the pooled fit finds no PSE in about 1 of 80 staircase runs (a flat lapse/slope ridge)", strict=False
-)
 def test_ten_virtual_subjects_of_the_staircase_preset_each_get_a_pse_with_an_interval_per_condition(api, database):
-    r = api.post("/api/v1/experiments", json={"name": "jnd dry run", "preset": "weight-jnd-staircase", "seed": SEED})
+    # The preset with 0.5 s lifts instead of 5 s: a virtual observer answers from the
+    # stimulus (its perceived-weight model), not from the lift's samples, so every answer,
+    # level and fit is the preset's; the rig simulates a tenth of the samples.
+    doc = get_preset("weight-jnd-staircase", seed=SEED).model_dump(mode="json")
+    doc["trial_duration_s"] = 0.5
+    r = api.post("/api/v1/experiments", json={"name": "jnd dry run", "protocol": doc})
     assert r.status_code == 201, r.text
     experiment_id = r.json()["id"]
     with database.unit_of_work() as db:
@@ -39,7 +35,9 @@ def test_ten_virtual_subjects_of_the_staircase_preset_each_get_a_pse_with_an_int
     assert len({row["subject"] for row in rows}) == SUBJECTS
     for row in rows:
         where = (row["subject"], row["condition"], row["notes"])
-        assert row["status"] == "ok" and row["finished"], where
+        # "separated": the answers switch between two levels (apart from lapses), so the
+        # fit gives the PSE in that gap with its interval, but no JND
+        assert row["status"] in ("ok", "separated") and row["finished"], where
         low, high = row["pse_ci"]
         assert all(math.isfinite(v) for v in (row["pse"], low, high)), where
         assert low < row["pse"] < high, where
