@@ -3,8 +3,10 @@
 Run with ``.venv/bin/python -m bench bench_optimize``. The proposal row times
 ``optimize_run`` after 19 counted trials of the preset ``rahman2011-optimize`` (a GP fit,
 the recommendation, the surface and the next point: what the server computes when a
-trial completes); the target is 200 ms. The check row runs ``assistlab optimize-check
---subjects 20 --budget 20`` (docs/optimize.md) and prints its mean regrets.
+trial completes); the target is 200 ms. Its CPU time (``time.process_time``) is printed
+beside the wall time: it moves less with the load of a shared machine. The check row
+runs ``assistlab optimize-check --subjects 20 --budget 20`` (docs/optimize.md) and
+prints its mean regrets.
 """
 
 from __future__ import annotations
@@ -35,17 +37,19 @@ def main() -> None:
     """Print the benchmark table (markdown)."""
     protocol = get_preset("rahman2011-optimize")
     trials = _trials(protocol, 19)
-    times = []
+    times, cpu = [], []
     for _ in range(5):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         optimize_run(protocol, "medium", session_seed=1, trials=trials)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     best = min(times)
-    print("| case | time | target | ok |")
-    print("|---|---|---|---|")
+    print("| case | wall time | CPU time | target | ok |")
+    print("|---|---|---|---|---|")
     print(
         f"| one proposal after 19 trials (median of 5) | {1000 * float(np.median(times)):.0f} ms "
-        f"(best {1000 * best:.0f} ms) | {1000 * TARGET_PROPOSAL_S:.0f} ms | {'yes' if best <= TARGET_PROPOSAL_S else 'NO'} |"
+        f"(best {1000 * best:.0f} ms) | {1000 * float(np.median(cpu)):.0f} ms (best {1000 * min(cpu):.0f} ms) "
+        f"| {1000 * TARGET_PROPOSAL_S:.0f} ms | {'yes' if best <= TARGET_PROPOSAL_S else 'NO'} |"
     )
     t0 = time.perf_counter()
     result = run_check(protocol, subjects=20, budget=20, seed=0)

@@ -38,8 +38,10 @@ LOCAL_CANDIDATES = 256
 #: The white-noise variance of one observation, in objective units squared (SD 0.03 to
 #: 0.3 on the [0, 1] objective): a rating is a coarse, noisy step, never interpolated.
 NOISE_BOUNDS = (1e-3, 0.09)
-#: Marginal-likelihood restarts after the one from the kernel's defaults (each costs a fit).
-RESTARTS = 1
+#: The signal variance's bounds (the constant kernel), objective units squared.
+SIGNAL_BOUNDS = (1e-3, 1.0)
+#: Marginal-likelihood restarts after the one from the data-driven start (each costs a fit).
+RESTARTS = 0
 #: Expected improvement's margin (objective units): a point must promise more than this.
 XI = 0.005
 
@@ -133,8 +135,9 @@ def initial_design(d: int, n: int, seed: int) -> np.ndarray:
 def fit_model(x: np.ndarray, y: np.ndarray, *, seed: int) -> Model:
     """Fit the Gaussian process: constant × Matérn 5/2 (one length-scale per dimension) + white noise.
 
-    The hyperparameters maximize the marginal likelihood (L-BFGS-B from the defaults and
-    :data:`RESTARTS` restarts drawn from the seed).
+    The hyperparameters maximize the marginal likelihood by L-BFGS-B from a start set by
+    the data: the signal variance at the objectives' variance, a quarter of it as noise,
+    every length-scale 0.3 (and :data:`RESTARTS` further starts drawn from the seed).
 
     Parameters
     ----------
@@ -159,9 +162,12 @@ def fit_model(x: np.ndarray, y: np.ndarray, *, seed: int) -> Model:
     x = np.atleast_2d(np.asarray(x, dtype=np.float64))
     y = np.asarray(y, dtype=np.float64)
     d = x.shape[1]
-    kernel = ConstantKernel(0.05, (1e-3, 1.0)) * Matern(
+    # one fit from a start near the optimum costs half of a restart's two and ends where
+    # they did in the optimize check (docs/optimize.md)
+    spread = float(np.var(y)) if len(y) > 1 else 0.05
+    kernel = ConstantKernel(float(np.clip(spread, *SIGNAL_BOUNDS)), SIGNAL_BOUNDS) * Matern(
         length_scale=np.full(d, 0.3), length_scale_bounds=(0.05, 5.0), nu=2.5
-    ) + WhiteKernel(0.01, NOISE_BOUNDS)
+    ) + WhiteKernel(float(np.clip(spread / 4, *NOISE_BOUNDS)), NOISE_BOUNDS)
     offset = float(y.mean())
     gp = GaussianProcessRegressor(
         kernel=kernel,
