@@ -162,8 +162,8 @@ def fit_model(x: np.ndarray, y: np.ndarray, *, seed: int) -> Model:
     x = np.atleast_2d(np.asarray(x, dtype=np.float64))
     y = np.asarray(y, dtype=np.float64)
     d = x.shape[1]
-    # one fit from a start near the optimum costs half of a restart's two and ends where
-    # they did in the optimize check (docs/optimize.md)
+    # one fit from where the data put the likely hyperparameters, instead of restarts: a
+    # proposal costs one fit (restarts from random starts did not lower the check's regret)
     spread = float(np.var(y)) if len(y) > 1 else 0.05
     kernel = ConstantKernel(float(np.clip(spread, *SIGNAL_BOUNDS)), SIGNAL_BOUNDS) * Matern(
         length_scale=np.full(d, 0.3), length_scale_bounds=(0.05, 5.0), nu=2.5

@@ -215,7 +215,7 @@ class Surface:
     x, y : str
         The parameters of the columns and the rows.
     xs, ys : list of float
-        Grid values (:data:`SURFACE_POINTS` each, the parameter's range).
+        Grid values (:data:`SURFACE_POINTS` each, evenly spaced over the parameter's range).
     mean, sd : list of list of float
         ``mean[i][j]`` at ``(xs[j], ys[i])``.
     """
@@ -249,7 +249,8 @@ class OptimizeRun:
     seed : int
         The search's seed (:func:`derive_optimize_seed`).
     length_scales : dict of str to float
-        The model's length-scale per searched parameter, in units of its range.
+        The model's length-scale per searched parameter, in units of its range on the log
+        scale the model works on (docs/optimize.md).
     """
 
     box: str
@@ -360,21 +361,30 @@ def objective_value(spec: OptimizeSpec, answers: Sequence[Any], metrics: Mapping
     return float(sum(weights[k] * v for k, v in terms.items()) / w.total_weight)
 
 
+# Each searched parameter's range maps onto [0, 1] on a log scale: a mass difference is
+# felt relative to the mass (Weber's law) and a decay rate acts over decades, so equal
+# steps of the model's coordinate are equal ratios (docs/optimize.md, "The optimizer").
+def _unit(lo: float, hi: float, value: float) -> float:
+    return (math.log(value) - math.log(lo)) / (math.log(hi) - math.log(lo))
+
+
+def _value(lo: float, hi: float, u: float) -> float:
+    # 12 significant digits: the stored point is the same on every platform
+    v = math.exp(math.log(lo) + float(np.clip(u, 0.0, 1.0)) * (math.log(hi) - math.log(lo)))
+    return float(f"{min(max(v, lo), hi):.12g}")
+
+
 def _to_unit(spec: OptimizeSpec, point: Mapping[str, float]) -> np.ndarray:
     out = []
     for name, (lo, hi) in spec.ranges.items():
         if name not in point:
             raise ProtocolError(f"the point lacks {name!r}")
-        out.append((float(point[name]) - lo) / (hi - lo))
+        out.append(_unit(lo, hi, min(max(float(point[name]), lo), hi)))
     return np.clip(np.array(out, dtype=np.float64), 0.0, 1.0)
 
 
 def _from_unit(spec: OptimizeSpec, x: np.ndarray) -> dict[str, float]:
-    # 12 significant digits: the stored point is the same on every platform
-    return {
-        name: float(f"{lo + float(np.clip(v, 0.0, 1.0)) * (hi - lo):.12g}")
-        for (name, (lo, hi)), v in zip(spec.ranges.items(), x)
-    }
+    return {name: _value(lo, hi, v) for (name, (lo, hi)), v in zip(spec.ranges.items(), x)}
 
 
 def _masses(spec: OptimizeSpec, point: Mapping[str, float]) -> dict[str, Any]:
@@ -387,18 +397,22 @@ def _surface(spec: OptimizeSpec, model: engine.Model, rec_x: np.ndarray) -> Surf
         return None
     order = np.argsort(model.length_scales, kind="stable")
     ix, iy = sorted(int(i) for i in order[:2])
-    grid = np.linspace(0.0, 1.0, SURFACE_POINTS)
-    gx, gy = np.meshgrid(grid, grid)
+    # evenly spaced in the parameters' own units (a map reads them on linear axes)
+    (xlo, xhi), (ylo, yhi) = spec.ranges[names[ix]], spec.ranges[names[iy]]
+    xs = np.linspace(xlo, xhi, SURFACE_POINTS)
+    ys = np.linspace(ylo, yhi, SURFACE_POINTS)
+    ux = np.clip([_unit(xlo, xhi, v) for v in xs], 0.0, 1.0)
+    uy = np.clip([_unit(ylo, yhi, v) for v in ys], 0.0, 1.0)
+    gx, gy = np.meshgrid(ux, uy)
     pts = np.tile(rec_x, (gx.size, 1))
     pts[:, ix], pts[:, iy] = gx.ravel(), gy.ravel()
     mean, sd = model.predict(pts)
-    (xlo, xhi), (ylo, yhi) = spec.ranges[names[ix]], spec.ranges[names[iy]]
     shape = (SURFACE_POINTS, SURFACE_POINTS)
     return Surface(
         x=names[ix],
         y=names[iy],
-        xs=[float(xlo + g * (xhi - xlo)) for g in grid],
-        ys=[float(ylo + g * (yhi - ylo)) for g in grid],
+        xs=[float(v) for v in xs],
+        ys=[float(v) for v in ys],
         mean=mean.reshape(shape).tolist(),
         sd=sd.reshape(shape).tolist(),
     )
@@ -453,7 +467,7 @@ def optimize_run(protocol: Protocol, box: str, *, session_seed: int, trials: Seq
         rec_x, mean, sd, interval = engine.recommend(model, x, seed=seed)
         point = _from_unit(spec, rec_x)
         bounds = {
-            name: (lo + float(a) * (hi - lo), lo + float(b) * (hi - lo))
+            name: (_value(lo, hi, float(a)), _value(lo, hi, float(b)))
             for (name, (lo, hi)), (a, b) in zip(spec.ranges.items(), interval)
         }
         recommended = Recommendation(point=point, predicted=mean, predicted_sd=sd, interval=bounds)

@@ -189,9 +189,10 @@ _OPT_TITLE = "Each subject's best constant mass set: Bayesian optimization of (m
 _OPT_DESCRIPTION = (
     "Per box size (large, medium, small, in random order), 20 trials search m1 in 0.4-2.4 kg and m2 in "
     "0.01-0.09 kg: 5 space-filling settings, then each next setting where a Gaussian-process model of the "
-    "subject's maneuverability rating expects the most improvement. After each trial: maneuverability on "
-    "the 5-point scale. Then a blinded confirmation block: 3 trials of the recommended setting and 3 of "
-    "the chapter's best fixed set (m1, m2) = (1.0, 0.03) kg, in random order. 3 × 26 = 78 trials."
+    "subject's objective expects the most improvement. The objective weighs equally the maneuverability "
+    "rating (5-point, asked after each trial), the trial's peak load force and its peak acceleration. "
+    "Then a blinded confirmation block: 3 trials of the recommended setting and 3 of the chapter's best "
+    "fixed set (m1, m2) = (1.0, 0.03) kg, in random order. 3 × 26 = 78 trials."
 )
 
 
@@ -226,7 +227,9 @@ def rahman2011_optimize(seed: int = 0) -> Protocol:
                 "m2_kg": [0.01, 0.09],
                 "budget": 20,
                 "initial": 5,
-                "objective": {"maneuverability": 1.0},
+                # the rating alone tops out over the chapter's best region (Table 2: +2.00, SD 0
+                # at two sets), so the two peak costs the chapter's control law lowers order it
+                "objective": {"maneuverability": 1.0, "peak_load_force": 1.0, "peak_acceleration": 1.0},
                 "confirmation": {"repetitions": 3},
             },
             "order": {"method": "random", "seed": seed},

@@ -127,8 +127,12 @@ def _search(p, session_seed, n):
     return trials, stimuli
 
 
+#: The search tests' objective: the synthetic rating alone (its trials have no metrics).
+RATING_ONLY = {"maneuverability": 1.0}
+
+
 def test_the_search_is_a_function_of_its_trials_and_seed():
-    p = get_preset("rahman2011-optimize")
+    p = Protocol.model_validate(_data(objective=RATING_ONLY))
     trials, stimuli = _search(p, 7, 8)
     # a replay of any prefix proposes what was proposed then
     for k in (0, 3, 7):
@@ -145,7 +149,7 @@ def test_the_search_is_a_function_of_its_trials_and_seed():
 
 
 def test_a_spent_budget_recommends_near_the_peak_and_confirms_it():
-    p = Protocol.model_validate(_data(budget=16))
+    p = Protocol.model_validate(_data(budget=16, objective=RATING_ONLY))
     trials, _ = _search(p, 3, 16)
     run = optimize_run(p, "medium", session_seed=3, trials=trials)
     assert run.finished and run.next is None

@@ -7,7 +7,7 @@ import re
 
 import pytest
 
-from app.protocols import OptimizeTrial, Protocol, confirm_stimulus, get_preset, optimize_run
+from app.protocols import OptimizeTrial, Protocol, confirm_stimulus, get_preset, objective_value, optimize_run
 from app.responses import adaptive, optimize
 from app.responses import service as answers
 from app.sessions import service as sessions
@@ -138,7 +138,9 @@ def test_a_faulted_trial_is_not_counted_and_a_rerun_replaces_its_predecessor(api
     with database.unit_of_work(write=False) as db:
         replayed = optimize.box_run(db, protocol, sessions.get_session(db, session["id"]), box)
     assert len(replayed.observations) == 3
-    assert replayed.observations[-1][1] == pytest.approx(0.0)  # rating -2 → objective 0
+    # the objective of the rating -2 and the re-run's own metrics, not of the replaced +2
+    redone = objective_value(protocol.optimize, [{"kind": "maneuverability", "value": -2}], done[-1][0]["metrics"])
+    assert replayed.observations[-1][1] == pytest.approx(redone)
     assert replayed.next == _expected_next(protocol, session, box, done).next
     _, trial = current(api, session["id"])
     assert run(api, trial["id"])["stimulus"] == replayed.next.to_dict()
