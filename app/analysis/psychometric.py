@@ -629,7 +629,7 @@ def _fit_many(spec: _Spec, k: np.ndarray, ci: float = 0.95, intervals: bool = Tr
     # level cannot resolve a slope (the JND then falls far below the gap between the
     # levels around the PSE, as in a fit that ends on a flat ridge).
     F = _core(spec, theta)[0]
-    on_rise = (F > _RISE[0]) & (F < _RISE[1])
+    on_rise = (_RISE[0] < F) & (_RISE[1] > F)
     unresolved = np.array([np.unique(spec.u[row]).size <= 1 for row in on_rise])
     status[(near_lo[:, 1] | step_like | unresolved) & ~outside] = 2
     lost = near_lo[:, 0] | near_hi[:, 0] | (near_lo[:, 1] & outside)

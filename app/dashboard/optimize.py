@@ -9,7 +9,7 @@ from markupsafe import Markup
 from sqlalchemy.orm import Session
 
 from app.dashboard.surface_svg import UNITS, surface_map
-from app.protocols import Protocol, Recommendation
+from app.protocols import Protocol, Recommendation, ordered_point
 from app.responses import optimize
 from app.sessions.models import ExperimentSession, Trial
 
@@ -124,7 +124,9 @@ def trial_setting_text(protocol: Protocol, trial: Trial) -> str:
         if c.get("optimize") == "best":
             return f"Confirmation (blinded) · {c['size']} box: the recommended setting, set when the trial runs"
         return f"Confirmation (blinded) · {c['size']} box: the fixed set {c['mass_name']}"
-    point = " · ".join(f"{name} = {value:.4g} {UNITS.get(name, '')}".strip() for name, value in s["point"].items())
+    point = " · ".join(
+        f"{name} = {value:.4g} {UNITS.get(name, '')}".strip() for name, value in ordered_point(s["point"]).items()
+    )
     if not point:  # the fixed arm: its mass set
         m = s["masses"]
         point = (

@@ -85,6 +85,7 @@ from app.protocols.optimize import (
     objective_terms,
     objective_value,
     optimize_run,
+    ordered_point,
 )
 from app.protocols.presets import CHAPTER_BOXES, CHAPTER_REFERENCES_KG, PRESETS, Preset, get_preset
 from app.protocols.schedule import (
@@ -221,6 +222,7 @@ __all__ = [
     "Surface",
     "OptimizeRun",
     "derive_optimize_seed",
+    "ordered_point",
     "objective_terms",
     "objective_value",
     "optimize_run",

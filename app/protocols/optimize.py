@@ -21,7 +21,7 @@ import numpy as np
 from app.procedures import optimize as engine
 from app.protocols.errors import ProtocolError
 from app.protocols.schedule import _hash_seed
-from app.protocols.schema import OptimizeSpec, Protocol
+from app.protocols.schema import OPTIMIZE_PARAMETERS, OptimizeSpec, Protocol
 
 __all__ = [
     "LOAD_FORCE_SCALE_N",
@@ -33,6 +33,7 @@ __all__ = [
     "Surface",
     "OptimizeRun",
     "derive_optimize_seed",
+    "ordered_point",
     "objective_terms",
     "objective_value",
     "optimize_run",
@@ -46,6 +47,28 @@ LOAD_FORCE_SCALE_N = 1.0
 ACCELERATION_SCALE_M_S2 = 1.0
 #: Grid points per axis of :class:`Surface`.
 SURFACE_POINTS = 21
+
+
+_PARAMETER_ORDER = {name: i for i, (name, *_rest) in enumerate(OPTIMIZE_PARAMETERS)}
+
+
+def ordered_point(point: Mapping[str, float]) -> dict[str, float]:
+    """A point's parameters in the protocol's order (m1, m2, amplitude, rate, floor).
+
+    A stored stimulus may come back with its keys in another order (PostgreSQL's JSONB
+    keeps an object's keys sorted by length), so whatever shows or lists a point orders it.
+
+    Parameters
+    ----------
+    point : mapping of str to float
+        Parameter name to value.
+
+    Returns
+    -------
+    dict of str to float
+        The same values, in :data:`OPTIMIZE_PARAMETERS` order.
+    """
+    return {k: float(point[k]) for k in sorted(point, key=lambda k: _PARAMETER_ORDER.get(k, len(_PARAMETER_ORDER)))}
 
 
 def derive_optimize_seed(session_seed: int, box: str) -> int:
@@ -174,7 +197,7 @@ class OptimizeStimulus:
             proposal=None if data["proposal"] is None else int(data["proposal"]),
             arm=data["arm"],
             law=str(data["law"]),
-            point={k: float(v) for k, v in data["point"].items()},
+            point=ordered_point(data["point"]),
             masses=dict(data["masses"]),
             predicted=None if data.get("predicted") is None else float(data["predicted"]),
             predicted_sd=None if data.get("predicted_sd") is None else float(data["predicted_sd"]),

@@ -31,7 +31,7 @@ from app.errors import Invalid
 from app.experiments.models import Experiment
 from app.exports import repository as repo
 from app.exports.optimize import BoxSearch, is_optimize, rendered_condition
-from app.protocols import CRITERION_LABELS, Protocol
+from app.protocols import CRITERION_LABELS, Protocol, ordered_point
 from app.reports.service import MEASURE_TITLES, MOTION_MEASURES, Analysis, analyze, fidelity_section
 from app.sessions.rig import SIGNAL_NAMES, decode_signals
 from app.web.formatting import FILTERS, kg, significant
@@ -577,7 +577,7 @@ PARAMETER_LABELS = {
 
 
 def _point_text(point: dict[str, float]) -> str:
-    return ", ".join(f"{name} = {value:.3g}" for name, value in point.items()) or "–"
+    return ", ".join(f"{name} = {value:.3g}" for name, value in ordered_point(point).items()) or "–"
 
 
 def _fig_surface(search: BoxSearch) -> str | None:
