@@ -5,7 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from sqlalchemy import BigInteger, Boolean, CheckConstraint, ForeignKey, String, Text
+from sqlalchemy import BigInteger, Boolean, CheckConstraint, Float, ForeignKey, String, Text
 from sqlalchemy.orm import Mapped, mapped_column
 
 from app.db import Base, JSONType, UTCDateTime, utcnow
@@ -29,6 +29,8 @@ class PowerRun(Base):
     studies: Mapped[int]
     alpha: Mapped[float]
     seed: Mapped[int] = mapped_column(BigInteger)
+    #: an assumed relative PSE change per mass set (adaptive protocols; 0: the cohort's model)
+    pse_shift: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
     studies_done: Mapped[int] = mapped_column(default=0)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
     result: Mapped[dict[str, Any] | None] = mapped_column(JSONType)

@@ -35,6 +35,7 @@ def _context(db: DbSession, grant: Grant, *, values: dict | None = None, errors:
         "studies": str(view.studies if view else 1000),
         "alpha": str(view.alpha if view else 0.05),
         "seed": str(view.seed) if view else "",
+        "pse_shift": f"{100 * view.pse_shift:g}" if view else "0",
     }
     return {
         "experiment": experiment,
@@ -43,6 +44,7 @@ def _context(db: DbSession, grant: Grant, *, values: dict | None = None, errors:
         "figures": power_curves(result) if result else [],
         "can_run": grant.can_run,
         "is_draft": experiment.status == "draft",
+        "adaptive": experiments.parsed_protocol(experiment).instruments.adaptive_method is not None,
         "polling": view is not None and view.status == "running",
         "values": values or defaults,
         "errors": errors or {},
@@ -62,6 +64,13 @@ def _sizes(text: str) -> list[int]:
         raise Invalid("subjects", "must be whole numbers separated by commas, e.g. 6, 10, 20, 30") from None
 
 
+def _percent(field: str, text: str) -> float:
+    try:
+        return float(text.strip().rstrip("%").strip()) / 100.0
+    except ValueError:
+        raise Invalid(field, "must be a percentage, e.g. 5 or -3") from None
+
+
 @router.post("/experiments/{experiment_id}/power")
 def start_power(
     request: Request,
@@ -72,15 +81,18 @@ def start_power(
     studies: Annotated[str, Form(max_length=20)] = "",
     alpha: Annotated[str, Form(max_length=20)] = "",
     seed: Annotated[str, Form(max_length=30)] = "",
+    pse_shift: Annotated[str, Form(max_length=20)] = "",
 ) -> Response:
     """Start the analysis from the form; errors beside their fields."""
-    values = {"subjects": subjects, "studies": studies, "alpha": alpha, "seed": seed}
+    values = {"subjects": subjects, "studies": studies, "alpha": alpha, "seed": seed, "pse_shift": pse_shift}
     try:
         jobs = jobs_of(request.app)
         body = {"subjects": _sizes(subjects), "studies": blank_to_none(studies), "alpha": blank_to_none(alpha)}
         body = {k: v for k, v in body.items() if v is not None}
         if blank_to_none(seed) is not None:
             body["seed"] = seed.strip()
+        if blank_to_none(pse_shift) is not None:
+            body["pse_shift"] = _percent("pse_shift", pse_shift)
         run = service.start_run(db, grant.experiment_id, PowerCreate.model_validate(body), actor=principal.actor)
     except (ValidationError, AppError) as exc:
         if isinstance(exc, AppError) and exc.status_code not in (409, 422):

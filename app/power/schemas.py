@@ -24,6 +24,8 @@ class PowerCreate(BaseModel):
     alpha: float = Field(default=0.05, gt=0, lt=1)
     #: default: the experiment seed (the protocol's ``order.seed``)
     seed: int | None = Field(default=None, ge=0, lt=2**63)
+    #: adaptive protocols: the assumed effect, each mass set's PSE (1 + pse_shift) times the last's
+    pse_shift: float = Field(default=0.0, gt=-1, le=10, allow_inf_nan=False)
 
     @field_validator("subjects")
     @classmethod
@@ -47,6 +49,7 @@ class PowerRunPublic(BaseModel):
     studies: int
     alpha: float
     seed: int
+    pse_shift: float
     studies_done: int
     seconds_left: float | None
     started_at: dt.datetime

@@ -68,6 +68,7 @@ def public(run: PowerRun) -> PowerRunPublic:
         studies=run.studies,
         alpha=run.alpha,
         seed=run.seed,
+        pse_shift=run.pse_shift,
         studies_done=run.studies_done,
         seconds_left=seconds_left(run),
         started_at=run.started_at,
@@ -120,6 +121,7 @@ def start_run(db: Session, experiment_id: int, data: PowerCreate, *, actor: str)
         studies=data.studies,
         alpha=data.alpha,
         seed=seed,
+        pse_shift=data.pse_shift,
         requested_by=actor,
     )
     db.add(run)
@@ -200,6 +202,7 @@ def run_job(
             return "missing"
         protocol = parsed_protocol(get_experiment(db, run.experiment_id))
         sizes, studies, seed, alpha = list(run.subjects), run.studies, run.seed, run.alpha
+        pse_shift = run.pse_shift
     state = {"last": 0.0, "cancel": False}
 
     def progress(done: int, total: int) -> None:
@@ -212,7 +215,7 @@ def run_job(
         return state["cancel"] or stopping()
 
     try:
-        simulator = ProtocolSimulator(protocol)
+        simulator = ProtocolSimulator(protocol, pse_shift=pse_shift)
         if workers == 0 and not scheduler:
             result = run_power(
                 simulator, sizes=sizes, studies=studies, seed=seed, alpha=alpha, progress=progress, cancelled=cancelled

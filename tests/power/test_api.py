@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 
 import pytest
@@ -128,3 +129,28 @@ def test_the_staircase_presets_pse_and_jnd_tests_are_in_the_result_and_on_the_pa
     page = api.get(f"/experiments/{eid}/power").text
     assert "PSE (kg): m1_kg × size (repeated measures) — m1_kg" in page
     assert "JND (kg): power against the number of subjects" in page  # its chart
+
+
+def test_the_power_page_plans_an_assumed_pse_change_of_an_adaptive_protocol(api):
+    r = api.post("/api/v1/experiments", json={"name": "jnd shift", "preset": "weight-jnd-staircase"})
+    eid = r.json()["id"]
+    login = api.post("/login", data={"username": "alice", "password": "correct horse battery"}, follow_redirects=False)
+    assert login.status_code == 303
+    page = api.get(f"/experiments/{eid}/power").text
+    assert 'id="power-pse-shift"' in page
+    csrf = re.search(r'name="csrf_token" value="([^"]+)"', page).group(1)
+    form = {"csrf_token": csrf, "subjects": "3", "studies": "2", "alpha": "0.05", "seed": "4"}
+    bad = api.post(f"/experiments/{eid}/power", data={**form, "pse_shift": "-150"})
+    assert bad.status_code == 422 and 'id="error-pse_shift"' in bad.text
+    assert api.post(f"/experiments/{eid}/power", data={**form, "pse_shift": "lots"}).status_code == 422
+    ok = api.post(f"/experiments/{eid}/power", data={**form, "pse_shift": "5"}, follow_redirects=False)
+    assert ok.status_code == 303, ok.text
+    body = _wait(api, f"/api/v1/experiments/{eid}/power", {"complete", "failed"})
+    assert body["status"] == "complete", body["error"]
+    assert body["pse_shift"] == pytest.approx(0.05) and body["result"]["pse_shift"] == pytest.approx(0.05)
+    assert 'value="5"' in api.get(f"/experiments/{eid}/power").text  # the form offers it again
+    # an experiment without an adaptive procedure has no PSE to shift
+    other = api.post("/api/v1/experiments", json={"name": "exp1 plan", "preset": "rahman2011-exp1"}).json()["id"]
+    assert 'id="power-pse-shift"' not in api.get(f"/experiments/{other}/power").text
+    r = api.post(f"/api/v1/experiments/{other}/power", json={"pse_shift": -1})
+    assert r.status_code == 422 and "pse_shift" in r.text
