@@ -79,7 +79,9 @@ def test_re_running_the_trial_that_finished_a_staircase_reopens_its_skipped_slot
     # The audit trail names both moves of the skipped slots.
     with database.unit_of_work(write=False) as db:
         moves = db.execute(
-            select(AuditEvent.action, AuditEvent.after).where(AuditEvent.action.in_(("trial.skip", "trial.unskip")))
+            select(AuditEvent.action, AuditEvent.after)
+            .where(AuditEvent.action.in_(("trial.skip", "trial.unskip")))
+            .order_by(AuditEvent.id)
         ).all()
     assert [(action, after["slots"]) for action, after in moves] == [("trial.skip", [4, 5]), ("trial.unskip", [4, 5])]
 
