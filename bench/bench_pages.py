@@ -37,9 +37,9 @@ def _study(database, n_subjects: int) -> tuple[int, list[int], int, int]:
     from app.subjects.schemas import Consent, SubjectCreate
 
     with database.unit_of_work() as db:
-        accounts.create_user(db, "bench", PASSWORD, "experimenter", actor="bench")
+        user = accounts.create_user(db, "bench", PASSWORD, "experimenter", actor="bench")
         experiment = experiments.create_experiment(
-            db, ExperimentCreate(name="Bench study", preset="rahman2011-exp1"), actor="bench"
+            db, ExperimentCreate(name="Bench study", preset="rahman2011-exp1"), actor="bench", owner_id=user.id
         )
         experiment_id = experiment.id
     session_ids = []
