@@ -255,6 +255,38 @@ def _figure(value, digits: int) -> str:
     return "–" if value is None else f"{value:.{digits}f}"
 
 
+def cmd_calibrate_force(args: argparse.Namespace) -> int:
+    import json
+
+    from app.sessions import calibration
+    from app.sessions.rig import RigConfig
+    from app.sessions.schemas import ForceCalibrationPublic
+
+    database = _database()
+    config = RigConfig.from_settings(get_settings())
+    with database.unit_of_work(write=False) as db:
+        experiment = _experiment(db, args.experiment)
+        session_id = calibration.session_of(db, experiment.id, args.subject)
+        setup = calibration.prepare(db, session_id, config)
+        limit = calibration.force_gain_limit(db, experiment.id)
+    print(
+        f"reading the force sensor with {args.reference_mass_kg:g} kg on the handle; "
+        "lift the weight off when asked ...",
+        file=sys.stderr,
+    )
+    result = calibration.measure(setup, args.reference_mass_kg)  # the rig works outside any transaction
+    with database.unit_of_work(write=True) as db:
+        stored = ForceCalibrationPublic.model_validate(calibration.record(db, setup, result, actor="cli"))
+    if args.json:
+        json.dump(stored.model_dump(mode="json"), sys.stdout, indent=2)
+        print()
+        return 0
+    error = abs(stored.gain - 1.0)
+    verdict = "ok" if error <= limit else f"off by {error * 100:.0f} % (limit {limit * 100:g} %): trials flagged"
+    print(f"{experiment.name}, {args.subject}: force gain {stored.gain:.3f} ({stored.rig_mode} rig): {verdict}")
+    return 0
+
+
 def cmd_fidelity(args: argparse.Namespace) -> int:
     import json
 
@@ -697,6 +729,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", action="store_true", help="print the records and counts as JSON")
     p.set_defaults(func=cmd_fidelity)
+
+    p = sub.add_parser(
+        "calibrate-force",
+        help="a session's force calibration with a reference weight on the handle (stored, audited; docs/rig.md)",
+    )
+    p.add_argument("experiment", help="id or name")
+    p.add_argument("subject", help="the session's subject code")
+    p.add_argument("--reference-mass-kg", type=float, required=True, help="mass of the reference weight, kg")
+    p.add_argument("--json", action="store_true", help="print the stored calibration as JSON")
+    p.set_defaults(func=cmd_calibrate_force)
 
     p = sub.add_parser("export", help="export an experiment's data (streamed)")
     p.add_argument("experiment", help="id or name")

@@ -7,7 +7,7 @@ from app.experiments.models import Experiment, ExperimentMember  # noqa: F401
 from app.exports.models import ImportStaging  # noqa: F401
 from app.power.models import PowerRun  # noqa: F401
 from app.responses.models import Response  # noqa: F401
-from app.sessions.models import ExperimentSession, Trial  # noqa: F401
+from app.sessions.models import ExperimentSession, ForceCalibration, Trial  # noqa: F401
 from app.subjects.models import Subject  # noqa: F401
 from app.tablet.models import PairingToken, TabletDevice  # noqa: F401
 

@@ -67,6 +67,10 @@ class FidelityThresholds:
         Largest RMS of commanded − measured velocity over the trial, m/s.
     late_samples : int, default 20
         Most late or missed samples in a trial.
+    force_gain_rel : float, default 0.10
+        Largest error of the force sensor's gain, |gain − 1|, from the force calibration
+        with a reference weight (`sim_backend.force_calibration`; a trial's own signals
+        cannot show it): the subject feels m1 / gain, so 10 % is one JND.
     """
 
     m1_rel: float = 0.10
@@ -74,6 +78,7 @@ class FidelityThresholds:
     latency_ms: float = 20.0
     tracking_rms: float = 0.01
     late_samples: int = 20
+    force_gain_rel: float = 0.10
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> FidelityThresholds:

@@ -45,6 +45,11 @@ class Rig(Protocol):
       simulated servo has it; a real rig's velocity is estimated from the encoder).
     - ``stats() -> dict``: link counters (dropped, late, ...) for the trial record.
     - ``provenance() -> dict``: calibration and rig facts for the trial record.
+    - ``hold_still(reference_mass_kg) -> float``: between trials, command zero velocity
+      and return one static force reading, N (the force calibration,
+      `sim_backend.force_calibration`). ``reference_mass_kg`` says what is on the
+      sensor: the reference weight of that mass, or nothing (None). A real rig reads
+      whatever is physically there; a simulated one puts that weight on its sensor.
 
     Parameters
     ----------

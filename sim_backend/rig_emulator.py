@@ -5,6 +5,9 @@ inverse of the rig profile's calibration, so a host drives it exactly as it woul
 real bridge. Faults can be injected (dropped, duplicated, delayed datagrams, a stall, a
 servo alarm) to test the host's accounting, and rendering faults (a transport delay in
 front of the servo, a mis-scaled force sensor) to test the stimulus-fidelity check.
+A COMMAND(REFERENCE) carries the mass of a reference weight the host says is on the
+sensor (in a lab it is physically there): the emulator's sensor then reads
+``force_scale · m · g`` (plus its offset and noise), for the force calibration.
 
     python -m sim_backend.rig_emulator --port 5005 [--subject-seed 3] [--box medium] [--law JSON]
         [--drop-every K] [--duplicate-every K] [--delay-every K --delay-ms D]
@@ -32,15 +35,18 @@ from typing import Any
 
 import numpy as np
 
+from .force_calibration import STANDARD_GRAVITY
 from .params import AssistParams, law_from_dict
 from .rig_calibration import Calibration, RigProfile
 from .simulated_rig import SimulatedRig
 from .wire import (
+    CMD_REFERENCE,
     CMD_START,
     CMD_STOP,
     CMD_TARE,
     ST_CLAMPED,
     ST_CMD_GAP,
+    ST_REFERENCE,
     ST_RUNNING,
     ST_SERVO_FAULT,
     ST_TARE,
@@ -224,6 +230,11 @@ class RigEmulator:
             rig.stop()
             self.running = False
             f, x = 0.0, rig.plant.x
+        elif c.flags & CMD_REFERENCE and not self.running:
+            # the physical world of a force calibration: the host says what it put on
+            # the sensor; the sensor reads force_scale times its weight (+ offset, noise)
+            f, x = max(0.0, float(c.command_volts)) * STANDARD_GRAVITY, rig.plant.x
+            status |= ST_REFERENCE
         elif c.flags & CMD_TARE or not self.running:
             f, x = 0.0, rig.plant.x
             status |= ST_TARE if c.flags & CMD_TARE else 0

@@ -11,6 +11,7 @@ from typing import Any
 
 from . import kernel
 from .controller import ServoPlant
+from .force_calibration import STANDARD_GRAVITY
 from .params import AssistParams, MassLaw, law_from_dict
 from .simulate import law_vector
 from .sources import ForceTrace
@@ -194,6 +195,24 @@ class SimulatedRig:
         None
         """
         self.running = False
+
+    def hold_still(self, reference_mass_kg: float | None = None) -> float:
+        """A static force reading between trials: the reference weight's, or nothing.
+
+        The simulated sensor reads true: the weight ``m·g`` with no offset or noise.
+
+        Parameters
+        ----------
+        reference_mass_kg : float or None
+            The weight on the sensor, kg (None: nothing on it).
+
+        Returns
+        -------
+        float
+            The force, N.
+        """
+        self.running = False
+        return 0.0 if reference_mass_kg is None else float(reference_mass_kg) * STANDARD_GRAVITY
 
     def close(self) -> None:
         """Nothing to close.

@@ -22,6 +22,7 @@ import numpy as np
 from .rig import RigLost, SampleTimeout
 from .rig_calibration import Calibration, RigProfile
 from .wire import (
+    CMD_REFERENCE,
     CMD_START,
     CMD_STOP,
     CMD_TARE,
@@ -234,6 +235,7 @@ class UdpRig:
             except OSError:
                 pass
         self._sock = s
+        self._last_rx_ns = time.perf_counter_ns()  # the link's silence counts from here
 
     def start_trial(self, trial_info: Mapping[str, Any] | None = None) -> None:
         """Tare the force sensor at rest, then start the trial and fetch sample 0.
@@ -333,6 +335,34 @@ class UdpRig:
                 pass
         self._current = None
         self._expect = None
+
+    def hold_still(self, reference_mass_kg: float | None = None) -> float:
+        """A static force reading between trials (the force calibration), calibrated, N.
+
+        Sends COMMAND(REFERENCE) carrying the reference mass in ``command_volts``, or
+        COMMAND(TARE) with nothing on; the rig holds still and answers with its sensor's
+        reading. The reading is calibrated with the profile's gain and offset (the
+        calibration's tare, taken the same way, cancels the offset).
+
+        Parameters
+        ----------
+        reference_mass_kg : float or None
+            The weight on the sensor, kg (None: nothing on it).
+
+        Returns
+        -------
+        float
+            The force, N.
+        """
+        if self._sock is None:
+            self.open()
+        flags, value = (CMD_TARE, 0.0) if reference_mass_kg is None else (CMD_REFERENCE, float(reference_mass_kg))
+        for _ in range(5):  # a static reading is idempotent: resend if its answer is lost
+            self._send(value, flags)
+            s = self._await(self._setup_wait_ns)
+            if s is not None:
+                return self.calibration.force_n(s.force_volts)
+        raise RigLost("hold still: the rig did not answer the static reading")
 
     def close(self) -> None:
         """Close the socket.

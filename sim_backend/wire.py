@@ -7,6 +7,11 @@ All fields little-endian, no padding (the byte tables are in docs/rig.md)::
                     | status u16 | reserved u16
     COMMAND (28 B)  header(kind=2) | command_volts f64 | flags u16 | reserved u16
 
+A COMMAND with ``CMD_REFERENCE`` is a static reading for the force calibration: the rig
+holds still and answers with its sensor's reading; ``command_volts`` then carries the
+reference mass in kg, which a real bridge ignores (the weight is on the handle) and the
+emulator uses to put the weight on its simulated sensor.
+
 The host sends one COMMAND a step; the bridge answers each with one SAMPLE whose
 ``ack_seq`` is that command's ``seq``. ``seq`` counts each sender's datagrams (wrapping
 at 2**32), ``t_ns`` is the sender's monotonic clock. The values are raw (volts, counts);
@@ -29,12 +34,14 @@ __all__ = [
     "CMD_TARE",
     "CMD_START",
     "CMD_STOP",
+    "CMD_REFERENCE",
     "ST_RUNNING",
     "ST_SERVO_FAULT",
     "ST_ESTOP",
     "ST_CMD_GAP",
     "ST_CLAMPED",
     "ST_TARE",
+    "ST_REFERENCE",
     "Sample",
     "Command",
     "pack_sample",
@@ -57,6 +64,10 @@ assert SAMPLE_STRUCT.size == 36 and COMMAND_STRUCT.size == 28
 CMD_TARE = 0x0001  # hold still, answer with a sample at rest (plant frozen, no push)
 CMD_START = 0x0002  # begin a trial: plant at rest at zero, subject clock t = 0; answer sample 0
 CMD_STOP = 0x0004  # zero velocity, end the trial; command_volts is ignored (0 V)
+# hold still (zero velocity), answer with a static sample: the force calibration's reading
+# with the reference weight on the handle; command_volts carries its mass in kg (only an
+# emulator reads it: on a real rig the weight is physically there)
+CMD_REFERENCE = 0x0008
 
 # SAMPLE status flags (rig -> host)
 ST_RUNNING = 0x0001  # a trial is running (between START and STOP)
@@ -65,6 +76,7 @@ ST_ESTOP = 0x0004  # the emergency stop is pressed
 ST_CMD_GAP = 0x0008  # the rig saw a gap in command seq since its previous sample
 ST_CLAMPED = 0x0010  # the rig clamped the command at its own limit
 ST_TARE = 0x0020  # a tare sample (answer to CMD_TARE)
+ST_REFERENCE = 0x0040  # a static sample with the reference weight on (answer to CMD_REFERENCE)
 
 #: Sequence numbers wrap at 2**32.
 SEQ_MOD = 1 << 32

@@ -23,7 +23,7 @@ from app.responses.service import answer_dict
 from app.sessions import live
 from app.sessions import repository as repo
 from app.sessions import service as sessions
-from app.sessions.models import ExperimentSession, Trial
+from app.sessions.models import ExperimentSession, ForceCalibration, Trial
 from app.subjects import service as subjects
 from app.tablet import service as tablet_service
 from app.web.formatting import kg, scale_value, weight
@@ -154,7 +154,23 @@ class RunnerView:
     rerunnable_complete: Trial | None = None
     # An optimize session's searches, one per box size (empty for any other protocol).
     optimize: list[optimize_view.OptimizeBox] = field(default_factory=list)
+    # The session's latest force calibration (None: not calibrated) and the protocol's
+    # limit on |gain − 1|.
+    force_calibration: ForceCalibration | None = None
+    force_gain_limit: float = 0.10
     now: dt.datetime = field(default_factory=utcnow)
+
+    @property
+    def force_gain_error(self) -> float | None:
+        """|gain − 1| of the latest force calibration (None without one)."""
+        c = self.force_calibration
+        return None if c is None else abs(c.gain - 1.0)
+
+    @property
+    def force_gain_off(self) -> bool:
+        """The latest force calibration's gain is off by more than the protocol allows."""
+        error = self.force_gain_error
+        return error is not None and error > self.force_gain_limit
 
     @property
     def percent(self) -> int:
@@ -319,4 +335,6 @@ def runner_view(
         rig_live=trial is not None and trial.state == "running" and live.is_live(data_dir, trial.id),
         rerunnable_complete=sessions.rerunnable_complete(db, session),
         optimize=optimize_view.optimize_boxes(db, protocol, session, attempts, trial) if protocol.optimize else [],
+        force_calibration=next(reversed(repo.force_calibrations(db, session.id)), None),
+        force_gain_limit=protocol.fidelity.force_gain_rel,
     )

@@ -61,6 +61,8 @@ FIDELITY_DESCRIPTIONS = {
     "fidelity_latency_ms": "stimulus fidelity: delay from commanded to measured velocity",
     "fidelity_tracking_rms": "stimulus fidelity: RMS of commanded minus measured velocity",
     "fidelity_late_samples": "stimulus fidelity: missed or late samples (the loop's own counts)",
+    "fidelity_force_gain": "stimulus fidelity: the force sensor's gain (sensed / true) from the session's force calibration",
+    "fidelity_calibration_missing": "stimulus fidelity: 1 if the session has no force calibration (the gain is unchecked)",
     "fidelity_flagged": "stimulus fidelity: 1 if a figure passed the protocol's threshold, else 0",
 }
 SIGNAL_UNITS = {
@@ -656,6 +658,9 @@ def bids_columns(protocol: Protocol) -> dict[str, dict[str, Any]]:
         if m == "fidelity_flagged":
             del cols[m]["Units"]
             cols[m]["Levels"] = {"1": "flagged by the stimulus-fidelity check", "0": "within the thresholds"}
+        if m == "fidelity_calibration_missing":
+            del cols[m]["Units"]
+            cols[m]["Levels"] = {"1": "no force calibration in the session", "0": "calibrated"}
     cols["fidelity_reasons"] = {"Description": "stimulus fidelity: why the trial was flagged (n/a when it was not)"}
     return cols
 

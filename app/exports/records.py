@@ -72,10 +72,12 @@ FIDELITY_UNITS = {
     "fidelity_latency_ms": "ms",
     "fidelity_tracking_rms": "m/s",
     "fidelity_late_samples": "samples",
+    "fidelity_force_gain": "1",
+    "fidelity_calibration_missing": "bool",
     "fidelity_flagged": "bool",
 }
 FIDELITY_MEASURES = tuple(FIDELITY_UNITS)
-INTEGER_FIDELITY = ("fidelity_late_samples", "fidelity_flagged")
+INTEGER_FIDELITY = ("fidelity_late_samples", "fidelity_calibration_missing", "fidelity_flagged")
 
 #: Optimize protocols, per trial: a search trial's proposal index (``criterion`` = the
 #: phase, ``search``), a confirmation trial's arm (1 recommended, 0 fixed; ``criterion`` =

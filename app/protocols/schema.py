@@ -328,6 +328,13 @@ class FidelityLimits(BaseModel):
         description="RMS of commanded − measured velocity above this, m/s",
     )
     late_samples: int = Field(default=20, ge=0, le=1_000_000, description="late or missed samples above this")
+    force_gain_rel: float = Field(
+        default=0.10,
+        gt=0,
+        le=10,
+        allow_inf_nan=False,
+        description="|force gain − 1| of the session's force calibration above this, 1",
+    )
 
 
 class PerformanceInstrument(BaseModel):

@@ -556,12 +556,16 @@ def _fidelity_context(section: dict[str, Any] | None) -> dict[str, Any] | None:
         "attempts": section["attempts"],
         "checked": section["checked"],
         "unchecked": section["unchecked"],
+        "sessions": section["sessions"],
+        "uncalibrated_sessions": section["uncalibrated_sessions"],
+        "calibrations": [{**c, "gain": f"{c['gain']:.3f}"} for c in section["calibrations"]],
         "limits": {
             "m1": f"{100 * limits['m1_rel']:g} %",
             "friction": f"{100 * limits['friction_rel']:g} %",
             "latency": f"{limits['latency_ms']:g} ms",
             "tracking": f"{1e3 * limits['tracking_rms']:g} mm/s",
             "late": str(limits["late_samples"]),
+            "force_gain": f"{100 * limits['force_gain_rel']:g} %",
         },
         "svg": _fig_fidelity(section, labels),
     }

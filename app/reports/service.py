@@ -494,7 +494,9 @@ def fidelity_section(db: Session, experiment: Experiment, protocol: Protocol, *,
     figures as M and SD over the checked trials, each trial's relative m1 error, an
     exponential law's commanded and apparent decay), ``latencies`` (every checked trial's latency, ms, with the
     condition key and whether it was flagged), ``flagged`` (subject, trial number,
-    attempt, condition key, reasons), the counts, and the protocol's ``thresholds``.
+    attempt, condition key, reasons), the counts, the protocol's ``thresholds``, and the
+    sessions' force calibrations (``calibrations``: each calibrated session's latest;
+    ``uncalibrated_sessions`` of ``sessions``).
     """
     rows = fidelity.experiment_fidelity(db, experiment.id, include_pilots=include_pilots, analysed_only=True)
     if not rows:
@@ -569,7 +571,23 @@ def fidelity_section(db: Session, experiment: Experiment, protocol: Protocol, *,
         if r.flagged
     ]
     checked = sum(1 for r in rows if r.fidelity is not None)
+    calibrations = fidelity.session_calibrations(rows, db, experiment.id)
+    limit = protocol.fidelity.force_gain_rel
     return {
+        # each session's latest force calibration: its gain and whether it is off
+        "calibrations": [
+            {
+                "subject": c.subject_code,
+                "gain": c.calibration.gain,
+                "at": c.calibration.at_text,
+                "reference_mass_kg": c.calibration.reference_mass_kg,
+                "off": abs(c.calibration.gain - 1.0) > limit,
+            }
+            for c in calibrations
+            if c.calibration is not None
+        ],
+        "sessions": len(calibrations),
+        "uncalibrated_sessions": sum(1 for c in calibrations if c.calibration is None),
         "conditions": conditions,
         "latencies": latencies,
         "flagged": flagged,

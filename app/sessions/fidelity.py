@@ -7,10 +7,16 @@ and shapes the record stored in ``trials.fidelity``. A rendered-comparison trial
 lifts) checks both lifts: its figures are the standard lift's (comparable with every
 other trial of the condition), it is flagged if either lift is, and ``lifts`` holds each
 lift's own record.
+
+The force sensor's gain comes from the session's force calibration with a reference
+weight (`app.sessions.calibration`), not from the trial's samples: `with_force_gain`
+adds it to a record (``force_gain``, ``force_calibrated_at``, ``calibration_missing``)
+and flags the trial when it is off by more than the protocol's ``force_gain_rel``.
 """
 
 from __future__ import annotations
 
+import datetime as dt
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -26,7 +32,7 @@ from app.protocols import AdaptiveStimulus, Protocol, rendered_lifts
 from app.sessions import repository as repo
 from app.sessions import rig
 from sim_backend import AssistParams, SimResult
-from sim_backend.fidelity import FidelityThresholds, estimate_fidelity
+from sim_backend.fidelity import NOT_ENOUGH_MOTION, FidelityThresholds, estimate_fidelity
 from sim_backend.params import MassLaw
 
 #: The figures every record has (None where a trial had too little motion to tell).
@@ -40,6 +46,9 @@ FIGURES = (
     "latency_ms",
     "tracking_rms",
     "late_samples",
+    "force_gain",
+    "force_calibrated_at",
+    "calibration_missing",
 )
 #: The samples a result needs: the rig's signal names.
 _ARRAYS = ("t", "force", "xd", "vd", "x", "v", "vc", "m1", "a")
@@ -97,6 +106,68 @@ def combine_lifts(records: list[tuple[str, dict[str, Any]]]) -> dict[str, Any]:
     }
 
 
+#: The start of a reason the force calibration gave (replaced when the gain is applied again).
+FORCE_GAIN_REASON = "force gain "
+
+
+@dataclass(frozen=True)
+class CalibrationSnapshot:
+    """What a trial's record takes from a force calibration."""
+
+    id: int
+    gain: float
+    reference_mass_kg: float
+    at: dt.datetime
+
+    @classmethod
+    def of(cls, calibration: Any) -> CalibrationSnapshot:
+        return cls(
+            int(calibration.id), float(calibration.gain), float(calibration.reference_mass_kg), calibration.created_at
+        )
+
+    @property
+    def at_text(self) -> str:
+        return self.at.astimezone(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+
+
+def calibration_for(calibrations: list[CalibrationSnapshot], when: dt.datetime | None) -> CalibrationSnapshot | None:
+    """The calibration a trial run at ``when`` uses: the latest taken before it, else the
+    session's first (the gain is the sensor's, so it holds for the trials before it too);
+    None for a session without one. ``calibrations`` oldest first."""
+    if not calibrations:
+        return None
+    before = [c for c in calibrations if when is not None and c.at <= when]
+    return before[-1] if before else calibrations[0]
+
+
+def with_force_gain(
+    record: dict[str, Any] | None, calibration: CalibrationSnapshot | None, limit: float
+) -> dict[str, Any] | None:
+    """The record with the force gain of ``calibration`` (None: calibration missing, not
+    flagged for it), flagged when |gain − 1| > ``limit``; a gain applied before is replaced."""
+    if record is None:
+        return None
+    out = dict(record)
+    reasons = [r for r in out.get("reasons") or () if not r.startswith(FORCE_GAIN_REASON)]
+    if calibration is None:
+        out.update(force_gain=None, force_calibrated_at=None, calibration_missing=True)
+    else:
+        gain = calibration.gain
+        out.update(force_gain=gain, force_calibrated_at=calibration.at.isoformat(), calibration_missing=False)
+        if abs(gain - 1.0) > limit:
+            reasons.append(
+                f"{FORCE_GAIN_REASON}{gain:.2f} (calibrated {calibration.at_text} with "
+                f"{calibration.reference_mass_kg:g} kg) is off by {abs(gain - 1.0) * 100:.0f} %, "
+                f"over the limit of {limit * 100:g} %"
+            )
+    out["reasons"] = reasons
+    # every reason flags but the estimator's "not enough motion" (a lift's is prefixed)
+    out["flagged"] = any(not r.endswith(NOT_ENOUGH_MOTION) for r in reasons) or any(
+        bool(lift.get("flagged")) for lift in out.get("lifts") or ()
+    )
+    return out
+
+
 def result_of(signals: Mapping[str, np.ndarray], start: int = 0, stop: int | None = None) -> SimResult:
     """Stored samples (``rig.decode_signals``) back as a result, from ``start`` to ``stop``."""
     return SimResult(**{name: np.asarray(signals[name][start:stop], dtype=np.float64) for name in _ARRAYS})
@@ -108,12 +179,25 @@ def check_stored(
     stimulus: dict[str, Any] | None,
     signals: Mapping[str, np.ndarray],
     provenance: Mapping[str, Any] | None,
+    calibration: CalibrationSnapshot | None = None,
 ) -> dict[str, Any] | None:
     """The record of a stored trial, recomputed from its samples; None without two samples.
 
     A rendered comparison's signal holds its two lifts one after the other; each lift's
-    sample count and loop counts are in ``provenance["lifts"]``.
+    sample count and loop counts are in ``provenance["lifts"]``. ``calibration``: the
+    session's force calibration for the trial (`calibration_for`).
     """
+    record = _check_signals(protocol, condition, stimulus, signals, provenance)
+    return with_force_gain(record, calibration, protocol.fidelity.force_gain_rel)
+
+
+def _check_signals(
+    protocol: Protocol,
+    condition: dict[str, Any],
+    stimulus: dict[str, Any] | None,
+    signals: Mapping[str, np.ndarray],
+    provenance: Mapping[str, Any] | None,
+) -> dict[str, Any] | None:
     if len(signals["t"]) < 2:
         return None
     if stimulus is not None and stimulus.get("comparison") == "rendered":
@@ -142,7 +226,11 @@ def check_stored(
 
 
 def check_outcome(
-    protocol: Protocol, condition: dict[str, Any], stimulus: dict[str, Any] | None, outcome: rig.RunOutcome
+    protocol: Protocol,
+    condition: dict[str, Any],
+    stimulus: dict[str, Any] | None,
+    outcome: rig.RunOutcome,
+    calibration: CalibrationSnapshot | None = None,
 ) -> dict[str, Any] | None:
     """The record of a finished run (`rig.RunOutcome`), before it is stored; None without samples.
 
@@ -151,7 +239,7 @@ def check_outcome(
     if outcome.signals is None:
         return None
     signals = rig.decode_signals(outcome.signals, rig.SIGNALS_ENCODING)
-    return check_stored(protocol, condition, stimulus, signals, outcome.provenance)
+    return check_stored(protocol, condition, stimulus, signals, outcome.provenance, calibration)
 
 
 # --- the service: listing and recomputing an experiment's records --------------------------
@@ -204,6 +292,27 @@ def experiment_fidelity(
         )
         for r in repo.fidelity_rows(db, experiment_id, include_pilots=include_pilots, analysed_only=analysed_only)
     ]
+
+
+@dataclass(frozen=True)
+class SessionCalibration:
+    """A session of the experiment and its latest force calibration (None: not calibrated)."""
+
+    session_id: int
+    subject_code: str
+    calibration: CalibrationSnapshot | None
+
+
+def session_calibrations(rows: list[TrialFidelity], db: Session, experiment_id: int) -> list[SessionCalibration]:
+    """The sessions of ``rows`` (in first-seen order), each with its latest force calibration."""
+    latest: dict[int, CalibrationSnapshot] = {}
+    for c in repo.experiment_force_calibrations(db, experiment_id):
+        latest[c.session_id] = CalibrationSnapshot.of(c)
+    seen: dict[int, SessionCalibration] = {}
+    for row in rows:
+        if row.session_id not in seen:
+            seen[row.session_id] = SessionCalibration(row.session_id, row.subject_code, latest.get(row.session_id))
+    return list(seen.values())
 
 
 @dataclass
@@ -263,20 +372,35 @@ def recompute_fidelity(
         raise Invalid("batch", "must be >= 1")
     with database.unit_of_work(write=False) as db:
         protocol = experiments.protocol_of(db, experiment_id)
+        calibrations: dict[int, list[CalibrationSnapshot]] = {}
+        for c in repo.experiment_force_calibrations(db, experiment_id):
+            calibrations.setdefault(c.session_id, []).append(CalibrationSnapshot.of(c))
     done = Recomputed()
     after_id = 0
     while True:
         with database.unit_of_work(write=False) as db:
             trials = repo.trials_to_check(db, experiment_id, everything=everything, after_id=after_id, limit=batch)
-            work = [(t.id, dict(t.condition), t.stimulus, t.signals, t.signals_encoding, t.provenance) for t in trials]
+            work = [
+                (
+                    t.id,
+                    dict(t.condition),
+                    t.stimulus,
+                    t.signals,
+                    t.signals_encoding,
+                    t.provenance,
+                    calibration_for(calibrations.get(t.session_id, []), t.started_at),
+                )
+                for t in trials
+            ]
         if not work:
             return done
         after_id = work[-1][0]
         records: dict[int, dict[str, Any]] = {}
-        for trial_id, condition, stimulus, blob, encoding, provenance in work:
+        for trial_id, condition, stimulus, blob, encoding, provenance, calibration in work:
             record = None
             if blob is not None and encoding is not None:
-                record = check_stored(protocol, condition, stimulus, rig.decode_signals(blob, encoding), provenance)
+                signals = rig.decode_signals(blob, encoding)
+                record = check_stored(protocol, condition, stimulus, signals, provenance, calibration)
             if record is None:
                 done.without_samples += 1
             else:

@@ -108,3 +108,27 @@ class Trial(Base):
     fidelity: Mapped[dict[str, Any] | None] = mapped_column(JSONType)
 
     session: Mapped[ExperimentSession] = relationship(back_populates="trials", lazy="raise")
+
+
+class ForceCalibration(Base):
+    """A force calibration of the rig with a reference weight, taken during a session.
+
+    The fidelity check of the session's trials reads the latest one taken before each
+    trial (the session's first for trials before it): the gain is the sensor's.
+    """
+
+    __tablename__ = "force_calibrations"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"), index=True)
+    reference_mass_kg: Mapped[float] = mapped_column(Float)
+    # sensed / true force: (loaded_n − tare_n) / (reference_mass_kg · g)
+    gain: Mapped[float] = mapped_column(Float)
+    loaded_n: Mapped[float] = mapped_column(Float)
+    tare_n: Mapped[float] = mapped_column(Float)
+    noise_n: Mapped[float] = mapped_column(Float)
+    loaded_samples: Mapped[int] = mapped_column(Integer)
+    tare_samples: Mapped[int] = mapped_column(Integer)
+    rig_mode: Mapped[str] = mapped_column(String(20))
+    created_by: Mapped[str] = mapped_column(String(120))
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utcnow)

@@ -19,9 +19,9 @@ from app.deps import DbSession, EntityId, make_router, read_transaction
 from app.dryruns.service import check_dry_runnable, dry_run_session
 from app.errors import Invalid, NotFound
 from app.responses import adaptive
-from app.sessions import live, rig, service
+from app.sessions import calibration, live, rig, service
 from app.sessions.runner import runner_of
-from app.sessions.schemas import SessionAbandon, TrialRerun
+from app.sessions.schemas import ForceCalibrationCreate, SessionAbandon, TrialRerun
 from app.web.templating import base_context, render, render_block
 
 router = make_router(include_in_schema=False)
@@ -142,6 +142,29 @@ def abandon(
         raise Invalid("reason", "is required: say why the session is abandoned")
     data = SessionAbandon.model_validate({"reason": reason.strip()})
     service.abandon_session(db, session_id, actor=principal.actor, reason=data.reason)
+    return _live(request, db, session_id)
+
+
+@router.post("/sessions/{session_id}/force-calibration")
+def calibrate_force(
+    request: Request,
+    session_id: EntityId,
+    grant: PageSessionExperimenter,
+    db: DbSession,
+    principal: PageUser,
+    reference_mass_kg: Annotated[str, Form()] = "",
+) -> Response:
+    """Take a force calibration with the reference weight on the handle (docs/rig.md)."""
+    text = reference_mass_kg.strip()
+    try:
+        mass: float | str | None = float(text) if text else None
+    except ValueError:
+        mass = text  # refused by the schema, naming the field
+    data = ForceCalibrationCreate.model_validate({"reference_mass_kg": mass})
+    with read_transaction(request) as read_db:
+        setup = calibration.prepare(read_db, session_id, runner_of(request.app).config)
+    result = calibration.measure(setup, data.reference_mass_kg)  # the rig works outside any transaction
+    calibration.record(db, setup, result, actor=principal.actor)
     return _live(request, db, session_id)
 
 

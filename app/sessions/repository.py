@@ -7,7 +7,7 @@ from typing import Any
 from sqlalchemy import Text, bindparam, cast, delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session, defer, undefer
 
-from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
+from app.sessions.models import METRIC_COLUMNS, ExperimentSession, ForceCalibration, Trial
 from app.subjects.models import Subject
 
 # The statements of every answer, built once: constructing a select() costs more than
@@ -291,6 +291,37 @@ def trials_to_check(db: Session, experiment_id: int, *, everything: bool, after_
     if not everything:  # none yet: SQL NULL, or a JSON null written by hand
         stmt = stmt.where(or_(Trial.fidelity.is_(None), cast(Trial.fidelity, Text) == "null"))
     return list(db.scalars(stmt.order_by(Trial.id).limit(limit)))
+
+
+# --- force calibrations (app.sessions.calibration) -------------------------------------
+
+
+def add_force_calibration(db: Session, calibration: ForceCalibration) -> ForceCalibration:
+    db.add(calibration)
+    db.flush()
+    return calibration
+
+
+def force_calibrations(db: Session, session_id: int) -> list[ForceCalibration]:
+    """The session's force calibrations, oldest first."""
+    stmt = select(ForceCalibration).where(ForceCalibration.session_id == session_id)
+    return list(db.scalars(stmt.order_by(ForceCalibration.created_at, ForceCalibration.id)))
+
+
+def experiment_force_calibrations(db: Session, experiment_id: int) -> list[ForceCalibration]:
+    """Every force calibration of the experiment's sessions, oldest first."""
+    stmt = (
+        select(ForceCalibration)
+        .join(ExperimentSession, ExperimentSession.id == ForceCalibration.session_id)
+        .where(ExperimentSession.experiment_id == experiment_id)
+    )
+    return list(db.scalars(stmt.order_by(ForceCalibration.created_at, ForceCalibration.id)))
+
+
+def checked_trials_of(db: Session, session_id: int) -> list[Trial]:
+    """The session's trials with a fidelity record, in id order (their samples not loaded)."""
+    stmt = select(Trial).where(Trial.session_id == session_id, Trial.fidelity.is_not(None))
+    return [t for t in db.scalars(stmt.order_by(Trial.id).with_for_update()) if t.fidelity]
 
 
 # --- imported sessions (app.exports.importer through app.sessions.service) --------------

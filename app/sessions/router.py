@@ -17,9 +17,17 @@ from app.db import after_commit
 from app.deps import DbSession, make_router, read_transaction
 from app.responses import adaptive
 from app.responses import service as responses
-from app.sessions import service
+from app.sessions import calibration, service
 from app.sessions.runner import runner_of
-from app.sessions.schemas import SessionAbandon, SessionCreate, SessionPublic, TrialPublic, TrialRerun
+from app.sessions.schemas import (
+    ForceCalibrationCreate,
+    ForceCalibrationPublic,
+    SessionAbandon,
+    SessionCreate,
+    SessionPublic,
+    TrialPublic,
+    TrialRerun,
+)
 
 router = make_router(prefix="/api/v1", tags=["sessions"])
 
@@ -66,6 +74,32 @@ def pause_session(session: SessionExperimenter, db: DbSession, principal: Curren
 def resume_session(session: SessionExperimenter, db: DbSession, principal: CurrentPrincipal) -> SessionPublic:
     """paused → running."""
     return service.session_public(db, service.resume_session(db, session.session_id, actor=principal.actor))
+
+
+@router.get("/sessions/{session_id}/force-calibrations", response_model=list[ForceCalibrationPublic])
+def list_force_calibrations(session: SessionViewer, db: DbSession) -> list[ForceCalibrationPublic]:
+    """The session's force calibrations, oldest first."""
+    return [ForceCalibrationPublic.model_validate(c) for c in calibration.calibrations(db, session.session_id)]
+
+
+@router.post(
+    "/sessions/{session_id}/force-calibrations",
+    response_model=ForceCalibrationPublic,
+    status_code=status.HTTP_201_CREATED,
+)
+def calibrate_force(
+    session: SessionExperimenter,
+    data: ForceCalibrationCreate,
+    request: Request,
+    db: DbSession,
+    principal: CurrentPrincipal,
+) -> ForceCalibrationPublic:
+    """Take a force calibration: the reference weight is on the handle; the rig holds still
+    for 1 s, then reads the tare once the weight is lifted off (docs/rig.md)."""
+    with read_transaction(request) as read_db:
+        setup = calibration.prepare(read_db, session.session_id, runner_of(request.app).config)
+    result = calibration.measure(setup, data.reference_mass_kg)  # the rig works outside any transaction
+    return ForceCalibrationPublic.model_validate(calibration.record(db, setup, result, actor=principal.actor))
 
 
 @router.get("/trials/{trial_id}", response_model=TrialPublic)

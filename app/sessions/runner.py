@@ -19,7 +19,7 @@ from typing import Any
 from app.db import Database
 from app.errors import Unavailable
 from app.experiments.service import get_experiment, parsed_protocol
-from app.sessions import fidelity, live, rig, spool
+from app.sessions import calibration, fidelity, live, rig, spool
 from app.sessions import service as sessions
 from app.sessions.rig import RigConfig
 from app.sessions.service import has_stale_runs, reap_stale_runs
@@ -56,6 +56,8 @@ def run_trial_now(
         operator, stimulus = session.operator, trial.stimulus
         condition = rig.effective_condition(dict(trial.condition), stimulus)  # an optimize trial's setting
         session_seed, rig_profile = session.seed, experiment.rig_profile
+        # the force gain of the sensor, from the session's force calibration for this run
+        force_calibration = fidelity.calibration_for(calibration.snapshots(db, session.id), trial.started_at)
     config = config or RigConfig()
     if operator == "virtual":
         config = RigConfig(mode="sim")
@@ -96,7 +98,7 @@ def run_trial_now(
         if standby is not None and standbys is not None:
             standbys.refill()  # the next trial's process, started now the rig is idle
     fields = {
-        "fidelity": _fidelity(trial_id, protocol, condition, stimulus, outcome),
+        "fidelity": _fidelity(trial_id, protocol, condition, stimulus, outcome, force_calibration),
         "metrics": outcome.metrics,
         "signals": outcome.signals,
         "signals_encoding": rig.SIGNALS_ENCODING if outcome.signals is not None else None,
@@ -110,11 +112,13 @@ def run_trial_now(
         live.remove(writer.path)
 
 
-def _fidelity(trial_id: int, protocol, condition, stimulus, outcome: rig.RunOutcome) -> dict[str, Any] | None:
+def _fidelity(
+    trial_id: int, protocol, condition, stimulus, outcome: rig.RunOutcome, force_calibration
+) -> dict[str, Any] | None:
     """The run's fidelity record (before the write transaction: it is CPU work); a failed
     check leaves the trial without one (``assistlab fidelity`` fills it in)."""
     try:
-        return fidelity.check_outcome(protocol, condition, stimulus, outcome)
+        return fidelity.check_outcome(protocol, condition, stimulus, outcome, force_calibration)
     except Exception:  # the run's outcome must be stored whatever the check does
         log.exception("trial %s: the stimulus-fidelity check failed", trial_id)
         return None

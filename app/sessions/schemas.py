@@ -8,6 +8,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.validation import Text
+from sim_backend.force_calibration import REFERENCE_MASS_RANGE_KG
 
 SessionStatus = Literal["scheduled", "running", "paused", "complete", "abandoned"]
 TrialState = Literal["pending", "running", "awaiting_responses", "complete", "faulted", "skipped", "superseded"]
@@ -78,6 +79,13 @@ class FidelityPublic(BaseModel):
     latency_ms: float | None = Field(default=None, description="commanded to measured velocity, ms")
     tracking_rms: float | None = Field(default=None, description="RMS of commanded − measured velocity, m/s")
     late_samples: int | None = Field(default=None, description="missed or late samples (the loop's own counts)")
+    force_gain: float | None = Field(
+        default=None, description="the force sensor's gain (sensed / true) from the session's force calibration"
+    )
+    force_calibrated_at: str | None = Field(default=None, description="when that calibration was taken (ISO 8601, UTC)")
+    calibration_missing: bool | None = Field(
+        default=None, description="the session has no force calibration: the sensor's gain is unchecked"
+    )
     flagged: bool = Field(description="a figure passed its threshold (the protocol's fidelity section)")
     reasons: list[str] = Field(default_factory=list, description="which figure passed which threshold")
     lifts: list[LiftFidelityPublic] | None = Field(
@@ -150,3 +158,36 @@ class SessionPublic(BaseModel):
     started_at: dt.datetime | None
     ended_at: dt.datetime | None
     trials: list[TrialPublic]
+
+
+class ForceCalibrationCreate(BaseModel):
+    """A force calibration: the mass of the reference weight on the handle."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    reference_mass_kg: float = Field(
+        strict=True,  # a number: not true, not "0.5" (the runner's form parses its text first)
+        ge=REFERENCE_MASS_RANGE_KG[0],
+        le=REFERENCE_MASS_RANGE_KG[1],
+        allow_inf_nan=False,
+        description="mass of the reference weight, kg (as weighed on a scale)",
+    )
+
+
+class ForceCalibrationPublic(BaseModel):
+    """A force calibration's readings and the force sensor's gain they give."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    session_id: int
+    reference_mass_kg: float
+    gain: float = Field(description="sensed / true force: (loaded_n − tare_n) / (reference_mass_kg · g)")
+    loaded_n: float = Field(description="mean reading with the weight on, N")
+    tare_n: float = Field(description="mean reading with nothing on, N")
+    noise_n: float = Field(description="SD of the loaded readings, N")
+    loaded_samples: int
+    tare_samples: int
+    rig_mode: str
+    created_by: str
+    created_at: dt.datetime

@@ -129,6 +129,8 @@ MATRIX: dict[tuple[str, str], dict[str, object]] = {
     ("POST", "/api/v1/sessions/{session_id}/abandon"): RUN_A,
     ("POST", "/api/v1/sessions/{session_id}/pause"): RUN_A,
     ("POST", "/api/v1/sessions/{session_id}/resume"): RUN_A,
+    ("GET", "/api/v1/sessions/{session_id}/force-calibrations"): READ_A,
+    ("POST", "/api/v1/sessions/{session_id}/force-calibrations"): RUN_A,
     ("GET", "/api/v1/trials/{trial_id}"): READ_A,
     ("POST", "/api/v1/trials/{trial_id}/run"): RUN_A,
     ("POST", "/api/v1/trials/{trial_id}/rerun"): RUN_A,
@@ -175,6 +177,7 @@ MATRIX: dict[tuple[str, str], dict[str, object]] = {
     ("POST", "/sessions/{session_id}/resume"): RUN_A_PAGE,
     ("POST", "/sessions/{session_id}/abandon"): RUN_A_PAGE,
     ("POST", "/sessions/{session_id}/dry-run"): RUN_A_PAGE,
+    ("POST", "/sessions/{session_id}/force-calibration"): RUN_A_PAGE,
     ("GET", "/sessions/{session_id}/trials/{trial_id}/trace"): READ_A_PAGE,
 }
 

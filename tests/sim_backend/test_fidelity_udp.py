@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 
 from sim_backend import AssistParams, ConstantMass, ExponentialMass, VirtualSubject, estimate_fidelity, simulate
+from sim_backend.fidelity import FidelityThresholds
+from sim_backend.force_calibration import calibrate_force
 from sim_backend.rig_calibration import RigProfile
 from sim_backend.rig_emulator import RigEmulator
 from sim_backend.simulated_rig import SimulatedRig
 from sim_backend.trial_runner import run_trial
+from sim_backend.udp_rig import UdpRig
 
 PARAMS = AssistParams()
 LAW = ConstantMass(0.5)
@@ -82,16 +85,54 @@ def test_a_clean_rig_is_never_flagged(law):
         assert fid.apparent_friction_n == pytest.approx(PARAMS.resistance, rel=0.05), seed
 
 
+def _udp_calibration(reference_mass_kg=0.5, **world):
+    """A force calibration over loopback UDP against the emulator (offset and noise as on a real rig)."""
+    rig = SimulatedRig.from_spec({"subject_seed": 1, "box": "medium"}, PARAMS, LAW)
+    emu = RigEmulator(rig, PROFILE, sensor_offset_v=0.1, noise_v=0.005, **world).start()
+    udp = UdpRig(*emu.address, PROFILE, read_timeout_s=0.02, lost_after_s=0.5)
+    try:
+        return calibrate_force(udp, reference_mass_kg)
+    finally:
+        udp.close()
+        emu.shutdown()
+
+
+@pytest.mark.parametrize("scale", [0.8, 1.0, 1.2])
+@pytest.mark.parametrize("reference_mass_kg", [0.2, 0.5, 2.0])
+def test_the_force_calibration_measures_the_sensor_gain_within_2_percent(scale, reference_mass_kg):
+    cal = _udp_calibration(reference_mass_kg, force_scale=scale, seed=7)
+    assert cal.gain == pytest.approx(scale, abs=0.02)
+    # the sensor's 0.1 V offset is in both readings and cancels; 5 mV of noise is 0.05 N
+    assert cal.noise_n == pytest.approx(0.05, rel=0.2)
+    assert cal.loaded_samples == 1000 and cal.tare_samples == 500
+    flagged = abs(cal.gain - 1.0) > FidelityThresholds().force_gain_rel
+    assert flagged is (scale != 1.0)
+
+
+def test_the_simulated_rig_calibrates_to_exactly_one():
+    rig = SimulatedRig.from_spec({"subject_seed": 1, "box": "medium"}, PARAMS, LAW)
+    assert calibrate_force(rig, 0.5).gain == pytest.approx(1.0, abs=1e-12)
+
+
+def test_a_reference_mass_out_of_range_is_refused_naming_the_field():
+    rig = SimulatedRig.from_spec({"subject_seed": 1}, PARAMS)
+    for bad in (-1.0, 0.0, 1e308, float("nan"), "0.5"):
+        with pytest.raises(ValueError, match="reference_mass_kg"):
+            calibrate_force(rig, bad)
+
+
 @pytest.mark.parametrize("scale", [0.8, 1.2])
-def test_a_mis_scaled_force_sensor_is_flagged_only_against_the_true_force(scale):
+def test_a_mis_scaled_force_sensor_is_caught_by_the_calibration_not_by_the_trial(scale):
     rig = _TruthRig.from_spec({"subject_seed": 1, "box": "medium"}, PARAMS, LAW)
     rec, emu, fid = _udp_trial(rig, force_scale=scale)
     assert rec.fault is None
     # The host's recorded force is the mis-scaled one, and the controller moved the
     # slider for exactly that force: force and motion agree with the commanded m1, so
-    # the host's own signals cannot show the error (docs/rig.md, "Stimulus fidelity").
+    # the host's own signals cannot show the error; the force calibration with a
+    # reference weight on the same sensor does (docs/rig.md, "Force calibration").
     assert fid.apparent_m1_kg == pytest.approx(LAW.m1, rel=0.03)
     assert not fid.flagged
+    assert _udp_calibration(force_scale=scale).gain == pytest.approx(scale, abs=0.02)
     # The subject's real force against the same motion is the inertia the subject felt:
     # m1 / scale, 25 % heavier (0.8) or 17 % lighter (1.2): flagged.
     true = np.array([emu.rig.true_force[k] for k in range(len(rec.result))])
