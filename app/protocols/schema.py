@@ -306,7 +306,8 @@ class FidelityLimits(BaseModel):
 
     A trial is flagged when a figure passes its limit: apparent m1 or friction off the
     commanded by more than the relative limit, the loop latency or the velocity tracking
-    error over theirs, more late or missed samples than allowed.
+    error over theirs, more late or missed samples than allowed, or the session's force
+    calibration's gain off 1 by more than ``force_gain_rel``.
     """
 
     model_config = _MODEL
@@ -335,6 +336,15 @@ class FidelityLimits(BaseModel):
         allow_inf_nan=False,
         description="|force gain − 1| of the session's force calibration above this, 1",
     )
+
+    @model_serializer(mode="wrap")
+    def _leave_out_default_force_gain(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        # Left out while at its default, so a fidelity section written before the field
+        # keeps its protocol's hash.
+        data = handler(self)
+        if data.get("force_gain_rel") == 0.10:
+            data.pop("force_gain_rel")
+        return data
 
 
 class PerformanceInstrument(BaseModel):

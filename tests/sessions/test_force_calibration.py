@@ -58,6 +58,7 @@ def test_without_a_calibration_the_trial_says_so_and_is_not_flagged_for_it(api):
     page = api.get(f"/sessions/{s['id']}").text
     assert 'id="calibration-summary" data-calibrated="false">force calibration missing' in page
     assert 'id="force-calibration" data-state="missing"' in page
+    assert re.search(r'data-figure="force_gain">.*?not calibrated', page)
 
 
 @pytest.mark.parametrize("bad", [-0.5, 0, 1e308, "heavy", None, True])
@@ -230,3 +231,14 @@ def test_the_cli_calibrates_a_session_at_the_rig(api, cli, capsys):
     assert "reference_mass_kg" in capsys.readouterr().err
     assert cli(["calibrate-force", "E", "S99", "--reference-mass-kg", "0.5"]) != 0
     assert "S99" in capsys.readouterr().err
+
+
+def test_the_protocol_sets_the_limit_on_the_gain(api, database):
+    s = make_session(api, protocol=small_protocol(fidelity={"force_gain_rel": 0.25}))
+    _off_gain(database, s["id"], 0.8)
+    _, trial = current(api, s["id"])
+    f = run(api, trial["id"])["fidelity"]
+    assert f["force_gain"] == pytest.approx(0.8)
+    assert not any(r.startswith("force gain") for r in f["reasons"])  # 20 % is within this protocol's 25 %
+    r = api.post("/api/v1/experiments", json={"name": "F", "protocol": small_protocol(fidelity={"force_gain_rel": 0})})
+    assert r.status_code == 422 and "protocol.fidelity.force_gain_rel" in r.text
