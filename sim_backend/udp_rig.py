@@ -342,7 +342,8 @@ class UdpRig:
         Sends COMMAND(REFERENCE) carrying the reference mass in ``command_volts``, or
         COMMAND(TARE) with nothing on; the rig holds still and answers with its sensor's
         reading. The reading is calibrated with the profile's gain and offset (the
-        calibration's tare, taken the same way, cancels the offset).
+        calibration's tare, taken the same way, cancels the offset). A lost answer is
+        asked for again; no datagram for ``lost_after_s`` raises `RigLost`.
 
         Parameters
         ----------
@@ -357,12 +358,11 @@ class UdpRig:
         if self._sock is None:
             self.open()
         flags, value = (CMD_TARE, 0.0) if reference_mass_kg is None else (CMD_REFERENCE, float(reference_mass_kg))
-        for _ in range(5):  # a static reading is idempotent: resend if its answer is lost
+        while True:  # a static reading is idempotent: resend until answered (or RigLost)
             self._send(value, flags)
             s = self._await(self._setup_wait_ns)
             if s is not None:
                 return self.calibration.force_n(s.force_volts)
-        raise RigLost("hold still: the rig did not answer the static reading")
 
     def close(self) -> None:
         """Close the socket.
