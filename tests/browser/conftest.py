@@ -86,7 +86,10 @@ def shot(request):
 
     def take(page, step: str) -> Path:
         path = folder / f"{next(counter):02d}-{step}.png"
-        page.screenshot(path=str(path), full_page=True)
+        # caret="initial": Playwright's default hides the caret by leaving style="" on the
+        # page's inputs, which htmx's settle then copies onto the swapped-in input: a
+        # CSP violation (style-src 'self') the page itself never causes
+        page.screenshot(path=str(path), full_page=True, caret="initial")
         return path
 
     return take

@@ -132,12 +132,16 @@ def test_a_mis_scaled_force_sensor_is_caught_by_the_calibration_not_by_the_trial
     # reference weight on the same sensor does (docs/rig.md, "Force calibration").
     assert fid.apparent_m1_kg == pytest.approx(LAW.m1, rel=0.03)
     assert not fid.flagged
-    assert _udp_calibration(force_scale=scale).gain == pytest.approx(scale, abs=0.02)
+    gain = _udp_calibration(force_scale=scale).gain
+    assert gain == pytest.approx(scale, abs=0.02)
+    assert abs(gain - 1.0) > FidelityThresholds().force_gain_rel  # the session's trials are flagged
     # The subject's real force against the same motion is the inertia the subject felt:
-    # m1 / scale, 25 % heavier (0.8) or 17 % lighter (1.2): flagged.
+    # m1 / scale, 25 % heavier (0.8) or 17 % lighter (1.2), which the calibration's gain
+    # predicts: m1 / gain.
     true = np.array([emu.rig.true_force[k] for k in range(len(rec.result))])
     felt = estimate_fidelity(dataclasses.replace(rec.result, force=true), PARAMS, LAW)
     assert felt.apparent_m1_kg == pytest.approx(LAW.m1 / scale, rel=0.03)
+    assert felt.apparent_m1_kg == pytest.approx(LAW.m1 / gain, rel=0.04)
     side = "above" if scale < 1 else "below"
     assert felt.flagged and felt.reasons[0].startswith("apparent m1") and side in felt.reasons[0]
 
