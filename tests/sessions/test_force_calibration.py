@@ -12,11 +12,12 @@ import re
 import socket
 
 import pytest
-from sqlalchemy import select
+from sqlalchemy import select, update
 
 from app.audit.models import AuditEvent
 from app.cli import main
 from app.sessions import calibration
+from app.sessions.models import Trial
 from app.sessions.rig import RigConfig
 from app.sessions.runner import runner_of
 from sim_backend import AssistParams
@@ -242,3 +243,13 @@ def test_the_protocol_sets_the_limit_on_the_gain(api, database):
     assert not any(r.startswith("force gain") for r in f["reasons"])  # 20 % is within this protocol's 25 %
     r = api.post("/api/v1/experiments", json={"name": "F", "protocol": small_protocol(fidelity={"force_gain_rel": 0})})
     assert r.status_code == 422 and "protocol.fidelity.force_gain_rel" in r.text
+
+
+def test_no_calibration_while_a_trial_of_the_session_runs(api, database):
+    s = make_session(api)
+    _, trial = current(api, s["id"])
+    with database.unit_of_work() as db:  # the rig is busy with a run
+        db.execute(update(Trial).where(Trial.id == trial["id"]).values(state="running"))
+    r = api.post(URL.format(s["id"]), json={"reference_mass_kg": 0.5})
+    assert r.status_code == 409 and "calibrate between trials" in r.text
+    assert api.get(URL.format(s["id"])).json() == []
