@@ -253,12 +253,15 @@ def _maneuverability(cohort: Cohort, features: dict, n: int, first_seed: int = 0
     out = {}
     for key, (feats, faults) in features.items():
         slow = np.maximum((key[0] / m_exp) ** cohort.vigor_exponent - 1.0, 0.0)
+        # the tremor's jitter (0 on Table 2's sets for subjects 0-9; kept so the fit is the rating's)
+        jitter = np.array([vs.jitter_cost(AssistParams(m2=key[1]), key[0]) for vs in subjects])
         latent = (
             cohort.maneuver_intercept
             + bias
             - cohort.maneuver_effort_weight * feats[:, 0]
             - w_d * feats[:, 1]
             - cohort.maneuver_slowness_weight * slow
+            - jitter
         )
         prob = _score_distribution(latent, cohort.maneuver_noise_sd)
         prob[faults] = np.eye(5)[0]  # a faulted run rates -2

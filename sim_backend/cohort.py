@@ -104,6 +104,22 @@ class Cohort:
         no cell of Table 2 has m2 below 0.03 kg, so it cannot be fitted there).
     preferred_m2_median, preferred_m2_log_sd : float, default 0.02, 0.3
         The preferred m2 across subjects (kg, log-normal).
+    maneuver_jitter_weight : float, default 10.0
+        Cost of the box's shaking from the hand's tremor, per m/s^2 of its acceleration
+        amplitude (`sim_backend.subjects.VirtualSubject.jitter_cost`: at the target, the
+        tremor beyond what the resistance absorbs; during the reach, beyond
+        ``jitter_threshold``). Assumed: a jitter of 0.1 m/s^2 at the target costs 1
+        point. No cell of Table 2 jitters: its m2 >= 0.03 kg resists 0.29 N or more,
+        above every subject's tremor, and its m1 >= 0.5 kg keeps the reach's jitter below
+        the threshold for the subjects 0-9 the calibration uses.
+    jitter_threshold : float, default 0.55
+        The reach's jitter that its own acceleration masks, m/s^2 (assumed).
+    tremor_force_median, tremor_force_log_sd : float, default 0.2, 0.05
+        Amplitude of the hand's physiological tremor force across subjects (N,
+        log-normal; assumed).
+    tremor_frequency_min, tremor_frequency_max : float, default 8.0, 12.0
+        Its frequency across subjects (Hz, uniform: the 8-12 Hz band of physiological
+        tremor).
     performance_force_weight, performance_accel_weight : float, default 1.5, 1.5
         7-point latent ``bias + w_f ln(PLF_ref / PLF) + w_a ln(a_ref / a)``, the
         reference being the same subject's trial under ``ConstantMass(final)``.
@@ -157,6 +173,12 @@ class Cohort:
     maneuver_light_weight: float = 4.0
     preferred_m2_median: float = 0.02
     preferred_m2_log_sd: float = 0.3
+    maneuver_jitter_weight: float = 10.0
+    jitter_threshold: float = 0.55
+    tremor_force_median: float = 0.2
+    tremor_force_log_sd: float = 0.05
+    tremor_frequency_min: float = 8.0
+    tremor_frequency_max: float = 12.0
     performance_force_weight: float = 1.5
     performance_accel_weight: float = 1.5
     performance_criterion_bias: tuple = (0.0, 0.0, 0.3, 0.3, 0.0, 0.0)
@@ -185,12 +207,21 @@ class Cohort:
             "percept_tau",
             "feedforward_speed",
             "preferred_m2_median",
+            "tremor_force_median",
         ):
             if not getattr(self, f) > 0:
                 raise ValueError(f"{f} must be > 0")
-        for f in ("vigor_exponent", "resistance_feedforward", "maneuver_noise_sd"):
+        for f in (
+            "vigor_exponent",
+            "resistance_feedforward",
+            "maneuver_noise_sd",
+            "maneuver_jitter_weight",
+            "jitter_threshold",
+        ):
             if not getattr(self, f) >= 0:
                 raise ValueError(f"{f} must be >= 0")
+        if not 0 < self.tremor_frequency_min <= self.tremor_frequency_max:
+            raise ValueError("tremor_frequency_min must be > 0 and <= tremor_frequency_max")
 
     def expected_weight(self, box: Box) -> float:
         """Visually expected weight of a box, kg.

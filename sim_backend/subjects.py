@@ -37,6 +37,8 @@ _DRAWN = (
     "expected_inertia",
     "difficulty_weight",
     "preferred_m2",
+    "tremor_force",
+    "tremor_frequency",
 )
 _DERIVED = ("reach_distance", "release_ramp")
 
@@ -154,7 +156,8 @@ class VirtualSubject:
         Replace drawn or derived values: ``reach_distance``, ``reach_duration``,
         ``onset``, ``hold``, ``stiffness``, ``damping``, ``expected_inertia``,
         ``release_ramp``, ``maneuver_bias``, ``difficulty_weight``,
-        ``performance_bias``, ``perceived_bias``.
+        ``performance_bias``, ``perceived_bias``, ``preferred_m2``, ``tremor_force``,
+        ``tremor_frequency``.
 
     Attributes
     ----------
@@ -199,8 +202,10 @@ class VirtualSubject:
             "expected_inertia": c.expected_inertia_median * math.exp(c.expected_inertia_log_sd * rng.standard_normal()),
             "difficulty_weight": c.maneuver_difficulty_weight
             * math.exp(c.maneuver_difficulty_log_sd * rng.standard_normal()),
-            # drawn last, so the draws before it are those of a cohort without it
+            # drawn after the rest, so the draws before them are those of a cohort without them
             "preferred_m2": c.preferred_m2_median * math.exp(c.preferred_m2_log_sd * rng.standard_normal()),
+            "tremor_force": c.tremor_force_median * math.exp(c.tremor_force_log_sd * rng.standard_normal()),
+            "tremor_frequency": rng.uniform(c.tremor_frequency_min, c.tremor_frequency_max),
         }
         drawn.update({k: float(v) for k, v in overrides.items() if k in _DRAWN})
         m_exp = c.expected_weight(box)
@@ -214,11 +219,13 @@ class VirtualSubject:
         self.parameters: dict[str, float] = {k: float(v) for k, v in {**drawn, **derived}.items()}
         self.expected_weight = m_exp
         p = self.parameters
-        for name in ("reach_duration", "stiffness", "expected_inertia", "preferred_m2"):
+        for name in ("reach_duration", "stiffness", "expected_inertia", "preferred_m2", "tremor_frequency"):
             if not p[name] > 0:
                 raise ValueError(f"{name} must be > 0")
         if not p["release_ramp"] >= 0:
             raise ValueError("release_ramp must be >= 0")
+        if not p["tremor_force"] >= 0:
+            raise ValueError("tremor_force must be >= 0")
         self._vector = np.array(
             [
                 p["onset"],
@@ -303,10 +310,11 @@ class VirtualSubject:
         difficulty weight ``w_d`` (`trial_effort_and_difficulty`); slowness is how much
         longer than its own the reach is, by the vigor law (0 while the felt inertia is
         within the expected one); and ``maneuver_light_weight * ln(preferred_m2 /
-        m2) ** 2`` for an m2 below the subject's preferred one. Effort grows with m1, difficulty falls with it and
-        grows with m2: each subject has an optimal inertia for a given m2, and an
-        optimal m2 near its preferred one (docs/sim_backend.md, "Ratings and perceived
-        weight").
+        m2) ** 2`` for an m2 below the subject's preferred one; and
+        `jitter_cost`, the box's shaking from the hand's tremor (at the trial's last m1). Effort grows with m1; difficulty and jitter fall with it;
+        difficulty grows with m2 and jitter falls with it: each subject has an optimal
+        inertia for a given m2, and an optimal m2 of its own (docs/sim_backend.md,
+        "Ratings and perceived weight").
 
         Parameters
         ----------
@@ -332,7 +340,62 @@ class VirtualSubject:
             - self.parameters["difficulty_weight"] * difficulty
             - c.maneuver_slowness_weight * self._slowness(result)
             - c.maneuver_light_weight * max(0.0, math.log(self.parameters["preferred_m2"] / params.m2)) ** 2
+            - self.jitter_cost(params, float(result.m1[-1]))
         )
+
+    def jitter(self, params: AssistParams, m1: float) -> tuple[float, float]:
+        """The box's jitter from the hand's tremor, at the target and during the reach, m/s^2.
+
+        The hand's physiological tremor is a force of amplitude ``tremor_force`` at
+        ``tremor_frequency`` (omega). The box, of inertia m1, is held by the hand's
+        impedance (the operator model's stiffness K and damping B), so a tremor force
+        ``e`` shakes it with an acceleration amplitude ``e omega^2 / |K - m1 omega^2 +
+        i B omega|``: large for a light box, the more so for a stiff hand (whose
+        resonance ``sqrt(K / m1)`` nears the tremor band as m1 falls). At the target the
+        box is at rest and the resistance absorbs up to ``mu m2 g`` of the tremor (``e =
+        max(0, tremor_force - mu m2 g)``); during the reach it slides and the whole
+        tremor shakes it (``e = tremor_force``).
+
+        Parameters
+        ----------
+        params : AssistParams
+            The rig parameters (the resistance ``mu m2 g``).
+        m1 : float
+            The inertia, kg.
+
+        Returns
+        -------
+        tuple of float
+            ``(at the target, during the reach)``, acceleration amplitudes, m/s^2 (>= 0).
+        """
+        p = self.parameters
+        w = 2.0 * math.pi * p["tremor_frequency"]
+        gain = w * w / math.hypot(p["stiffness"] - m1 * w * w, p["damping"] * w)
+        return max(0.0, p["tremor_force"] - params.resistance) * gain, p["tremor_force"] * gain
+
+    def jitter_cost(self, params: AssistParams, m1: float) -> float:
+        """What the box's tremor jitter costs the maneuverability rating, points.
+
+        ``maneuver_jitter_weight * (at_target + max(0, during_reach -
+        jitter_threshold))`` (`jitter`): a box that shakes where it should rest is
+        noticed at once; during the reach the box's own acceleration masks a jitter below
+        ``jitter_threshold``.
+
+        Parameters
+        ----------
+        params : AssistParams
+            The rig parameters.
+        m1 : float
+            The inertia, kg.
+
+        Returns
+        -------
+        float
+            >= 0; 0 for a box heavy and resistant enough.
+        """
+        c = self.cohort
+        at_target, during_reach = self.jitter(params, m1)
+        return c.maneuver_jitter_weight * (at_target + max(0.0, during_reach - c.jitter_threshold))
 
     def _slowness(self, result: SimResult) -> float:
         # how much longer than its own the reach is, by the vigor law: the mean over the

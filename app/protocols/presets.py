@@ -187,8 +187,8 @@ def weight_jnd_staircase(seed: int = 0) -> Protocol:
 
 _OPT_TITLE = "Each subject's best constant mass set: Bayesian optimization of (m1, m2)"
 _OPT_DESCRIPTION = (
-    "Per box size (large, medium, small, in random order), 20 trials search m1 in 0.4-2.4 kg and m2 in "
-    "0.01-0.09 kg: 5 space-filling settings, then each next setting where a Gaussian-process model of the "
+    "Per box size (large, medium, small, in random order), 20 trials search m1 in 0.3-2.4 kg and m2 in "
+    "0.01-0.08 kg: 5 space-filling settings, then each next setting where a Gaussian-process model of the "
     "subject's objective expects the most improvement. The objective weighs equally the maneuverability "
     "rating (5-point, asked after each trial), the trial's peak load force and its peak acceleration. "
     "Then a blinded confirmation block: 3 trials of the recommended setting and 3 of the chapter's best "
@@ -223,8 +223,8 @@ def rahman2011_optimize(seed: int = 0) -> Protocol:
             "instruments": {"maneuverability": True},
             "optimize": {
                 "law": "constant",
-                "m1_kg": [0.4, 2.4],
-                "m2_kg": [0.01, 0.09],
+                "m1_kg": [0.3, 2.4],
+                "m2_kg": [0.01, 0.08],
                 "budget": 20,
                 "initial": 5,
                 # the rating alone tops out over the chapter's best region (Table 2: +2.00, SD 0

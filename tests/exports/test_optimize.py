@@ -59,7 +59,7 @@ def test_the_analysis_lists_each_search_and_the_confirmation_test(database, opti
     assert cli(["analyze", "optimize", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     block = result["optimization"]
-    assert block["law"] == "constant" and block["parameters"] == {"m1": [0.4, 2.4], "m2": [0.01, 0.09]}
+    assert block["law"] == "constant" and block["parameters"] == {"m1": [0.3, 2.4], "m2": [0.01, 0.08]}
     assert len(block["searches"]) == 2
     for row in block["searches"]:
         assert row["n_search"] == BUDGET and row["n_confirmation"] == 4 and row["finished"]
@@ -178,6 +178,6 @@ def test_before_any_trial_the_analysis_and_report_say_there_is_nothing_yet(api, 
         create_dry_runs(db, experiment_id, 1, actor="test")
     block = api.get(f"/api/v1/experiments/{experiment_id}/analysis").json()["optimization"]
     assert block["searches"] == [] and block["confirmation"] == []
-    assert block["parameters"] == {"m1": [0.4, 2.4], "m2": [0.01, 0.09]} and block["budget"] == BUDGET
+    assert block["parameters"] == {"m1": [0.3, 2.4], "m2": [0.01, 0.08]} and block["budget"] == BUDGET
     html = api.get(f"/experiments/{experiment_id}/report").text
     assert "Assist optimization" in html and "No confirmation trials yet." in html

@@ -149,7 +149,8 @@ def test_the_search_is_a_function_of_its_trials_and_seed():
 
 
 def test_a_spent_budget_recommends_near_the_peak_and_confirms_it():
-    p = Protocol.model_validate(_data(budget=16, objective=RATING_ONLY))
+    # over a space of its own (the synthetic objective's, not the preset's)
+    p = Protocol.model_validate(_data(budget=16, objective=RATING_ONLY, m1_kg=[0.4, 2.4], m2_kg=[0.01, 0.09]))
     trials, _ = _search(p, 3, 16)
     run = optimize_run(p, "medium", session_seed=3, trials=trials)
     assert run.finished and run.next is None
