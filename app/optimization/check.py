@@ -8,11 +8,11 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.stats import qmc
 
-from app.optimization.virtual import true_objective, virtual_trial
+from app.optimization.virtual import simulate_setting, true_objective, virtual_trial
 from app.protocols import OptimizeTrial, Protocol, objective_value, optimize_run
 from sim_backend import Box, VirtualSubject
 
-__all__ = ["CHAPTER_GRID", "SubjectResult", "CheckResult", "run_check"]
+__all__ = ["CHAPTER_GRID", "MAX_FAULTS", "SubjectResult", "CheckResult", "run_check", "virtual_search"]
 
 #: The chapter's Experiment-1 mass sets (m1, m2), kg: the grid baseline.
 CHAPTER_GRID: tuple[tuple[float, float], ...] = tuple(
@@ -20,6 +20,8 @@ CHAPTER_GRID: tuple[tuple[float, float], ...] = tuple(
 )
 #: Sobol points the true optimum is searched from (before a local refinement).
 OPTIMUM_POINTS = 256
+#: A virtual search gives up after this many faults per trial of its budget.
+MAX_FAULTS = 2
 
 
 @dataclass(frozen=True)
@@ -158,6 +160,54 @@ def _best_observed(spec, trials: list[OptimizeTrial]) -> dict[str, float]:
     return dict(best)
 
 
+def virtual_search(
+    person: VirtualSubject, protocol: Protocol, box: str, *, session_seed: int, rng: np.random.Generator
+) -> tuple[list[OptimizeTrial], list[dict[str, float]]]:
+    """The optimize protocol's search of one box size on a virtual subject, as a session runs it.
+
+    Each proposal of :func:`app.protocols.optimize_run` is tried; a setting that faults
+    the simulated rig is no counted trial but is passed back as ``faulted`` (the search
+    then proposes elsewhere), so the search ends after ``budget`` completed trials.
+
+    Parameters
+    ----------
+    person : VirtualSubject
+        With the box of the search.
+    protocol : Protocol
+        With ``optimize``.
+    box : str
+        The box size's name.
+    session_seed : int
+    rng : numpy.random.Generator
+        The trials' randomness.
+
+    Returns
+    -------
+    (trials, faulted)
+        The completed trials and the faulted points, each in the order tried.
+
+    Raises
+    ------
+    ValueError
+        More faults than :data:`MAX_FAULTS` times the budget (a space that barely renders).
+    """
+    spec = protocol.optimize
+    assert spec is not None
+    trials: list[OptimizeTrial] = []
+    faulted: list[dict[str, float]] = []
+    while len(trials) < spec.budget:
+        run = optimize_run(protocol, box, session_seed=session_seed, trials=trials, faulted=faulted)
+        point = run.next.point
+        result, _, _ = simulate_setting(person, protocol, point)
+        if result.fault is not None:
+            faulted.append(point)
+            if len(faulted) > MAX_FAULTS * spec.budget:
+                raise ValueError(f"the search faulted the rig {len(faulted)} times: the space barely renders")
+            continue
+        trials.append(virtual_trial(person, protocol, point, rng=rng))
+    return trials, faulted
+
+
 def _grid_points(protocol: Protocol, budget: int) -> list[dict[str, float]]:
     spec = protocol.optimize
     ranges = spec.ranges
@@ -233,12 +283,8 @@ def run_check(
             return float(max(0.0, top - f(point)) / span)
 
         # the optimizer
-        trials: list[OptimizeTrial] = []
-        rng = _rng(subject_seed, 1)
-        for _ in range(budget):
-            run = optimize_run(protocol, box, session_seed=subject_seed, trials=trials)
-            trials.append(virtual_trial(person, protocol, run.next.point, rng=rng))
-        run = optimize_run(protocol, box, session_seed=subject_seed, trials=trials)
+        trials, faulted = virtual_search(person, protocol, box, session_seed=subject_seed, rng=_rng(subject_seed, 1))
+        run = optimize_run(protocol, box, session_seed=subject_seed, trials=trials, faulted=faulted)
         recommended = run.recommended.point
         # random search
         rng_r = _rng(subject_seed, 2)

@@ -29,6 +29,7 @@ __all__ = [
     "expected_improvement",
     "propose",
     "recommend",
+    "AVOID_RADIUS",
 ]
 
 #: Quasi-random candidates the acquisition and the recommendation are maximized over
@@ -44,6 +45,10 @@ SIGNAL_BOUNDS = (1e-3, 1.0)
 RESTARTS = 0
 #: Expected improvement's margin (objective units): a point must promise more than this.
 XI = 0.005
+#: A proposal keeps this far (Euclidean, unit-cube units) from every point that faulted
+#: the rig: a fault says nothing of the subject, so it is no observation, but the
+#: setting and its neighbourhood are not tried again.
+AVOID_RADIUS = 0.1
 
 
 def _rng(seed: int, *purpose: int) -> np.random.Generator:
@@ -237,8 +242,30 @@ def _top(x: np.ndarray, mean: np.ndarray, k: int = 5) -> np.ndarray:
     return x[np.argsort(-mean, kind="stable")[:k]]
 
 
+def _clear(points: np.ndarray, avoid: np.ndarray | None) -> np.ndarray:
+    # which points keep AVOID_RADIUS from every avoided one
+    if avoid is None or not len(avoid):
+        return np.ones(len(points), dtype=bool)
+    gap = np.linalg.norm(points[:, None, :] - np.atleast_2d(avoid)[None, :, :], axis=2)
+    return gap.min(axis=1) >= AVOID_RADIUS
+
+
+def _farthest(pool: np.ndarray, x: np.ndarray, avoid: np.ndarray) -> np.ndarray:
+    # the candidate farthest from every point tried or avoided (space-filling)
+    taken = np.vstack([np.atleast_2d(avoid), x]) if len(x) else np.atleast_2d(avoid)
+    gap = np.linalg.norm(pool[:, None, :] - taken[None, :, :], axis=2).min(axis=1)
+    return pool[int(np.argmax(gap))]
+
+
 def propose(
-    x: np.ndarray, y: np.ndarray, *, seed: int, index: int, n_initial: int, model: Model | None = None
+    x: np.ndarray,
+    y: np.ndarray,
+    *,
+    seed: int,
+    index: int,
+    n_initial: int,
+    model: Model | None = None,
+    avoid: np.ndarray | None = None,
 ) -> Proposal:
     """The point of proposal ``index``: the initial design's, then the maximum of expected improvement.
 
@@ -256,18 +283,25 @@ def propose(
         Space-filling points before the model decides.
     model : Model, optional
         :func:`fit_model` of ``(x, y)``, if already fitted.
+    avoid : numpy.ndarray, optional
+        ``(k, d)`` points that faulted the rig: the proposal keeps :data:`AVOID_RADIUS`
+        from each (a design point too close is replaced by the candidate farthest from
+        every point tried or avoided).
 
     Returns
     -------
     Proposal
     """
     x = np.asarray(x, dtype=np.float64)
+    avoid = None if avoid is None or not len(avoid) else np.atleast_2d(np.asarray(avoid, dtype=np.float64))
     if x.ndim != 2:
         raise ValueError("x must have shape (n, d), (0, d) before the first trial")
     d = int(x.shape[1])
     if index < n_initial or len(y) < 2:
         design = initial_design(d, n_initial, seed)
         point = design[index] if index < n_initial else _rng(seed, 4, index).random(d)
+        if avoid is not None and not _clear(point[None, :], avoid)[0]:
+            point = _farthest(candidates(d, seed, 7, index), x, avoid)
         if model is None and len(y) >= 2:
             model = fit_model(x, y, seed=seed)
         if model is None:
@@ -281,11 +315,19 @@ def propose(
     pool = candidates(x.shape[1], seed, 5, index, around=_top(x, observed_mean))
     mean, sd = model.predict(pool)
     ei = expected_improvement(mean, sd, best)
+    clear = _clear(pool, avoid)
+    if not clear.any():
+        point = _farthest(pool, x, avoid)
+        m, s = model.predict(point[None, :])
+        return Proposal(point, float(m[0]), float(s[0]))
+    ei[~clear] = -np.inf
     i = int(np.argmax(ei))
     return Proposal(pool[i], float(mean[i]), float(sd[i]))
 
 
-def recommend(model: Model, x: np.ndarray, *, seed: int) -> tuple[np.ndarray, float, float, np.ndarray]:
+def recommend(
+    model: Model, x: np.ndarray, *, seed: int, avoid: np.ndarray | None = None
+) -> tuple[np.ndarray, float, float, np.ndarray]:
     """The recommended point: the maximum of the posterior mean, and a range of near-equal points.
 
     Parameters
@@ -295,6 +337,9 @@ def recommend(model: Model, x: np.ndarray, *, seed: int) -> tuple[np.ndarray, fl
         ``(n, d)`` points tried (they are candidates too).
     seed : int
         The search's seed.
+    avoid : numpy.ndarray, optional
+        ``(k, d)`` points that faulted the rig: no candidate within
+        :data:`AVOID_RADIUS` of one is recommended.
 
     Returns
     -------
@@ -307,6 +352,9 @@ def recommend(model: Model, x: np.ndarray, *, seed: int) -> tuple[np.ndarray, fl
     x = np.atleast_2d(np.asarray(x, dtype=np.float64))
     observed_mean, _ = model.predict(x)
     pool = np.vstack([x, candidates(x.shape[1], seed, 6, around=_top(x, observed_mean))])
+    if avoid is not None and len(avoid):
+        clear = _clear(pool, np.atleast_2d(np.asarray(avoid, dtype=np.float64)))
+        pool = pool[clear] if clear.any() else pool
     mean, sd = model.predict(pool)
     i = int(np.argmax(mean))
     near = pool[mean >= mean[i] - sd[i]]

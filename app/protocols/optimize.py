@@ -447,7 +447,14 @@ def _box(protocol: Protocol, box: str) -> str:
     return box
 
 
-def optimize_run(protocol: Protocol, box: str, *, session_seed: int, trials: Sequence[OptimizeTrial]) -> OptimizeRun:
+def optimize_run(
+    protocol: Protocol,
+    box: str,
+    *,
+    session_seed: int,
+    trials: Sequence[OptimizeTrial],
+    faulted: Sequence[Mapping[str, float]] = (),
+) -> OptimizeRun:
     """Replay one box size's search: the model of its counted trials and what comes next.
 
     Parameters
@@ -461,6 +468,12 @@ def optimize_run(protocol: Protocol, box: str, *, session_seed: int, trials: Seq
     trials : sequence of OptimizeTrial
         The box size's counted search trials (completed and not faulted; for a re-run
         slot its completed attempt only), in slot order.
+    faulted : sequence of mapping
+        The points of the box size's search trials that faulted the rig, in slot
+        order. They count against no budget and are not among the observations; the
+        model takes each as bad as the worst counted trial, and no proposal or
+        recommendation comes within ``app.procedures.optimize.AVOID_RADIUS`` (unit-cube
+        units) of one, so a faulting setting is not tried again.
 
     Returns
     -------
@@ -483,11 +496,18 @@ def optimize_run(protocol: Protocol, box: str, *, session_seed: int, trials: Seq
     x = np.array([_to_unit(spec, t.point) for t in trials], dtype=np.float64).reshape(len(trials), d)
     y = np.array([objective_value(spec, t.answers, t.metrics) for t in trials], dtype=np.float64)
     observations = [({k: float(v) for k, v in t.point.items()}, float(v)) for t, v in zip(trials, y)]
-    model = engine.fit_model(x, y, seed=seed) if len(trials) >= 2 else None
+    avoid = np.array([_to_unit(spec, p) for p in faulted], dtype=np.float64).reshape(len(faulted), d)
+    model = None
+    if len(trials) >= 2:
+        # a faulted setting enters the model as bad as the worst trial, so the search
+        # leaves a region that faults instead of probing it point by point
+        x_fit = np.vstack([x, avoid])
+        y_fit = np.concatenate([y, np.full(len(avoid), float(y.min()))])
+        model = engine.fit_model(x_fit, y_fit, seed=seed)
     recommended = surface = None
     scales: dict[str, float] = {}
     if model is not None:
-        rec_x, mean, sd, interval = engine.recommend(model, x, seed=seed)
+        rec_x, mean, sd, interval = engine.recommend(model, x, seed=seed, avoid=avoid)
         point = _from_unit(spec, rec_x)
         bounds = {
             name: (_value(lo, hi, float(a)), _value(lo, hi, float(b)))
@@ -499,7 +519,7 @@ def optimize_run(protocol: Protocol, box: str, *, session_seed: int, trials: Seq
     finished = len(trials) >= spec.budget
     following = None
     if not finished:
-        proposal = engine.propose(x, y, seed=seed, index=len(trials), n_initial=spec.initial, model=model)
+        proposal = engine.propose(x, y, seed=seed, index=len(trials), n_initial=spec.initial, model=model, avoid=avoid)
         point = _from_unit(spec, proposal.x)
         following = OptimizeStimulus(
             box=box,

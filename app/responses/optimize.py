@@ -2,8 +2,10 @@
 
 The search of a box size is a pure function of the protocol, the session seed and the
 completed search trials (their points, answers and metrics), `app.protocols.optimize_run`;
-nothing of it is kept but those and, on each trial, the stimulus it presented. A faulted,
-skipped or superseded trial is not in the replay, so a re-run replaces its predecessor.
+nothing of it is kept but those and, on each trial, the stimulus it presented. A skipped
+or superseded trial is not in the replay, so a re-run replaces its predecessor; a trial
+the rig faulted is no observation either, but its setting is passed as ``faulted``, so
+the re-run proposes elsewhere.
 """
 
 from __future__ import annotations
@@ -59,13 +61,29 @@ def box_run(
         )
         for t in done
     ]
-    return replay(protocol, box, session.seed, trials)
+    # the rig's faults of this search, up to this slot (earlier attempts of a re-run slot too)
+    faults = session_repo.faulted_of_condition(db, session.id, search_key(box), up_to_slot=limit)
+    faulted = [dict(p) for t in faults if (p := (t.stimulus or {}).get("point"))]
+    return replay(protocol, box, session.seed, trials, faulted)
 
 
-def replay(protocol: Protocol, box: str, session_seed: int, trials: list[OptimizeTrial]) -> OptimizeRun:
+def replay(
+    protocol: Protocol,
+    box: str,
+    session_seed: int,
+    trials: list[OptimizeTrial],
+    faulted: list[dict[str, float]] | None = None,
+) -> OptimizeRun:
     """`optimize_run`, remembered by its input (the same input always gives the same run)."""
+    faulted = faulted or []
     key = json.dumps(
-        [protocol.model_dump(mode="json"), box, session_seed, [[t.point, t.answers, t.metrics] for t in trials]],
+        [
+            protocol.model_dump(mode="json"),
+            box,
+            session_seed,
+            [[t.point, t.answers, t.metrics] for t in trials],
+            faulted,
+        ],
         sort_keys=True,
     )
     with _RUNS_LOCK:
@@ -73,7 +91,7 @@ def replay(protocol: Protocol, box: str, session_seed: int, trials: list[Optimiz
         if run is not None:
             _RUNS.move_to_end(key)
             return run
-    run = optimize_run(protocol, box, session_seed=session_seed, trials=trials)
+    run = optimize_run(protocol, box, session_seed=session_seed, trials=trials, faulted=faulted)
     with _RUNS_LOCK:
         _RUNS[key] = run
         while len(_RUNS) > _RUNS_KEPT:

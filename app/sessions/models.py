@@ -14,6 +14,9 @@ SESSION_STATUSES = ("scheduled", "running", "paused", "complete", "abandoned")
 # "skipped": a slot of an adaptive condition whose run finished before it (never run).
 # "superseded": an attempt re-run while it was awaiting responses (it no longer awaits any).
 TRIAL_STATES = ("pending", "running", "awaiting_responses", "complete", "faulted", "skipped", "superseded")
+#: The fault of a run lost with its process (reaped as stale): the rig never said the
+#: setting faulted it, so an optimize search may propose the setting again.
+LOST_RUN_FAULT = "the run did not finish (server restarted or rig process lost); re-run the trial"
 # The derived metrics kept as columns, in the order sim_backend names them.
 METRIC_COLUMNS = (
     "peak_load_force",

@@ -7,7 +7,7 @@ from typing import Any
 from sqlalchemy import Text, bindparam, cast, delete, func, insert, or_, select, update
 from sqlalchemy.orm import Session, defer, undefer
 
-from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
+from app.sessions.models import LOST_RUN_FAULT, METRIC_COLUMNS, ExperimentSession, Trial
 from app.subjects.models import Subject
 
 # The statements of every answer, built once: constructing a select() costs more than
@@ -154,6 +154,24 @@ def completed_of_condition(db: Session, session_id: int, condition_key: str, *, 
                 Trial.superseded.is_(False),
             )
             .order_by(Trial.slot)
+        )
+    )
+
+
+def faulted_of_condition(db: Session, session_id: int, condition_key: str, *, up_to_slot: int) -> list[Trial]:
+    """The condition's trials that the rig faulted (not lost runs) in slots up to ``up_to_slot``, in slot order."""
+    return list(
+        db.scalars(
+            select(Trial)
+            .options(defer(Trial.provenance))
+            .where(
+                Trial.session_id == session_id,
+                Trial.condition_key == condition_key,
+                Trial.slot <= up_to_slot,
+                Trial.state == "faulted",
+                or_(Trial.fault_reason.is_(None), Trial.fault_reason != LOST_RUN_FAULT),
+            )
+            .order_by(Trial.slot, Trial.attempt)
         )
     )
 

@@ -36,7 +36,7 @@ from app.protocols import (
 )
 from app.sessions import allocation, spool
 from app.sessions import repository as repo
-from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
+from app.sessions.models import LOST_RUN_FAULT, METRIC_COLUMNS, ExperimentSession, Trial
 from app.sessions.schemas import Metrics, ResponsePublic, SessionCreate, SessionPublic, TrialPublic
 from app.subjects import service as subjects
 
@@ -671,7 +671,7 @@ def reap_stale_runs(db: Session, *, session_id: int | None = None, now: dt.datet
             continue
         trial.state = "faulted"
         trial.ended_at = now
-        trial.fault_reason = "the run did not finish (server restarted or rig process lost); re-run the trial"
+        trial.fault_reason = LOST_RUN_FAULT
         audit.record(
             db,
             actor="system",

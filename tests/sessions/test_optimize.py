@@ -11,6 +11,7 @@ from app.protocols import OptimizeTrial, Protocol, confirm_stimulus, get_preset,
 from app.responses import adaptive, optimize
 from app.responses import service as answers
 from app.sessions import service as sessions
+from app.sessions.models import LOST_RUN_FAULT
 from tests.sessions.helpers import current, make_session, run
 
 BUDGET = 5
@@ -36,9 +37,9 @@ def rate(api, trial, value, key):
     return r
 
 
-def _expected_next(protocol, session, box, done):
+def _expected_next(protocol, session, box, done, faulted=()):
     trials = [OptimizeTrial(point=t["stimulus"]["point"], answers=answers, metrics=t["metrics"]) for t, answers in done]
-    return optimize_run(protocol, box, session_seed=session["seed"], trials=trials)
+    return optimize_run(protocol, box, session_seed=session["seed"], trials=trials, faulted=list(faulted))
 
 
 def _search(api, session, protocol, n, ratings=(2, -1, 1, 0, -2, 1)):
@@ -106,7 +107,8 @@ def test_a_faulted_trial_is_not_counted_and_a_rerun_replaces_its_predecessor(api
     protocol = Protocol.model_validate(doc)
     session = make_session(api, protocol=doc)
     done = _search(api, session, protocol, 2)
-    # Trial 3 faults: it is not in the replay, and its re-run presents the same proposal.
+    # Trial 3 faults the rig: it is not in the replay, and its re-run presents the same
+    # proposal (index 2) at another setting, away from the one that faulted.
     _, trial = current(api, session["id"])
     with database.unit_of_work() as db:  # the run starts, then the rig faults
         adaptive.begin_run(db, trial["id"], actor="test")
@@ -122,7 +124,10 @@ def test_a_faulted_trial_is_not_counted_and_a_rerun_replaces_its_predecessor(api
     assert r.status_code in (200, 201), r.text
     _, again = current(api, session["id"])
     again = run(api, again["id"])
-    assert again["stimulus"] == first["stimulus"] and again["stimulus"]["proposal"] == 2
+    faulted = [first["stimulus"]["point"]]
+    box = first["condition"]["size"]
+    assert again["stimulus"]["proposal"] == 2 and again["stimulus"]["point"] != first["stimulus"]["point"]
+    assert again["stimulus"] == _expected_next(protocol, session, box, done, faulted).next.to_dict()
     rate(api, again, 2, "k-again")
     done.append((api.get(f"/api/v1/trials/{again['id']}").json(), [{"kind": "maneuverability", "value": 2}]))
     # A completed trial re-run (a mis-tap): the new rating replaces the old one in the replay.
@@ -141,9 +146,36 @@ def test_a_faulted_trial_is_not_counted_and_a_rerun_replaces_its_predecessor(api
     # the objective of the rating -2 and the re-run's own metrics, not of the replaced +2
     redone = objective_value(protocol.optimize, [{"kind": "maneuverability", "value": -2}], done[-1][0]["metrics"])
     assert replayed.observations[-1][1] == pytest.approx(redone)
-    assert replayed.next == _expected_next(protocol, session, box, done).next
+    assert replayed.next == _expected_next(protocol, session, box, done, faulted).next
     _, trial = current(api, session["id"])
     assert run(api, trial["id"])["stimulus"] == replayed.next.to_dict()
+
+
+def test_a_lost_run_is_rerun_at_the_same_setting(api, database):
+    # a run lost with its process says nothing of the setting: the re-run tries it again
+    doc = optimize_protocol()
+    protocol = Protocol.model_validate(doc)
+    session = make_session(api, protocol=doc)
+    _search(api, session, protocol, 2)
+    _, trial = current(api, session["id"])
+    with database.unit_of_work() as db:
+        adaptive.begin_run(db, trial["id"], actor="test")
+        sessions.record_run_outcome(
+            db,
+            trial["id"],
+            metrics=None,
+            signals=None,
+            signals_encoding=None,
+            n_samples=0,
+            provenance={},
+            fault=LOST_RUN_FAULT,
+        )
+    first = api.get(f"/api/v1/trials/{trial['id']}").json()
+    assert first["state"] == "faulted"
+    r = api.post(f"/api/v1/trials/{trial['id']}/rerun", json={"reason": ""})
+    assert r.status_code in (200, 201), r.text
+    _, again = current(api, session["id"])
+    assert run(api, again["id"])["stimulus"] == first["stimulus"]
 
 
 def test_the_confirmation_block_runs_the_recommendation_and_the_fixed_set(api):
