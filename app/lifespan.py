@@ -58,16 +58,18 @@ def lost_run_check_interval_s(settings: Settings) -> float:
     return min(10.0, max(0.1, settings.stale_run_grace_s / 3))
 
 
-def make_lifespan(
-    settings: Settings, database: Database, *, serving: bool
-) -> Callable[[FastAPI], AbstractAsyncContextManager[None]]:
+def make_lifespan(*, serving: bool) -> Callable[[FastAPI], AbstractAsyncContextManager[None]]:
     """The app's lifespan: start this process's trial runner, stop it at the end.
 
-    ``serving`` (each worker of ``assistlab serve``): warm the worker up first.
+    It runs on the settings and database the app holds when it starts (``app.state``, set
+    by `app.main.bind`), as each request does. ``serving`` (each worker of
+    ``assistlab serve``): warm the worker up first.
     """
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings: Settings = app.state.settings
+        database: Database = app.state.database
         # this lifespan's own runner: a second lifespan of the same app (tests) must not
         # leave the first runner's threads running when it ends
         # `assistlab restore` refuses while a server holds this (and no server starts mid-restore)

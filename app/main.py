@@ -39,27 +39,19 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
     objects of its start-up out of the garbage collector's view (`app.lifespan.prepare_worker`).
     """
     settings = settings or get_settings()
-    secret_key = settings.resolved_secret_key()
-    configure_password_hashing(settings)
-    configure_session_limits(settings)
-    ensure_private_database(settings.database_url)  # a new SQLite file is created 0600
-    database = database or Database(settings.database_url, busy_timeout_s=settings.busy_timeout_s)
-
     app = FastAPI(
         title="AssistLab",
         version=__version__,
         description="Psychophysics experiments on power-assist robots: protocols, subjects, "
         "counterbalanced sessions, trials on the rig or its simulation, responses, analysis.",
-        lifespan=make_lifespan(settings, database, serving=serving),
+        lifespan=make_lifespan(serving=serving),
         # Swagger UI and ReDoc load scripts from a CDN and inline: lab PCs are often
         # offline and our CSP forbids both. The schema itself is at /openapi.json.
         docs_url=None,
         redoc_url=None,
     )
     app.router.route_class = UnitOfWorkRoute
-    app.state.settings = settings
-    app.state.database = database
-    app.state.secret_key = secret_key
+    bind(app, settings, database)
     install_error_handlers(app)
     install_page_errors(app)
     app.add_middleware(RefuseNul)  # inside the body limit (it reads whole bodies), under the headers
@@ -68,3 +60,20 @@ def create_app(settings: Settings | None = None, *, database: Database | None = 
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     app.include_router(router)  # every route: app/routes.py
     return app
+
+
+def bind(app: FastAPI, settings: Settings, database: Database | None = None) -> None:
+    """Give ``app`` the settings and the database (default: opened from ``settings``) that
+    its requests and its next lifespan use.
+
+    The tests bind one app per process to each test's fresh database: FastAPI resolves
+    an app's routes on its first request, which costs more than most tests. The request
+    body limit (``max_body_bytes``) is the middleware's, fixed when the app is built.
+    """
+    secret_key = settings.resolved_secret_key()
+    configure_password_hashing(settings)
+    configure_session_limits(settings)
+    ensure_private_database(settings.database_url)  # a new SQLite file is created 0600
+    app.state.settings = settings
+    app.state.database = database or Database(settings.database_url, busy_timeout_s=settings.busy_timeout_s)
+    app.state.secret_key = secret_key

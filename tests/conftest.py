@@ -9,10 +9,14 @@ import shutil
 import time
 import uuid
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
+
+if TYPE_CHECKING:
+    from fastapi import FastAPI
 
 PG_URL = os.environ.get("ASSISTLAB_TEST_DATABASE_URL")
 # One audit key for the test run: the CLI's subprocesses and this process sign the same chain.
@@ -114,11 +118,24 @@ def database(settings):
     db.dispose()
 
 
+# One app per process (by request body limit, which its middleware fixes), bound to each
+# test's settings and fresh database: FastAPI resolves an app's routes on its first
+# request, which costs more than most tests.
+_APPS: dict[int, FastAPI] = {}
+
+
 @pytest.fixture
 def app(settings, database):
-    from app.main import create_app
+    from app.main import bind, create_app
 
-    return create_app(settings, database=database)
+    shared = _APPS.get(settings.max_body_bytes)
+    if shared is None:
+        shared = _APPS[settings.max_body_bytes] = create_app(settings, database=database)
+    else:
+        # a lifespan still running would hand this test's trials to the last test's database
+        assert getattr(shared.state, "runner", None) is None, "the last test left its app's lifespan running"
+        bind(shared, settings, database)
+    return shared
 
 
 @pytest.fixture
