@@ -9,10 +9,13 @@ only styles may be inline, images only ``data:``, and nothing else may load.
 from __future__ import annotations
 
 import datetime as dt
+import hashlib
 import io
 import math
 import platform
 import re
+import threading
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -234,10 +237,34 @@ def _trajectories(
         if blob is None or encoding is None:
             out.append({"caption": caption, "svg": None})
             continue
-        signals = decode_signals(blob, encoding)
-        res = SimResult(**{name: signals[name].astype(np.float64) for name in SIGNAL_NAMES})
-        out.append({"caption": caption, "svg": _inline(trial_svg(res))})
+        out.append({"caption": caption, "svg": _trajectory_svg(blob, encoding)})
     return out
+
+
+# A stored signal never changes, and its drawing is most of a report's time: a report
+# drawn again (a reload, the report of a trial selection) reuses the drawings of the
+# trials it showed, found by the signal's digest. 32 drawings are a few MB.
+_TRAJECTORIES: OrderedDict[tuple[bytes, str], str] = OrderedDict()
+_TRAJECTORIES_KEPT = 32
+_trajectories_lock = threading.Lock()
+
+
+def _trajectory_svg(blob: bytes, encoding: str) -> str:
+    """The inline SVG of a trial's stored signals (`trial_svg`), drawn once per signal."""
+    key = (hashlib.blake2b(blob, digest_size=16).digest(), encoding)
+    with _trajectories_lock:
+        svg = _TRAJECTORIES.get(key)
+        if svg is not None:
+            _TRAJECTORIES.move_to_end(key)
+            return svg
+    signals = decode_signals(blob, encoding)
+    res = SimResult(**{name: signals[name].astype(np.float64) for name in SIGNAL_NAMES})
+    svg = _inline(trial_svg(res))
+    with _trajectories_lock:
+        _TRAJECTORIES[key] = svg
+        while len(_TRAJECTORIES) > _TRAJECTORIES_KEPT:
+            _TRAJECTORIES.popitem(last=False)
+    return svg
 
 
 def _methods(experiment: Experiment, protocol: Protocol, db: Session, analysis: Analysis) -> dict[str, Any]:
