@@ -13,8 +13,7 @@ import contextlib
 import os
 import uuid
 from collections.abc import Callable, Iterator, Sequence
-
-from distributed import Client, LocalCluster, as_completed
+from typing import TYPE_CHECKING
 
 from app.power.engine import (
     PowerResult,
@@ -25,6 +24,9 @@ from app.power.engine import (
     run_in_process,
     simulate_studies,
 )
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 __all__ = ["PowerCancelled", "run_power", "dask_client", "SCHEDULER_ENV"]
 
@@ -44,6 +46,9 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> 
     thread each: a task's simulation runs on one core, so processes scale it without
     sharing the GIL.
     """
+    # distributed takes most of a second to import: only a run on Dask pays it, not every server start
+    from distributed import Client, LocalCluster  # noqa: PLC0415
+
     if scheduler:
         with Client(scheduler, timeout="10s") as client:
             yield client
@@ -95,6 +100,8 @@ def run_power(
     single = getattr(simulator, "single_threaded", None)
     if single is not None:
         simulator = single()
+    from distributed import as_completed  # noqa: PLC0415  (imported with the client: dask_client)
+
     run = uuid.uuid4().hex[:12]
     # one copy of the simulator on the cluster instead of one per task
     [remote] = client.scatter([simulator], broadcast=True, hash=False)
