@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import sqlite3
 import zlib
+from contextlib import closing
+from pathlib import Path
 
 import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.engine import make_url
 
+from app.db import Base, Database
 from app.protocols import Protocol, get_preset
 from app.sessions.models import METRIC_COLUMNS
 
@@ -65,7 +71,57 @@ def fake_signals(n: int = 501, seed: int = 0) -> tuple[bytes, str]:
     return zlib.compress(stacked.tobytes(), 1), SIGNALS_ENCODING
 
 
-def fabricate_study(
+# Fabricated studies of this process, by their arguments: a copy of the migrated template
+# with the study stored through the services (SQLite; see `fabricate_study`).
+_FABRICATED: dict[tuple, tuple[Path, int]] = {}
+# What the stored rows follow from besides the arguments: a test may monkeypatch any of them.
+_RULES = ("tiny_protocol", "metric_values", "maneuverability_value", "series_answers", "answers_for", "fake_signals")
+
+
+def _sqlite_path(database) -> Path | None:
+    url = make_url(database.url)
+    return Path(url.database) if database.is_sqlite and url.database not in (None, "", ":memory:") else None
+
+
+def _is_empty(database) -> bool:
+    """No row in any table but Alembic's: the database is still the migrated template."""
+    with database.unit_of_work(write=False) as db:
+        return not any(db.scalar(select(func.count()).select_from(table)) for table in Base.metadata.sorted_tables)
+
+
+def fabricate_study(database, **kwargs) -> int:
+    """Create an experiment with complete sessions (`store_study`); returns its id.
+
+    Into a database that is still the empty template (SQLite), the study is copied from
+    a database of its own where this process stored the same study once: every rule of
+    the real path ran for it, and the test gets the rows a fresh fabrication gives (its
+    ids included), at the cost of a page copy instead of a few hundred service calls.
+    """
+    path = _sqlite_path(database)
+    if path is None or not _is_empty(database):
+        return store_study(database, **kwargs)
+    key = (repr(sorted(kwargs.items())), *(globals()[name] for name in _RULES))
+    if key not in _FABRICATED:
+        stored = path.parent.parent / f"fabricated-{len(_FABRICATED)}.db"
+        _copy(path, stored)  # the empty template, as this test got it
+        scratch = Database(f"sqlite:///{stored}")
+        try:
+            experiment_id = store_study(scratch, **kwargs)
+        finally:
+            scratch.dispose()
+        _FABRICATED[key] = (stored, experiment_id)
+    stored, experiment_id = _FABRICATED[key]
+    _copy(stored, path)
+    return experiment_id
+
+
+def _copy(source: Path, target: Path) -> None:
+    """Copy an SQLite database page by page (the backup API: safe while ``target`` is open)."""
+    with closing(sqlite3.connect(source)) as src, closing(sqlite3.connect(target)) as dst:
+        src.backup(dst)
+
+
+def store_study(
     database,
     *,
     name: str = "Study",
