@@ -30,6 +30,8 @@
   var undoGuardUntil = 0;
   var rendered = "";
   var answered = false;    // an answer or an undo since the last screen: its heading takes the focus
+  var asked = 0;           // requests that return a state, numbered as they are sent
+  var shownAsked = 0;      // the number of the request whose state the screen shows
 
   function load() {
     try {
@@ -65,13 +67,19 @@
              prompts: state.prompts || [], undo: undo, thanks: false, adaptive: !!state.adaptive };
   }
 
-  // The server's state is the truth once nothing of ours is still on its way to it.
-  function adopt(state) {
+  // The server's state is the truth once nothing of ours is still on its way to it, and
+  // unless a state asked for later has been shown already: a poll sent before an answer
+  // can come back after the answer's reply, with the prompts the answer has closed.
+  function adopt(state, asked) {
+    if (asked < shownAsked) { return; }
     if (state.poll_ms) { pollMs = state.poll_ms; }
     if (store.queue.length) { return; }
+    shownAsked = asked;
     var next = fromServer(state);
-    if (view && view.thanks && next.screen === "waiting" && view.trial && next.trial && view.trial.id !== next.trial.id) {
-      next.thanks = next.trial.state === "pending";
+    // "Thank you" stays until the next trial runs: the answered trial (or the pending one
+    // after it, once the server has moved on) is all the server can say meanwhile.
+    if (view && view.thanks && next.screen === "waiting" && next.trial && next.trial.state === "pending") {
+      next.thanks = true;
     }
     view = next;
     save();
@@ -284,6 +292,7 @@
     op.attempted = true;
     save();
     var url = op.op === "answer" ? urls.answer : urls.undo;
+    var number = ++asked;
     request("POST", url, op.body, op.op === "answer" ? op.key : null).then(function (response) {
       if (response.status === 401 || response.status === 403) {
         unpaired = true;
@@ -300,7 +309,7 @@
       retryMs = 1000;
       return response.json().catch(function () { return null; }).then(function (data) {
         if (!response.ok && window.console) { window.console.warn("tablet: answer refused", response.status, data); }
-        if (data && data.state) { adopt(data.state); } else if (!store.queue.length) { schedulePoll(0); }
+        if (data && data.state) { adopt(data.state, number); } else if (!store.queue.length) { schedulePoll(0); }
         render();
       });
     }).catch(function () {
@@ -320,12 +329,13 @@
       schedulePoll(pollMs);
       return;
     }
+    var number = ++asked;
     request("GET", urls.state).then(function (response) {
       if (response.status === 401) { unpaired = true; render(); return; }
       if (!response.ok) { throw new Error("state: " + response.status); }
       unpaired = false;
       setOffline(false);
-      return response.json().then(adopt);
+      return response.json().then(function (state) { adopt(state, number); });
     }).catch(function () {
       setOffline(true);
     }).then(function () { schedulePoll(pollMs); });

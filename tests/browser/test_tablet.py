@@ -181,6 +181,26 @@ def test_whole_session_on_the_tablet(live_server, new_context, shot):
     assert not dash_errors, dash_errors
 
 
+def test_thank_you_stays_until_the_next_trial_runs(live_server, new_context):
+    api = Api(live_server)
+    s = api.session()
+    _, tablet = _pair(api, live_server, new_context, s["id"], PORTRAIT)
+    _, trial = api.current(s["id"])
+    api.run(trial["id"])
+    tap(tablet, "easy")
+    tablet.wait_for_selector(".tablet-reference-label:text-is('A')")
+    tap(tablet, "the same")  # ends the series: the trial is answered
+    api.wait_trial(trial["id"], lambda t: t["state"] == "complete")
+    # the tablet's polls bring the next (pending) trial: the screen still thanks the subject
+    for _ in range(2):
+        with tablet.expect_response(lambda r: r.url.endswith("/tablet/api/state") and r.ok):
+            pass
+        assert tablet.locator(".tablet-calm-title").inner_text() == "Thank you"
+    _, following = api.current(s["id"])
+    api.run(following["id"])
+    assert question(tablet) == "How easy and comfortable was it to manipulate the box?"
+
+
 def _protocol() -> dict:
     """Two trials with maneuverability, three performance criteria and the descending series."""
     doc = get_preset("rahman2011-exp1").model_dump(mode="json")
