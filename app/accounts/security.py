@@ -33,7 +33,7 @@ USERNAME_RULE = "must be 3 to 64 characters of a-z, 0-9, '.', '_' or '-'"
 # p=4), above OWASP's minimum (m=19 MiB, t=2, p=1).
 PRODUCTION_HASHER = PasswordHasher()
 # Tests hash many passwords; cheap parameters keep the suite fast. Never used otherwise.
-TEST_HASHER = PasswordHasher(time_cost=1, memory_cost=8192, parallelism=1)
+TEST_HASHER = PasswordHasher(time_cost=1, memory_cost=256, parallelism=1)
 
 _hasher: PasswordHasher | None = None
 _dummy_hashes: dict[int, str] = {}
