@@ -21,7 +21,7 @@ from .batch import simulate_batch
 from .boxes import BOXES, Box
 from .cohort import DEFAULT_COHORT, PERFORMANCE_CRITERIA, Cohort
 from .controller import Controller, ServoPlant
-from .fidelity import NOT_ENOUGH_MOTION, Fidelity, FidelityThresholds, estimate_fidelity
+from .fidelity import NOT_ENOUGH_MOTION, NOT_IDENTIFIABLE, Fidelity, FidelityThresholds, estimate_fidelity
 from .metrics import TrialMetrics, trial_metrics
 from .params import (
     AssistParams,
@@ -61,6 +61,7 @@ __all__ = [
     "Fidelity",
     "FidelityThresholds",
     "NOT_ENOUGH_MOTION",
+    "NOT_IDENTIFIABLE",
     "estimate_fidelity",
     "Controller",
     "ServoPlant",

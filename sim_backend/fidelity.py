@@ -21,14 +21,26 @@ import numpy as np
 from .params import AssistParams, ConstantMass, ExponentialMass, MassLaw
 from .results import SimResult
 
-__all__ = ["FidelityThresholds", "Fidelity", "estimate_fidelity", "NOT_ENOUGH_MOTION"]
+__all__ = ["FidelityThresholds", "Fidelity", "estimate_fidelity", "NOT_ENOUGH_MOTION", "NOT_IDENTIFIABLE", "UNFLAGGED"]
 
 #: The reason given when a trial has too little movement to identify its dynamics
 #: (a motionless or very short trial): the figures are None and the trial is not flagged.
 NOT_ENOUGH_MOTION = "not enough motion to identify"
+#: The reason given when the trial moved but its push did not excite the inertia apart
+#: from the resistance (e.g. a trial that ends while the slider still speeds up): the
+#: identified figures are None and the trial is not flagged (docs/rig.md).
+NOT_IDENTIFIABLE = "too little excitation to identify the rendered mass"
+#: Reasons that do not flag a trial.
+UNFLAGGED = (NOT_ENOUGH_MOTION, NOT_IDENTIFIABLE)
 
-# Samples enter the fit when the slider moves faster than this many v_eps: there the
-# tanh resistance is saturated (tanh(5) = 0.9999), so it acts as a constant force.
+# Rows enter the fit when the slider moves faster than this many v_eps over the whole
+# of the row's filter window: there the tanh resistance is saturated (tanh(5) = 0.9999),
+# so it acts as a constant force, and the slider's creep at the start of a push (where
+# tanh(v/v_eps) and tanh(vd/v_eps) differ by up to 1) stays out of the fit.
+# The inertia is identifiable when at least this share of each mass column's energy is
+# its own (1 / VIF, `_unique_share`): below it the column is nearly the resistance's (a
+# push that only speeds up), and the estimate takes up the slider's tracking error.
+_MIN_UNIQUE_SHARE = 0.5
 _MOVING_V_EPS = 5.0
 # Less movement than this (s), or a peak speed below this, and the inertia cannot be
 # told from the resistance.
@@ -142,11 +154,14 @@ class Fidelity:
         RMS of commanded − measured velocity over the trial, m/s.
     late_samples : int or None
         Late or missed samples counted by the loop (None: no counts given).
+    identifiable : bool
+        Whether the trial's motion identifies the rendered dynamics (False: the
+        identified figures are None, the reason says why, and they do not flag).
     flagged : bool
         Whether a figure passed its threshold.
     reasons : tuple of str
-        One sentence per figure past its threshold, or `NOT_ENOUGH_MOTION` (which does
-        not flag).
+        One sentence per figure past its threshold, or `NOT_ENOUGH_MOTION` or
+        `NOT_IDENTIFIABLE` (which do not flag).
     """
 
     apparent_m1_kg: float | None
@@ -158,6 +173,7 @@ class Fidelity:
     latency_ms: float | None
     tracking_rms: float | None
     late_samples: int | None
+    identifiable: bool
     flagged: bool
     reasons: tuple[str, ...]
 
@@ -169,14 +185,14 @@ class Fidelity:
         dict
             ``apparent_m1_kg, apparent_friction_n, apparent_amplitude_kg,
             apparent_rate_per_s, commanded_m1_kg, commanded_friction_n, latency_ms,
-            tracking_rms, late_samples, flagged, reasons`` (reasons a list).
+            tracking_rms, late_samples, identifiable, flagged, reasons`` (reasons a list).
         """
         out: dict[str, Any] = {}
         for key in self.__dataclass_fields__:
             value = getattr(self, key)
             if key == "reasons":
                 out[key] = list(value)
-            elif key == "flagged":
+            elif key in ("flagged", "identifiable"):
                 out[key] = bool(value)
             elif key == "late_samples":
                 out[key] = None if value is None else int(value)
@@ -206,6 +222,16 @@ class _Band:
         self.rows = self.blocks - 2 * (_BLOCKS - 1)
         # the sample at the centre of each output row
         self.centre = (np.arange(max(self.rows, 0)) + _BLOCKS - 1) * self.block + self.block // 2
+
+    def moving(self, v: np.ndarray, speed: float) -> np.ndarray:
+        """Rows whose whole filter window moves faster than ``speed`` (in one direction)."""
+        if self.rows <= 0:
+            return np.zeros(0, dtype=bool)
+        m = self.blocks * self.block
+        slow = np.abs(v[:m]).reshape(self.blocks, self.block).min(axis=1) <= speed
+        # slow blocks in each row's window (2·_BLOCKS − 1 blocks), by a cumulative sum
+        count = np.concatenate([[0], np.cumsum(slow)])
+        return count[2 * _BLOCKS - 1 :] == count[: self.rows]
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         """Filter the signals X (samples along the last axis); rows along the last axis."""
@@ -245,6 +271,21 @@ def _solve(G: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         return None
 
 
+def _unique_share(G: np.ndarray, masses: int) -> float:
+    """Least share of a mass column's energy that the other columns cannot explain (1 / VIF).
+
+    G is the fit's Gram matrix; its first ``masses`` columns carry the inertia (m1, or
+    an exponential law's final value and amplitude). A share near 0: that column is
+    nearly a combination of the others, and its estimate takes up any model error.
+    """
+    try:
+        inv = np.linalg.inv(G)
+    except np.linalg.LinAlgError:
+        return 0.0
+    shares = [1.0 / (G[i, i] * inv[i, i]) for i in range(masses)]
+    return float(min(shares)) if all(math.isfinite(x) for x in shares) else 0.0
+
+
 def _min_samples(params: AssistParams) -> int:
     """Shortest trial with figures: the filter's two edges plus `_MIN_MOVING_S`."""
     block = max(1, int(round(_BLOCK_S / params.dt)))
@@ -262,12 +303,13 @@ def _trigger_time(result: SimResult, law: ExponentialMass) -> float | None:
 
 def _identify(
     result: SimResult, params: AssistParams, law: MassLaw
-) -> tuple[float, float, float | None, float | None] | None:
-    """(m1 or final, resistance, amplitude, rate) fitted to force = m1(t)·a + c·tanh(v/v_eps).
+) -> tuple[float, float, float | None, float | None, float] | None:
+    """(m1 or final, resistance, amplitude, rate, unique share) fitted to force = m1(t)·a + c·tanh(v/v_eps).
 
     a is the central difference of the measured velocity; force and regressors are
     filtered alike (`_Band`, the band of a voluntary push) and the fit uses the rows
-    where the slider moves.
+    whose filter window moves throughout. The unique share (`_unique_share`) says how
+    well the inertia is told from the resistance.
     """
     f, v = result.force, result.v
     if f.size < _min_samples(params) or not (np.all(np.isfinite(f)) and np.all(np.isfinite(v))):
@@ -275,7 +317,7 @@ def _identify(
     if not np.max(np.abs(v)) >= _MIN_PEAK_SPEED:
         return None
     band = _Band(f.size, params.dt)
-    rows = np.abs(v[band.centre]) > _MOVING_V_EPS * params.v_eps
+    rows = band.moving(v, _MOVING_V_EPS * params.v_eps)
     if np.count_nonzero(rows) * band.block * params.dt < _MIN_MOVING_S:
         return None
     a = np.gradient(v, params.dt)
@@ -288,7 +330,7 @@ def _identify(
         sol = _solve(G2[:2, :2], G2[:2, 2])
         if sol is None:
             return None
-        return float(sol[0]), float(sol[1]), None, None
+        return float(sol[0]), float(sol[1]), None, None, _unique_share(G2[:2, :2], 1)
     t = result.t
     on = int(np.searchsorted(t, t_on, side="right"))  # before t_on the decay factor is 1
     since_on, a_on = t[on:] - t_on, a[on:]
@@ -324,7 +366,7 @@ def _identify(
     if sol is None:
         return None
     final, amplitude, c = sol
-    return float(final), float(c), float(amplitude), math.exp(best)
+    return float(final), float(c), float(amplitude), math.exp(best), _unique_share(fit[0], 2)
 
 
 def _fft_size(n: int) -> int:
@@ -473,7 +515,9 @@ def estimate_fidelity(
     -------
     Fidelity
         The figures, whether the trial is flagged and why. A trial with too little
-        movement gets None figures and the reason `NOT_ENOUGH_MOTION`, unflagged.
+        movement gets None figures and the reason `NOT_ENOUGH_MOTION`, one whose push
+        does not tell the inertia from the resistance None figures and
+        `NOT_IDENTIFIABLE`; both unflagged.
         Never raises for a stored trial's samples.
     """
     fit = latency = tracking = None
@@ -490,10 +534,13 @@ def estimate_fidelity(
     commanded_c = float(params.resistance)
     reasons: list[str] = []
     m1 = c = amplitude = rate = None
+    identifiable = fit is not None and fit[4] >= _MIN_UNIQUE_SHARE
     if fit is None:
         reasons.append(NOT_ENOUGH_MOTION)
+    elif not identifiable:
+        reasons.append(NOT_IDENTIFIABLE)
     else:
-        m1, c, amplitude, rate = (_finite(x) for x in fit)
+        m1, c, amplitude, rate = (_finite(x) for x in fit[:4])
         for name, apparent, commanded, unit, limit in (
             ("apparent m1", m1, commanded_m1, "kg", thresholds.m1_rel),
             ("apparent amplitude", amplitude, float(getattr(law, "amplitude", 0.0)), "kg", thresholds.m1_rel),
@@ -514,7 +561,7 @@ def estimate_fidelity(
         )
     if late is not None and late > thresholds.late_samples:
         reasons.append(f"{late} late or missed samples, over the limit of {thresholds.late_samples}")
-    flagged = any(r != NOT_ENOUGH_MOTION for r in reasons)
+    flagged = any(r not in UNFLAGGED for r in reasons)
     return Fidelity(
         apparent_m1_kg=m1,
         apparent_friction_n=c,
@@ -525,6 +572,7 @@ def estimate_fidelity(
         latency_ms=latency_ms,
         tracking_rms=tracking,
         late_samples=late,
+        identifiable=identifiable,
         flagged=flagged,
         reasons=tuple(reasons),
     )

@@ -32,7 +32,7 @@ from app.protocols import AdaptiveStimulus, Protocol, rendered_lifts
 from app.sessions import repository as repo
 from app.sessions import rig
 from sim_backend import AssistParams, SimResult
-from sim_backend.fidelity import NOT_ENOUGH_MOTION, FidelityThresholds, estimate_fidelity
+from sim_backend.fidelity import UNFLAGGED, FidelityThresholds, estimate_fidelity
 from sim_backend.params import MassLaw
 
 #: The figures every record has (None where a trial had too little motion to tell).
@@ -100,6 +100,7 @@ def combine_lifts(records: list[tuple[str, dict[str, Any]]]) -> dict[str, Any]:
     reasons = [f"{role} lift: {reason}" for role, r in records for reason in r.get("reasons") or ()]
     return {
         **{k: standard.get(k) for k in FIGURES},
+        "identifiable": standard.get("identifiable"),
         "flagged": any(bool(r.get("flagged")) for _, r in records),
         "reasons": reasons,
         "lifts": [{"role": role, **r} for role, r in records],
@@ -161,8 +162,9 @@ def with_force_gain(
                 f"over the limit of {limit * 100:g} %"
             )
     out["reasons"] = reasons
-    # every reason flags but the estimator's "not enough motion" (a lift's is prefixed)
-    out["flagged"] = any(not r.endswith(NOT_ENOUGH_MOTION) for r in reasons) or any(
+    # every reason flags but the estimator's "not enough motion" or "not identifiable"
+    # (a lift's is prefixed)
+    out["flagged"] = any(not r.endswith(UNFLAGGED) for r in reasons) or any(
         bool(lift.get("flagged")) for lift in out.get("lifts") or ()
     )
     return out

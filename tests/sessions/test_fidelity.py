@@ -199,3 +199,24 @@ def test_exports_carry_the_fidelity_figures(api):
     assert sidecar["fidelity_latency_ms"]["Units"] == "ms" and "Levels" in sidecar["fidelity_flagged"]
     table = list(csv.DictReader(io.StringIO(bids.read("sub-S01/beh/sub-S01_task-E_beh.tsv").decode()), delimiter="\t"))
     assert table[0]["fidelity_flagged"] == "1" and "tracking error" in table[0]["fidelity_reasons"]
+
+
+def test_a_trial_too_short_for_the_whole_push_says_so_and_is_not_flagged(api):
+    # 1.4 s: the slider still speeds up when it ends; the fit cannot tell the inertia from the
+    # resistance (docs/rig.md); the trial's record says so, the runner shows it ok
+    s = make_session(api, protocol=small_protocol(trial_duration_s=1.4))
+    _, trial = current(api, s["id"])
+    f = run(api, trial["id"])["fidelity"]
+    assert f["identifiable"] is False and f["apparent_m1_kg"] is None
+    assert f["reasons"] == ["too little excitation to identify the rendered mass"]
+    assert f["flagged"] is False and f["commanded_m1_kg"] == pytest.approx(0.5)
+    assert abs(f["latency_ms"]) < 2.0  # the other figures are there
+    page = api.get(f"/sessions/{s['id']}").text
+    assert 'id="fidelity" data-flagged="false"' in page
+
+
+def test_a_five_second_trial_is_identifiable(api):
+    s = make_session(api)
+    _, trial = current(api, s["id"])
+    f = run(api, trial["id"])["fidelity"]
+    assert f["identifiable"] is True and f["reasons"] == []

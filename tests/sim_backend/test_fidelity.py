@@ -8,6 +8,7 @@ import pytest
 
 from sim_backend import (
     NOT_ENOUGH_MOTION,
+    NOT_IDENTIFIABLE,
     AssistParams,
     ConstantMass,
     ExponentialMass,
@@ -18,6 +19,7 @@ from sim_backend import (
     estimate_fidelity,
     simulate,
 )
+from sim_backend.subjects import default_cohort_subjects
 
 PARAMS = AssistParams()
 LAWS = {
@@ -106,3 +108,54 @@ def test_thresholds_from_a_protocol_name_the_bad_field():
     with pytest.raises(ValueError, match="lag: not a fidelity threshold"):
         FidelityThresholds.from_dict({"lag": 1})
     assert np.isclose(FidelityThresholds().to_dict()["m1_rel"], 0.1)
+
+
+# The sweep of issue 14: every default-cohort subject × box × m2 × law on the simulated rig.
+SWEEP_LAWS = (ConstantMass(0.5), ConstantMass(2.0), ExponentialMass(final=0.5, amplitude=6.0, rate=6.0))
+SWEEP_M2 = (0.03, 0.06, 0.09)
+
+
+def _sweep(duration):
+    for vs in default_cohort_subjects(10):
+        for box in ("small", "medium", "large"):
+            for m2 in SWEEP_M2:
+                params = AssistParams(m2=m2)
+                for law in SWEEP_LAWS:
+                    res = simulate(params, law, vs.with_box(box), duration)
+                    yield (vs.seed, box, m2, law), params, law, estimate_fidelity(res, params, law)
+
+
+def test_a_clean_five_second_trial_of_the_default_cohort_is_never_flagged():
+    n = 0
+    for key, params, law, fid in _sweep(5.0):
+        n += 1
+        assert fid.identifiable and not fid.flagged, (key, fid.reasons)
+        # tolerance 3 % (the issue's evidence): measured 1.8 % at most for m1, 0.3 % for c
+        assert fid.apparent_m1_kg == pytest.approx(law.min_m1, rel=0.03), key
+        assert fid.apparent_friction_n == pytest.approx(params.resistance, rel=0.03), key
+        if isinstance(law, ExponentialMass):
+            assert fid.apparent_amplitude_kg == pytest.approx(law.amplitude, rel=0.03), key
+    assert n == 270
+
+
+@pytest.mark.parametrize("duration", [1.0, 1.5, 3.0])
+def test_a_short_trial_is_identified_or_says_it_cannot_be_never_flagged(duration):
+    # A trial that ends while the slider still speeds up (1 s: the push has only begun;
+    # 1.5 s and 3 s: an exponential law's decay has not settled) cannot tell the
+    # inertia from the resistance: its fit took up the slider's tracking error, 25 %
+    # low at worst, and flagged clean trials. It says so instead; the trials it does
+    # identify are within 5 % (measured 4.7 % at most, at 1.5 s).
+    counts = {True: 0, False: 0}
+    for key, params, law, fid in _sweep(duration):
+        assert not fid.flagged, (key, fid.reasons)
+        counts[fid.identifiable] += 1
+        if fid.identifiable:
+            assert fid.apparent_m1_kg == pytest.approx(law.min_m1, rel=0.05), key
+            assert fid.apparent_friction_n == pytest.approx(params.resistance, rel=0.05), key
+        elif fid.reasons != (NOT_ENOUGH_MOTION,):
+            assert fid.reasons == (NOT_IDENTIFIABLE,) and fid.apparent_m1_kg is None, key
+            assert fid.to_dict()["identifiable"] is False
+    if duration == 1.0:
+        assert counts[True] == 0
+    else:
+        assert counts[True] > 0 and counts[False] > 0

@@ -5,7 +5,15 @@ import dataclasses
 import numpy as np
 import pytest
 
-from sim_backend import AssistParams, ConstantMass, ExponentialMass, VirtualSubject, estimate_fidelity, simulate
+from sim_backend import (
+    NOT_IDENTIFIABLE,
+    AssistParams,
+    ConstantMass,
+    ExponentialMass,
+    VirtualSubject,
+    estimate_fidelity,
+    simulate,
+)
 from sim_backend.fidelity import FidelityThresholds
 from sim_backend.force_calibration import calibrate_force
 from sim_backend.rig_calibration import RigProfile
@@ -33,7 +41,7 @@ class _TruthRig(SimulatedRig):
         return f, x
 
 
-def _udp_trial(rig, law=LAW, read_timeout_s=0.02, **faults):
+def _udp_trial(rig, law=LAW, read_timeout_s=0.02, duration=DURATION, **faults):
     """One unpaced trial over loopback UDP; returns the recording and its fidelity."""
     emu = RigEmulator(rig, PROFILE, **faults).start()
     try:
@@ -46,7 +54,7 @@ def _udp_trial(rig, law=LAW, read_timeout_s=0.02, **faults):
             "read_timeout_s": read_timeout_s,
             "lost_after_s": 0.5,
         }
-        rec = run_trial(spec, PARAMS, law, DURATION, paced=False, max_consecutive_misses=50)
+        rec = run_trial(spec, PARAMS, law, duration, paced=False, max_consecutive_misses=50)
     finally:
         emu.shutdown()
     counts = {**rec.timing.to_dict(), **rec.link}
@@ -78,11 +86,25 @@ def test_a_clean_rig_is_never_flagged(law):
         rec, _, fid = _udp_trial(rig, law, sensor_offset_v=0.1, noise_v=0.005, seed=seed)
         assert rec.fault is None
         assert not fid.flagged, (seed, fid.reasons)
+        assert fid.identifiable
         assert abs(fid.latency_ms) <= 2.0
         assert fid.late_samples == rec.timing.misses
         # the encoder's velocity (Savitzky-Golay) instead of the servo's: within 5 %
         assert fid.apparent_m1_kg == pytest.approx(law.min_m1, rel=0.05), seed
         assert fid.apparent_friction_n == pytest.approx(PARAMS.resistance, rel=0.05), seed
+
+
+def test_a_clean_one_second_trial_says_it_cannot_identify_the_mass_and_is_not_flagged():
+    # A 1 s trial ends while the slider still speeds up: its acceleration is nearly the
+    # resistance's constant column, and the fit read these subjects' clean runs as
+    # 11-13 % light (flagged). The trial says the mass cannot be identified instead.
+    for seed in (1, 5, 9):
+        rig = SimulatedRig.from_spec({"subject_seed": seed, "box": "medium"}, PARAMS, LAW)
+        rec, _, fid = _udp_trial(rig, sensor_offset_v=0.1, noise_v=0.005, seed=seed, duration=1.0)
+        assert rec.fault is None
+        assert not fid.flagged and fid.reasons == (NOT_IDENTIFIABLE,), (seed, fid.reasons)
+        assert fid.identifiable is False and fid.apparent_m1_kg is None
+        assert abs(fid.latency_ms) <= 2.0  # the other figures are still there
 
 
 def _udp_calibration(reference_mass_kg=0.5, **world):
