@@ -63,6 +63,8 @@ FIDELITY_DESCRIPTIONS = {
     "fidelity_late_samples": "stimulus fidelity: missed or late samples (the loop's own counts)",
     "fidelity_force_gain": "stimulus fidelity: the force sensor's gain (sensed / true) from the session's force calibration",
     "fidelity_calibration_missing": "stimulus fidelity: 1 if the session has no force calibration (the gain is unchecked)",
+    "fidelity_identifiable": "stimulus fidelity: 1 if the trial's motion identified the rendered dynamics, "
+    "0 if it was too little or too short a push (no apparent figures, not flagged for them)",
     "fidelity_flagged": "stimulus fidelity: 1 if a figure passed the protocol's threshold, else 0",
 }
 SIGNAL_UNITS = {
@@ -661,6 +663,9 @@ def bids_columns(protocol: Protocol) -> dict[str, dict[str, Any]]:
         if m == "fidelity_calibration_missing":
             del cols[m]["Units"]
             cols[m]["Levels"] = {"1": "no force calibration in the session", "0": "calibrated"}
+        if m == "fidelity_identifiable":
+            del cols[m]["Units"]
+            cols[m]["Levels"] = {"1": "the rendered dynamics identified", "0": "not identifiable from the motion"}
     cols["fidelity_reasons"] = {"Description": "stimulus fidelity: why the trial was flagged (n/a when it was not)"}
     return cols
 

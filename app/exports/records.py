@@ -74,10 +74,16 @@ FIDELITY_UNITS = {
     "fidelity_late_samples": "samples",
     "fidelity_force_gain": "1",
     "fidelity_calibration_missing": "bool",
+    "fidelity_identifiable": "bool",
     "fidelity_flagged": "bool",
 }
 FIDELITY_MEASURES = tuple(FIDELITY_UNITS)
-INTEGER_FIDELITY = ("fidelity_late_samples", "fidelity_calibration_missing", "fidelity_flagged")
+INTEGER_FIDELITY = (
+    "fidelity_late_samples",
+    "fidelity_calibration_missing",
+    "fidelity_identifiable",
+    "fidelity_flagged",
+)
 
 #: Optimize protocols, per trial: a search trial's proposal index (``criterion`` = the
 #: phase, ``search``), a confirmation trial's arm (1 recommended, 0 fixed; ``criterion`` =

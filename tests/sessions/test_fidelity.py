@@ -183,7 +183,7 @@ def test_exports_carry_the_fidelity_figures(api):
     long = list(csv.DictReader(io.StringIO(api.get(f"/api/v1/experiments/{eid}/export?format=long").text)))
     rows = {r["measure"]: r for r in long if r["trial"] == "1"}
     assert float(rows["fidelity_apparent_m1_kg"]["value"]) == pytest.approx(f["apparent_m1_kg"])
-    assert rows["fidelity_latency_ms"]["unit"] == "ms"
+    assert rows["fidelity_latency_ms"]["unit"] == "ms" and rows["fidelity_identifiable"]["value"] == "1"
     assert rows["fidelity_flagged"]["value"] == "1" and "tracking error" in rows["fidelity_flagged"]["criterion"]
 
     wide = list(csv.DictReader(io.StringIO(api.get(f"/api/v1/experiments/{eid}/export?format=wide").text)))
@@ -197,6 +197,7 @@ def test_exports_carry_the_fidelity_figures(api):
     bids = zipfile.ZipFile(io.BytesIO(api.get(f"/api/v1/experiments/{eid}/export?format=bids").content))
     sidecar = json.loads(bids.read("sub-S01/beh/sub-S01_task-E_beh.json"))
     assert sidecar["fidelity_latency_ms"]["Units"] == "ms" and "Levels" in sidecar["fidelity_flagged"]
+    assert set(sidecar["fidelity_identifiable"]["Levels"]) == {"0", "1"}
     table = list(csv.DictReader(io.StringIO(bids.read("sub-S01/beh/sub-S01_task-E_beh.tsv").decode()), delimiter="\t"))
     assert table[0]["fidelity_flagged"] == "1" and "tracking error" in table[0]["fidelity_reasons"]
 
@@ -213,10 +214,10 @@ def test_a_trial_too_short_for_the_whole_push_says_so_and_is_not_flagged(api):
     assert abs(f["latency_ms"]) < 2.0  # the other figures are there
     page = api.get(f"/sessions/{s['id']}").text
     assert 'id="fidelity" data-flagged="false"' in page
-
-
-def test_a_five_second_trial_is_identifiable(api):
-    s = make_session(api)
-    _, trial = current(api, s["id"])
-    f = run(api, trial["id"])["fidelity"]
-    assert f["identifiable"] is True and f["reasons"] == []
+    # the long export says so, and has no apparent figures for the trial
+    answer_all(api, trial["id"])
+    eid = s["experiment_id"]
+    long = list(csv.DictReader(io.StringIO(api.get(f"/api/v1/experiments/{eid}/export?format=long").text)))
+    rows = {r["measure"]: r for r in long if r["trial"] == "1"}
+    assert rows["fidelity_identifiable"]["value"] == "0" and rows["fidelity_flagged"]["value"] == "0"
+    assert "fidelity_apparent_m1_kg" not in rows and "fidelity_latency_ms" in rows
