@@ -220,8 +220,6 @@ class _Band:
         self.block = max(1, int(round(_BLOCK_S / dt)))
         self.blocks = n // self.block
         self.rows = self.blocks - 2 * (_BLOCKS - 1)
-        # the sample at the centre of each output row
-        self.centre = (np.arange(max(self.rows, 0)) + _BLOCKS - 1) * self.block + self.block // 2
 
     def moving(self, v: np.ndarray, speed: float) -> np.ndarray:
         """Rows whose whole filter window moves faster than ``speed`` (in one direction)."""
