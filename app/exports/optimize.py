@@ -153,6 +153,10 @@ def session_searches(protocol: Protocol, data: Any) -> tuple[list[BoxSearch], li
                     "maneuverability": rating,
                 }
             )
+    faulted: dict[str, list[dict[str, float]]] = {}  # box -> the settings the rig faulted at, as the session saw them
+    for stimulus in data.faulted:
+        if is_optimize(stimulus) and stimulus.get("phase") == "search" and stimulus.get("point"):
+            faulted.setdefault(str(stimulus["box"]), []).append({k: float(v) for k, v in stimulus["point"].items()})
     notes: list[str] = []
     out = []
     for b in protocol.box_sizes:
@@ -160,7 +164,13 @@ def session_searches(protocol: Protocol, data: Any) -> tuple[list[BoxSearch], li
         if search is None:
             continue
         try:
-            search.run = optimize_run(protocol, b.name, session_seed=data.session.seed, trials=inputs.get(b.name, []))
+            search.run = optimize_run(
+                protocol,
+                b.name,
+                session_seed=data.session.seed,
+                trials=inputs.get(b.name, []),
+                faulted=faulted.get(b.name, []),
+            )
         except ProtocolError as exc:
             notes.append(f"{code}, {b.name}: the search cannot be replayed ({exc}); no model.")
         out.append(search)

@@ -186,6 +186,8 @@ class SessionData:
     responses: dict[int, list[Response]] = field(default_factory=dict)
     #: condition key -> condition, for trial rows read without their (identical) condition JSON
     conditions: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: the stimuli of the attempts the rig faulted (an optimize search keeps away from them)
+    faulted: list[dict[str, Any]] = field(default_factory=list)
 
     def condition_of(self, trial) -> dict[str, Any]:
         condition = getattr(trial, "condition", None)
@@ -238,6 +240,9 @@ def iter_sessions(
         by_session: dict[int, list[Trial]] = {}
         for t in trials:
             by_session.setdefault(t.session_id, []).append(t)
+        faulted: dict[int, list[dict[str, Any]]] = {}
+        for session_id, stimulus in repo.rig_faulted_stimuli(db, ids):
+            faulted.setdefault(session_id, []).append(stimulus)
         for session, subject in chunk:
             yield SessionData(
                 session,
@@ -245,6 +250,7 @@ def iter_sessions(
                 by_session.get(session.id, []),
                 {t.id: by_trial.get(t.id, []) for t in by_session.get(session.id, [])},
                 conditions,
+                faulted.get(session.id, []),
             )
             if progress is not None:
                 progress.advance()

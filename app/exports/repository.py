@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from sqlalchemy import select
+from sqlalchemy import or_, select
 from sqlalchemy.orm import Session, undefer
 
 from app.experiments.models import Experiment
 from app.exports.models import ImportStaging
 from app.responses.models import Response
-from app.sessions.models import METRIC_COLUMNS, ExperimentSession, Trial
+from app.sessions.models import LOST_RUN_FAULT, METRIC_COLUMNS, ExperimentSession, Trial
 from app.subjects.models import Subject
 
 
@@ -48,6 +48,25 @@ def trials_of_sessions(
     if with_signals:
         stmt = stmt.options(undefer(Trial.signals))
     return list(db.scalars(stmt.order_by(Trial.session_id, Trial.slot, Trial.attempt)))
+
+
+def rig_faulted_stimuli(db: Session, session_ids: Sequence[int]) -> list[tuple[int, dict]]:
+    """(session id, stimulus) of the attempts the rig faulted (not runs lost with their
+    process), in slot and attempt order: an optimize search's replay keeps away from
+    their settings, as the session's did."""
+    if not session_ids:
+        return []
+    rows = db.execute(
+        select(Trial.session_id, Trial.stimulus)
+        .where(
+            Trial.session_id.in_(list(session_ids)),
+            Trial.state == "faulted",
+            Trial.stimulus.is_not(None),
+            or_(Trial.fault_reason.is_(None), Trial.fault_reason != LOST_RUN_FAULT),
+        )
+        .order_by(Trial.session_id, Trial.slot, Trial.attempt)
+    )
+    return [(session_id, stimulus) for session_id, stimulus in rows if stimulus is not None]
 
 
 def analysed_trial_rows(db: Session, session_ids: Sequence[int]):

@@ -7,6 +7,9 @@ import re
 
 import pytest
 
+from app.experiments import service as experiments
+from app.exports.optimize import session_searches
+from app.exports.records import iter_sessions
 from app.protocols import OptimizeTrial, Protocol, confirm_stimulus, get_preset, objective_value, optimize_run
 from app.responses import adaptive, optimize
 from app.responses import service as answers
@@ -147,6 +150,11 @@ def test_a_faulted_trial_is_not_counted_and_a_rerun_replaces_its_predecessor(api
     redone = objective_value(protocol.optimize, [{"kind": "maneuverability", "value": -2}], done[-1][0]["metrics"])
     assert replayed.observations[-1][1] == pytest.approx(redone)
     assert replayed.next == _expected_next(protocol, session, box, done, faulted).next
+    # the report's and the exports' replay keeps away from the faulted setting too
+    with database.unit_of_work(write=False) as db:
+        data = next(iter_sessions(db, experiments.get_experiment(db, session["experiment_id"])))
+        (search,), _notes = session_searches(protocol, data)
+    assert search.run.next == replayed.next and search.run.recommended == replayed.recommended
     _, trial = current(api, session["id"])
     assert run(api, trial["id"])["stimulus"] == replayed.next.to_dict()
 
