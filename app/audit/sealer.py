@@ -16,12 +16,17 @@ class ChainSealer:
     try-lock), the others find nothing to do or skip a turn.
 
     It wakes when this process commits an event and every ``interval_s`` otherwise (the
-    events of other processes: workers, the CLI, the rig's jobs).
+    events of other processes: workers, the CLI, the rig's jobs). Woken, it waits
+    ``gather_s`` before sealing, so that one short write transaction links every event
+    committed meanwhile: under a lab's load a seal per answer doubled the writes, each
+    with its own commit flush to disk, for events that reach the chain within
+    ``gather_s`` + a seal either way.
     """
 
-    def __init__(self, database: Database, *, interval_s: float = 0.25):
+    def __init__(self, database: Database, *, interval_s: float = 0.25, gather_s: float = 0.05):
         self.database = database
         self.interval_s = interval_s
+        self.gather_s = gather_s
         self._wake = threading.Event()
         self._stop = threading.Event()
         self._skip: set[int] = set()
@@ -41,7 +46,8 @@ class ChainSealer:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            self._wake.wait(self.interval_s)
+            if self._wake.wait(self.interval_s):
+                self._stop.wait(self.gather_s)
             self._wake.clear()
             try:
                 while self.seal_once() and not self._stop.is_set():

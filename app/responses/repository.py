@@ -15,6 +15,18 @@ _OPEN_RESPONSES_OF_TRIAL = (
 )
 
 
+_STANDING_IDS = (
+    select(Response.id)
+    .where(Response.trial_id == bindparam("trial_id"), Response.retracted_at.is_(None))
+    .order_by(Response.id)
+)
+
+
+def standing_ids(db: Session, trial_id: int) -> list[int]:
+    """The ids of the trial's standing answers, in order: a cheap check that they are unchanged."""
+    return list(db.scalars(_STANDING_IDS, {"trial_id": trial_id}))
+
+
 def responses_of_trial(db: Session, trial_id: int) -> list[Response]:
     return list(db.scalars(_OPEN_RESPONSES_OF_TRIAL, {"trial_id": trial_id}))
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Header, Response, status
+from fastapi import Header, Request, Response, status
 
 from app.auth.access import TrialExperimenter
 from app.auth.deps import CurrentPrincipal
-from app.deps import DbSession, make_router
+from app.deps import DbSession, make_router, read_transaction
 from app.responses import service as responses
 from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN, Answer
 from app.sessions.schemas import ResponsePublic
@@ -25,6 +25,7 @@ router = make_router(prefix="/api/v1", tags=["responses"])
     },
 )
 def submit_response(
+    request: Request,
     trial: TrialExperimenter,
     answer: Answer,
     db: DbSession,
@@ -33,8 +34,11 @@ def submit_response(
     idempotency_key: Annotated[str, Header(alias="Idempotency-Key", pattern=IDEMPOTENCY_KEY_PATTERN)],
 ) -> ResponsePublic:
     assert trial.trial_id is not None
+    body = answer.model_dump()
+    with read_transaction(request) as read_db:  # the prompt rules are checked outside the write turn
+        prepared = responses.prepare_answer(read_db, trial.trial_id, body)
     stored = responses.submit_answer(
-        db, trial.trial_id, answer.model_dump(), key=idempotency_key, actor=principal.actor
+        db, trial.trial_id, body, key=idempotency_key, actor=principal.actor, prepared=prepared
     )
     if stored.replayed:
         response.status_code = status.HTTP_200_OK

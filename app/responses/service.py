@@ -36,6 +36,17 @@ class StoredAnswer:
     replayed: bool
 
 
+@dataclass(frozen=True)
+class PreparedAnswer:
+    """An answer checked against a trial's prompt rules in a read transaction (`prepare_answer`)."""
+
+    trial_id: int
+    digest: str
+    protocol: Protocol
+    standing: tuple[int, ...]  # ids of the trial's standing answers it was checked against
+    completes: bool  # the trial's instruments are done with it
+
+
 def payload_sha256(answer: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(answer, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
@@ -43,12 +54,6 @@ def payload_sha256(answer: dict[str, Any]) -> str:
 def open_responses(db: Session, trial_id: int) -> list[Response]:
     """The trial's answers that stand (not retracted), in the order given."""
     return repo.responses_of_trial(db, trial_id)
-
-
-def instruments_done(protocol: Protocol, trial: Trial, responses: list[Response]) -> bool:
-    return trial_complete(
-        protocol, [answer_dict(r) for r in responses], trial_seed=trial.trial_seed, stimulus=trial.stimulus
-    )
 
 
 _BY_KEY = select(Response).where(
@@ -77,6 +82,27 @@ def tap_time(trial: Trial, answered_at: dt.datetime | None, now: dt.datetime) ->
     return min(max(answered_at, earliest), now).astimezone(dt.UTC)
 
 
+def prepare_answer(db: Session, trial_id: int, answer: dict[str, Any]) -> PreparedAnswer | None:
+    """Check ``answer`` against the trial's prompt rules, in a read transaction before the
+    write turn; None when the trial is not open for it or the answer breaks a rule (the
+    write then checks again and says why)."""
+    try:
+        trial = sessions.get_trial(db, trial_id)
+    except NotFound:
+        return None
+    if trial.state != "awaiting_responses" or trial.superseded:
+        return None
+    protocol = sessions.protocol_of_session(db, sessions.get_session(db, trial.session_id))
+    standing = repo.responses_of_trial(db, trial.id)
+    previous = [answer_dict(r) for r in standing]
+    try:
+        validate_answer(protocol, previous, answer, trial_seed=trial.trial_seed, stimulus=trial.stimulus)
+    except AnswerRejected:
+        return None
+    completes = trial_complete(protocol, [*previous, answer], trial_seed=trial.trial_seed, stimulus=trial.stimulus)
+    return PreparedAnswer(trial.id, payload_sha256(answer), protocol, tuple(r.id for r in standing), completes)
+
+
 def submit_answer(
     db: Session,
     trial_id: int,
@@ -85,10 +111,13 @@ def submit_answer(
     key: str,
     actor: str,
     answered_at: dt.datetime | None = None,
+    prepared: PreparedAnswer | None = None,
 ) -> StoredAnswer:
     """Store one answer for a trial, or return the first result for a repeated key.
 
     ``answered_at``: when the subject gave it (an offline tablet uploads later), see `tap_time`.
+    ``prepared``: the check `prepare_answer` made ahead, kept if the trial's standing
+    answers have not changed since.
     """
     trial = sessions.get_trial(db, trial_id, for_update=True)
     digest = payload_sha256(answer)
@@ -98,15 +127,34 @@ def submit_answer(
     if trial.state != "awaiting_responses" or trial.superseded:
         state = "superseded" if trial.superseded else trial.state
         raise Conflict(f"trial {trial.id} is not awaiting responses (it is {state})")
-    session = sessions.get_session(db, trial.session_id, for_update=True)
-    protocol = sessions.protocol_of_session(db, session)
-    previous = repo.responses_of_trial(db, trial.id)
-    try:
-        validate_answer(
-            protocol, [answer_dict(r) for r in previous], answer, trial_seed=trial.trial_seed, stimulus=trial.stimulus
+    session = None
+    if (
+        prepared is not None
+        and prepared.trial_id == trial.id
+        and prepared.digest == digest
+        and tuple(repo.standing_ids(db, trial.id)) == prepared.standing
+    ):
+        protocol, completes = prepared.protocol, prepared.completes
+    else:
+        session = sessions.get_session(db, trial.session_id, for_update=True)
+        protocol = sessions.protocol_of_session(db, session)
+        previous = repo.responses_of_trial(db, trial.id)
+        try:
+            validate_answer(
+                protocol,
+                [answer_dict(r) for r in previous],
+                answer,
+                trial_seed=trial.trial_seed,
+                stimulus=trial.stimulus,
+            )
+        except AnswerRejected as exc:
+            raise Invalid(exc.field, exc.rule) from exc
+        completes = trial_complete(
+            protocol,
+            [*(answer_dict(r) for r in previous), answer],
+            trial_seed=trial.trial_seed,
+            stimulus=trial.stimulus,
         )
-    except AnswerRejected as exc:
-        raise Invalid(exc.field, exc.rule) from exc
     response = Response(
         session_id=trial.session_id,
         trial_id=trial.id,
@@ -146,7 +194,9 @@ def submit_answer(
         entity_id=response.id,
         after={"trial_id": trial.id, "key": key, **answer, "answered_at": response.answered_at},
     )
-    if instruments_done(protocol, trial, [*previous, response]):
+    if completes:
+        if session is None:
+            session = sessions.get_session(db, trial.session_id, for_update=True)
         sessions.complete_trial(db, session, trial)
         db.flush()
         adaptive.close_finished_run(db, protocol, session, trial, actor=actor)

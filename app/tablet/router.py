@@ -8,7 +8,7 @@ from fastapi import Header, Request, Response, status
 
 from app.auth.access import SessionExperimenter, SessionViewer
 from app.auth.deps import CurrentPrincipal, SubjectPrincipal
-from app.deps import DbSession, make_router
+from app.deps import DbSession, make_router, read_transaction
 from app.responses.schemas import IDEMPOTENCY_KEY_PATTERN
 from app.sessions import service as sessions
 from app.tablet import service
@@ -56,6 +56,7 @@ def tablet_state(request: Request, db: DbSession, subject: SubjectPrincipal) -> 
 
 @tablet_api.post("/answers", response_model=TabletAck, status_code=status.HTTP_201_CREATED)
 def submit_answer(
+    request: Request,
     body: TabletAnswer,
     db: DbSession,
     subject: SubjectPrincipal,
@@ -64,17 +65,23 @@ def submit_answer(
 ) -> TabletAck:
     """One answer from the tablet; the same key again returns the first result (200)."""
     assert subject.subject_session_id is not None
-    stored = service.submit_tablet_answer(
-        db, subject.subject_session_id, body.model_dump(exclude_none=True), key=idempotency_key, actor=subject.actor
-    )
+    with read_transaction(request) as read_db:  # the answer is checked outside the write turn
+        stored = service.submit_tablet_answer(
+            db,
+            subject.subject_session_id,
+            body.model_dump(exclude_none=True),
+            key=idempotency_key,
+            actor=subject.actor,
+            read_db=read_db,
+        )
     if stored.replayed:
         response.status_code = status.HTTP_200_OK
         response.headers["Idempotent-Replayed"] = "true"
-    db.flush()
-    view = service.tablet_view(db, subject.subject_session_id)
     retracted = stored.response.retracted_at is not None
-    db.commit()  # the request's one transaction ends here: the plan is computed outside the write turn
-    return TabletAck(replayed=stored.replayed, retracted=retracted, state=service.render_state(view))
+    db.commit()  # the request's one transaction ends here; the next screen is read after it
+    with read_transaction(request) as read_db:
+        view = service.tablet_view(read_db, subject.subject_session_id)
+        return TabletAck(replayed=stored.replayed, retracted=retracted, state=service.render_state(view))
 
 
 @tablet_api.post("/undo", response_model=TabletAck)

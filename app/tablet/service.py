@@ -428,13 +428,27 @@ def _api_body(protocol: Protocol, body: dict[str, Any]) -> dict[str, Any]:
 
 
 def submit_tablet_answer(
-    db: Session, session_id: int, body: dict[str, Any], *, key: str, actor: str
+    db: Session,
+    session_id: int,
+    body: dict[str, Any],
+    *,
+    key: str,
+    actor: str,
+    read_db: Session | None = None,
 ) -> responses.StoredAnswer:
-    """Store a tablet's answer for a trial of its own session (idempotent by ``key``)."""
-    trial = _own_trial(db, session_id, body["trial_id"])
-    protocol = sessions.protocol_of_session(db, sessions.get_session(db, session_id))
+    """Store a tablet's answer for a trial of its own session (idempotent by ``key``).
+
+    ``read_db``: a read transaction before ``db``'s write turn, where the answer is
+    found and checked (`app.responses.service.prepare_answer`).
+    """
+    reader = db if read_db is None else read_db
+    trial = _own_trial(reader, session_id, body["trial_id"])
+    protocol = sessions.protocol_of_session(reader, sessions.get_session(reader, session_id))
     answer = _api_body(protocol, body)
-    return responses.submit_answer(db, trial.id, answer, key=key, actor=actor, answered_at=body.get("answered_at"))
+    prepared = None if read_db is None else responses.prepare_answer(read_db, trial.id, answer)
+    return responses.submit_answer(
+        db, trial.id, answer, key=key, actor=actor, answered_at=body.get("answered_at"), prepared=prepared
+    )
 
 
 def retract_tablet_answer(db: Session, session_id: int, trial_id: int, *, key: str, actor: str) -> None:
