@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from sqlalchemy import bindparam, insert, select
+from sqlalchemy.dialects.postgresql import insert as postgresql_insert
+from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
 from app.responses.models import Response
@@ -48,6 +50,15 @@ def responses_of_trials(db: Session, trial_ids: list[int]) -> dict[int, list[Res
     for response in db.scalars(stmt):
         out[response.trial_id].append(response)
     return out
+
+
+def insert_response(db: Session, row: dict) -> int | None:
+    """Insert one response row; its id, or None if its idempotency key is already stored
+    in the session (PostgreSQL: another transaction stored it first, and this one waited)."""
+    dialect = db.get_bind().dialect.name
+    stmt = (postgresql_insert if dialect == "postgresql" else sqlite_insert)(Response).values(row)
+    stmt = stmt.on_conflict_do_nothing(index_elements=["session_id", "idempotency_key"]).returning(Response.id)
+    return db.execute(stmt).scalar()
 
 
 def insert_responses(db: Session, rows: list[dict]) -> int:

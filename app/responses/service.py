@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import bindparam, select
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.audit import service as audit
@@ -119,7 +118,7 @@ def submit_answer(
     ``prepared``: the check `prepare_answer` made ahead, kept if the trial's standing
     answers have not changed since.
     """
-    trial = sessions.get_trial(db, trial_id, for_update=True)
+    trial = sessions.trial_to_answer(db, trial_id)
     digest = payload_sha256(answer)
     existing = _find_by_key(db, trial.session_id, key)
     if existing is not None:
@@ -155,37 +154,32 @@ def submit_answer(
             trial_seed=trial.trial_seed,
             stimulus=trial.stimulus,
         )
-    response = Response(
-        session_id=trial.session_id,
-        trial_id=trial.id,
-        idempotency_key=key,
-        payload_sha256=digest,
-        kind=answer["kind"],
-        criterion=answer.get("criterion"),
-        value=answer.get("value", answer.get("value_kg")),
-        reference_kg=answer.get("reference_kg"),
-        judgement=answer.get("judgement", answer.get("heavier")),
-        actor=actor,
-    )
     now = utcnow()
-    response.created_at = now
-    response.answered_at = tap_time(trial, answered_at, now)
-    if db.get_bind().dialect.name == "sqlite":
-        # SQLite writers take turns from BEGIN IMMEDIATE on (app.db.WriterGate), so no
-        # other transaction can have stored this key since _find_by_key looked: insert
-        # straight away (a savepoint costs a measurable share of an answer).
-        db.add(response)
-        db.flush()
-    else:
-        try:
-            with db.begin_nested():
-                db.add(response)
-        except IntegrityError:
-            # Another transaction stored the same key first (PostgreSQL: it waited for it).
-            existing = _find_by_key(db, trial.session_id, key)
-            if existing is None:
-                raise
-            return _replay(existing, trial, digest)
+    row = {
+        "session_id": trial.session_id,
+        "trial_id": trial.id,
+        "idempotency_key": key,
+        "payload_sha256": digest,
+        "kind": answer["kind"],
+        "criterion": answer.get("criterion"),
+        "value": answer.get("value", answer.get("value_kg")),
+        "reference_kg": answer.get("reference_kg"),
+        "judgement": answer.get("judgement", answer.get("heavier")),
+        "actor": actor,
+        "created_at": now,
+        "answered_at": tap_time(trial, answered_at, now),
+    }
+    # A Core INSERT, not the ORM's flush (a measurable share of the write turn). ON
+    # CONFLICT: on PostgreSQL another transaction may have stored the same key since
+    # _find_by_key looked (this one then waited for it); on SQLite writers take turns
+    # (app.db.WriterGate), so it cannot happen there.
+    response_id = repo.insert_response(db, row)
+    if response_id is None:
+        existing = _find_by_key(db, trial.session_id, key)
+        if existing is None:
+            raise Conflict("the answer's Idempotency-Key was taken meanwhile; retry the request")
+        return _replay(existing, trial, digest)
+    response = Response(id=response_id, retracted_at=None, **row)
     audit.record(
         db,
         actor=actor,

@@ -3,7 +3,11 @@ while the trial's standing answers are the ones it was checked against."""
 
 from __future__ import annotations
 
+import os
+import sqlite3
+
 import pytest
+from sqlalchemy.engine import make_url
 
 from app.errors import Invalid
 from app.responses import service as responses
@@ -63,3 +67,30 @@ def test_a_fresh_check_completes_the_trial(api, database):
     r = api.post(url, json={**MOTION, "criterion": "safety"}, headers={"Idempotency-Key": "sa"})
     assert r.status_code == 201
     assert api.get(f"/api/v1/trials/{trial_id}").json()["state"] == "complete"
+
+
+@pytest.mark.skipif(bool(os.environ.get("ASSISTLAB_TEST_DATABASE_URL")), reason="SQLite's writers' turn")
+def test_the_prompt_rules_are_checked_while_other_writers_may_write(api, database, monkeypatch):
+    """An answer's check against the trial's rules runs before its write turn: meanwhile
+    another connection can take SQLite's write lock at once."""
+    trial_id = _open_trial(api)
+    path = make_url(database.url).database
+    writable: list[bool] = []
+    real = responses.validate_answer
+
+    def watched(*args, **kwargs):
+        other = sqlite3.connect(path, timeout=0, isolation_level=None)
+        try:
+            other.execute("BEGIN IMMEDIATE")
+            other.execute("ROLLBACK")
+            writable.append(True)
+        except sqlite3.OperationalError:
+            writable.append(False)
+        finally:
+            other.close()
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(responses, "validate_answer", watched)
+    r = api.post(f"/api/v1/trials/{trial_id}/responses", json=MOTION, headers={"Idempotency-Key": "k"})
+    assert r.status_code == 201, r.text
+    assert writable == [True]  # checked once, outside the turn
