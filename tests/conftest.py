@@ -9,10 +9,14 @@ import shutil
 import time
 import uuid
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
 from sqlalchemy import create_engine, text
 from sqlalchemy.engine import make_url
+
+if TYPE_CHECKING:
+    from fastapi import FastAPI
 
 PG_URL = os.environ.get("ASSISTLAB_TEST_DATABASE_URL")
 # One audit key for the test run: the CLI's subprocesses and this process sign the same chain.
@@ -114,11 +118,24 @@ def database(settings):
     db.dispose()
 
 
+# One app per process (by request body limit, which its middleware fixes), bound to each
+# test's settings and fresh database: FastAPI resolves an app's routes on its first
+# request, which costs more than most tests.
+_APPS: dict[int, FastAPI] = {}
+
+
 @pytest.fixture
 def app(settings, database):
-    from app.main import create_app
+    from app.main import bind, create_app
 
-    return create_app(settings, database=database)
+    shared = _APPS.get(settings.max_body_bytes)
+    if shared is None:
+        shared = _APPS[settings.max_body_bytes] = create_app(settings, database=database)
+    else:
+        # a lifespan still running would hand this test's trials to the last test's database
+        assert getattr(shared.state, "runner", None) is None, "the last test left its app's lifespan running"
+        bind(shared, settings, database)
+    return shared
 
 
 @pytest.fixture
@@ -192,6 +209,7 @@ _GROUPS = {
         "tests/analysis/test_interval_bias.py::test_recovers_the_bias_from_interleaved_staircases",
         "tests/analysis/test_psychometric.py::test_profile_intervals_cover_93_to_97_percent",
         "tests/analysis/test_tracks.py::test_both_estimates_recover_the_virtual_observer",
+        "tests/analysis/test_confirmation.py::test_false_positive_rate_is_nominal",
         "tests/test_writer_gate.py::test_a_served_worker",
         "tests/test_writer_gate.py::test_another_process",
         "tests/test_writer_gate.py::test_a_writer_behind_another_process",
@@ -202,6 +220,7 @@ _GROUPS = {
         "tests/sim_backend/test_controller.py::test_python_stepping_reproduces_simulate",
         "tests/sim_backend/test_realtime.py",
         "tests/sim_backend/test_udp.py",
+        "tests/sim_backend/test_fidelity_udp.py::test_a_clean_rig_is_never_flagged",
         "tests/reliability/test_rig_faults.py",
         "tests/procedures/test_convergence.py",
         "tests/power/test_cluster.py",
