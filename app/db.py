@@ -38,6 +38,10 @@ SQLITE_BUSY_TIMEOUT_MS = 10_000
 # spool), so no thread ever waits for a connection.
 REQUEST_THREADS = 40
 BACKGROUND_CONNECTIONS = 10
+# While another process holds the writers' turn, a writer retries its lock every 1 ms at
+# first, then at most every 10 ms, until the busy timeout.
+_FLOCK_FIRST_PAUSE_S = 0.001
+_FLOCK_MAX_PAUSE_S = 0.010
 
 
 class Base(DeclarativeBase):
@@ -84,23 +88,26 @@ class WriterGate:
     milliseconds. Here a writer waits its turn in order instead: on a lock of its
     process (threads; the holder's end wakes the next at once), then on an exclusive
     ``flock`` of ``<database>-writer.lock`` (processes: uvicorn's workers, the CLI, the
-    rig's jobs). The kernel wakes a process blocked in ``flock`` the moment the holder
-    lets go; as no ``flock`` call takes a timeout, the blocking call runs in a thread of
-    its own that the writer waits for, at most until the busy timeout (see `acquire`).
-    Then the writer is told busy (503). SQLite's lock stays the real guarantee for any
-    writer that does not come through here (the sqlite3 shell, an older AssistLab).
+    rig's jobs), retried every few milliseconds (see `acquire`). The busy timeout bounds
+    the whole wait, then the writer is told busy (503). SQLite's lock stays the real
+    guarantee for any writer that does not come through here (the sqlite3 shell, an
+    older AssistLab).
     """
 
     def __init__(self, path: Path, timeout_s: float):
         self.path = path.with_name(path.name + "-writer.lock")
         self.timeout_s = timeout_s
         self._threads = threading.Lock()
-        self._fd: int | None = None  # the open file description that holds the turn
+        self._fd: int | None = None
+        self._pid = os.getpid()
 
-    def _open(self) -> int:
-        # one open file description per turn: flock locks belong to it, so a forked
-        # worker never shares its parent's, and an abandoned wait (below) holds its own
-        return os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+    def _file(self) -> int:
+        # a forked worker must not share the parent's open file description: flock
+        # locks belong to it, so parent and child would never exclude each other
+        if self._fd is None or self._pid != os.getpid():
+            self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o600)
+            self._pid = os.getpid()
+        return self._fd
 
     def acquire(self) -> None:
         """Take the write turn, or `ServiceBusy` (503) once the busy timeout has passed.
@@ -113,16 +120,19 @@ class WriterGate:
         if not self._threads.acquire(timeout=self.timeout_s):
             raise self._busy()
         try:
-            fd = self._open()
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                if not _BlockedFlock(fd).wait(deadline - time.monotonic()):
-                    raise self._busy() from None  # the waiter closes fd when it gets the lock
-            except BaseException:
-                os.close(fd)
-                raise
-            self._fd = fd
+            fd = self._file()
+            pause = _FLOCK_FIRST_PAUSE_S
+            while True:
+                try:
+                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                    return
+                except BlockingIOError:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise self._busy() from None
+                    # another process holds the turn: poll, as no flock call takes a timeout
+                    time.sleep(min(pause, left))
+                    pause = min(pause * 2, _FLOCK_MAX_PAUSE_S)
         except BaseException:
             self._threads.release()
             raise
@@ -134,49 +144,21 @@ class WriterGate:
 
     def release(self) -> None:
         try:
-            fd, self._fd = self._fd, None
-            if fd is not None:
-                os.close(fd)  # closing the description ends its lock
+            if self._fd is not None and self._pid == os.getpid():
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
         finally:
             self._threads.release()
 
     def close(self) -> None:
-        """Nothing stays open between turns (`Database.dispose`)."""
-
-
-class _BlockedFlock:
-    """A blocking ``flock(LOCK_EX)`` on ``fd`` in a thread of its own, waited for with a
-    timeout. A wait given up leaves the thread blocked until it gets the lock; it then
-    lets go at once (closing ``fd``), so the turn passes on to the next writer."""
-
-    def __init__(self, fd: int):
-        self.fd = fd
-        self._done = threading.Event()
-        self._state = threading.Lock()
-        self._abandoned = False
-        self._error: OSError | None = None
-        threading.Thread(target=self._run, name="writer-turn-wait", daemon=True).start()
-
-    def _run(self) -> None:
+        """Close the lock file (`Database.dispose`); a later write opens it again."""
+        if not self._threads.acquire(timeout=self.timeout_s):
+            return  # a transaction is still open here: leave its lock file alone
         try:
-            fcntl.flock(self.fd, fcntl.LOCK_EX)
-        except OSError as exc:
-            self._error = exc
-        with self._state:
-            if self._abandoned or self._error is not None:
-                os.close(self.fd)
-            self._done.set()
-
-    def wait(self, timeout_s: float) -> bool:
-        """True once the lock is held (fd is then the caller's); False after the timeout."""
-        self._done.wait(max(0.0, timeout_s))
-        with self._state:
-            if not self._done.is_set():
-                self._abandoned = True
-                return False
-        if self._error is not None:
-            raise self._error
-        return True
+            if self._fd is not None and self._pid == os.getpid():
+                os.close(self._fd)
+            self._fd = None
+        finally:
+            self._threads.release()
 
 
 def _configure_sqlite(engine: Engine, gate: WriterGate | None, busy_timeout_ms: int) -> None:
