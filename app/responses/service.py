@@ -84,7 +84,12 @@ def tap_time(trial: Trial, answered_at: dt.datetime | None, now: dt.datetime) ->
 def prepare_answer(db: Session, trial_id: int, answer: dict[str, Any]) -> PreparedAnswer | None:
     """Check ``answer`` against the trial's prompt rules, in a read transaction before the
     write turn; None when the trial is not open for it or the answer breaks a rule (the
-    write then checks again and says why)."""
+    write then checks again and says why). SQLite only: there every write takes one turn
+    of the whole database, which the check would hold; PostgreSQL's writers wait only for
+    the trial's own row, and a read transaction more per answer cost more than it saved
+    (make bench-load, docs/benchmarks.md)."""
+    if db.get_bind().dialect.name != "sqlite":
+        return None
     try:
         trial = sessions.get_trial(db, trial_id)
     except NotFound:

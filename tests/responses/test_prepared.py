@@ -15,6 +15,8 @@ from tests.sessions.helpers import current, make_session, run, small_protocol
 
 RATINGS = small_protocol(instruments={"maneuverability": True, "performance": {"criteria": ["motion", "safety"]}})
 MOTION = {"kind": "performance", "criterion": "motion", "value": 3}
+# The check is made ahead on SQLite only (PostgreSQL makes it in the write transaction).
+pytestmark = pytest.mark.skipif(bool(os.environ.get("ASSISTLAB_TEST_DATABASE_URL")), reason="SQLite's writers' turn")
 
 
 def _open_trial(api):
@@ -69,7 +71,6 @@ def test_a_fresh_check_completes_the_trial(api, database):
     assert api.get(f"/api/v1/trials/{trial_id}").json()["state"] == "complete"
 
 
-@pytest.mark.skipif(bool(os.environ.get("ASSISTLAB_TEST_DATABASE_URL")), reason="SQLite's writers' turn")
 def test_the_prompt_rules_are_checked_while_other_writers_may_write(api, database, monkeypatch):
     """An answer's check against the trial's rules runs before its write turn: meanwhile
     another connection can take SQLite's write lock at once."""
