@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import bindparam, select
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.audit import service as audit
@@ -36,6 +35,17 @@ class StoredAnswer:
     replayed: bool
 
 
+@dataclass(frozen=True)
+class PreparedAnswer:
+    """An answer checked against a trial's prompt rules in a read transaction (`prepare_answer`)."""
+
+    trial_id: int
+    digest: str
+    protocol: Protocol
+    standing: tuple[int, ...]  # ids of the trial's standing answers it was checked against
+    completes: bool  # the trial's instruments are done with it
+
+
 def payload_sha256(answer: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(answer, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
@@ -43,12 +53,6 @@ def payload_sha256(answer: dict[str, Any]) -> str:
 def open_responses(db: Session, trial_id: int) -> list[Response]:
     """The trial's answers that stand (not retracted), in the order given."""
     return repo.responses_of_trial(db, trial_id)
-
-
-def instruments_done(protocol: Protocol, trial: Trial, responses: list[Response]) -> bool:
-    return trial_complete(
-        protocol, [answer_dict(r) for r in responses], trial_seed=trial.trial_seed, stimulus=trial.stimulus
-    )
 
 
 _BY_KEY = select(Response).where(
@@ -77,6 +81,32 @@ def tap_time(trial: Trial, answered_at: dt.datetime | None, now: dt.datetime) ->
     return min(max(answered_at, earliest), now).astimezone(dt.UTC)
 
 
+def prepare_answer(db: Session, trial_id: int, answer: dict[str, Any]) -> PreparedAnswer | None:
+    """Check ``answer`` against the trial's prompt rules, in a read transaction before the
+    write turn; None when the trial is not open for it or the answer breaks a rule (the
+    write then checks again and says why). SQLite only: there every write takes one turn
+    of the whole database, which the check would hold; PostgreSQL's writers wait only for
+    the trial's own row, and a read transaction more per answer cost more than it saved
+    (make bench-load, docs/benchmarks.md)."""
+    if db.get_bind().dialect.name != "sqlite":
+        return None
+    try:
+        trial = sessions.get_trial(db, trial_id)
+    except NotFound:
+        return None
+    if trial.state != "awaiting_responses" or trial.superseded:
+        return None
+    protocol = sessions.protocol_of_session(db, sessions.get_session(db, trial.session_id))
+    standing = repo.responses_of_trial(db, trial.id)
+    previous = [answer_dict(r) for r in standing]
+    try:
+        validate_answer(protocol, previous, answer, trial_seed=trial.trial_seed, stimulus=trial.stimulus)
+    except AnswerRejected:
+        return None
+    completes = trial_complete(protocol, [*previous, answer], trial_seed=trial.trial_seed, stimulus=trial.stimulus)
+    return PreparedAnswer(trial.id, payload_sha256(answer), protocol, tuple(r.id for r in standing), completes)
+
+
 def submit_answer(
     db: Session,
     trial_id: int,
@@ -85,12 +115,15 @@ def submit_answer(
     key: str,
     actor: str,
     answered_at: dt.datetime | None = None,
+    prepared: PreparedAnswer | None = None,
 ) -> StoredAnswer:
     """Store one answer for a trial, or return the first result for a repeated key.
 
     ``answered_at``: when the subject gave it (an offline tablet uploads later), see `tap_time`.
+    ``prepared``: the check `prepare_answer` made ahead, kept if the trial's standing
+    answers have not changed since.
     """
-    trial = sessions.get_trial(db, trial_id, for_update=True)
+    trial = sessions.trial_to_answer(db, trial_id)
     digest = payload_sha256(answer)
     existing = _find_by_key(db, trial.session_id, key)
     if existing is not None:
@@ -98,46 +131,60 @@ def submit_answer(
     if trial.state != "awaiting_responses" or trial.superseded:
         state = "superseded" if trial.superseded else trial.state
         raise Conflict(f"trial {trial.id} is not awaiting responses (it is {state})")
-    session = sessions.get_session(db, trial.session_id, for_update=True)
-    protocol = sessions.protocol_of_session(db, session)
-    previous = repo.responses_of_trial(db, trial.id)
-    try:
-        validate_answer(
-            protocol, [answer_dict(r) for r in previous], answer, trial_seed=trial.trial_seed, stimulus=trial.stimulus
-        )
-    except AnswerRejected as exc:
-        raise Invalid(exc.field, exc.rule) from exc
-    response = Response(
-        session_id=trial.session_id,
-        trial_id=trial.id,
-        idempotency_key=key,
-        payload_sha256=digest,
-        kind=answer["kind"],
-        criterion=answer.get("criterion"),
-        value=answer.get("value", answer.get("value_kg")),
-        reference_kg=answer.get("reference_kg"),
-        judgement=answer.get("judgement", answer.get("heavier")),
-        actor=actor,
-    )
-    now = utcnow()
-    response.created_at = now
-    response.answered_at = tap_time(trial, answered_at, now)
-    if db.get_bind().dialect.name == "sqlite":
-        # SQLite writers take turns from BEGIN IMMEDIATE on (app.db.WriterGate), so no
-        # other transaction can have stored this key since _find_by_key looked: insert
-        # straight away (a savepoint costs a measurable share of an answer).
-        db.add(response)
-        db.flush()
+    session = None
+    if (
+        prepared is not None
+        and prepared.trial_id == trial.id
+        and prepared.digest == digest
+        and tuple(repo.standing_ids(db, trial.id)) == prepared.standing
+    ):
+        protocol, completes = prepared.protocol, prepared.completes
     else:
+        session = sessions.get_session(db, trial.session_id, for_update=True)
+        protocol = sessions.protocol_of_session(db, session)
+        previous = repo.responses_of_trial(db, trial.id)
         try:
-            with db.begin_nested():
-                db.add(response)
-        except IntegrityError:
-            # Another transaction stored the same key first (PostgreSQL: it waited for it).
-            existing = _find_by_key(db, trial.session_id, key)
-            if existing is None:
-                raise
-            return _replay(existing, trial, digest)
+            validate_answer(
+                protocol,
+                [answer_dict(r) for r in previous],
+                answer,
+                trial_seed=trial.trial_seed,
+                stimulus=trial.stimulus,
+            )
+        except AnswerRejected as exc:
+            raise Invalid(exc.field, exc.rule) from exc
+        completes = trial_complete(
+            protocol,
+            [*(answer_dict(r) for r in previous), answer],
+            trial_seed=trial.trial_seed,
+            stimulus=trial.stimulus,
+        )
+    now = utcnow()
+    row = {
+        "session_id": trial.session_id,
+        "trial_id": trial.id,
+        "idempotency_key": key,
+        "payload_sha256": digest,
+        "kind": answer["kind"],
+        "criterion": answer.get("criterion"),
+        "value": answer.get("value", answer.get("value_kg")),
+        "reference_kg": answer.get("reference_kg"),
+        "judgement": answer.get("judgement", answer.get("heavier")),
+        "actor": actor,
+        "created_at": now,
+        "answered_at": tap_time(trial, answered_at, now),
+    }
+    # A Core INSERT, not the ORM's flush (a measurable share of the write turn). ON
+    # CONFLICT: on PostgreSQL another transaction may have stored the same key since
+    # _find_by_key looked (this one then waited for it); on SQLite writers take turns
+    # (app.db.WriterGate), so it cannot happen there.
+    response_id = repo.insert_response(db, row)
+    if response_id is None:
+        existing = _find_by_key(db, trial.session_id, key)
+        if existing is None:
+            raise Conflict("the answer's Idempotency-Key was taken meanwhile; retry the request")
+        return _replay(existing, trial, digest)
+    response = Response(id=response_id, retracted_at=None, **row)
     audit.record(
         db,
         actor=actor,
@@ -146,7 +193,9 @@ def submit_answer(
         entity_id=response.id,
         after={"trial_id": trial.id, "key": key, **answer, "answered_at": response.answered_at},
     )
-    if instruments_done(protocol, trial, [*previous, response]):
+    if completes:
+        if session is None:
+            session = sessions.get_session(db, trial.session_id, for_update=True)
         sessions.complete_trial(db, session, trial)
         db.flush()
         adaptive.close_finished_run(db, protocol, session, trial, actor=actor)
