@@ -91,7 +91,7 @@ def prepare_answer(db: Session, trial_id: int, answer: dict[str, Any]) -> Prepar
     if db.get_bind().dialect.name != "sqlite":
         return None
     try:
-        trial = sessions.get_trial(db, trial_id)
+        trial = sessions.trial_to_answer(db, trial_id, for_update=False)
     except NotFound:
         return None
     if trial.state != "awaiting_responses" or trial.superseded:

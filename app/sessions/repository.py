@@ -18,7 +18,8 @@ _TRIAL_BY_ID = select(Trial).where(Trial.id == bindparam("id"))
 _TRIAL_BY_ID_FOR_UPDATE = _TRIAL_BY_ID.with_for_update()
 # An answer's lock on its trial: the JSON records it does not read stay in the row (loaded
 # if accessed), as decoding them cost a measurable share of the write turn.
-_TRIAL_TO_ANSWER = _TRIAL_BY_ID_FOR_UPDATE.options(defer(Trial.provenance), defer(Trial.fidelity))
+_TRIAL_TO_CHECK = _TRIAL_BY_ID.options(defer(Trial.provenance), defer(Trial.fidelity))
+_TRIAL_TO_ANSWER = _TRIAL_TO_CHECK.with_for_update()
 
 
 def get_session(db: Session, session_id: int, *, for_update: bool = False) -> ExperimentSession | None:
@@ -74,9 +75,10 @@ def get_trial(db: Session, trial_id: int, *, for_update: bool = False) -> Trial 
     return db.scalars(_TRIAL_BY_ID_FOR_UPDATE if for_update else _TRIAL_BY_ID, {"id": trial_id}).first()
 
 
-def trial_to_answer(db: Session, trial_id: int) -> Trial | None:
-    """The trial, locked for an answer (`app.responses.service.submit_answer`)."""
-    return db.scalars(_TRIAL_TO_ANSWER, {"id": trial_id}).first()
+def trial_to_answer(db: Session, trial_id: int, *, for_update: bool = True) -> Trial | None:
+    """The trial, locked for an answer (`app.responses.service.submit_answer`), or
+    unlocked for the check ahead of it (`prepare_answer`)."""
+    return db.scalars(_TRIAL_TO_ANSWER if for_update else _TRIAL_TO_CHECK, {"id": trial_id}).first()
 
 
 def lock_trials(db: Session, trial_ids: list[int]) -> list[Trial]:

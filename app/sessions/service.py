@@ -60,10 +60,10 @@ def get_session(db: Session, session_id: int, *, for_update: bool = False) -> Ex
     return session
 
 
-def trial_to_answer(db: Session, trial_id: int) -> Trial:
-    """The trial, locked for storing an answer; its provenance and fidelity records are
-    loaded only if read."""
-    trial = repo.trial_to_answer(db, trial_id)
+def trial_to_answer(db: Session, trial_id: int, *, for_update: bool = True) -> Trial:
+    """The trial, locked for storing an answer (or unlocked, to check one ahead); its
+    provenance and fidelity records are loaded only if read."""
+    trial = repo.trial_to_answer(db, trial_id, for_update=for_update)
     if trial is None:
         raise NotFound(f"trial {trial_id} not found")
     return trial
