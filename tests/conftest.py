@@ -180,6 +180,20 @@ def wait_for_trial(client, trial_id, *, timeout=30.0):
 
 
 @pytest.fixture
+def cli(database_url, tmp_path, monkeypatch):
+    """`assistlab` in-process (``app.cli.main``) on the test's database."""
+    from app.cli import main
+    from app.config import get_settings
+
+    monkeypatch.setenv("ASSISTLAB_DATABASE_URL", database_url)
+    monkeypatch.setenv("ASSISTLAB_DATA_DIR", str(tmp_path / "data"))
+    monkeypatch.setenv("ASSISTLAB_ENVIRONMENT", "test")
+    get_settings.cache_clear()
+    yield main
+    get_settings.cache_clear()
+
+
+@pytest.fixture
 def repo_root() -> Path:
     return Path(__file__).resolve().parent.parent
 

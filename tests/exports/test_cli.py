@@ -7,22 +7,6 @@ import os
 import subprocess
 import sys
 
-import pytest
-
-from app.cli import main
-
-
-@pytest.fixture
-def cli(database_url, tmp_path, monkeypatch):
-    from app.config import get_settings
-
-    monkeypatch.setenv("ASSISTLAB_DATABASE_URL", database_url)
-    monkeypatch.setenv("ASSISTLAB_DATA_DIR", str(tmp_path / "data"))
-    monkeypatch.setenv("ASSISTLAB_ENVIRONMENT", "test")
-    get_settings.cache_clear()
-    yield main
-    get_settings.cache_clear()
-
 
 def test_analyze_report_export_import(cli, study, tmp_path, capsys):
     assert cli(["analyze", "Study", "--json"]) == 0

@@ -10,8 +10,6 @@ import zipfile
 
 import pytest
 
-from app.cli import main
-from app.config import get_settings
 from app.dryruns.service import create_dry_runs, dry_run_session
 from app.exports.records import resolve_experiment
 from app.protocols import get_preset
@@ -30,17 +28,6 @@ def _protocol():
     doc["optimize"].update(budget=BUDGET, initial=2)
     doc["optimize"]["confirmation"]["repetitions"] = 2
     return doc
-
-
-@pytest.fixture
-def cli(database_url, tmp_path, monkeypatch):
-    """`assistlab` in-process on the test's database."""
-    monkeypatch.setenv("ASSISTLAB_DATABASE_URL", database_url)
-    monkeypatch.setenv("ASSISTLAB_DATA_DIR", str(tmp_path / "data"))
-    monkeypatch.setenv("ASSISTLAB_ENVIRONMENT", "test")
-    get_settings.cache_clear()
-    yield main
-    get_settings.cache_clear()
 
 
 @pytest.fixture

@@ -12,7 +12,6 @@ import pytest
 from sqlalchemy import null, select, update
 
 from app.audit.models import AuditEvent
-from app.cli import main
 from app.sessions.models import Trial
 from tests.sessions.helpers import adaptive_protocol, answer_all, current, make_session, run, small_protocol
 
@@ -99,18 +98,6 @@ def test_an_unflagged_trial_shows_ok_and_no_prefilled_reason(api):
     assert [b[0] for b in _badges(page)] == ["ok"]
     assert 'data-checked="1" data-flagged="0"' in page
     assert re.search(r'id="rerun-reason"[^>]*value=""', page)
-
-
-@pytest.fixture
-def cli(database_url, tmp_path, monkeypatch):
-    from app.config import get_settings
-
-    monkeypatch.setenv("ASSISTLAB_DATABASE_URL", database_url)
-    monkeypatch.setenv("ASSISTLAB_DATA_DIR", str(tmp_path / "data"))
-    monkeypatch.setenv("ASSISTLAB_ENVIRONMENT", "test")
-    get_settings.cache_clear()
-    yield main
-    get_settings.cache_clear()
 
 
 def _two_trials(api, **protocol):

@@ -15,7 +15,6 @@ import pytest
 from sqlalchemy import select, update
 
 from app.audit.models import AuditEvent
-from app.cli import main
 from app.sessions import calibration
 from app.sessions.models import Trial
 from app.sessions.rig import RigConfig
@@ -97,18 +96,6 @@ def test_the_first_calibration_holds_for_the_trials_before_it_a_later_one_only_a
     assert api.get(f"/api/v1/trials/{first['id']}").json()["fidelity"]["force_gain"] == pytest.approx(0.8)
     page = api.get(f"/sessions/{s['id']}").text
     assert 'id="force-calibration" data-state="ok"' in page
-
-
-@pytest.fixture
-def cli(database_url, tmp_path, monkeypatch):
-    from app.config import get_settings
-
-    monkeypatch.setenv("ASSISTLAB_DATABASE_URL", database_url)
-    monkeypatch.setenv("ASSISTLAB_DATA_DIR", str(tmp_path / "data"))
-    monkeypatch.setenv("ASSISTLAB_ENVIRONMENT", "test")
-    get_settings.cache_clear()
-    yield main
-    get_settings.cache_clear()
 
 
 def test_recompute_picks_the_calibration_up_and_the_report_and_exports_show_it(api, database, cli, capsys):
