@@ -81,14 +81,20 @@ def tap_time(trial: Trial, answered_at: dt.datetime | None, now: dt.datetime) ->
     return min(max(answered_at, earliest), now).astimezone(dt.UTC)
 
 
+def checks_ahead(db: Session) -> bool:
+    """Whether answers are checked in a read transaction before the write turn: on SQLite
+    only, where every write takes one turn of the whole database, which the check would
+    hold. PostgreSQL's writers wait only for the trial's own row, and a read transaction
+    more per answer cost more than it saved there (make bench-load, docs/benchmarks.md)."""
+    return db.get_bind().dialect.name == "sqlite"
+
+
 def prepare_answer(db: Session, trial_id: int, answer: dict[str, Any]) -> PreparedAnswer | None:
     """Check ``answer`` against the trial's prompt rules, in a read transaction before the
     write turn; None when the trial is not open for it or the answer breaks a rule (the
-    write then checks again and says why). SQLite only: there every write takes one turn
-    of the whole database, which the check would hold; PostgreSQL's writers wait only for
-    the trial's own row, and a read transaction more per answer cost more than it saved
-    (make bench-load, docs/benchmarks.md)."""
-    if db.get_bind().dialect.name != "sqlite":
+    write then checks again and says why); None where answers are not checked ahead
+    (`checks_ahead`)."""
+    if not checks_ahead(db):
         return None
     try:
         trial = sessions.trial_to_answer(db, trial_id, for_update=False)

@@ -441,8 +441,8 @@ def submit_tablet_answer(
     ``read_db``: a read transaction before ``db``'s write turn, where the answer is
     found and checked (`app.responses.service.prepare_answer`).
     """
-    if read_db is not None and read_db.get_bind().dialect.name != "sqlite":
-        read_db = None  # see prepare_answer: the check is made ahead on SQLite only
+    if read_db is not None and not responses.checks_ahead(read_db):
+        read_db = None
     reader = db if read_db is None else read_db
     trial = _own_trial(reader, session_id, body["trial_id"])
     protocol = sessions.protocol_of_session(reader, sessions.get_session(reader, session_id))
